@@ -1,0 +1,26 @@
+# The two commands that do everything on a fresh machine (README.md):
+#   make reproduce   set-up, then the main job
+#   make test        set-up, then every test (Rust and Python)
+VENV ?= $(CURDIR)/.venv
+export VENV
+PY := $(VENV)/bin/python
+CARGO ?= cargo
+
+.PHONY: setup test test-python test-rust golden reproduce clean-golden
+
+setup:
+	bash scripts/setup.sh
+
+test: setup test-python test-rust
+
+test-python:
+	cd reference_py && $(PY) -m pytest -q
+
+test-rust:
+	PYO3_PYTHON=$(PY) $(CARGO) test --all-targets
+
+golden: setup
+	cd reference_py && $(PY) -m speci_ref.golden --out ../golden
+
+reproduce: setup
+	bash scripts/reproduce.sh
