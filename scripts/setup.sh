@@ -39,3 +39,46 @@ if spec is not None:
         raise SystemExit(f"setup: {weights}: sha256 {digest}, expected {want} (architecture.md)")
     print(f"setup: all-MiniLM-L6-v2 weights verified ({weights})")
 PY
+
+# --- LIBERO task files (speci-sim, issue 3) ---------------------------------------------
+# The simulator's 40 tasks come from LIBERO's own BDDL files. The `libero` sdist on PyPI ships
+# them; we fetch it once, check its sha256 and keep only what the Rust code reads:
+#   third_party/libero/bddl_files/   the task definitions (all suites, libero_90 included)
+#   third_party/libero/init_files/   LIBERO's recorded initial states (for the MuJoCo path)
+#   third_party/libero/benchmark/libero_suite_task_map.py   suite -> task order
+#   third_party/libero/LICENSE       LIBERO's MIT licence
+# Nothing downloads at run time; the Rust side finds the files through SPECI_LIBERO_DIR
+# (default: third_party/libero). The stamp is keyed by the pinned sha256.
+LIBERO_VERSION=0.1.1
+LIBERO_SHA256=31f17f69ced68e2ecde630353dda924372b0b7b647991e21eade231b241fc373
+LIBERO_DIR="$PWD/third_party/libero"
+LIBERO_CACHE="${SPECI_DOWNLOAD_CACHE:-$PWD/.cache/downloads}"
+libero_stamp="$LIBERO_DIR/.speci-stamp-${LIBERO_SHA256:0:16}"
+if [ ! -f "$libero_stamp" ]; then
+  step "LIBERO $LIBERO_VERSION task files into $LIBERO_DIR"
+  sdist="$LIBERO_CACHE/libero-$LIBERO_VERSION.tar.gz"
+  if [ ! -f "$sdist" ] || ! echo "$LIBERO_SHA256  $sdist" | sha256sum -c --quiet - 2>/dev/null; then
+    rm -f "$sdist"
+    # No build isolation: preparing the sdist's metadata then needs only the venv's setuptools.
+    "$VENV/bin/pip" download -q --no-deps --no-binary :all: --no-build-isolation \
+      "libero==$LIBERO_VERSION" -d "$LIBERO_CACHE"
+  fi
+  echo "$LIBERO_SHA256  $sdist" | sha256sum -c --quiet - \
+    || { echo "setup: $sdist: sha256 mismatch, expected $LIBERO_SHA256" >&2; exit 1; }
+  # Extract into a scratch folder and move it into place, so an interrupted run never leaves
+  # a half-filled third_party/libero behind a valid stamp.
+  mkdir -p "$PWD/third_party"
+  rm -rf "$PWD"/third_party/.libero-*   # left over by an interrupted run
+  scratch="$(mktemp -d "$PWD/third_party/.libero-XXXXXX")"
+  top="libero-$LIBERO_VERSION"
+  tar -xzf "$sdist" -C "$scratch" --strip-components=3 \
+    "$top/libero/libero/bddl_files" "$top/libero/libero/init_files" \
+    "$top/libero/libero/benchmark/libero_suite_task_map.py"
+  tar -xzf "$sdist" -C "$scratch" --strip-components=1 "$top/LICENSE"
+  n_bddl=$(find "$scratch/bddl_files" -name '*.bddl' | wc -l)
+  [ "$n_bddl" -ge 40 ] || { echo "setup: only $n_bddl BDDL files in $sdist" >&2; exit 1; }
+  rm -rf "$LIBERO_DIR"
+  mv "$scratch" "$LIBERO_DIR"
+  touch "$libero_stamp"
+  echo "setup: LIBERO $LIBERO_VERSION: $n_bddl BDDL files verified and extracted"
+fi
