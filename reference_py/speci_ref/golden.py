@@ -1,0 +1,336 @@
+"""Golden tensors: ``python -m speci_ref.golden --out ../golden [--check ../golden]``.
+
+For every module and for the whole tiny model (both variants; SPECI also after one and two
+codebook expansions; the three baselines) this writes the inputs, the parameters and buffers
+(the state dict), the outputs, and the gradients of a fixed scalar loss with respect to every
+parameter and input, one safetensors file per case, plus ``manifest.json`` (config, switches,
+seed, torch version, tensor names). Rust's ``cargo test`` compares against them without Python.
+
+Naming inside a file: ``input.<name>``, ``param.<state-dict key>``, ``output.<name>``,
+``grad.input.<name>``, ``grad.param.<key>``. Module cases use the loss sum(output * cotangent)
+with ``input.cotangent`` stored; whole models use their own training loss (GMM NLL + prompt
+loss). Models run in training mode (BatchNorm on batch statistics, codebook windows with
+frozen slots) with dropout and drop-path set to 0, so the numbers are deterministic.
+Everything is deterministic: ``--check`` regenerates into the output folder and compares
+byte for byte with an existing golden folder.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import filecmp
+import json
+import sys
+from pathlib import Path
+from typing import Callable
+
+import torch
+from safetensors.torch import save_file
+
+from . import attention, codebook, gmm, temporal
+from .config import ResolvedConfig, resolve
+from .mode_approx import ModeApprox, reconstruct_delta
+from .perception import CAMERAS, ResnetEncoder, SpatialSoftmax
+from .policies import build_policy
+
+SEED = 20261214
+GENERATOR_COMMAND = "cd reference_py && python -m speci_ref.golden --out ../golden"
+
+
+def deterministic(cfg: ResolvedConfig) -> ResolvedConfig:
+    """The golden configs: dropout off everywhere (drop-path included)."""
+    size = dataclasses.replace(cfg.size, dropout=0.0)
+    return dataclasses.replace(cfg, size=size).with_switches(cp_mlp_dropout=0.0)
+
+
+class Case:
+    """Collects one case's tensors and metadata."""
+
+    def __init__(self, name: str, description: str, cfg: ResolvedConfig | None, seed: int):
+        self.name, self.description, self.cfg, self.seed = name, description, cfg, seed
+        self.tensors: dict[str, torch.Tensor] = {}
+        self.extra: dict = {}
+
+    def put(self, prefix: str, items: dict[str, torch.Tensor]) -> None:
+        for k, v in items.items():
+            self.tensors[f"{prefix}{k}"] = v.detach().clone().contiguous()
+
+    def manifest(self) -> dict:
+        groups: dict[str, list[str]] = {}
+        for key in self.tensors:
+            group = key.split(".")[0] if not key.startswith("grad.") else ".".join(key.split(".")[:2])
+            groups.setdefault(group, []).append(key)
+        return {"file": f"{self.name}.safetensors", "description": self.description, "seed": self.seed,
+                "config": self.cfg.to_dict() if self.cfg else None, "tensors": groups, **self.extra}
+
+
+def rand(*shape: int, g: torch.Generator) -> torch.Tensor:
+    return torch.randn(tuple(shape), generator=g)
+
+
+def module_case(name: str, description: str, module: torch.nn.Module, inputs: dict[str, torch.Tensor],
+                run: Callable[..., dict[str, torch.Tensor]], cfg: ResolvedConfig | None, seed: int) -> Case:
+    """Forward `run(module, **inputs)`, loss = sum_k sum(out_k * cot_k), gradients wrt params and inputs."""
+    case = Case(name, description, cfg, seed)
+    case.put("param.", module.state_dict())
+    leaves = {k: v.clone().requires_grad_(v.is_floating_point()) for k, v in inputs.items()}
+    outputs = run(module, **leaves)
+    g = torch.Generator().manual_seed(seed + 7)
+    cots = {k: rand(*v.shape, g=g) for k, v in outputs.items() if v.is_floating_point() and v.requires_grad}
+    loss = sum((outputs[k] * c).sum() for k, c in cots.items())
+    params = dict(module.named_parameters())
+    wrt = [*params.values(), *[v for v in leaves.values() if v.requires_grad]]
+    grads = torch.autograd.grad(loss, wrt, allow_unused=True) if cots else [None] * len(wrt)
+    names = [f"param.{k}" for k in params] + [f"input.{k}" for k, v in leaves.items() if v.requires_grad]
+    case.put("input.", inputs)
+    case.put("output.", outputs)
+    case.put("input.cotangent.", cots)
+    case.put("grad.", {n: (gr if gr is not None else torch.zeros_like(t)) for n, gr, t in zip(names, grads, wrt)})
+    return case
+
+
+# ---------------------------------------------------------------------------------------------
+# module cases
+# ---------------------------------------------------------------------------------------------
+
+def perception_cases(cfg: ResolvedConfig) -> list[Case]:
+    s = cfg.size
+    g = torch.Generator().manual_seed(SEED)
+    torch.manual_seed(SEED)
+    enc = ResnetEncoder(s.image_size, s.resnet_width, s.text_dim, s.embed_size).train()
+    x = torch.rand(3, 3, s.image_size, s.image_size, generator=g)
+    lang = rand(3, s.text_dim, g=g)
+    cases = [module_case("resnet_encoder", "ResNet-18 trunk to layer2 + FiLM after each block + spatial projection "
+                         "(BatchNorm on batch statistics)", enc, {"x": x, "lang": lang},
+                         lambda m, x, lang: {"y": m(x, lang)}, cfg, SEED)]
+    torch.manual_seed(SEED + 1)
+    ss = SpatialSoftmax(6, 4, 5, num_kp=3)
+    cases.append(module_case("spatial_softmax", "spatial softmax on a non-square 4x5 map (pos_x = vertical)", ss,
+                             {"x": rand(2, 6, 4, 5, g=g)}, lambda m, x: {"y": m(x)}, None, SEED + 1))
+    return cases
+
+
+def temporal_cases(cfg: ResolvedConfig) -> list[Case]:
+    case = Case("temporal", "sinusoidal PE (base 10) and masks: block-causal, prompt misaligned/aligned/pooled", cfg, SEED)
+    T, M, E = cfg.size.seq_len, 5, cfg.size.embed_size
+    case.put("output.", {
+        "position_encoding": temporal.SinusoidalPositionEncoding(E)(T),
+        "block_causal_mask": temporal.block_causal_mask(T, M).to(torch.uint8),
+        "prompt_mask_misaligned": temporal.prompt_mask(T, M, T * M, "misaligned").to(torch.uint8),
+        "prompt_mask_aligned": temporal.prompt_mask(T, M, T * M, "aligned").to(torch.uint8),
+        "prompt_mask_pooled": temporal.prompt_mask(T, M, 1, "aligned").to(torch.uint8),
+    })
+    return [case]
+
+
+class _Holder(torch.nn.Module):
+    """A module plus the ModeApprox it uses, so one state dict holds both."""
+
+    def __init__(self, block: torch.nn.Module, ma: ModeApprox | None):
+        super().__init__()
+        self.block = block
+        if ma is not None:
+            self.ma = ma
+
+
+def attention_cases(cfg: ResolvedConfig) -> list[Case]:
+    s = cfg.size
+    E, H, D, T, M = s.embed_size, s.num_heads, s.head_output_size, s.seq_len, 5
+    N = T * M
+    cases = []
+    g = torch.Generator().manual_seed(SEED + 2)
+    x = rand(2, N, E, g=g)
+    for form in ("tucker", "cp", "none"):
+        c = cfg.with_switches(ma_form=form if form != "none" else "tucker", ma_task_specific=False)
+        torch.manual_seed(SEED + 3)
+        ma = ModeApprox(c) if form != "none" else None
+        if ma is not None:   # non-zero V so the CP branch is exercised (V = 0 is tested separately)
+            torch.nn.init.normal_(ma.CP_V.weight, std=0.2)
+        msa = _Holder(attention.SelfAttention(E, H, D, 0.0, ma), ma)
+        cases.append(module_case(f"self_attention_{form}", f"MSA with fused qkv, block-causal mask, mode approx {form}",
+                                 msa, {"x": x}, lambda m, x: {"y": m.block(x, temporal.block_causal_mask(T, M),
+                                                                            getattr(m, "ma", None))}, c, SEED + 3))
+        mca = _Holder(attention.PromptAttention(E, H, D, 0.0, ma), ma)
+        for mask_kind in ("misaligned", "aligned"):
+            pk, pv = rand(2, N, 1, E, g=g), rand(2, N, 1, E, g=g)
+            mask = temporal.prompt_mask(T, M, N, mask_kind)
+            cases.append(module_case(
+                f"prompt_attention_{form}_{mask_kind}", f"MCA with per-token prefix, {mask_kind} prompt mask, "
+                f"mode approx {form}", mca, {"x": x, "pk": pk, "pv": pv},
+                lambda m, x, pk, pv, mask=mask: {"y": m.block(x, mask, getattr(m, "ma", None), (pk, pv))}, c, SEED + 3))
+        if ma is not None:
+            ff = _Holder(attention.ModeApproxFeedForward(E, 4 * E, 0.0, 0.0, ma), ma)
+            cases.append(module_case(f"ff_mode_approx_{form}", f"CP-MLP with the code's index scramble, {form}", ff,
+                                     {"x": x}, lambda m, x: {"y": m.block(x, m.ma)}, c, SEED + 3))
+            case = Case(f"delta_w_{form}", f"reconstructed dW^T (n_w, E, E) of one attention factor, {form}", c, SEED + 3)
+            case.put("param.", _Holder(msa.block, ma).state_dict())
+            case.put("output.", {"delta_w": reconstruct_delta(ma, msa.block.CP_attention)})
+            cases.append(case)
+    ff = attention.FeedForward(E, s.mlp_hidden_size, 0.0)
+    cases.append(module_case("ff_plain", "plain MLP (Linear, GELU, Linear)", ff, {"x": x}, lambda m, x: {"y": m(x)}, cfg, SEED))
+    return cases
+
+
+def codebook_cases(cfg: ResolvedConfig) -> list[Case]:
+    g = torch.Generator().manual_seed(SEED + 4)
+    draws: list[torch.Tensor] = []
+
+    def draw(d: int) -> torch.Tensor:
+        v = torch.randn(d, generator=g)
+        draws.append(v)
+        return v
+
+    rows = torch.randn(9, 6, generator=g)
+    out = codebook.gram_schmidt(rows, 3, 6, draw)
+    gs = Case("gram_schmidt", "rows [3,6) re-initialised from the recorded draws, rows >= 6 zeroed", None, SEED + 4)
+    gs.put("input.", {"rows": rows, "draws": torch.stack(draws)})
+    gs.put("output.", {"rows": out})
+    gs.extra = {"start": 3, "end": 6}
+    q, k, a = rand(2, 5, 8, g=g), rand(7, 8, g=g), rand(7, 8, g=g)
+    sel = module_case("select_top_c", "Eq. (5)-(6): cosine of (query * A) with K, top-3 softmax over 7 slots",
+                      torch.nn.Module(), {"query": q, "keys": k, "attn": a},
+                      lambda m, query, keys, attn: {"alpha": codebook.select_top_c(query, keys, attn, 3)}, None, SEED + 4)
+    sel.extra = {"top_c": 3}
+    pen = module_case("ortho_penalty", "mean((X X^T - I)^2)", torch.nn.Module(), {"x": rand(5, 8, g=g)},
+                      lambda m, x: {"penalty": codebook.ortho_penalty(x)}, None, SEED + 4)
+    return [gs, sel, pen]
+
+
+def gmm_cases(cfg: ResolvedConfig) -> list[Case]:
+    s = cfg.size
+    g = torch.Generator().manual_seed(SEED + 5)
+    torch.manual_seed(SEED + 5)
+    head = gmm.GMMHead(s.embed_size, 7, s.gmm_hidden, s.gmm_layers, s.gmm_modes, s.gmm_min_std)
+
+    def run(m, x, action):
+        means, stds, logits = m(x)
+        return {"means": means, "stds": stds, "logits": logits, "log_prob": gmm.gmm_log_prob(means, stds, logits, action),
+                "nll": gmm.gmm_nll(means, stds, logits, action)}
+    return [module_case("gmm_head", "GMM head (tanh means, softplus+min_std stds, logits) and NLL", head,
+                        {"x": rand(2, 3, s.embed_size, g=g), "action": torch.rand(2, 3, 7, generator=g) * 2 - 1},
+                        run, cfg, SEED + 5)]
+
+
+# ---------------------------------------------------------------------------------------------
+# whole models
+# ---------------------------------------------------------------------------------------------
+
+HOOKED = ("encoders.0", "encoders.1", "language_encoder", "extra_encoder", "temporal_transformer_skill",
+          "temporal_transformer_action", "temporal_transformer", "spatial_transformer", "rnn", "policy_head")
+
+
+def make_batch(cfg: ResolvedConfig, B: int, g: torch.Generator) -> dict:
+    """A batch whose images are uint8 like the simulator's (stored as uint8; the model sees u8 / 255)."""
+    s = cfg.size
+    T, S = s.seq_len, s.image_size
+    u8 = {cam: torch.randint(0, 256, (B, T, 3, S, S), generator=g, dtype=torch.uint8) for cam in CAMERAS}
+    return {"obs_u8": u8, "joint_states": rand(B, T, 7, g=g), "gripper_states": rand(B, T, 2, g=g),
+            "task_emb": rand(B, s.text_dim, g=g), "actions": torch.rand(B, T, 7, generator=g) * 2 - 1}
+
+
+def _first(out):
+    return out[0] if isinstance(out, tuple) else out
+
+
+def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int) -> Case:
+    """The whole policy after `tasks` codebook expansions: loss, hooked outputs, grads, then 3 act() steps."""
+    policy = build_policy(cfg, seed)
+    for k in range(1, tasks + 1):
+        policy.start_task(k)
+    policy.train()
+    case = Case(name, f"whole {cfg.policy} ({cfg.variant}), training loss after {tasks} codebook expansions; "
+                "then 3 eval-mode act() steps (GMM parameters of the newest step)", cfg, seed)
+    case.extra = {"tasks_expanded": tasks}
+    case.put("param.", policy.state_dict())
+    g = torch.Generator().manual_seed(seed + 11)
+    batch = make_batch(cfg, 2, g)
+    # Gradients are taken wrt the low-dimensional inputs; the images' path is covered by the conv weights.
+    leaves = {k: batch[k].clone().requires_grad_() for k in ("joint_states", "gripper_states", "task_emb")}
+    hooked: dict[str, torch.Tensor] = {}
+    handles = [m.register_forward_hook(lambda mod, i, o, n=n: hooked.__setitem__(n, _first(o)))
+               for n, m in policy.named_modules() if n in HOOKED]
+    obs = {cam: u8.float() / 255.0 for cam, u8 in batch["obs_u8"].items()}
+    obs.update(joint_states=leaves["joint_states"], gripper_states=leaves["gripper_states"])
+    b = {"obs": obs, "task_emb": leaves["task_emb"], "actions": batch["actions"]}
+    (means, stds, logits), aux = policy.head_params(b, train=True)
+    nll = gmm.gmm_nll(means, stds, logits, b["actions"])
+    loss = nll + aux
+    for h in handles:
+        h.remove()
+    params = dict(policy.named_parameters())
+    grads = torch.autograd.grad(loss, [*params.values(), *leaves.values()], allow_unused=True)
+    names = [f"param.{k}" for k in params] + [f"input.{k}" for k in leaves]
+    case.put("input.", {**leaves, **{f"{cam}_u8": u8 for cam, u8 in batch["obs_u8"].items()}, "actions": batch["actions"]})
+    case.put("output.", {"loss": loss, "nll": nll, "prompt_loss": aux, "means": means, "stds": stds, "logits": logits,
+                         **{f"hook.{k}": v for k, v in hooked.items()}})
+    for i, alpha in enumerate(getattr(policy, "last_alphas", [])):
+        case.put("output.", {f"alpha.{i}": alpha})
+    case.put("grad.", {n: (gr if gr is not None else torch.zeros_like(t))
+                       for n, gr, t in zip(names, grads, [*params.values(), *leaves.values()])})
+    case.put("output.", {f"bn_after.{k}": v for k, v in policy.state_dict().items() if "running" in k})
+    # Inference path: eval mode (BatchNorm running statistics, as updated by the forward above).
+    policy.eval()
+    policy.reset()
+    steps = make_batch(cfg, 2, g)
+    with torch.no_grad():
+        for t in range(3):
+            obs = {cam: u8[:, t].float() / 255.0 for cam, u8 in steps["obs_u8"].items()}
+            obs.update(joint_states=steps["joint_states"][:, t], gripper_states=steps["gripper_states"][:, t])
+            m, sd, lg = policy.step_head_params(obs, steps["task_emb"])
+            case.put("output.", {f"act.{t}.means": m, f"act.{t}.stds": sd, f"act.{t}.logits": lg})
+    case.put("input.", {**{f"act.{cam}_u8": u8[:, :3] for cam, u8 in steps["obs_u8"].items()},
+                        "act.joint_states": steps["joint_states"][:, :3], "act.gripper_states": steps["gripper_states"][:, :3],
+                        "act.task_emb": steps["task_emb"]})
+    return case
+
+
+def all_cases() -> list[Case]:
+    cases: list[Case] = []
+    for variant in ("paper", "official"):
+        cfg = deterministic(resolve("speci", "tiny", variant))
+        for tasks in (0, 1, 2):
+            cases.append(model_case(f"speci_{variant}_task{tasks}", cfg, tasks, SEED))
+    base = deterministic(resolve("speci", "tiny", "official"))
+    cases += perception_cases(base) + temporal_cases(base) + attention_cases(base) + codebook_cases(base) + gmm_cases(base)
+    for policy in ("resnet_t", "resnet_rnn", "vit_t"):
+        cases.append(model_case(f"{policy}", deterministic(resolve(policy, "tiny", "paper")), 0, SEED))
+    return cases
+
+
+def write(out: Path) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    cases = all_cases()
+    manifest = {"generator": GENERATOR_COMMAND, "torch_version": torch.__version__, "seed": SEED,
+                "dtype": "float32", "cases": {}}
+    for case in cases:
+        save_file(case.tensors, str(out / f"{case.name}.safetensors"), metadata={"case": case.name})
+        manifest["cases"][case.name] = case.manifest()
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return manifest
+
+
+def check(out: Path, reference: Path) -> list[str]:
+    """Files that differ (or are missing) between a fresh generation and `reference`."""
+    names = sorted({p.name for p in out.iterdir()} | {p.name for p in reference.iterdir()})
+    return [n for n in names if not ((out / n).exists() and (reference / n).exists()
+                                     and filecmp.cmp(out / n, reference / n, shallow=False))]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True, help="folder to write the golden files into")
+    ap.add_argument("--check", type=Path, help="compare the fresh files byte for byte with this folder")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    manifest = write(args.out)
+    size = sum(p.stat().st_size for p in args.out.iterdir())
+    print(f"golden: {len(manifest['cases'])} cases, {size / 1e6:.2f} MB in {args.out}")
+    if args.check:
+        diff = check(args.out, args.check)
+        if diff:
+            sys.exit(f"golden: {len(diff)} files differ from {args.check}: {', '.join(diff[:10])}")
+        print(f"golden: identical to {args.check}")
+
+
+if __name__ == "__main__":
+    main()
