@@ -298,15 +298,28 @@ def all_cases() -> list[Case]:
 
 
 def write(out: Path) -> dict:
+    """Generate every case into `out`. One thread: the bits must not depend on the machine's core count."""
     out.mkdir(parents=True, exist_ok=True)
-    cases = all_cases()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cases = all_cases()
+    finally:
+        torch.set_num_threads(threads)
     manifest = {"generator": GENERATOR_COMMAND, "torch_version": torch.__version__, "seed": SEED,
                 "dtype": "float32", "cases": {}}
     for case in cases:
         save_file(case.tensors, str(out / f"{case.name}.safetensors"), metadata={"case": case.name})
         manifest["cases"][case.name] = case.manifest()
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    (out / "configs.json").write_text(json.dumps(resolved_configs(), indent=1, sort_keys=True) + "\n")
     return manifest
+
+
+def resolved_configs() -> dict:
+    """Every policy x size x variant as Python resolves it; Rust's config tests must agree exactly."""
+    from .config import POLICIES, SIZES, VARIANTS
+    return {f"{p}/{s}/{v}": resolve(p, s, v).to_dict() for p in POLICIES for s in SIZES for v in VARIANTS}
 
 
 def check(out: Path, reference: Path) -> list[str]:
@@ -321,7 +334,6 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True, help="folder to write the golden files into")
     ap.add_argument("--check", type=Path, help="compare the fresh files byte for byte with this folder")
     args = ap.parse_args()
-    torch.set_num_threads(1)
     manifest = write(args.out)
     size = sum(p.stat().st_size for p in args.out.iterdir())
     print(f"golden: {len(manifest['cases'])} cases, {size / 1e6:.2f} MB in {args.out}")

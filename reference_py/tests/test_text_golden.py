@@ -1,0 +1,41 @@
+"""The frozen text encoder, the instruction-embedding cache, and golden-tensor reproducibility."""
+from pathlib import Path
+
+import torch
+
+from speci_ref import golden
+from speci_ref.instructions import SUITES, all_instructions
+from speci_ref.text import MAX_TOKENS, load_cached_embeddings, minilm, minilm_dir
+
+GOLDEN = Path(__file__).resolve().parents[2] / "golden"
+
+
+def test_forty_instructions_in_four_suites():
+    assert [len(v) for v in SUITES.values()] == [10, 10, 10, 10]
+    assert len(set(all_instructions())) == 40
+
+
+def test_minilm_matches_sentence_transformers():
+    from sentence_transformers import SentenceTransformer
+    texts = all_instructions()[::7] + ["a much longer instruction " * 8]
+    st = SentenceTransformer(str(minilm_dir()), device="cpu")
+    st.max_seq_length = MAX_TOKENS
+    ref = torch.as_tensor(st.encode(texts))
+    ours = minilm().encode(texts)
+    assert (ours - ref).abs().max().item() < 1e-5
+    assert len(minilm().tokenize(texts[-1])) == MAX_TOKENS
+    torch.testing.assert_close(ours.norm(dim=1), torch.ones(len(texts)))
+
+
+def test_cache_holds_every_instruction_and_equals_the_encoder():
+    cache = load_cached_embeddings()
+    assert set(cache) == set(all_instructions())
+    fresh = minilm().encode(all_instructions())
+    stored = torch.stack([cache[t] for t in all_instructions()])
+    assert (fresh - stored).abs().max().item() < 1e-6
+
+
+def test_golden_is_reproducible_and_small(tmp_path):
+    golden.write(tmp_path)
+    assert golden.check(tmp_path, GOLDEN) == [], "golden/ is stale: run `make golden`"
+    assert sum(p.stat().st_size for p in GOLDEN.iterdir()) < 10_000_000
