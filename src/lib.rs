@@ -4,3 +4,4 @@
 //! Layout follows the paper's Figure 2; see `README.md` and `../shared/docs/architecture.md`.
 
 pub mod config;
+pub mod sim;

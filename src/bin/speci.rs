@@ -32,6 +32,12 @@ enum Command {
         #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
         mode_approx: bool,
     },
+    /// List the benchmark's suites and tasks: instruction, bddl language, goal (LIBERO's BDDL files).
+    Tasks {
+        /// Only this suite (libero_object, libero_goal, libero_spatial, libero_10).
+        #[arg(long)]
+        suite: Option<String>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -42,6 +48,28 @@ fn main() -> Result<()> {
             let cfg = ResolvedConfig::resolve(&dir, &policy, &size, &variant, Ablation { hier, codebook, mode_approx })
                 .with_context(|| format!("resolving {policy} / {size} / {variant} from {}", dir.display()))?;
             println!("{}", cfg.to_json());
+        }
+        Command::Tasks { suite } => tasks(suite.as_deref())?,
+    }
+    Ok(())
+}
+
+/// `speci tasks`: every task of the chosen suites in training order.
+fn tasks(suite: Option<&str>) -> Result<()> {
+    use speci::sim::suites::{LiberoFiles, SuiteId};
+    let suites = match suite {
+        Some(name) => vec![name.parse::<SuiteId>()?],
+        None => SuiteId::ALL.to_vec(),
+    };
+    let files = LiberoFiles::locate()?;
+    for id in suites {
+        let tasks = files.load_suite(id).with_context(|| format!("loading suite {id} from {}", files.root.display()))?;
+        println!("{id}");
+        for t in tasks {
+            let goal: Vec<String> = t.goal.iter().map(ToString::to_string).collect();
+            println!("  {:>2}  {}", t.index, t.instruction);
+            println!("      bddl:    {} ({})", t.language, t.problem_class.problem_name());
+            println!("      goal:    {}", goal.join(" & "));
         }
     }
     Ok(())
