@@ -284,6 +284,44 @@ def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int) -> Case:
     return case
 
 
+TRAIN_STEPS = 20
+TRACKED = ("CP_U.weight", "prompt.e_p_0", "policy_head.logits_layer.weight", "encoders.0.resnet18_base.0.weight")
+
+
+def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str) -> Case:
+    """20 AdamW steps (train.py settings, lr 1e-3 so parameters visibly move) on two alternating batches.
+
+    The initial state dict is the one stored in `init_case` (same config, seed and expansions).
+    """
+    from .train import make_optimizer, train_step
+    policy = build_policy(cfg, SEED)
+    for k in range(1, tasks + 1):
+        policy.start_task(k)
+    policy.train()
+    case = Case(name, f"{TRAIN_STEPS} AdamW steps of the whole tiny SPECI ({cfg.variant}) after {tasks} expansions: "
+                "loss and pre-clipping grad norm per step, final values of tracked parameters", cfg, SEED)
+    case.extra = {"init_case": init_case, "steps": TRAIN_STEPS, "lr": 1e-3, "tasks_expanded": tasks,
+                  "batch_order": "batch0, batch1, batch0, ..."}
+    g = torch.Generator().manual_seed(SEED + 23)
+    batches = [make_batch(cfg, 2, g) for _ in range(2)]
+    opt = make_optimizer(policy, lr=1e-3)
+    losses, norms = [], []
+    for step in range(TRAIN_STEPS):
+        raw = batches[step % 2]
+        obs = {cam: u8.float() / 255.0 for cam, u8 in raw["obs_u8"].items()}
+        obs.update(joint_states=raw["joint_states"], gripper_states=raw["gripper_states"])
+        loss, norm = train_step(policy, opt, {"obs": obs, "task_emb": raw["task_emb"], "actions": raw["actions"]})
+        losses.append(loss)
+        norms.append(norm)
+    for i, raw in enumerate(batches):
+        case.put(f"input.batch{i}.", {**{f"{c}_u8": u for c, u in raw["obs_u8"].items()},
+                                      **{k: raw[k] for k in ("joint_states", "gripper_states", "task_emb", "actions")}})
+    sd = policy.state_dict()
+    case.put("output.", {"losses": torch.tensor(losses), "grad_norms": torch.tensor(norms),
+                         **{f"final.{k}": sd[k] for k in TRACKED}})
+    return case
+
+
 def all_cases() -> list[Case]:
     cases: list[Case] = []
     for variant in ("paper", "official"):
@@ -292,6 +330,9 @@ def all_cases() -> list[Case]:
             cases.append(model_case(f"speci_{variant}_task{tasks}", cfg, tasks, SEED))
     base = deterministic(resolve("speci", "tiny", "official"))
     cases += perception_cases(base) + temporal_cases(base) + attention_cases(base) + codebook_cases(base) + gmm_cases(base)
+    for variant, tasks in (("paper", 0), ("paper", 1), ("official", 0)):
+        cfg = deterministic(resolve("speci", "tiny", variant))
+        cases.append(training_case(f"train_{variant}_task{tasks}", cfg, tasks, f"speci_{variant}_task{tasks}"))
     for policy in ("resnet_t", "resnet_rnn", "vit_t"):
         cases.append(model_case(f"{policy}", deterministic(resolve(policy, "tiny", "paper")), 0, SEED))
     return cases
