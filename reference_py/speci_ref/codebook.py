@@ -115,6 +115,7 @@ class SkillCodebook(nn.Module):
         self.ortho_mu = sw.ortho_mu
         self.layers = list(range(s.num_layers))
         self.task_count = 0
+        self.multitask = False
         self.generator = generator
         E = s.embed_size
         for l in self.layers:
@@ -137,6 +138,7 @@ class SkillCodebook(nn.Module):
         if not 0 <= task < self.pool // self.per_task:
             raise ValueError(f"expand: task {task} outside 0..{self.pool // self.per_task - 1}")
         self.task_count = task
+        self.multitask = False
         start, end = task * self.per_task, (task + 1) * self.per_task
         for l in self.layers:
             for name in ("e_k", "e_a", "e_p"):
@@ -144,13 +146,41 @@ class SkillCodebook(nn.Module):
                 flat = p.data.reshape(self.pool, -1)
                 p.data.copy_(gram_schmidt(flat, start, end, self._draw).reshape(p.shape))
 
+    @torch.no_grad()
+    def start_multitask(self) -> None:
+        """Multitask training (all tasks at once, §4.6).
+
+        ``actual`` (paper): the whole pool is orthonormalised and trained, and every forward reads
+        it all. ``hardcoded`` (code, [verified]): ``process_task_count(-1)`` gives s = -M, f = 0,
+        so Gram-Schmidt fills rows [pool - M, pool) with normalised draws and zeroes the rest,
+        while forward still reads slots [0, 2M): under Multitask the code's prompts are all zero.
+        """
+        self.multitask = True
+        for l in self.layers:
+            for name in ("e_k", "e_a", "e_p"):
+                p = getattr(self, f"{name}_{l}")
+                flat = p.data.reshape(self.pool, -1)
+                if self.mode == "actual":
+                    new = gram_schmidt(flat, 0, self.pool, self._draw)
+                else:
+                    new = torch.zeros_like(flat)
+                    for k in range(self.pool - self.per_task, self.pool):
+                        v = self._draw(flat.shape[1])
+                        new[k] = v / v.norm()
+                p.data.copy_(new.reshape(p.shape))
+
+    def _window(self, train: bool) -> SlotWindow:
+        if self.multitask and self.mode == "actual":
+            return SlotWindow(end=self.pool, frozen=0)
+        return slot_window(self.mode, self.task_count, self.per_task, train)
+
     def trainable_rows(self) -> tuple[int, int]:
         """Rows the optimizer may move at the current task (all other rows stay bit-identical)."""
-        w = slot_window(self.mode, self.task_count, self.per_task, train=True)
+        w = self._window(train=True)
         return w.frozen, w.end
 
     def window(self, l: int, train: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        w = slot_window(self.mode, self.task_count, self.per_task, train)
+        w = self._window(train)
         out = []
         for name in ("e_k", "e_a", "e_p"):
             p = getattr(self, f"{name}_{l}")

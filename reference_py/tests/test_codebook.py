@@ -133,3 +133,33 @@ def test_ortho_penalty_hand_computation():
     x = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
     # X X^T - I = [[0, 1], [1, 1]] -> mean of squares = 3/4
     assert ortho_penalty(x).item() == 0.75
+
+
+def test_official_multitask_prompts_are_identically_zero():
+    """[verified] §4.6: process_task_count(-1) fills rows 90-99 and zeroes 0-89; forward reads 0-19."""
+    cfg = resolve("speci", "paper", "official")
+    cb = SkillCodebook(cfg, torch.Generator().manual_seed(0))
+    cb.start_multitask()
+    k = cb.e_k_0.data
+    assert torch.count_nonzero(k[:90]) == 0
+    torch.testing.assert_close(k[90:].norm(dim=1), torch.ones(10))
+    (ek, ev), _, _ = cb(torch.randn(1, 50, cfg.size.embed_size), 0, train=True)
+    assert torch.count_nonzero(ek) == 0 and torch.count_nonzero(ev) == 0
+
+
+def test_paper_multitask_reads_the_whole_orthonormal_pool():
+    cfg = resolve("speci", "tiny", "paper")
+    cb = SkillCodebook(cfg, torch.Generator().manual_seed(0))
+    cb.start_multitask()
+    K, _, _ = cb.window(0, train=True)
+    assert K.shape[0] == cb.pool and K.requires_grad
+    torch.testing.assert_close(K @ K.T, torch.eye(cb.pool), atol=1e-5, rtol=0)
+
+
+def test_official_task0_about_half_the_selections_hit_zero_slots():
+    """[verified] §2.8: top-10 of 20 slots, 10 of them zero (cosine exactly 0)."""
+    cfg = resolve("speci", "paper", "official")
+    cb = SkillCodebook(cfg, torch.Generator().manual_seed(0))
+    _, _, alpha = cb(torch.randn(4, 50, cfg.size.embed_size), 0, train=False)
+    hits = (alpha[..., 10:20] > 0).sum().item() / (alpha > 0).sum().item()
+    assert 0.3 < hits < 0.7

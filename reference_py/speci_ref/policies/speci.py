@@ -65,6 +65,11 @@ class SpeciPolicy(PolicyBase):
         if self.ma is not None:
             self.ma.set_task(task)
 
+    def start_multitask(self) -> None:
+        """All tasks at once (the Multitask upper bound): see SkillCodebook.start_multitask."""
+        if self.cfg.ablation.codebook:
+            self.prompt.start_multitask()
+
     def set_eval_task(self, task: int) -> None:
         """Evaluation of task j picks its task-specific factors Q^j, lambda^j by ground-truth id."""
         if self.ma is not None:
