@@ -4,6 +4,10 @@ These are the texts the model embeds: derived from the BDDL file names as LIBERO
 ``grab_language_from_filename`` does (underscores to spaces, LIBERO-10's scene prefix dropped).
 The Rust simulator derives the same strings from the BDDL files and checks them against §8.
 """
+import os
+import re
+from pathlib import Path
+
 SUITES: dict[str, list[str]] = {
     "libero_object": [
         f"pick up the {o} and place it in the basket" for o in (
@@ -45,3 +49,33 @@ SUITES: dict[str, list[str]] = {
 
 def all_instructions() -> list[str]:
     return [text for suite in SUITES.values() for text in suite]
+
+
+LIBERO_DIR = Path(os.environ.get("SPECI_LIBERO_DIR", Path(__file__).resolve().parents[2] / "third_party" / "libero"))
+
+
+def instruction_from_filename(name: str) -> str:
+    """LIBERO's grab_language_from_filename: drop '.bddl' and a leading SCENE prefix, '_' -> ' '."""
+    stem = name[:-len(".bddl")] if name.endswith(".bddl") else name
+    match = re.match(r"^[A-Z_]*SCENE\d+_(.*)$", stem)
+    return (match.group(1) if match else stem).replace("_", " ")
+
+
+def bddl_languages(libero_dir: Path = LIBERO_DIR) -> dict[str, str]:
+    """{model instruction: the BDDL file's (:language ...) text} for the 40 tasks (switch instruction_text)."""
+    root = Path(libero_dir) / "bddl_files"
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: LIBERO's BDDL files are missing; run `make setup`")
+    out = {}
+    for suite, texts in SUITES.items():
+        for path in sorted((root / suite).glob("*.bddl")):
+            text = instruction_from_filename(path.name)
+            if text in texts:
+                match = re.search(r"\(:language\s+([^)]*)\)", path.read_text())
+                if match is None:
+                    raise ValueError(f"{path}: no (:language ...) clause")
+                out[text] = match.group(1).strip()
+    missing = [t for t in all_instructions() if t not in out]
+    if missing:
+        raise ValueError(f"{root}: no BDDL file for {len(missing)} instructions, e.g. {missing[0]!r}")
+    return out

@@ -104,7 +104,10 @@ def load_cached_embeddings(path: Path = CACHE) -> dict[str, torch.Tensor]:
 
 
 def write_cache(path: Path = CACHE) -> None:
+    """Embeddings of the 40 file-name instructions and of their 40 BDDL (:language) texts."""
+    from .instructions import bddl_languages
     texts = all_instructions()
+    texts += sorted(set(bddl_languages().values()) - set(texts))
     emb = minilm().encode(texts)
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"encoder": "all-MiniLM-L6-v2", "sha256": MINILM_SHA256, "pooling": "mean+l2",

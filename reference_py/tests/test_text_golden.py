@@ -4,7 +4,7 @@ from pathlib import Path
 import torch
 
 from speci_ref import golden
-from speci_ref.instructions import SUITES, all_instructions
+from speci_ref.instructions import SUITES, all_instructions, bddl_languages, instruction_from_filename
 from speci_ref.text import MAX_TOKENS, load_cached_embeddings, minilm, minilm_dir
 
 GOLDEN = Path(__file__).resolve().parents[2] / "golden"
@@ -27,12 +27,23 @@ def test_minilm_matches_sentence_transformers():
     torch.testing.assert_close(ours.norm(dim=1), torch.ones(len(texts)))
 
 
-def test_cache_holds_every_instruction_and_equals_the_encoder():
+def test_cache_holds_both_instruction_texts_and_equals_the_encoder():
     cache = load_cached_embeddings()
-    assert set(cache) == set(all_instructions())
-    fresh = minilm().encode(all_instructions())
-    stored = torch.stack([cache[t] for t in all_instructions()])
+    languages = bddl_languages()
+    assert set(cache) == set(all_instructions()) | set(languages.values())
+    texts = sorted(cache)
+    fresh = minilm().encode(texts)
+    stored = torch.stack([cache[t] for t in texts])
     assert (fresh - stored).abs().max().item() < 1e-6
+
+
+def test_instructions_are_derived_from_the_bddl_file_names():
+    """§8 / §7.29: file name -> text as LIBERO's grab_language_from_filename; :language differs for 30 tasks."""
+    assert instruction_from_filename("KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it.bddl") == \
+        "turn on the stove and put the moka pot on it"
+    languages = bddl_languages()
+    assert languages["open the middle drawer of the cabinet"] == "Open the middle layer of the drawer"
+    assert sum(k != v for k, v in languages.items()) == 30
 
 
 def test_golden_is_reproducible_and_small(tmp_path):
