@@ -225,7 +225,7 @@ fn world_for(task: &Task) -> WorldState {
     for (i, d) in task.objects.iter().chain(&task.fixtures).filter(|d| d.name != workspace).enumerate() {
         let half = if task.entity_kind(&d.name) == Some(EntityKind::Fixture) { [0.2, 0.2, 0.2] } else { [0.03, 0.03, 0.04] };
         let pos = [3.0 + 0.6 * i as f64, 2.0, TABLE_TOP + half[2]];
-        w.bodies.insert(d.name.clone(), BodyState { pose: Pose::at(pos), half_extents: half });
+        w.bodies.insert(d.name.clone(), BodyState::centred(Pose::at(pos), half));
         if let Some(model) = ArticulationModel::for_category(&d.category) {
             let joints = if model == ArticulationModel::CabinetDrawers { vec![] } else { vec![format!("{}_joint", d.name)] };
             w.articulations.insert(d.name.clone(), Articulation { model, joints });
@@ -248,7 +248,7 @@ fn world_for(task: &Task) -> WorldState {
                 art.joints.push(format!("{full}_slide"));
             }
         }
-        let top = [target.pose.pos[0], target.pose.pos[1], target.pose.pos[2] + target.half_extents[2]];
+        let top = [target.pose.pos[0], target.pose.pos[1], target.pose.pos[2] + target.local_max[2]];
         w.sites.insert(full, SiteState { pose: Pose::at(top), half_size: [0.1, 0.1, 0.02], parent: Some(r.target.clone()), joints });
     }
     for art in w.articulations.values() {
@@ -273,13 +273,13 @@ fn make_true(w: &mut WorldState, atom: &Atom) {
     match atom.kind {
         PredicateKind::On | PredicateKind::In => {
             let support = &atom.args[1];
-            let half = w.bodies[&what].half_extents;
+            let half = w.bodies[&what].half_extents();
             let (pos, parent) = if let Some(site) = w.sites.get(support) {
                 let lift = if atom.kind == PredicateKind::On { site.half_size[2] + 0.05 } else { 0.0 };
                 ([site.pose.pos[0], site.pose.pos[1], site.pose.pos[2] + lift], site.parent.clone())
             } else {
                 let base = &w.bodies[support];
-                ([base.pose.pos[0], base.pose.pos[1], base.pose.pos[2] + base.half_extents[2] + half[2]], Some(support.clone()))
+                ([base.pose.pos[0], base.pose.pos[1], base.pose.pos[2] + base.local_max[2] + half[2]], Some(support.clone()))
             };
             w.bodies.get_mut(&what).unwrap().pose.pos = pos;
             if let Some(p) = parent {

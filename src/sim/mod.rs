@@ -1,9 +1,11 @@
 //! speci-sim: a LIBERO-like benchmark (issue 3). The simulator is a pipeline, one stage per
 //! module (architecture.md):
 //!
-//! BDDL file ([`bddl`]) -> task registry ([`suites`]) -> scene description (later)
+//! BDDL file ([`bddl`]) -> task registry ([`suites`]) -> scene description ([`scene`])
 //! -> physics, controller, renderer (later) -> success predicates ([`predicates`]).
 
 pub mod bddl;
 pub mod predicates;
+pub mod rng;
+pub mod scene;
 pub mod suites;

@@ -4,7 +4,8 @@
 //! Semantics follow LIBERO's `libero/libero/envs/predicates/base_predicates.py`,
 //! `object_states/base_object_states.py`, `objects/site_object.py`, `objects/target_zones.py`
 //! and the thresholds in `objects/articulated_objects.py`. Positions are body origins
-//! (LIBERO's `body_xpos`); in our scenes a body's origin is the centre of its bounding box.
+//! (LIBERO's `body_xpos`); in our scenes (`scene.rs`) a body's origin is the centre of its
+//! footprint at its bottom, as for most of LIBERO's scanned meshes.
 //!
 //! | predicate | holds when (LIBERO source) |
 //! |---|---|
@@ -78,11 +79,30 @@ impl Pose {
     }
 }
 
-/// A movable object or a fixture: its pose and an oriented bounding box centred on its origin.
+/// A movable object or a fixture: its pose and its bounding box in its own frame.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct BodyState {
     pub pose: Pose,
-    pub half_extents: Vec3,
+    pub local_min: Vec3,
+    pub local_max: Vec3,
+}
+
+impl BodyState {
+    /// A body whose box of half extents `half` is centred on its origin.
+    pub fn centred(pose: Pose, half: Vec3) -> Self {
+        BodyState { pose, local_min: half.map(|h| -h), local_max: half }
+    }
+
+    pub fn half_extents(&self) -> Vec3 {
+        [0, 1, 2].map(|i| (self.local_max[i] - self.local_min[i]) / 2.0)
+    }
+
+    /// The box centre in world coordinates.
+    pub fn world_centre(&self) -> Vec3 {
+        let c = [0, 1, 2].map(|i| (self.local_max[i] + self.local_min[i]) / 2.0);
+        let r = &self.pose.rot;
+        [0, 1, 2].map(|i| self.pose.pos[i] + r[i][0] * c[0] + r[i][1] * c[1] + r[i][2] * c[2])
+    }
 }
 
 /// A region (LIBERO's site): an oriented box, the body it belongs to, and the joints that
@@ -143,6 +163,21 @@ impl ArticulationModel {
 
     pub fn is_off(self, q: f64) -> bool {
         matches!(self, Self::StoveKnob) && q < 0.0
+    }
+
+    /// LIBERO's `default_open_ranges`, `default_close_ranges`, `default_turnon_ranges` and
+    /// `default_turnoff_ranges`, from which `(:init ...)` articulation states are drawn
+    /// (`OpenCloseSampler`, `TurnOnOffSampler`).
+    pub fn default_range(self, kind: PredicateKind) -> Option<[f64; 2]> {
+        match (self, kind) {
+            (Self::CabinetDrawers, PredicateKind::Open) => Some([-0.16, -0.14]),
+            (Self::CabinetDrawers, PredicateKind::Close) => Some([0.0, 0.005]),
+            (Self::MicrowaveDoor, PredicateKind::Open) => Some([-2.094, -1.3]),
+            (Self::MicrowaveDoor, PredicateKind::Close) => Some([-0.005, 0.0]),
+            (Self::StoveKnob, PredicateKind::TurnOn) => Some([0.5, 2.1]),
+            (Self::StoveKnob, PredicateKind::TurnOff) => Some([-0.005, 0.0]),
+            _ => None,
+        }
     }
 
     /// A joint value well inside each state, for building states and initial conditions
@@ -322,8 +357,9 @@ fn cross(a: Vec3, b: Vec3) -> Vec3 {
 }
 
 /// Separating-axis test for two oriented boxes grown by `tolerance`: true when no axis among
-/// the 3 + 3 face normals and 9 edge cross products separates them by more than `tolerance`.
-fn boxes_within(a: &BodyState, b: &BodyState, tolerance: f64) -> bool {
+/// the 3 + 3 face normals and 9 edge cross products separates them by more than `tolerance`
+/// (a negative tolerance asks whether they interpenetrate by more than `-tolerance`).
+pub fn boxes_within(a: &BodyState, b: &BodyState, tolerance: f64) -> bool {
     let axes_a = [0, 1, 2].map(|j| a.pose.axis(j));
     let axes_b = [0, 1, 2].map(|j| b.pose.axis(j));
     let mut candidates: Vec<Vec3> = axes_a.iter().chain(&axes_b).copied().collect();
@@ -337,10 +373,11 @@ fn boxes_within(a: &BodyState, b: &BodyState, tolerance: f64) -> bool {
             }
         }
     }
-    let d = sub(b.pose.pos, a.pose.pos);
+    let d = sub(b.world_centre(), a.world_centre());
+    let (ha, hb) = (a.half_extents(), b.half_extents());
     candidates.iter().all(|l| {
-        let ra: f64 = (0..3).map(|j| a.half_extents[j] * dot(axes_a[j], *l).abs()).sum();
-        let rb: f64 = (0..3).map(|j| b.half_extents[j] * dot(axes_b[j], *l).abs()).sum();
+        let ra: f64 = (0..3).map(|j| ha[j] * dot(axes_a[j], *l).abs()).sum();
+        let rb: f64 = (0..3).map(|j| hb[j] * dot(axes_b[j], *l).abs()).sum();
         dot(d, *l).abs() <= ra + rb + tolerance
     })
 }
@@ -355,7 +392,7 @@ mod tests {
     }
 
     fn body(pos: Vec3, half: Vec3) -> BodyState {
-        BodyState { pose: Pose::at(pos), half_extents: half }
+        BodyState::centred(Pose::at(pos), half)
     }
 
     /// A table region at the origin (half-size 0.1 x 0.05 x 0.007, like a TargetZone), a stove
@@ -522,7 +559,7 @@ mod tests {
         w.bodies.insert("a".into(), body([0.0, 0.0, 0.0], [0.1, 0.1, 0.1]));
         w.bodies.insert("b".into(), body([0.0, 0.0, 0.2005], [0.1, 0.1, 0.1]));
         // Rotated 45 degrees: its corner reaches 0.1 * sqrt(2) = 0.1414 along x.
-        w.bodies.insert("c".into(), BodyState { pose: Pose::with_yaw([0.24, 0.0, 0.0], std::f64::consts::FRAC_PI_4), half_extents: [0.1, 0.1, 0.1] });
+        w.bodies.insert("c".into(), BodyState::centred(Pose::with_yaw([0.24, 0.0, 0.0], std::f64::consts::FRAC_PI_4), [0.1; 3]));
         w.infer_contacts(0.001);
         assert!(w.in_contact("a", "b") && w.in_contact("b", "a"));
         assert!(w.in_contact("a", "c"), "0.1 + 0.1414 > 0.24");
@@ -531,5 +568,17 @@ mod tests {
         assert!(!w.in_contact("a", "c"));
         // b sits above a; c at x 0.245 reaches down to 0.1 only, never touching b at z 0.1005..
         assert_eq!(w.contacts.len(), 1);
+    }
+
+    #[test]
+    fn boxes_may_sit_off_their_origin() {
+        // A 0.1 m tall box whose origin is its bottom face, resting on a unit slab's top.
+        let slab = body([0.0, 0.0, -0.05], [0.5, 0.5, 0.05]);
+        let mut standing = BodyState { pose: Pose::at([0.0, 0.0, 0.0]), local_min: [-0.05, -0.05, 0.0], local_max: [0.05, 0.05, 0.1] };
+        assert_eq!(standing.world_centre(), [0.0, 0.0, 0.05]);
+        assert!(boxes_within(&slab, &standing, 1e-6));
+        assert!(!boxes_within(&slab, &standing, -1e-6), "touching is not interpenetrating");
+        standing.pose.pos[2] = 0.002;
+        assert!(!boxes_within(&slab, &standing, 0.001));
     }
 }
