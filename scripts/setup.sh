@@ -82,3 +82,16 @@ if [ ! -f "$libero_stamp" ]; then
   touch "$libero_stamp"
   echo "setup: LIBERO $LIBERO_VERSION: $n_bddl BDDL files verified and extracted"
 fi
+
+# --- Report tooling (issue 4): a font for the figures, headless Chromium for the HTML check ----
+# plotters lays out text with ab_glyph from DejaVu Sans (src/report/plots.rs); tests/report.rs
+# loads report.html in Debian's chromium. Installed only when missing; root is assumed (CI image).
+report_pkgs=()
+[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || report_pkgs+=(fonts-dejavu-core)
+[ -x /usr/bin/chromium ] || report_pkgs+=(chromium)
+if [ ${#report_pkgs[@]} -gt 0 ]; then
+  step "apt: ${report_pkgs[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get -o DPkg::Lock::Timeout=600 update -qq
+  apt-get -o DPkg::Lock::Timeout=600 install -y -qq --no-install-recommends "${report_pkgs[@]}" >/dev/null
+fi

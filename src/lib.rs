@@ -4,4 +4,6 @@
 //! Layout follows the paper's Figure 2; see `README.md` and `../shared/docs/architecture.md`.
 
 pub mod config;
+pub mod metrics;
+pub mod report;
 pub mod sim;

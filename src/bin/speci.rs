@@ -32,12 +32,39 @@ enum Command {
         #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
         mode_approx: bool,
     },
+    /// Render the paper's Tables I-III and Figures 3-5 from a results table: Markdown, HTML, LaTeX, PNG/SVG.
+    Report(ReportArgs),
     /// List the benchmark's suites and tasks: instruction, bddl language, goal (LIBERO's BDDL files).
     Tasks {
         /// Only this suite (libero_object, libero_goal, libero_spatial, libero_10).
         #[arg(long)]
         suite: Option<String>,
     },
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    /// The results table (parquet) written by the runs.
+    #[arg(long, default_value = speci::report::table::DEFAULT_RESULTS_PATH)]
+    results: PathBuf,
+    /// Output directory (report.md, report.html, table_*.tex, figures/).
+    #[arg(long, default_value = "reports/latest")]
+    out: PathBuf,
+    /// Skill-selection log (JSON lines, see src/report/skill_usage.rs) for Fig. 4.
+    #[arg(long)]
+    skill_log: Option<PathBuf>,
+    /// TrueType font for the figures' text.
+    #[arg(long, default_value = speci::report::plots::DEFAULT_FONT)]
+    font: PathBuf,
+    /// Which c_kk the tables' NBT columns use: `paper` (curve maximum) or `code` (re-evaluated).
+    #[arg(long, default_value = "paper", value_parser = ["paper", "code"])]
+    nbt: String,
+    /// A generation time to print in the header (omitted by default, so reports are reproducible).
+    #[arg(long)]
+    generated_at: Option<String>,
+    /// A note printed under the header.
+    #[arg(long)]
+    note: Option<String>,
 }
 
 fn main() -> Result<()> {
@@ -49,7 +76,30 @@ fn main() -> Result<()> {
                 .with_context(|| format!("resolving {policy} / {size} / {variant} from {}", dir.display()))?;
             println!("{}", cfg.to_json());
         }
+        Command::Report(args) => report(args)?,
         Command::Tasks { suite } => tasks(suite.as_deref())?,
+    }
+    Ok(())
+}
+
+fn report(args: ReportArgs) -> Result<()> {
+    use speci::report::{render, table::ResultsTable};
+    let table = ResultsTable::read(&args.results).with_context(|| format!("reading the results table {}", args.results.display()))?;
+    let opts = render::ReportOptions {
+        results: args.results,
+        out_dir: args.out,
+        skill_log: args.skill_log,
+        font: args.font,
+        nbt_definition: args.nbt,
+        command: command_line(),
+        generated_at: args.generated_at,
+        note: args.note,
+    };
+    let files = render::write_report(&table, &opts).with_context(|| format!("rendering the report into {}", opts.out_dir.display()))?;
+    println!("{}", files.markdown.display());
+    println!("{}", files.html.display());
+    for path in files.latex.iter().chain(&files.figures) {
+        println!("{}", path.display());
     }
     Ok(())
 }
@@ -73,4 +123,17 @@ fn tasks(suite: Option<&str>) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// This invocation as a shell command (program name `speci`, so the text does not depend on where
+/// the binary lives), for the report header.
+fn command_line() -> String {
+    let quote = |a: String| {
+        if !a.is_empty() && a.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@".contains(c)) {
+            a
+        } else {
+            format!("'{}'", a.replace('\'', "'\\''"))
+        }
+    };
+    std::iter::once("speci".to_owned()).chain(std::env::args().skip(1).map(quote)).collect::<Vec<_>>().join(" ")
 }

@@ -1,0 +1,38 @@
+//! Results and reports: the paper's Tables I-III and Figures 3-5 regenerated from our runs, each of
+//! our numbers beside the paper's and traceable to the command and config that produced it.
+//!
+//! * [`table`]: the results table (polars, parquet), appended by runs, aggregated over seeds.
+//! * [`paper`]: the paper's numbers (`data/paper_tables.csv`) and the layout of its tables.
+//! * [`skill_usage`]: the log of skill selections behind Fig. 4 (JSON lines).
+//! * [`plots`]: Fig. 3 (per-task success over the sequence), Fig. 4 (skill usage), Fig. 5 (FWT / AUC
+//!   against the upper bounds), as PNG and SVG.
+//! * [`render`]: Markdown, self-contained HTML and LaTeX.
+//!
+//! Entry point: [`render::write_report`], behind `speci report`.
+
+pub mod paper;
+pub mod plots;
+pub mod render;
+pub mod skill_usage;
+pub mod table;
+
+use std::path::PathBuf;
+
+/// Errors of the results table and the reports; each names the file, run or field at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{context}: {source}")]
+    Polars { context: String, source: polars::error::PolarsError },
+    #[error("{path}: column `{column}`: expected type {expected}, found {found}")]
+    Schema { path: PathBuf, column: String, expected: String, found: String },
+    #[error("run {run_id}: {message}")]
+    InvalidRun { run_id: String, message: String },
+    #[error("run {run_id}: {source}")]
+    Metrics { run_id: String, source: crate::metrics::MetricsError },
+    #[error("{path}:{line}: {message}")]
+    Parse { path: PathBuf, line: usize, message: String },
+    #[error("plot {name}: {message}")]
+    Plot { name: String, message: String },
+}
