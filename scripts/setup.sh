@@ -23,8 +23,13 @@ if [ ! -f "$stamp" ]; then
   touch "$stamp"
 fi
 # The reference itself is installed editable (no build isolation: setuptools is already there),
-# every time: it is quick and follows the checkout the venv is used from.
-"$VENV/bin/pip" install -q --no-deps --no-build-isolation -e reference_py
+# again whenever the venv points at another checkout (CI reuses one venv across clones).
+here="$PWD/reference_py/speci_ref/__init__.py"
+there="$("$VENV/bin/python" -c 'import speci_ref; print(speci_ref.__file__)' 2>/dev/null || true)"
+if [ "$there" != "$here" ]; then
+  step "reference_py (editable) into $VENV"
+  "$VENV/bin/pip" install -q --no-deps --no-build-isolation -e reference_py
+fi
 "$VENV/bin/python" - <<'PY'
 import hashlib, importlib.util, pathlib
 import torch, numpy, safetensors
