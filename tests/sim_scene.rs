@@ -124,3 +124,22 @@ fn init_articulations_are_drawn_from_libero_ranges() {
         assert!(top > 0.0 && top <= 0.005, "seed {seed}: other drawers rest closed, got {top}");
     }
 }
+
+#[test]
+fn goal_regions_sit_at_yaw_zero_or_pi() {
+    // predicates.rs tests region boxes in their own frame, which agrees with LIBERO's
+    // `|R size|` / `R (p - c)` formulas only at yaw 0 and pi: check that is all the goals meet.
+    for task in all_tasks() {
+        let scene = Scene::for_task(&task).unwrap();
+        for seed in 0..5 {
+            let layout = scene.sample_layout(seed).unwrap();
+            let world = scene.world_state(&layout, CONTACT_TOLERANCE);
+            for arg in task.goal.iter().flat_map(|a| &a.args) {
+                let Some(site) = world.sites.get(arg) else { continue };
+                let yaw = site.pose.rot[1][0].atan2(site.pose.rot[0][0]);
+                let axis_aligned = yaw.sin().abs() < 1e-9;
+                assert!(axis_aligned, "{} seed {seed}: {arg} at yaw {yaw}", label(&task));
+            }
+        }
+    }
+}
