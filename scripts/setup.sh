@@ -62,7 +62,7 @@ libero_stamp="$LIBERO_DIR/.speci-stamp-${LIBERO_SHA256:0:16}"
 if [ ! -f "$libero_stamp" ]; then
   step "LIBERO $LIBERO_VERSION task files into $LIBERO_DIR"
   sdist="$LIBERO_CACHE/libero-$LIBERO_VERSION.tar.gz"
-  if [ ! -f "$sdist" ] || ! echo "$LIBERO_SHA256  $sdist" | sha256sum -c --quiet - 2>/dev/null; then
+  if [ ! -f "$sdist" ] || ! echo "$LIBERO_SHA256  $sdist" | sha256sum -c --quiet - >/dev/null 2>&1; then
     rm -f "$sdist"
     # No build isolation: preparing the sdist's metadata then needs only the venv's setuptools.
     "$VENV/bin/pip" download -q --no-deps --no-binary :all: --no-build-isolation \
