@@ -145,6 +145,34 @@ fn an_empty_table_renders_not_run_everywhere() {
     assert!(write_report(&ResultsTable::empty(), &bad).unwrap_err().to_string().contains("expected `paper` or `code`"));
 }
 
+#[test]
+fn speci_report_command_writes_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("results.parquet");
+    ResultsTable::append(&results, &common::synthetic_results(7, 4)).unwrap();
+    let out = dir.path().join("out");
+    let run = Command::new(env!("CARGO_BIN_EXE_speci"))
+        .arg("report")
+        .arg("--results")
+        .arg(&results)
+        .arg("--out")
+        .arg(&out)
+        .args(["--nbt", "code", "--note", NOTE])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let listed = String::from_utf8_lossy(&run.stdout);
+    assert!(listed.lines().count() > 10 && listed.contains("report.html"), "{listed}");
+    let md = read(&out.join("report.md"));
+    let command = format!("speci report --results {} --out {} --nbt code --note '{NOTE}'", results.display(), out.display());
+    assert!(md.contains(&command), "the header gives the command that made the report");
+    assert!(md.contains("code definition"));
+
+    let missing = Command::new(env!("CARGO_BIN_EXE_speci")).args(["report", "--results", "/nonexistent/r.parquet"]).output().unwrap();
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/r.parquet"));
+}
+
 // ---- headless Chromium --------------------------------------------------------------------
 
 const CHROMIUM: &str = "/usr/bin/chromium";

@@ -104,6 +104,9 @@ fn bad_runs_and_files_get_clear_errors() {
     runs[0].rates.push(SuccessRate { stage: 0, task: 0, measured: Measured::Curve { epoch: 7 }, episodes: 20, successes: 1 });
     assert!(ResultsTable::from_runs(&runs).unwrap_err().to_string().contains("epoch 7: off the grid"));
 
+    let twice = [small_runs(5, 1), small_runs(5, 1)].concat();
+    assert!(ResultsTable::from_runs(&twice).unwrap_err().to_string().contains("appears twice"));
+
     // A parquet file whose `seed` column has the wrong type.
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("wrong.parquet");

@@ -6,10 +6,12 @@
 //! * [`skill_usage`]: the log of skill selections behind Fig. 4 (JSON lines).
 //! * [`plots`]: Fig. 3 (per-task success over the sequence), Fig. 4 (skill usage), Fig. 5 (FWT / AUC
 //!   against the upper bounds), as PNG and SVG.
-//! * [`render`]: Markdown, self-contained HTML and LaTeX.
+//! * [`render`]: the report's content, and its LaTeX tables;
+//! * [`document`]: the Markdown and self-contained HTML it is written as.
 //!
 //! Entry point: [`render::write_report`], behind `speci report`.
 
+pub mod document;
 pub mod paper;
 pub mod plots;
 pub mod render;
@@ -33,6 +35,8 @@ pub enum ReportError {
     Metrics { run_id: String, source: crate::metrics::MetricsError },
     #[error("{path}:{line}: {message}")]
     Parse { path: PathBuf, line: usize, message: String },
+    #[error("option `{option}`: {message}")]
+    InvalidOption { option: &'static str, message: String },
     #[error("plot {name}: {message}")]
     Plot { name: String, message: String },
 }

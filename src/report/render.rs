@@ -10,6 +10,7 @@
 //! clock unless a generation time is passed in.
 
 use super::paper::{self, PaperCell, TableLayout, METRICS, SUITES};
+use super::document::{cell, text, to_html, to_markdown, Block, Cell, Inline, Span};
 use super::plots::{self, BoundPlot, Figure, Line, SequencePlot, SkillPlot};
 use super::skill_usage::{self, SkillSelection};
 use super::table::{Aggregate, Measured, ResultsTable, RunResults};
@@ -52,41 +53,6 @@ pub struct ReportFiles {
     pub figures: Vec<PathBuf>,
 }
 
-/// A run of text, plain or bold, or code.
-#[derive(Debug, Clone, PartialEq)]
-enum Span {
-    Text(String),
-    Bold(String),
-    Code(String),
-}
-
-type Inline = Vec<Span>;
-
-#[derive(Debug, Clone)]
-struct Cell {
-    content: Inline,
-    /// Columns this cell covers (HTML colspan; Markdown pads with empty cells).
-    span: usize,
-}
-
-/// The document both Markdown and HTML are rendered from.
-#[derive(Debug, Clone)]
-enum Block {
-    Heading(usize, String),
-    Paragraph(Inline),
-    Table { header: Vec<Cell>, rows: Vec<Vec<Cell>> },
-    Figure { figure: Figure, caption: String },
-    List(Vec<Inline>),
-}
-
-fn text(s: impl Into<String>) -> Span {
-    Span::Text(s.into())
-}
-
-fn cell(content: Inline) -> Cell {
-    Cell { content, span: 1 }
-}
-
 /// One (variant, preset) combination: tables and figures are rendered per setting.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 struct Setting {
@@ -116,9 +82,8 @@ struct Context<'a> {
 /// Renders the full report into `opts.out_dir`.
 pub fn write_report(table: &ResultsTable, opts: &ReportOptions) -> Result<ReportFiles, ReportError> {
     if opts.nbt_definition != "paper" && opts.nbt_definition != "code" {
-        return Err(ReportError::Parse {
-            path: PathBuf::from("--nbt"),
-            line: 0,
+        return Err(ReportError::InvalidOption {
+            option: "nbt",
             message: format!("`{}`: expected `paper` or `code`", opts.nbt_definition),
         });
     }
@@ -394,7 +359,7 @@ impl Context<'_> {
             Some(a) => {
                 let best = metric != "SR" && self.ours_is_best(block_rows, setting, suite, metric, row);
                 let r = self.cite(&key);
-                format!("{}$^{{[{r}]}}$", latex_mean_std(a.mean, a.std, best))
+                format!("{}\\textsuperscript{{[{r}]}}", latex_mean_std(a.mean, a.std, best))
             }
             None => "not run".to_owned(),
         };
@@ -620,140 +585,3 @@ fn tex_escape(s: &str) -> String {
     s.replace('\\', "\\textbackslash{}").replace('_', "\\_").replace('&', "\\&").replace('%', "\\%").replace('#', "\\#")
 }
 
-fn md_escape(s: &str) -> String {
-    s.replace('|', "\\|")
-}
-
-fn inline_md(spans: &[Span]) -> String {
-    spans
-        .iter()
-        .map(|s| match s {
-            Span::Text(t) => md_escape(t),
-            Span::Bold(t) => format!("**{}**", md_escape(t)),
-            // Code spans: a double backtick fence survives single backticks inside.
-            Span::Code(t) => format!("`` {} ``", t.replace('|', "\\|")),
-        })
-        .collect()
-}
-
-fn to_markdown(doc: &[Block]) -> String {
-    let mut md = String::new();
-    for block in doc {
-        match block {
-            Block::Heading(level, t) => {
-                let _ = writeln!(md, "{} {t}\n", "#".repeat(*level));
-            }
-            Block::Paragraph(spans) => {
-                let _ = writeln!(md, "{}\n", inline_md(spans));
-            }
-            Block::Table { header, rows } => {
-                let line = |cells: &[Cell]| {
-                    let parts: Vec<String> = cells.iter().flat_map(|c| std::iter::once(inline_md(&c.content)).chain(std::iter::repeat_n(String::new(), c.span - 1))).collect();
-                    format!("| {} |", parts.join(" | "))
-                };
-                let width: usize = header.iter().map(|c| c.span).sum();
-                let _ = writeln!(md, "{}", line(header));
-                let _ = writeln!(md, "|{}", "---|".repeat(width));
-                for row in rows {
-                    let _ = writeln!(md, "{}", line(row));
-                }
-                md.push('\n');
-            }
-            Block::Figure { figure, caption } => {
-                let _ = writeln!(md, "![{}](figures/{}.png)\n\n{}\n", figure.stem, figure.stem, md_escape(caption));
-            }
-            Block::List(items) => {
-                for item in items {
-                    let _ = writeln!(md, "- {}", inline_md(item));
-                }
-                md.push('\n');
-            }
-        }
-    }
-    md
-}
-
-fn html_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
-fn inline_html(spans: &[Span]) -> String {
-    spans
-        .iter()
-        .map(|s| match s {
-            Span::Text(t) => html_escape(t),
-            Span::Bold(t) => format!("<strong>{}</strong>", html_escape(t)),
-            Span::Code(t) => format!("<code>{}</code>", html_escape(t)),
-        })
-        .collect()
-}
-
-const CSS: &str = "body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;color:#222}\
-table{border-collapse:collapse;margin:1em 0;font-size:13px}th,td{border:1px solid #bbb;padding:3px 6px;text-align:center}\
-th{background:#eee}td:nth-child(-n+2){text-align:left}code{background:#f4f4f4;padding:0 2px;font-size:12px}\
-figure{margin:1.5em 0}figure svg{max-width:100%;height:auto}figcaption{font-size:13px;color:#444}\
-p.banner{background:#fff3cd;border:1px solid #e0c36b;padding:8px}li{margin:4px 0;font-size:13px}";
-
-fn to_html(doc: &[Block]) -> String {
-    let title = doc.iter().find_map(|b| match b {
-        Block::Heading(1, t) => Some(t.clone()),
-        _ => None,
-    });
-    let mut h = String::new();
-    let _ = write!(
-        h,
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n\
-<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none'; style-src 'unsafe-inline'; img-src data:\">\n\
-<title>{}</title>\n<style>{CSS}</style>\n</head>\n<body>\n",
-        html_escape(title.as_deref().unwrap_or("speci-rs report"))
-    );
-    let mut first_paragraph = true;
-    for block in doc {
-        match block {
-            Block::Heading(level, t) => {
-                let _ = writeln!(h, "<h{level}>{}</h{level}>", html_escape(t));
-            }
-            Block::Paragraph(spans) => {
-                // The first paragraph is the benchmark statement: shown as a banner.
-                let class = if first_paragraph { " class=\"banner\"" } else { "" };
-                first_paragraph = false;
-                let _ = writeln!(h, "<p{class}>{}</p>", inline_html(spans));
-            }
-            Block::Table { header, rows } => {
-                h.push_str("<table>\n<tr>");
-                for c in header {
-                    let _ = write!(h, "<th>{}</th>", inline_html(&c.content));
-                }
-                h.push_str("</tr>\n");
-                for row in rows {
-                    h.push_str("<tr>");
-                    for c in row {
-                        let span = if c.span > 1 { format!(" colspan=\"{}\"", c.span) } else { String::new() };
-                        let _ = write!(h, "<td{span}>{}</td>", inline_html(&c.content));
-                    }
-                    h.push_str("</tr>\n");
-                }
-                h.push_str("</table>\n");
-            }
-            Block::Figure { figure, caption } => {
-                let _ = writeln!(h, "<figure id=\"{}\">\n{}\n<figcaption>{}</figcaption>\n</figure>", figure.stem, strip_xml_prolog(&figure.svg), html_escape(caption));
-            }
-            Block::List(items) => {
-                h.push_str("<ul>\n");
-                for item in items {
-                    let _ = writeln!(h, "<li>{}</li>", inline_html(item));
-                }
-                h.push_str("</ul>\n");
-            }
-        }
-    }
-    h.push_str("</body>\n</html>\n");
-    h
-}
-
-fn strip_xml_prolog(svg: &str) -> &str {
-    match svg.find("<svg") {
-        Some(i) => &svg[i..],
-        None => svg,
-    }
-}

@@ -241,6 +241,10 @@ pub struct ResultsTable {
 impl ResultsTable {
     /// A table of the given runs, with their derived metrics computed now.
     pub fn from_runs(runs: &[RunResults]) -> Result<Self, ReportError> {
+        let mut ids = std::collections::BTreeSet::new();
+        if let Some(dup) = runs.iter().find(|r| !ids.insert(r.info.run_id.as_str())) {
+            return Err(dup.invalid("the run id appears twice in one table".into()));
+        }
         let mut rows = Vec::new();
         let mut metric_values = Vec::new();
         for run in runs {
