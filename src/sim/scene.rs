@@ -14,10 +14,12 @@
 //! Sampling follows `bddl_base_domain.py::_add_placement_initializer`: fixtures and objects with
 //! `On X <workspace>_<region>` get a point drawn uniformly in one of the region's rectangles and a
 //! yaw in its `:yaw_rotation` range; `On X <site>` / `In X <site>` draw within half the site's
-//! footprint (LIBERO's `SiteRegionRandomSampler` range), shrunk so the object stays inside;
-//! `On X <object>` stacks X on the object's centre. Articulations named in `(:init ...)` get a
-//! value from LIBERO's `default_*_ranges`, the others rest closed/off. Unlike LIBERO, fixtures are
-//! also kept from overlapping, and every attempt is redrawn up to [`MAX_ATTEMPTS`] times.
+//! footprint (LIBERO's `SiteRegionRandomSampler` range), shrunk so the object stays inside, and
+//! are lowered onto the parts under them; `On X <object>` centres X on the object and lowers it
+//! onto it (`ObjectBasedSampler`). Articulations named in `(:init ...)` get a value from LIBERO's
+//! `default_*_ranges`, the others rest closed/off (drawers at 0.0025, inside LIBERO's closed
+//! range). Unlike LIBERO, fixtures too are kept from interpenetrating anything, every draw is
+//! retried up to [`MAX_ATTEMPTS`] times, and yaw comes from the region, not the object class.
 
 use super::bddl::{Atom, PredicateKind};
 use super::predicates::{boxes_within, Articulation, ArticulationModel, BodyState, Mat3, Pose, SiteState, Vec3, WorldState};
