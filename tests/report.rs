@@ -4,6 +4,7 @@
 
 mod common;
 
+use speci::metrics::CKk;
 use speci::report::plots::DEFAULT_FONT;
 use speci::report::render::{write_report, ReportOptions, BENCHMARK};
 use speci::report::skill_usage::{to_json_lines, SkillSelection};
@@ -45,7 +46,7 @@ fn render(out: &Path, table_dir: &Path) -> (ResultsTable, ReportOptions) {
         out_dir: out.to_owned(),
         skill_log: Some(skill_log(table_dir, &packnet_speci.info.run_id)),
         font: font(),
-        nbt_definition: "paper".into(),
+        nbt: CKk::CurveMax,
         command: "speci report --results results.parquet (synthetic test)".into(),
         generated_at: None,
         note: Some(NOTE.into()),
@@ -131,7 +132,7 @@ fn an_empty_table_renders_not_run_everywhere() {
         out_dir: dir.path().join("out"),
         skill_log: None,
         font: font(),
-        nbt_definition: "code".into(),
+        nbt: CKk::Reevaluated,
         command: "speci report".into(),
         generated_at: Some("2026-12-14T00:00Z".into()),
         note: None,
@@ -141,8 +142,6 @@ fn an_empty_table_renders_not_run_everywhere() {
     assert!(md.contains("Generated at 2026-12-14T00:00Z") && md.contains("code definition"));
     assert!(!md.contains(" ± – ["), "no number of ours without a run");
     assert_eq!(md.matches("not run").count(), 170, "one per paper cell");
-    let bad = ReportOptions { nbt_definition: "both".into(), ..opts };
-    assert!(write_report(&ResultsTable::empty(), &bad).unwrap_err().to_string().contains("expected `paper` or `code`"));
 }
 
 #[test]

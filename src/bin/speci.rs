@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use speci::config::{default_configs_dir, Ablation, ResolvedConfig};
+use speci::config::{default_configs_dir, Ablation, CKk, ResolvedConfig};
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -42,6 +42,13 @@ enum Command {
     },
 }
 
+/// reference_spec.md §6.2: c_kk of NBT as the paper defines it or as the authors' code computes it.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum NbtDefinition {
+    Paper,
+    Code,
+}
+
 #[derive(clap::Args)]
 struct ReportArgs {
     /// The results table (parquet) written by the runs.
@@ -57,8 +64,8 @@ struct ReportArgs {
     #[arg(long, default_value = speci::report::plots::DEFAULT_FONT)]
     font: PathBuf,
     /// Which c_kk the tables' NBT columns use: `paper` (curve maximum) or `code` (re-evaluated).
-    #[arg(long, default_value = "paper", value_parser = ["paper", "code"])]
-    nbt: String,
+    #[arg(long, value_enum, default_value_t = NbtDefinition::Paper)]
+    nbt: NbtDefinition,
     /// A generation time to print in the header (omitted by default, so reports are reproducible).
     #[arg(long)]
     generated_at: Option<String>,
@@ -90,7 +97,10 @@ fn report(args: ReportArgs) -> Result<()> {
         out_dir: args.out,
         skill_log: args.skill_log,
         font: args.font,
-        nbt_definition: args.nbt,
+        nbt: match args.nbt {
+            NbtDefinition::Paper => CKk::CurveMax,
+            NbtDefinition::Code => CKk::Reevaluated,
+        },
         command: command_line(),
         generated_at: args.generated_at,
         note: args.note,

@@ -35,8 +35,6 @@ pub enum ReportError {
     Metrics { run_id: String, source: crate::metrics::MetricsError },
     #[error("{path}:{line}: {message}")]
     Parse { path: PathBuf, line: usize, message: String },
-    #[error("option `{option}`: {message}")]
-    InvalidOption { option: &'static str, message: String },
     #[error("plot {name}: {message}")]
     Plot { name: String, message: String },
 }

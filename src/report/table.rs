@@ -116,6 +116,14 @@ pub fn ablation_label(ablation: &crate::config::Ablation) -> String {
 /// The definitions a metric row can carry, with the c_kk each one uses.
 pub const DEFINITIONS: [(&str, CKk); 2] = [("paper", CKk::CurveMax), ("code", CKk::Reevaluated)];
 
+/// The `definition` column's name for a c_kk choice.
+pub fn definition_name(c_kk: CKk) -> &'static str {
+    match c_kk {
+        CKk::CurveMax => "paper",
+        CKk::Reevaluated => "code",
+    }
+}
+
 impl RunResults {
     fn grid_len(&self) -> Result<usize, ReportError> {
         let RunInfo { epochs, eval_every, .. } = self.info;
