@@ -141,7 +141,7 @@ fn an_empty_table_renders_not_run_everywhere() {
     let md = read(&files.markdown);
     assert!(md.contains("Generated at 2026-12-14T00:00Z") && md.contains("code definition"));
     assert!(!md.contains(" ± – ["), "no number of ours without a run");
-    assert_eq!(md.matches("not run").count(), 170, "one per paper cell");
+    assert_eq!(md.matches("not run (").count(), 170, "one per paper cell");
 }
 
 #[test]

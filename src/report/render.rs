@@ -93,25 +93,33 @@ pub fn write_report(table: &ResultsTable, opts: &ReportOptions) -> Result<Report
     let mut doc = header(&ctx);
     let mut latex = Vec::new();
     let mut figures = Vec::new();
+    let mut add_figures = |doc: &mut Vec<Block>, title: String, found: Vec<(Figure, String)>| {
+        if !found.is_empty() {
+            doc.push(Block::Heading(3, title));
+        }
+        for (figure, caption) in found {
+            figures.extend(["png", "svg"].map(|ext| fig_dir.join(format!("{}.{ext}", figure.stem))));
+            doc.push(Block::Figure { figure, caption });
+        }
+    };
     for setting in ctx.settings() {
-        doc.push(Block::Heading(2, format!("Variant `{}`, preset `{}`", setting.variant, setting.preset)));
+        let heading = if ctx.runs.is_empty() {
+            "No runs in the results table: every cell reads \"not run\"".to_owned()
+        } else {
+            format!("Variant `{}`, preset `{}`", setting.variant, setting.preset)
+        };
+        doc.push(Block::Heading(2, heading));
         for layout in paper::layouts(&ctx.cells.clone()) {
             doc.extend(ctx.markdown_table(&layout, &setting));
             let path = opts.out_dir.join(format!("table_{}_{}_{}.tex", layout.table, setting.variant, setting.preset));
             write_file(&path, &ctx.latex_table(&layout, &setting))?;
             latex.push(path);
         }
-        for (figure, caption) in ctx.figures(&setting, &fig_dir)? {
-            figures.push(fig_dir.join(format!("{}.png", figure.stem)));
-            figures.push(fig_dir.join(format!("{}.svg", figure.stem)));
-            doc.push(Block::Figure { figure, caption });
-        }
+        let found = ctx.figures(&setting, &fig_dir)?;
+        add_figures(&mut doc, format!("Figures 3 and 5 (variant `{}`, preset `{}`)", setting.variant, setting.preset), found);
     }
-    for (figure, caption) in ctx.skill_figures(&skill_log, &fig_dir)? {
-        figures.push(fig_dir.join(format!("{}.png", figure.stem)));
-        figures.push(fig_dir.join(format!("{}.svg", figure.stem)));
-        doc.push(Block::Figure { figure, caption });
-    }
+    let found = ctx.skill_figures(&skill_log, &fig_dir)?;
+    add_figures(&mut doc, "Figure 4: skill usage".into(), found);
     doc.extend(ctx.all_metrics());
     doc.extend(ctx.provenance());
     let markdown = opts.out_dir.join("report.md");
@@ -180,7 +188,7 @@ impl Context<'_> {
         s.dedup();
         if s.is_empty() {
             // No runs: the tables are still shown, every cell "not run".
-            s.push(Setting { variant: "paper".into(), preset: "(none)".into() });
+            s.push(Setting { variant: "none".into(), preset: "none".into() });
         }
         s
     }
