@@ -5,5 +5,6 @@
 
 pub mod config;
 pub mod metrics;
+pub mod model;
 pub mod report;
 pub mod sim;

@@ -1,0 +1,247 @@
+//! Per-camera image encoder: ResNet-18 trunk to layer2 with FiLM after each BasicBlock, then the
+//! spatial softmax and a Linear to E (paper Sec. III-B; reference_spec.md §2.3; mirrors
+//! `reference_py/speci_ref/perception.py`, names as torchvision / the authors' state dict).
+//!
+//! * Conv2d without bias (torch weight layout `[out, in, kh, kw]`); BatchNorm2d eps 1e-5 on batch
+//!   statistics in training (biased variance, as torch normalises) and running statistics in eval.
+//! * FiLM: h <- (1 + gamma) h + beta with beta the first C outputs of `lang_projI`, gamma the next C.
+//! * Spatial softmax: no temperature; the code's coordinate convention, `pos_x` is the *vertical*
+//!   coordinate (see [`spatial_grid`]).
+
+use super::linear::Linear;
+use crate::model::state::{Init, VarBuilder};
+use burn::module::{Module, Param, RunningState};
+use burn::tensor::ops::{ConvOptions, MaxPoolOptions};
+use burn::tensor::{activation, module, Device, Tensor, TensorData};
+
+pub const BATCH_NORM_EPS: f64 = 1e-5;
+
+/// `nn.Conv2d` (square kernel); weight init torchvision's kaiming-normal fan_out (ResNet init).
+#[derive(Module, Debug)]
+pub struct Conv2d {
+    pub weight: Param<Tensor<4>>,
+    pub bias: Option<Param<Tensor<1>>>,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl Conv2d {
+    pub fn new(vb: &VarBuilder, c_in: usize, c_out: usize, kernel: usize, stride: usize, padding: usize, bias: bool, init: Init) -> Self {
+        let weight = vb.param("weight", [c_out, c_in, kernel, kernel], init);
+        let bias = bias.then(|| vb.param("bias", [c_out], Init::TorchDefault { fan_in: c_in * kernel * kernel }));
+        Conv2d { weight, bias, stride, padding }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let options = ConvOptions::new([self.stride; 2], [self.padding; 2], [1, 1], 1);
+        module::conv2d(x, self.weight.val(), self.bias.as_ref().map(|b| b.val()), options)
+    }
+}
+
+fn resnet_conv(vb: &VarBuilder, c_in: usize, c_out: usize, kernel: usize, stride: usize, padding: usize) -> Conv2d {
+    Conv2d::new(vb, c_in, c_out, kernel, stride, padding, false, Init::KaimingNormalFanOut { fan_out: c_out * kernel * kernel })
+}
+
+/// `nn.BatchNorm2d(c)`: affine weight/bias, buffers running_mean / running_var / num_batches_tracked.
+///
+/// Training mode normalises with the batch statistics (biased variance) and updates the running
+/// statistics as torch does: momentum 0.1 and the *unbiased* batch variance (burn's own
+/// `nn::BatchNorm` uses the biased one). Eval mode normalises with the running statistics.
+#[derive(Module, Debug)]
+pub struct BatchNorm2d {
+    pub weight: Param<Tensor<1>>,
+    pub bias: Param<Tensor<1>>,
+    pub running_mean: RunningState<Tensor<1>>,
+    pub running_var: RunningState<Tensor<1>>,
+}
+
+pub const BATCH_NORM_MOMENTUM: f64 = 0.1;
+
+impl BatchNorm2d {
+    pub fn new(vb: &VarBuilder, c: usize) -> Self {
+        let running_mean = vb.buffer("running_mean", [c], |d| Tensor::zeros([c], d));
+        let running_var = vb.buffer("running_var", [c], |d| Tensor::ones([c], d));
+        vb.bookkeeping("num_batches_tracked");
+        BatchNorm2d {
+            weight: vb.param("weight", [c], Init::Ones),
+            bias: vb.param("bias", [c], Init::Zeros),
+            running_mean: RunningState::new(running_mean),
+            running_var: RunningState::new(running_var),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
+        if !train {
+            let (mean, var) = (self.running_mean.value_sync(), self.running_var.value_sync());
+            return module::batch_norm(x, self.weight.val(), self.bias.val(), mean, var, BATCH_NORM_EPS);
+        }
+        let [b, _, h, w] = x.dims();
+        let count = (b * h * w) as f64;
+        let out = module::batch_norm_train(x, self.weight.val(), self.bias.val(), BATCH_NORM_EPS);
+        let unbiased = out.variance.detach() * (count / (count - 1.0).max(1.0));
+        let m = BATCH_NORM_MOMENTUM;
+        self.running_mean.update((self.running_mean.value_sync() * (1.0 - m) + out.mean.detach() * m).detach());
+        self.running_var.update((self.running_var.value_sync() * (1.0 - m) + unbiased * m).detach());
+        out.output
+    }
+}
+
+/// torchvision's `BasicBlock` (conv1, bn1, relu, conv2, bn2, optional downsample.{0,1}).
+#[derive(Module, Debug)]
+pub struct BasicBlock {
+    pub conv1: Conv2d,
+    pub bn1: BatchNorm2d,
+    pub conv2: Conv2d,
+    pub bn2: BatchNorm2d,
+    pub downsample: Option<(Conv2d, BatchNorm2d)>,
+}
+
+impl BasicBlock {
+    pub fn new(vb: &VarBuilder, c_in: usize, c_out: usize, stride: usize) -> Self {
+        let downsample = (stride != 1 || c_in != c_out).then(|| {
+            let ds = vb.pp("downsample");
+            (resnet_conv(&ds.pp(0), c_in, c_out, 1, stride, 0), BatchNorm2d::new(&ds.pp(1), c_out))
+        });
+        BasicBlock {
+            conv1: resnet_conv(&vb.pp("conv1"), c_in, c_out, 3, stride, 1),
+            bn1: BatchNorm2d::new(&vb.pp("bn1"), c_out),
+            conv2: resnet_conv(&vb.pp("conv2"), c_out, c_out, 3, 1, 1),
+            bn2: BatchNorm2d::new(&vb.pp("bn2"), c_out),
+            downsample,
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
+        let identity = match &self.downsample {
+            Some((conv, bn)) => bn.forward(conv.forward(x.clone()), train),
+            None => x.clone(),
+        };
+        let out = activation::relu(self.bn1.forward(self.conv1.forward(x), train));
+        let out = self.bn2.forward(self.conv2.forward(out), train);
+        activation::relu(out + identity)
+    }
+}
+
+/// FiLM (§2.3): beta = proj(lang)[:, :C], gamma = proj(lang)[:, C:]; h <- (1 + gamma) h + beta.
+pub fn film(h: Tensor<4>, proj: &Linear, lang: Tensor<2>) -> Tensor<4> {
+    let [b, c, _, _] = h.dims();
+    let bg = proj.forward(lang);
+    let beta = bg.clone().narrow(1, 0, c).reshape([b, c, 1, 1]);
+    let gamma = bg.narrow(1, c, c).reshape([b, c, 1, 1]);
+    (gamma + 1.0) * h + beta
+}
+
+/// The code's keypoint grids for an h x w map, flattened to length h*w:
+/// `meshgrid(linspace(-1,1,w), linspace(-1,1,h), indexing="ij")`, so flat index k gives
+/// pos_x[k] = lin_w[k / h] and pos_y[k] = lin_h[k % h]. For a square map, flat position
+/// k = row*W + col has pos_x = lin(row): "x" is the vertical coordinate.
+pub fn spatial_grid(h: usize, w: usize) -> (Vec<f32>, Vec<f32>) {
+    let (lin_w, lin_h) = (linspace(w), linspace(h));
+    (0..w * h).map(|k| (lin_w[k / h], lin_h[k % h])).unzip()
+}
+
+/// torch.linspace(-1, 1, n) in f32 (torch fills the first half from the start, the second from the end).
+fn linspace(n: usize) -> Vec<f32> {
+    if n == 1 {
+        return vec![-1.0];
+    }
+    let step = 2.0f32 / (n - 1) as f32;
+    let half = n / 2;
+    (0..n).map(|i| if i < half { -1.0 + step * i as f32 } else { 1.0 - step * (n - 1 - i) as f32 }).collect()
+}
+
+/// Keypoints from a softmax over positions (`SpatialSoftmax`, no temperature): [kx | ky].
+#[derive(Module, Debug)]
+pub struct SpatialSoftmax {
+    /// `_spatial_conv`: 1x1 conv C -> num_kp, applied only when num_kp != C (it always exists in the state dict).
+    pub spatial_conv: Conv2d,
+    pub pos_x: Tensor<2>,
+    pub pos_y: Tensor<2>,
+    pub num_kp: usize,
+    pub channels: usize,
+}
+
+impl SpatialSoftmax {
+    pub fn new(vb: &VarBuilder, c: usize, h: usize, w: usize, num_kp: usize) -> Self {
+        let (px, py) = spatial_grid(h, w);
+        let grid = |v: Vec<f32>| move |d: &Device| Tensor::from_data(TensorData::new(v, [1, h * w]), d);
+        SpatialSoftmax {
+            spatial_conv: Conv2d::new(&vb.pp("_spatial_conv"), c, num_kp, 1, 1, 0, true, Init::TorchDefault { fan_in: c }),
+            pos_x: vb.buffer("pos_x", [1, h * w], grid(px)),
+            pos_y: vb.buffer("pos_y", [1, h * w], grid(py)),
+            num_kp,
+            channels: c,
+        }
+    }
+
+    /// x (B, C, H, W) -> (B, 2 * num_kp).
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let x = if self.num_kp != self.channels { self.spatial_conv.forward(x) } else { x };
+        let [b, k, h, w] = x.dims();
+        let attention = activation::softmax(x.reshape([b * k, h * w]), 1);
+        let kx = (self.pos_x.clone() * attention.clone()).sum_dim(1).reshape([b, k]);
+        let ky = (self.pos_y.clone() * attention).sum_dim(1).reshape([b, k]);
+        Tensor::cat(vec![kx, ky], 1)
+    }
+}
+
+/// `SpatialProjection`: spatial softmax with out_dim/2 keypoints, then Linear to out_dim.
+#[derive(Module, Debug)]
+pub struct SpatialProjection {
+    pub spatial_softmax: SpatialSoftmax,
+    pub projection: Linear,
+}
+
+impl SpatialProjection {
+    pub fn new(vb: &VarBuilder, c: usize, h: usize, w: usize, out_dim: usize) -> Self {
+        SpatialProjection {
+            spatial_softmax: SpatialSoftmax::new(&vb.pp("spatial_softmax"), c, h, w, out_dim / 2),
+            projection: Linear::new(&vb.pp("projection"), out_dim / 2 * 2, out_dim, true),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        self.projection.forward(self.spatial_softmax.forward(x))
+    }
+}
+
+/// One camera: `resnet18_base` (conv1 7x7/2, bn1, relu, maxpool 3/2), four BasicBlocks with FiLM,
+/// spatial projection to `out_dim`.
+#[derive(Module, Debug)]
+pub struct ResnetEncoder {
+    pub conv1: Conv2d,
+    pub bn1: BatchNorm2d,
+    pub blocks: Vec<BasicBlock>,
+    pub lang_proj: Vec<Linear>,
+    pub projection_layer: SpatialProjection,
+}
+
+impl ResnetEncoder {
+    pub fn new(vb: &VarBuilder, image_size: usize, width: usize, text_dim: usize, out_dim: usize) -> Self {
+        let (w1, w2) = (width, 2 * width);
+        let base = vb.pp("resnet18_base");
+        let channels = [(w1, w1, 1), (w1, w1, 1), (w1, w2, 2), (w2, w2, 1)];
+        // Built in a fixed order (trunk, blocks, FiLM projections, projection): the seeded init depends on it.
+        let conv1 = resnet_conv(&base.pp(0), 3, w1, 7, 2, 3);
+        let bn1 = BatchNorm2d::new(&base.pp(1), w1);
+        let blocks = channels.iter().enumerate()
+            .map(|(i, &(ci, co, s))| BasicBlock::new(&vb.pp(format!("block_{}", i + 1)), ci, co, s))
+            .collect();
+        let lang_proj = channels.iter().enumerate()
+            .map(|(i, &(_, co, _))| Linear::new(&vb.pp(format!("lang_proj{}", i + 1)), text_dim, 2 * co, true))
+            .collect();
+        let side = image_size / 8;
+        ResnetEncoder { conv1, bn1, blocks, lang_proj, projection_layer: SpatialProjection::new(&vb.pp("projection_layer"), w2, side, side, out_dim) }
+    }
+
+    /// x (B, 3, S, S) in [0, 1], lang (B, text_dim) -> (B, out_dim).
+    pub fn forward(&self, x: Tensor<4>, lang: Tensor<2>, train: bool) -> Tensor<2> {
+        let h = activation::relu(self.bn1.forward(self.conv1.forward(x), train));
+        let pool = MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]);
+        let mut h = module::max_pool2d(h, pool);
+        for (block, proj) in self.blocks.iter().zip(&self.lang_proj) {
+            h = film(block.forward(h, train), proj, lang.clone());
+        }
+        self.projection_layer.forward(h)
+    }
+}

@@ -1,0 +1,210 @@
+//! Property tests of the model's building blocks (issue 5, item 4): Gram-Schmidt, top-C
+//! selection and mode approximation with V = 0.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use proptest::prelude::*;
+use speci::config::{ResolvedConfig, Ablation};
+use speci::model::codebook::{gram_schmidt, select_top_c};
+use speci::model::layers::{AttentionDims, FeedForward, ModeApproxFeedForward, SelfAttention};
+use speci::model::mode_approx::ModeApprox;
+use speci::model::state::{StateDict, VarBuilder};
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Q of a Householder QR of the columns `cols` (each of length m), signs fixed so diag(R) > 0:
+/// an orthogonalisation computed by a different algorithm than Gram-Schmidt.
+fn householder_q(cols: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let (n, m) = (cols.len(), cols[0].len());
+    let mut r = cols.to_vec();
+    let mut reflectors = Vec::with_capacity(n);
+    for k in 0..n {
+        let x = r[k][k..].to_vec();
+        let alpha = -x[0].signum() * dot(&x, &x).sqrt();
+        let mut v = x;
+        v[0] -= alpha;
+        let norm = dot(&v, &v).sqrt();
+        v.iter_mut().for_each(|e| *e /= norm);
+        for col in r.iter_mut().skip(k) {
+            let d = dot(&v, &col[k..]);
+            col[k..].iter_mut().zip(&v).for_each(|(c, vi)| *c -= 2.0 * d * vi);
+        }
+        reflectors.push(v);
+    }
+    (0..n).map(|j| {
+        let mut e = vec![0.0; m];
+        e[j] = 1.0;
+        for (k, v) in reflectors.iter().enumerate().rev() {
+            let d = dot(v, &e[k..]);
+            e[k..].iter_mut().zip(v).for_each(|(c, vi)| *c -= 2.0 * d * vi);
+        }
+        if r[j][j] < 0.0 {
+            e.iter_mut().for_each(|c| *c = -*c);
+        }
+        e
+    }).collect()
+}
+
+/// `rows` x `cols` Gaussian-ish values from a seed (proptest shrinks the seed, not the values).
+fn random_matrix(rows: usize, cols: usize, seed: u64) -> Vec<f32> {
+    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    (0..rows * cols).map(|_| {
+        // sum of 4 uniforms, centred: close enough to normal for well-conditioned draws
+        (0..4).map(|_| {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        }).sum::<f32>() - 2.0
+    }).collect()
+}
+
+/// Orthonormal rows [0, start) from Householder, then [start, n) free.
+fn orthonormal_prefix(start: usize, cols: usize, seed: u64) -> Vec<f32> {
+    let raw = random_matrix(start, cols, seed);
+    let columns: Vec<Vec<f64>> = raw.chunks(cols).map(|c| c.iter().map(|&x| x as f64).collect()).collect();
+    if columns.is_empty() {
+        return vec![];
+    }
+    householder_q(&columns).into_iter().flatten().map(|x| x as f32).collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    /// Rows that are already orthonormal come back unchanged when they are their own draws.
+    #[test]
+    fn gram_schmidt_is_idempotent_on_orthonormal_rows(cols in 2usize..9, frac in 0.0f64..1.0, seed in any::<u64>()) {
+        let n = 1 + ((cols - 1) as f64 * frac) as usize; // 1..=cols rows
+        let rows = orthonormal_prefix(n, cols, seed);
+        let start = n / 2;
+        let mut k = start;
+        let out = gram_schmidt(&rows, cols, start, n, |_| { k += 1; rows[(k - 1) * cols..k * cols].to_vec() }).unwrap();
+        prop_assert_eq!(&out[..start * cols], &rows[..start * cols], "kept rows are bit-identical");
+        for (a, b) in out.iter().zip(&rows) {
+            prop_assert!((a - b).abs() <= 1e-5, "{} vs {}", a, b);
+        }
+    }
+
+    /// Gram-Schmidt of fresh draws against orthonormal earlier rows equals Householder QR's Q
+    /// (the same basis; signs fixed by diag(R) > 0); rows past `end` are zero.
+    #[test]
+    fn gram_schmidt_agrees_with_householder_qr(cols in 3usize..10, start_frac in 0.0f64..0.5, seed in any::<u64>()) {
+        let start = (cols as f64 * start_frac) as usize;
+        let end = cols.min(start + 3);
+        let n = end + 2;
+        let mut rows = orthonormal_prefix(start, cols, seed);
+        rows.extend(random_matrix(n - start, cols, seed ^ 1)); // rows >= start: overwritten or zeroed
+        let draws = random_matrix(end - start, cols, seed ^ 2);
+        let mut it = draws.chunks(cols).map(|c| c.to_vec());
+        let out = gram_schmidt(&rows, cols, start, end, |_| it.next().unwrap()).unwrap();
+        let columns: Vec<Vec<f64>> = rows[..start * cols].chunks(cols).chain(draws.chunks(cols))
+            .map(|c| c.iter().map(|&x| x as f64).collect()).collect();
+        let q = householder_q(&columns);
+        for k in start..end {
+            for j in 0..cols {
+                let (a, b) = (out[k * cols + j] as f64, q[k][j]);
+                prop_assert!((a - b).abs() <= 1e-4, "row {} col {}: GS {} vs QR {}", k, j, a, b);
+            }
+        }
+        prop_assert!(out[end * cols..].iter().all(|&x| x == 0.0), "rows >= end are zero");
+    }
+
+    /// A draw in the span of the earlier rows is degenerate: Gram-Schmidt draws again.
+    #[test]
+    fn gram_schmidt_restarts_on_degenerate_draws(cols in 3usize..8, scale in 0.5f32..4.0, seed in any::<u64>()) {
+        let rows = orthonormal_prefix(2, cols, seed);
+        let in_span: Vec<f32> = (0..cols).map(|j| scale * rows[j] - 0.5 * rows[cols + j]).collect();
+        let fresh = random_matrix(1, cols, seed ^ 3);
+        let mut calls = 0;
+        let mut all = rows.clone();
+        all.extend(vec![0.0; cols]);
+        let out = gram_schmidt(&all, cols, 2, 3, |_| { calls += 1; if calls == 1 { in_span.clone() } else { fresh.clone() } }).unwrap();
+        prop_assert_eq!(calls, 2);
+        let new = &out[2 * cols..];
+        let norm: f32 = new.iter().map(|x| x * x).sum::<f32>().sqrt();
+        prop_assert!((norm - 1.0).abs() < 1e-5);
+        for r in 0..2 {
+            let d: f32 = new.iter().zip(&rows[r * cols..(r + 1) * cols]).map(|(a, b)| a * b).sum();
+            prop_assert!(d.abs() < 1e-5, "orthogonal to row {}: {}", r, d);
+        }
+    }
+
+    /// Top-C weights: non-negative, sum 1, at most C non-zeros, and permuting the slots permutes them.
+    #[test]
+    fn top_c_weights_are_a_sparse_distribution(b in 1usize..3, n in 1usize..4, e in 2usize..6, slots in 1usize..8,
+                                               c_frac in 0.0f64..1.2, seed in any::<u64>(), perm_seed in any::<u64>()) {
+        let c = 1 + ((slots as f64 * c_frac) as usize).min(slots);
+        let device = Device::flex();
+        let q = Tensor::<3>::from_data(TensorData::new(random_matrix(b * n, e, seed), [b, n, e]), &device);
+        let keys = random_matrix(slots, e, seed ^ 5);
+        let attn = random_matrix(slots, e, seed ^ 6);
+        let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [slots, e]), &device);
+        let alpha: Vec<f32> = select_top_c(q.clone(), t2(keys.clone()), t2(attn.clone()), c).to_data().try_into_vec_as::<f32>().unwrap();
+        let mut perm: Vec<usize> = (0..slots).collect();
+        let mut s = perm_seed;
+        for i in (1..slots).rev() {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1);
+            perm.swap(i, (s >> 33) as usize % (i + 1));
+        }
+        let permute = |v: &[f32]| perm.iter().flat_map(|&p| v[p * e..(p + 1) * e].to_vec()).collect::<Vec<f32>>();
+        let alpha_p: Vec<f32> = select_top_c(q, t2(permute(&keys)), t2(permute(&attn)), c).to_data().try_into_vec_as::<f32>().unwrap();
+        for (row, row_p) in alpha.chunks(slots).zip(alpha_p.chunks(slots)) {
+            prop_assert!(row.iter().all(|&w| w >= 0.0));
+            prop_assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+            prop_assert!(row.iter().filter(|&&w| w != 0.0).count() <= c.min(slots));
+            for (i, &p) in perm.iter().enumerate() {
+                prop_assert!((row_p[i] - row[p]).abs() < 1e-6, "slot {} <- {}: {} vs {}", i, p, row_p[i], row[p]);
+            }
+        }
+    }
+}
+
+fn tiny(ma_form: &str, task_specific: bool) -> ResolvedConfig {
+    let mut cfg = ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "tiny", "official", Ablation::default()).unwrap();
+    cfg.switches.ma_form = serde_json::from_value(serde_json::json!(ma_form)).unwrap();
+    cfg.switches.ma_task_specific = task_specific;
+    cfg
+}
+
+fn bits(t: Tensor<3>) -> Vec<u32> {
+    t.to_data().try_into_vec_as::<f32>().unwrap().into_iter().map(|x| (x + 0.0).to_bits()).collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(12))]
+
+    /// V = 0 (the initial state): the mode-approximated layers compute exactly their base layers,
+    /// bit for bit (attention with the CP branches vs plain attention with the same weights; the
+    /// CP-MLP vs the plain MLP).
+    #[test]
+    fn zero_v_gives_the_base_layer_bit_for_bit(seed in 0u64..1000, form in prop::sample::select(vec!["tucker", "cp"]),
+                                               task_specific in any::<bool>(), batch in 1usize..3) {
+        let cfg = tiny(form, task_specific);
+        let device = Device::flex();
+        let e = cfg.size.embed_size;
+        let dims = AttentionDims { dim: e, heads: cfg.size.num_heads, head_size: cfg.size.head_output_size, dropout: 0.0 };
+        let vb = VarBuilder::init(seed, &device);
+        let ma = ModeApprox::new(&vb.pp("ma"), &cfg);
+        let attn = SelfAttention::new(&vb.pp("attn"), dims, Some(&ma));
+        let ff = ModeApproxFeedForward::new(&vb.pp("ff"), e, 4 * e, 0.0, 0.0, &ma).unwrap();
+        let state = vb.finish().unwrap().state_dict();
+        // The base layers get the same weights under the plain modules' names.
+        let rename = |pairs: &[(&str, &str)]| StateDict { tensors: pairs.iter()
+            .map(|(to, from)| (to.to_string(), state.tensors[*from].clone())).collect() };
+        let plain_attn_vb = VarBuilder::load(rename(&[("qkv.weight", "attn.qkv.weight"),
+            ("output_layer.0.weight", "attn.proj.weight"), ("output_layer.0.bias", "attn.proj.bias")]), &device);
+        let plain_attn = SelfAttention::new(&plain_attn_vb, dims, None);
+        plain_attn_vb.finish().unwrap();
+        let plain_ff_vb = VarBuilder::load(rename(&[("net.0.weight", "ff.fc1.weight"), ("net.0.bias", "ff.fc1.bias"),
+            ("net.3.weight", "ff.fc2.weight"), ("net.3.bias", "ff.fc2.bias")]), &device);
+        let plain_ff = FeedForward::new(&plain_ff_vb, e, 4 * e, 0.0);
+        plain_ff_vb.finish().unwrap();
+
+        let n = cfg.size.seq_len * 5;
+        let x = Tensor::<3>::from_data(TensorData::new(random_matrix(batch * n, e, seed), [batch, n, e]), &device);
+        let mask = speci::model::layers::block_causal_mask(cfg.size.seq_len, 5).to_tensor(&device);
+        prop_assert_eq!(bits(attn.forward(x.clone(), Some(&mask), Some(&ma), false)),
+                        bits(plain_attn.forward(x.clone(), Some(&mask), None, false)));
+        prop_assert_eq!(bits(ff.forward(x.clone(), &ma, false)), bits(plain_ff.forward(x, false)));
+    }
+}
