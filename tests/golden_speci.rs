@@ -7,7 +7,6 @@
 mod golden_support;
 
 use golden_support::{case_config, case_field, Case, FORWARD_TOL, GRAD_TOL};
-use speci::model::layers::perception::Observation;
 use speci::model::speci::{LatentQueue, SpeciPolicy};
 
 fn speci_case(variant: &str, tasks: usize) {
@@ -20,15 +19,7 @@ fn speci_case(variant: &str, tasks: usize) {
     let table = vb.finish().unwrap_or_else(|e| panic!("{name}: {e}"));
     policy.set_task(tasks).unwrap();
 
-    // Images are stored as uint8 like the simulator's; the model sees u8 / 255.
-    let image = |cam: &str| case.constant::<5>(&format!("input.{cam}_u8")) / 255.0;
-    let (agentview, eye_in_hand) = (image("agentview_rgb"), image("eye_in_hand_rgb"));
-    let obs = Observation {
-        agentview,
-        eye_in_hand,
-        joint_states: case.input::<3>("joint_states"),
-        gripper_states: case.input::<3>("gripper_states"),
-    };
+    let obs = case.observation();
     let task_emb = case.input::<2>("task_emb");
     let out = policy.forward(&obs, task_emb, true);
     let (loss, nll) = policy.loss(&out, case.constant::<3>("input.actions"));
@@ -45,53 +36,23 @@ fn speci_case(variant: &str, tasks: usize) {
     for (i, alpha) in out.alphas.iter().enumerate() {
         case.check(&format!("output.alpha.{i}"), alpha.clone(), FORWARD_TOL);
     }
-    case.check("output.hook.policy_head", out.head.means.clone(), FORWARD_TOL);
-    case.check("output.means", out.head.means.clone(), FORWARD_TOL);
-    case.check("output.stds", out.head.stds.clone(), FORWARD_TOL);
-    case.check("output.logits", out.head.logits.clone(), FORWARD_TOL);
     case.check("output.prompt_loss", out.prompt_loss.clone(), FORWARD_TOL);
-    case.check("output.nll", nll, FORWARD_TOL);
-    case.check("output.loss", loss.clone(), FORWARD_TOL);
+    case.check_head(&out.head, nll, loss.clone());
 
     let grads = loss.backward();
     case.check_grads(&table, &grads, GRAD_TOL);
 
     // The training forward updated BatchNorm's running statistics (momentum 0.1, unbiased variance).
     for (i, enc) in policy.perception.encoders.iter().enumerate() {
-        let mut bns = vec![("resnet18_base.1".to_owned(), &enc.bn1)];
-        for (j, block) in enc.blocks.iter().enumerate() {
-            bns.push((format!("block_{}.bn1", j + 1), &block.bn1));
-            bns.push((format!("block_{}.bn2", j + 1), &block.bn2));
-            if let Some((_, bn)) = &block.downsample {
-                bns.push((format!("block_{}.downsample.1", j + 1), bn));
-            }
-        }
-        for (name, bn) in bns {
-            let key = format!("output.bn_after.encoders.{i}.{name}");
-            case.check(&format!("{key}.running_mean"), bn.running_mean.value_sync(), FORWARD_TOL);
-            case.check(&format!("{key}.running_var"), bn.running_var.value_sync(), FORWARD_TOL);
-        }
+        case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms());
     }
 
     // Inference: three eval-mode control steps through the latent queue.
     let mut queue = LatentQueue::new(cfg.size.seq_len, cfg.switches.queue_padding);
     let act_emb = case.constant::<2>("input.act.task_emb");
     for t in 0..3 {
-        let step5 = |key: &str| {
-            let x = case.constant::<5>(key) / 255.0;
-            x.narrow(1, t, 1)
-        };
-        let step3 = |key: &str| case.constant::<3>(key).narrow(1, t, 1);
-        let obs = Observation {
-            agentview: step5("input.act.agentview_rgb_u8"),
-            eye_in_hand: step5("input.act.eye_in_hand_rgb_u8"),
-            joint_states: step3("input.act.joint_states"),
-            gripper_states: step3("input.act.gripper_states"),
-        };
-        let p = policy.step(&mut queue, &obs, act_emb.clone());
-        case.check(&format!("output.act.{t}.means"), p.means, FORWARD_TOL);
-        case.check(&format!("output.act.{t}.stds"), p.stds, FORWARD_TOL);
-        case.check(&format!("output.act.{t}.logits"), p.logits, FORWARD_TOL);
+        let p = policy.step(&mut queue, &case.act_observation(t), act_emb.clone());
+        case.check_act(t, p);
     }
     case.report();
 }

@@ -8,8 +8,11 @@
 pub mod codebook;
 pub mod layers;
 pub mod mode_approx;
+pub mod resnet_rnn;
+pub mod resnet_t;
 pub mod speci;
 pub mod state;
 pub mod topk;
+pub mod vit_t;
 
 pub use state::{Init, LoadError, ModelError, ParamTable, StateDict, VarBuilder};

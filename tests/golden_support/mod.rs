@@ -129,8 +129,64 @@ impl Case {
         }
     }
 
-    /// The per-tensor table (shown with `cargo test -- --nocapture`).
+    /// `output.bn_after.<prefix>.<name>.running_{mean,var}`: BatchNorm statistics after the training forward.
+    pub fn check_batch_norms(&mut self, prefix: &str, bns: Vec<(String, &speci::model::layers::BatchNorm2d)>) {
+        assert!(!bns.is_empty());
+        for (name, bn) in bns {
+            let key = format!("output.bn_after.{prefix}.{name}");
+            self.check(&format!("{key}.running_mean"), bn.running_mean.value_sync(), FORWARD_TOL);
+            self.check(&format!("{key}.running_var"), bn.running_var.value_sync(), FORWARD_TOL);
+        }
+    }
+
+    /// The training window of a whole-model case: images u8 / 255 (as the reference feeds them),
+    /// proprio as gradient-tracking inputs.
+    pub fn observation(&mut self) -> speci::model::layers::perception::Observation {
+        speci::model::layers::perception::Observation {
+            agentview: self.constant::<5>("input.agentview_rgb_u8") / 255.0,
+            eye_in_hand: self.constant::<5>("input.eye_in_hand_rgb_u8") / 255.0,
+            joint_states: self.input::<3>("joint_states"),
+            gripper_states: self.input::<3>("gripper_states"),
+        }
+    }
+
+    /// Control step `t` of the case's eval rollout (`input.act.*`), as (B, 1, ...) tensors.
+    pub fn act_observation(&self, t: usize) -> speci::model::layers::perception::Observation {
+        let image = |key: &str| (self.constant::<5>(key) / 255.0).narrow(1, t, 1);
+        let proprio = |key: &str| self.constant::<3>(key).narrow(1, t, 1);
+        speci::model::layers::perception::Observation {
+            agentview: image("input.act.agentview_rgb_u8"),
+            eye_in_hand: image("input.act.eye_in_hand_rgb_u8"),
+            joint_states: proprio("input.act.joint_states"),
+            gripper_states: proprio("input.act.gripper_states"),
+        }
+    }
+
+    /// `output.act.<t>.{means,stds,logits}`.
+    pub fn check_act(&mut self, t: usize, p: speci::model::layers::GmmParams<2, 3>) {
+        self.check(&format!("output.act.{t}.means"), p.means, FORWARD_TOL);
+        self.check(&format!("output.act.{t}.stds"), p.stds, FORWARD_TOL);
+        self.check(&format!("output.act.{t}.logits"), p.logits, FORWARD_TOL);
+    }
+
+    /// The GMM outputs and the loss of a whole-model case (a baseline's loss is its NLL).
+    pub fn check_head(&mut self, head: &speci::model::layers::GmmParams<3, 4>, nll: Tensor<1>, loss: Tensor<1>) {
+        self.check("output.hook.policy_head", head.means.clone(), FORWARD_TOL);
+        self.check("output.means", head.means.clone(), FORWARD_TOL);
+        self.check("output.stds", head.stds.clone(), FORWARD_TOL);
+        self.check("output.logits", head.logits.clone(), FORWARD_TOL);
+        self.check("output.nll", nll, FORWARD_TOL);
+        self.check("output.loss", loss, FORWARD_TOL);
+    }
+
+    /// The per-tensor table (shown with `cargo test -- --nocapture`). Also fails the test if any
+    /// `output.*` or `grad.*` tensor of the case was not compared: nothing is skipped silently.
     pub fn report(&self) {
+        let checked: std::collections::BTreeSet<&str> = self.lines.iter().map(|l| l.0.as_str()).collect();
+        let unchecked: Vec<&String> = self.tensors.tensors.keys()
+            .filter(|k| (k.starts_with("output.") || k.starts_with("grad.")) && !checked.contains(k.as_str()))
+            .collect();
+        assert!(unchecked.is_empty(), "golden {}: tensors never compared: {unchecked:?}", self.name);
         let (mut fwd, mut grad) = (0.0f64, 0.0f64);
         for (key, err, bound) in &self.lines {
             println!("{:<28} {:<60} {:>10.3e} <= {:.1e}", self.name, key, err, bound);

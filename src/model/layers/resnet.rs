@@ -234,6 +234,19 @@ impl ResnetEncoder {
         ResnetEncoder { conv1, bn1, blocks, lang_proj, projection_layer: SpatialProjection::new(&vb.pp("projection_layer"), w2, side, side, out_dim) }
     }
 
+    /// Every BatchNorm of the trunk by its state-dict name relative to the encoder.
+    pub fn batch_norms(&self) -> Vec<(String, &BatchNorm2d)> {
+        let mut out = vec![("resnet18_base.1".to_owned(), &self.bn1)];
+        for (j, block) in self.blocks.iter().enumerate() {
+            out.push((format!("block_{}.bn1", j + 1), &block.bn1));
+            out.push((format!("block_{}.bn2", j + 1), &block.bn2));
+            if let Some((_, bn)) = &block.downsample {
+                out.push((format!("block_{}.downsample.1", j + 1), bn));
+            }
+        }
+        out
+    }
+
     /// x (B, 3, S, S) in [0, 1], lang (B, text_dim) -> (B, out_dim).
     pub fn forward(&self, x: Tensor<4>, lang: Tensor<2>, train: bool) -> Tensor<2> {
         let h = activation::relu(self.bn1.forward(self.conv1.forward(x), train));
