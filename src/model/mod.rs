@@ -13,6 +13,7 @@ pub mod resnet_t;
 pub mod speci;
 pub mod state;
 pub mod topk;
+pub mod train;
 pub mod vit_t;
 
 pub use state::{Init, LoadError, ModelError, ParamTable, StateDict, VarBuilder};

@@ -263,6 +263,8 @@ pub struct ParamTable {
     pub buffers: BTreeMap<String, AnyTensor>,
     /// Second names of shared tensors (alias -> parameter name), as torch writes both.
     pub aliases: BTreeMap<String, String>,
+    /// Parameter id -> state-dict name (what an optimizer sees -> what a checkpoint says).
+    pub names: std::collections::HashMap<burn::module::ParamId, String>,
 }
 
 impl ParamTable {
@@ -334,7 +336,9 @@ impl VarBuilder {
     {
         let tensor = self.tensor(name, shape, init);
         let param = Param::from_tensor(tensor);
-        self.inner.borrow_mut().table.params.insert(self.full_name(name), param.val().into_any());
+        let mut b = self.inner.borrow_mut();
+        b.table.params.insert(self.full_name(name), param.val().into_any());
+        b.table.names.insert(param.id, self.full_name(name));
         param
     }
 

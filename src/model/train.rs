@@ -1,0 +1,178 @@
+//! Training pieces (reference_spec.md §4.1, §5.1, §7.2; mirrors `reference_py/speci_ref/train.py`):
+//! AdamW with the reference's settings, global-norm clipping at 100, exact freezing of earlier
+//! codebook rows, the cosine schedule.
+//!
+//! The optimizer is written out (not burn's `AdamW`) because three things must match torch
+//! exactly: eps 1e-8 (burn's default is 1e-5), decoupled weight decay applied before the moment
+//! update, and clipping by the *global* norm over all parameters (burn's `GradientClipping::Norm`
+//! is per parameter). Parameters without a gradient (dead modules) are skipped, as torch skips
+//! `grad is None`; with `optimize_prompts = false` (official) the codebook is not in the
+//! optimizer, and its never-zeroed gradients still accumulate and count in the clipping norm, as
+//! in the authors' code.
+
+use crate::model::state::ParamTable;
+use burn::module::{ModuleMapper, Param, ParamId};
+use burn::tensor::{Gradients, Tensor};
+use std::collections::{HashMap, HashSet};
+
+/// The code's optimiser settings (§5.1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamWConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+}
+
+impl Default for AdamWConfig {
+    fn default() -> Self {
+        AdamWConfig { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 1e-4 }
+    }
+}
+
+/// Global-norm clipping threshold (§5.1).
+pub const CLIP_NORM: f64 = 100.0;
+
+/// CosineAnnealingLR's closed form after `epoch` scheduler steps (T_max 50, eta_min 1e-5 in the code).
+pub fn cosine_lr(epoch: usize, base: f64, t_max: usize, eta_min: f64) -> f64 {
+    eta_min + (base - eta_min) * (1.0 + (std::f64::consts::PI * epoch as f64 / t_max as f64).cos()) / 2.0
+}
+
+/// A gradient, flattened, by parameter id.
+type FlatGrads = HashMap<ParamId, Tensor<1>>;
+
+/// Which parameters the optimizer owns and which rows it must leave bit-identical.
+#[derive(Debug, Clone, Default)]
+pub struct Membership {
+    /// Parameters outside the optimizer whose gradients accumulate (never zeroed) and count in the norm.
+    pub outside: HashSet<ParamId>,
+    /// Parameter -> number of leading rows restored after every step (exact freezing).
+    pub frozen_rows: HashMap<ParamId, usize>,
+}
+
+impl Membership {
+    /// The reference's rule for a policy whose codebook parameters are named `prompt.*`.
+    pub fn for_codebook(table: &ParamTable, optimize_prompts: bool, frozen_rows: usize) -> Self {
+        let prompt: Vec<ParamId> = table.names.iter().filter(|(_, n)| n.starts_with("prompt.")).map(|(id, _)| *id).collect();
+        let mut m = Membership::default();
+        if optimize_prompts {
+            if frozen_rows > 0 {
+                m.frozen_rows = prompt.into_iter().map(|id| (id, frozen_rows)).collect();
+            }
+        } else {
+            m.outside = prompt.into_iter().collect();
+        }
+        m
+    }
+}
+
+/// torch.optim.AdamW (single-tensor CPU path) with global-norm clipping.
+#[derive(Debug, Default)]
+pub struct AdamW {
+    pub config: AdamWConfig,
+    steps: HashMap<ParamId, i32>,
+    moments: HashMap<ParamId, (Tensor<1>, Tensor<1>)>,
+    /// Accumulated gradients of the parameters outside the optimizer.
+    stale: FlatGrads,
+    pub membership: Membership,
+}
+
+impl AdamW {
+    pub fn new(config: AdamWConfig, membership: Membership) -> Self {
+        AdamW { config, membership, ..Default::default() }
+    }
+
+    /// One step on `module`: gradients from `grads`, clipped by the global norm at `CLIP_NORM`.
+    /// Returns the module with updated parameters and the norm before clipping.
+    pub fn step<M: burn::module::Module>(&mut self, module: M, grads: &Gradients) -> (M, f64) {
+        let mut collect = Collect { grads, found: HashMap::new() };
+        module.visit(&mut collect);
+        let mut fresh = collect.found;
+        // Outside the optimizer: gradients accumulate across steps (torch's never-zeroed .grad).
+        for id in &self.membership.outside {
+            if let Some(g) = fresh.remove(id) {
+                let acc = match self.stale.remove(id) { Some(old) => old + g, None => g };
+                self.stale.insert(*id, acc);
+            }
+        }
+        let norm = global_norm(fresh.values().chain(self.stale.values()));
+        let coef = (CLIP_NORM / (norm + 1e-6)).min(1.0);
+        for g in fresh.values_mut().chain(self.stale.values_mut()) {
+            *g = g.clone() * coef;
+        }
+        let mut update = Update { opt: self, grads: fresh };
+        (module.map(&mut update), norm)
+    }
+
+    /// torch's `_single_tensor_adamw` for one parameter, in its operation order.
+    fn update(&mut self, id: ParamId, p: Tensor<1>, g: Tensor<1>) -> Tensor<1> {
+        let c = self.config;
+        let step = self.steps.entry(id).or_insert(0);
+        *step += 1;
+        let t = *step;
+        let (m, v) = self.moments.remove(&id).unwrap_or_else(|| (p.zeros_like(), p.zeros_like()));
+        let p = p * (1.0 - c.lr * c.weight_decay);
+        let m = m.clone() + (g.clone() - m) * (1.0 - c.beta1); // lerp(m, g, 1 - beta1), weight < 0.5
+        let v = v * c.beta2 + g.clone() * (1.0 - c.beta2) * g;
+        let bias1 = 1.0 - c.beta1.powi(t);
+        let bias2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
+        let denom = v.clone().sqrt() / bias2_sqrt + c.eps;
+        let p = p + m.clone() * (-c.lr / bias1) / denom;
+        self.moments.insert(id, (m, v));
+        p
+    }
+}
+
+fn global_norm<'a>(grads: impl Iterator<Item = &'a Tensor<1>>) -> f64 {
+    let squares: f64 = grads.map(|g| {
+        let n: f64 = (g.clone() * g.clone()).sum().sqrt().into_scalar::<f32>() as f64;
+        n * n
+    }).sum();
+    squares.sqrt()
+}
+
+struct Collect<'a> {
+    grads: &'a Gradients,
+    found: FlatGrads,
+}
+
+impl burn::module::ModuleVisitor for Collect<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = param.val().grad(self.grads) {
+            let n = g.shape().num_elements();
+            self.found.insert(param.id, g.reshape([n]));
+        }
+    }
+}
+
+struct Update<'a> {
+    opt: &'a mut AdamW,
+    grads: FlatGrads,
+}
+
+impl ModuleMapper for Update<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let id = param.id;
+        if self.opt.membership.outside.contains(&id) {
+            return param;
+        }
+        let Some(g) = self.grads.remove(&id) else { return param };
+        let frozen = self.opt.membership.frozen_rows.get(&id).copied().unwrap_or(0);
+        let opt = &mut *self.opt;
+        param.map(|t| {
+            let dims = t.dims();
+            let n = t.shape().num_elements();
+            let old = t.clone().detach();
+            let mut new = opt.update(id, old.clone().reshape([n]), g).reshape(dims);
+            if frozen > 0 {
+                // Exact freezing: earlier tasks' rows come back bit-identical (weight decay included).
+                let row: usize = dims[1..].iter().product();
+                let flat = new.reshape([n]).slice_assign([0..frozen * row], old.reshape([n]).slice([0..frozen * row]));
+                new = flat.reshape(dims);
+            }
+            let new = new.detach();
+            if new.device().is_autodiff() { new.require_grad() } else { new }
+        })
+    }
+}
