@@ -208,3 +208,91 @@ proptest! {
         prop_assert_eq!(bits(ff.forward(x.clone(), &ma, false)), bits(plain_ff.forward(x, false)));
     }
 }
+
+/// A ModeApprox (and one attention factor) with every tensor random, V included.
+fn random_mode_approx(cfg: &ResolvedConfig, seed: u64) -> (ModeApprox, speci::model::mode_approx::TaskTensor<2, 3>, StateDict) {
+    let device = Device::flex();
+    let vb = VarBuilder::init(seed, &device);
+    let ma = ModeApprox::new(&vb, cfg);
+    let _factor = ma.new_factor(&vb.pp("f"), "CP_attention", 4);
+    let mut state = vb.finish().unwrap().state_dict();
+    for (i, t) in state.tensors.values_mut().enumerate() {
+        let n = t.shape.iter().product();
+        *t = speci::model::state::HostTensor::f32(t.shape.clone(), random_matrix(1, n, seed ^ (i as u64 + 11)));
+    }
+    let vb = VarBuilder::load(state.clone(), &device);
+    let ma = ModeApprox::new(&vb, cfg);
+    let factor = ma.new_factor(&vb.pp("f"), "CP_attention", 4);
+    vb.finish().unwrap();
+    (ma, factor, state)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(16))]
+
+    /// Eq. (10)-(12): the reconstructed dW_w^T equals the explicit sum of rank-one outer products
+    /// sum_r lambda_r q_{r,w} u_r v_r^T (CP) or the dense core contraction U^T (C x_3 p_w) V^T (Tucker),
+    /// computed here element by element in f64.
+    #[test]
+    fn reconstructed_delta_w_equals_the_explicit_sum(seed in any::<u64>(), form in prop::sample::select(vec!["tucker", "cp"]),
+                                                       task_specific in any::<bool>(), task_frac in 0.0f64..1.0) {
+        let cfg = tiny(form, task_specific);
+        let (mut ma, factor, state) = random_mode_approx(&cfg, seed);
+        let task = if task_specific { ((cfg.size.n_tasks as f64 * task_frac) as usize).min(cfg.size.n_tasks - 1) } else { 0 };
+        ma.set_task(task).unwrap();
+        let delta = ma.reconstruct_delta(&factor);
+        let got: Vec<f32> = delta.to_data().try_into_vec_as::<f32>().unwrap();
+        let (r, e) = (cfg.switches.ma_rank, cfg.size.embed_size);
+        let get = |name: &str| state.tensors[name].to_f32();
+        let (u, v) = (get("CP_U.weight"), get("CP_V.weight")); // (R, E), (E, R)
+        let p_all = get("f.CP_attention");
+        let p = |s: usize, w: usize| p_all[task * r * 4 * usize::from(task_specific) + s * 4 + w] as f64;
+        for w in 0..4 {
+            // S_w (R x R) in f64
+            let s: Vec<f64> = match form {
+                "tucker" => {
+                    let c = get("CP_C");
+                    (0..r * r).map(|ij| (0..r).map(|t| c[ij * r + t] as f64 * p(t, w)).sum()).collect()
+                }
+                _ => {
+                    let lam = get("CP_lambda");
+                    let lam = |s: usize| lam[task * r * usize::from(task_specific) + s] as f64;
+                    (0..r * r).map(|ij| if ij / r == ij % r { lam(ij / r) * p(ij / r, w) } else { 0.0 }).collect()
+                }
+            };
+            for i in 0..e {
+                for j in 0..e {
+                    let want: f64 = (0..r).flat_map(|a| (0..r).map(move |b| (a, b)))
+                        .map(|(a, b)| u[a * e + i] as f64 * s[a * r + b] * v[j * r + b] as f64).sum();
+                    let g = got[(w * e + i) * e + j] as f64;
+                    prop_assert!((g - want).abs() <= 1e-5 * want.abs().max(1.0), "w {} ({}, {}): {} vs {}", w, i, j, g, want);
+                }
+            }
+        }
+    }
+
+    /// The GMM log-likelihood equals the naive log(sum_k pi_k prod_a N(x_a | mu, sigma)) (in f64).
+    #[test]
+    fn gmm_log_prob_equals_the_naive_mixture_density(seed in any::<u64>(), modes in 1usize..4, dim in 1usize..5) {
+        let device = Device::flex();
+        let t3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), &device);
+        let t4 = |v: Vec<f32>, s: [usize; 4]| Tensor::<4>::from_data(TensorData::new(v, s), &device);
+        let means = random_matrix(modes, dim, seed).iter().map(|x| x * 0.3).collect::<Vec<f32>>();
+        let stds = random_matrix(modes, dim, seed ^ 1).iter().map(|x| 0.3 + x.abs() * 0.5).collect::<Vec<f32>>();
+        let logits = random_matrix(1, modes, seed ^ 2);
+        let action = random_matrix(1, dim, seed ^ 3).iter().map(|x| x * 0.5).collect::<Vec<f32>>();
+        let params = speci::model::layers::GmmParams {
+            means: t4(means.clone(), [1, 1, modes, dim]), stds: t4(stds.clone(), [1, 1, modes, dim]), logits: t3(logits.clone(), [1, 1, modes]),
+        };
+        let got = speci::model::layers::gmm_log_prob(&params, t3(action.clone(), [1, 1, dim])).into_scalar::<f32>() as f64;
+        let z: f64 = logits.iter().map(|&l| (l as f64).exp()).sum();
+        let density: f64 = (0..modes).map(|k| {
+            let comp: f64 = (0..dim).map(|a| {
+                let (m, s, x) = (means[k * dim + a] as f64, stds[k * dim + a] as f64, action[a] as f64);
+                (-0.5 * ((x - m) / s).powi(2)).exp() / (s * (2.0 * std::f64::consts::PI).sqrt())
+            }).product();
+            (logits[k] as f64).exp() / z * comp
+        }).sum();
+        prop_assert!((got - density.ln()).abs() <= 1e-5 * density.ln().abs().max(1.0), "{} vs {}", got, density.ln());
+    }
+}

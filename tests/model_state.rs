@@ -2,16 +2,19 @@
 
 use burn::tensor::Device;
 use speci::model::layers::{AttentionDims, SelfAttention};
-use speci::model::state::{HostTensor, StateDict, VarBuilder};
+use speci::model::state::{with_seed, HostTensor, StateDict, VarBuilder};
 
 fn dims() -> AttentionDims {
     AttentionDims { dim: 8, heads: 2, head_size: 4, dropout: 0.0 }
 }
 
 fn fresh_state(seed: u64) -> StateDict {
-    let vb = VarBuilder::init(seed, &Device::flex());
-    let _attn = SelfAttention::new(&vb, dims(), None);
-    vb.finish().expect("a fresh build has no load problems").state_dict()
+    let device = Device::flex();
+    with_seed(&device, seed, || {
+        let vb = VarBuilder::init(seed, &device);
+        let _attn = SelfAttention::new(&vb, dims(), None);
+        vb.finish().expect("a fresh build has no load problems").state_dict()
+    })
 }
 
 #[test]

@@ -14,7 +14,7 @@ use crate::model::layers::decoders::{ActionDecoder, ActionDecoderDims, SkillDeco
 use crate::model::layers::perception::{Encoded, Observation, Perception};
 use crate::model::layers::{block_causal_mask, gmm_nll, inv_freq, position_encoding, GmmHead, GmmParams};
 use crate::model::mode_approx::ModeApprox;
-use crate::model::state::{to_vec_f32, VarBuilder};
+use crate::model::state::{to_vec_f32, StateDict, VarBuilder};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -94,6 +94,36 @@ impl SpeciPolicy {
         Ok(SpeciPolicy { ma, perception, inv_freq, first, action, prompt, policy_head })
     }
 
+    /// A fresh policy from the seeded device RNG, the codebook expanded for task 0 (rows [0, M)
+    /// orthonormal, the rest zero), as the reference's constructor leaves it. Same seed, same bits.
+    pub fn init(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<(Self, crate::model::ParamTable), crate::model::ModelError> {
+        crate::model::state::with_seed(device, seed, || {
+            let vb = VarBuilder::init(seed, device);
+            let mut policy = Self::new(&vb, cfg)?;
+            let table = vb.finish()?;
+            if let Some(cb) = &mut policy.prompt {
+                cb.expand(0, |d| to_vec_f32(&Tensor::<1>::random([d], burn::tensor::Distribution::Normal(0.0, 1.0), device)))
+                    .map_err(|e| err(e.to_string()))?;
+            }
+            Ok((policy, table))
+        })
+    }
+
+    /// Load a state dict saved after `task` codebook expansions. Fails, listing every missing /
+    /// extra / mis-shaped tensor, when it does not fit `cfg`; a checkpoint of the other variant is
+    /// recognised and named. Nothing is half-loaded: on error no policy is returned.
+    pub fn load(state: StateDict, cfg: &ResolvedConfig, task: usize, device: &Device) -> Result<(Self, crate::model::ParamTable), crate::model::ModelError> {
+        let found = checkpoint_variant(&state);
+        let vb = VarBuilder::load(state, device);
+        let mut policy = Self::new(&vb, cfg)?;
+        let table = vb.finish().map_err(|problems| match found {
+            Some(found) if found != cfg.variant => crate::model::ModelError::WrongVariant { expected: cfg.variant.clone(), found: found.to_owned(), problems },
+            _ => crate::model::ModelError::Load(problems),
+        })?;
+        policy.set_task(task)?;
+        Ok((policy, table))
+    }
+
     /// Point the codebook window and the task-specific factors at task `task` (no re-initialisation;
     /// for a state dict saved after `task` expansions).
     pub fn set_task(&mut self, task: usize) -> Result<(), crate::model::ModelError> {
@@ -150,6 +180,19 @@ impl SpeciPolicy {
     pub fn loss(&self, out: &SpeciForward, actions: Tensor<3>) -> (Tensor<1>, Tensor<1>) {
         let nll = gmm_nll(&out.head, actions);
         (nll.clone() + out.prompt_loss.clone(), nll)
+    }
+}
+
+/// Which variant preset a SPECI state dict was saved from, judged by its mode-approximation
+/// tensors: `paper` = CP core (`CP_lambda`), attention only; `official` = Tucker core (`CP_C`) and
+/// CP-MLPs (`*.mlp_CP`). `None` when it is neither (an ablation or another policy).
+pub fn checkpoint_variant(state: &StateDict) -> Option<&'static str> {
+    let has = |name: &str| state.tensors.contains_key(name);
+    let mlp = state.tensors.keys().any(|k| k.ends_with(".mlp_CP"));
+    match (has("CP_lambda"), has("CP_C"), mlp) {
+        (true, false, false) => Some("paper"),
+        (false, true, true) => Some("official"),
+        _ => None,
     }
 }
 

@@ -28,6 +28,8 @@ pub enum ModelError {
     NotFound { name: String, context: Option<String> },
     #[error("{0}")]
     Load(#[from] LoadError),
+    #[error("the checkpoint is a `{found}` SPECI state dict, the config asks for `{expected}`; {problems}")]
+    WrongVariant { expected: String, found: String, problems: LoadError },
     #[error("{what}: {message}")]
     Invalid { what: String, message: String },
 }
@@ -175,6 +177,18 @@ fn decode(name: &str, dtype: safetensors::Dtype, bytes: &[u8]) -> Result<HostDat
     })
 }
 
+/// Serialises seeded sections: the device RNG is global (burn may seed it process-wide), so two
+/// threads drawing at once would interleave their streams.
+static SEEDED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Run `f` with the device RNG seeded with `seed` and no other seeded section running: everything
+/// `f` draws (parameter init, codebook draws) is then reproducible bit for bit.
+pub fn with_seed<R>(device: &Device, seed: u64, f: impl FnOnce() -> R) -> R {
+    let _guard = SEEDED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    device.seed(seed);
+    f()
+}
+
 /// How a fresh parameter is drawn (the PyTorch initialisers the reference uses).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Init {
@@ -302,8 +316,9 @@ impl VarBuilder {
         Self::new(Some(state), device)
     }
 
-    /// A builder that draws fresh parameters from the device RNG, seeded with `seed` (deterministic:
-    /// the same seed and build order give bit-identical parameters).
+    /// A builder that draws fresh parameters from the device RNG, seeded with `seed`: the same seed
+    /// and build order give bit-identical parameters, provided nothing else draws meanwhile (build
+    /// inside [`with_seed`] when other threads may use the RNG).
     pub fn init(seed: u64, device: &Device) -> Self {
         device.seed(seed);
         Self::new(None, device)

@@ -1,0 +1,104 @@
+//! The whole SPECI policy: seeded initialisation, checkpoint loading across variants, and the
+//! codebook's growth (issue 5, items 1, 2 and 4).
+
+mod golden_support;
+
+use burn::tensor::Device;
+use golden_support::{case_config, Case};
+use proptest::prelude::*;
+use speci::config::{Ablation, ResolvedConfig};
+use speci::model::codebook::slot_window;
+use speci::model::speci::{checkpoint_variant, SpeciPolicy};
+use speci::model::state::{to_vec_f32, with_seed};
+use speci::model::ModelError;
+
+fn tiny(variant: &str) -> ResolvedConfig {
+    ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "tiny", variant, Ablation::default()).unwrap()
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum()
+}
+
+#[test]
+fn seeded_init_is_deterministic_and_expands_task_zero() {
+    for variant in ["paper", "official"] {
+        let cfg = tiny(variant);
+        let device = Device::flex();
+        let (a, ta) = SpeciPolicy::init(&cfg, 5407, &device).unwrap();
+        let (_, tb) = SpeciPolicy::init(&cfg, 5407, &device).unwrap();
+        let (_, tc) = SpeciPolicy::init(&cfg, 5408, &device).unwrap();
+        // Parameters drawn at build time are bit-identical for the same seed, different for another.
+        assert_eq!(ta.state_dict(), tb.state_dict(), "{variant}");
+        assert_ne!(ta.state_dict(), tc.state_dict(), "{variant}");
+        let cb = a.prompt.as_ref().unwrap();
+        let m = cfg.size.skills_per_task;
+        for key in &cb.e_k {
+            let rows = to_vec_f32(&key.val());
+            let e = cfg.size.embed_size;
+            for i in 0..cfg.pool_size() {
+                for j in 0..cfg.pool_size() {
+                    let d = dot(&rows[i * e..(i + 1) * e], &rows[j * e..(j + 1) * e]);
+                    let want = if i == j && i < m { 1.0 } else { 0.0 };
+                    assert!((d - want).abs() <= 1e-5, "{variant}: <K_{i}, K_{j}> = {d}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_checkpoint_of_the_other_variant_is_named_and_not_loaded() {
+    let official = Case::open("speci_official_task0").tensors.strip_prefix("param.");
+    let paper = Case::open("speci_paper_task0").tensors.strip_prefix("param.");
+    assert_eq!(checkpoint_variant(&official), Some("official"));
+    assert_eq!(checkpoint_variant(&paper), Some("paper"));
+    let cfg = case_config("speci_paper_task0");
+    match SpeciPolicy::load(official, &cfg, 0, &Device::flex()) {
+        Err(ModelError::WrongVariant { expected, found, problems }) => {
+            assert_eq!((expected.as_str(), found.as_str()), ("paper", "official"));
+            assert!(problems.missing.iter().any(|(n, _)| n == "CP_lambda"), "{problems}");
+            assert!(problems.extra.iter().any(|n| n == "CP_C"), "{problems}");
+        }
+        Err(other) => panic!("expected WrongVariant, got {other}"),
+        Ok(_) => panic!("an official checkpoint must not load into the paper variant"),
+    }
+    SpeciPolicy::load(paper, &cfg, 0, &Device::flex()).expect("the paper checkpoint loads into the paper variant");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(6))]
+
+    /// Paper growth rule: expanding to task k keeps rows [0, kM) bit-identical, makes rows
+    /// [kM, (k+1)M) orthonormal and orthogonal to every earlier row, leaves the rest zero, and the
+    /// training window grows by exactly M per task.
+    #[test]
+    fn codebook_expansion_freezes_old_rows_and_adds_orthonormal_ones(seed in 0u64..10_000) {
+        let cfg = tiny("paper");
+        let device = Device::flex();
+        let (policy, _) = SpeciPolicy::init(&cfg, seed, &device).unwrap();
+        let mut cb = policy.prompt.unwrap();
+        let m = cfg.size.skills_per_task;
+        for k in 1..cfg.size.n_tasks {
+            let before: Vec<Vec<f32>> = cb.e_p.iter().map(|p| to_vec_f32(&p.val())).chain(cb.e_k.iter().map(|p| to_vec_f32(&p.val()))).collect();
+            with_seed(&device, seed + k as u64, || {
+                cb.expand(k, |d| to_vec_f32(&burn::tensor::Tensor::<1>::random([d], burn::tensor::Distribution::Normal(0.0, 1.0), &device)))
+            }).unwrap();
+            let after: Vec<Vec<f32>> = cb.e_p.iter().map(|p| to_vec_f32(&p.val())).chain(cb.e_k.iter().map(|p| to_vec_f32(&p.val()))).collect();
+            for (old, new) in before.iter().zip(&after) {
+                let width = new.len() / cfg.pool_size();
+                prop_assert_eq!(&old[..k * m * width], &new[..k * m * width], "task {}: earlier rows moved", k);
+                for i in k * m..(k + 1) * m {
+                    for j in 0..(k + 1) * m {
+                        let d = dot(&new[i * width..(i + 1) * width], &new[j * width..(j + 1) * width]);
+                        let want = if i == j { 1.0 } else { 0.0 };
+                        prop_assert!((d - want).abs() <= 1e-5, "task {}: <row {}, row {}> = {}", k, i, j, d);
+                    }
+                }
+                prop_assert!(new[(k + 1) * m * width..].iter().all(|&x| x == 0.0));
+            }
+            let w = slot_window(cfg.switches.prompt_task_count, k, m, true);
+            prop_assert_eq!((w.frozen, w.end), (k * m, (k + 1) * m));
+        }
+    }
+}
