@@ -102,3 +102,36 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn exported_state_dict_round_trips_bit_for_bit() {
+    for variant in ["paper", "official"] {
+        let name = format!("speci_{variant}_task1");
+        let golden = Case::open(&name).tensors.strip_prefix("param.");
+        let cfg = case_config(&name);
+        let device = Device::flex().autodiff();
+        let (policy, table) = SpeciPolicy::load(golden.clone(), &cfg, 1, &device).unwrap();
+        // Loaded and exported unchanged: exactly the reference's state dict (names, shapes, bits).
+        assert_eq!(table.export(&policy), golden, "{variant}");
+
+        // After a training step (BatchNorm statistics and parameters move), save, reload, and get
+        // the same eval outputs bit for bit.
+        let mut case = Case::open(&name);
+        let obs = case.observation();
+        let emb = case.constant::<2>("input.task_emb");
+        let out = policy.forward(&obs, emb.clone(), true);
+        let (loss, _) = policy.loss(&out, case.constant::<3>("input.actions"));
+        let membership = speci::model::train::Membership::for_codebook(&table, cfg.switches.optimize_prompts, 0);
+        let mut opt = speci::model::train::AdamW::new(Default::default(), membership);
+        let (trained, _) = opt.step(policy, &loss.backward());
+        let saved = table.export(&trained);
+        assert_ne!(saved, golden, "{variant}: the step changed nothing");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ckpt.safetensors");
+        saved.save(&path).unwrap();
+        let (reloaded, _) = SpeciPolicy::load(speci::model::StateDict::load(&path).unwrap(), &cfg, 1, &device).unwrap();
+        let a = trained.forward(&obs, emb.clone(), false).head.means;
+        let b = reloaded.forward(&obs, emb, false).head.means;
+        assert_eq!(to_vec_f32(&a), to_vec_f32(&b), "{variant}");
+    }
+}

@@ -279,9 +279,51 @@ pub struct ParamTable {
     pub aliases: BTreeMap<String, String>,
     /// Parameter id -> state-dict name (what an optimizer sees -> what a checkpoint says).
     pub names: std::collections::HashMap<burn::module::ParamId, String>,
+    /// Running-statistics buffer id -> state-dict name (BatchNorm's running mean / variance).
+    pub running: std::collections::HashMap<burn::module::ParamId, String>,
+    /// Non-float entries kept verbatim from a loaded state dict (BatchNorm's `num_batches_tracked`).
+    pub bookkeeping: BTreeMap<String, HostTensor>,
 }
 
 impl ParamTable {
+    /// The state dict of `module` as it is now (e.g. after training): parameters and running
+    /// statistics read from the module by id, constant buffers, aliases and bookkeeping entries
+    /// from the build. Names are the reference's; `safetensors.torch.load_file` + `load_state_dict`
+    /// read it back. (`num_batches_tracked` is written as loaded, or 0: our BatchNorm has a fixed
+    /// momentum, so it never reads it.)
+    pub fn export<M: burn::module::Module>(&self, module: &M) -> StateDict {
+        struct Export<'a> {
+            table: &'a ParamTable,
+            out: BTreeMap<String, HostTensor>,
+        }
+        impl burn::module::ModuleVisitor for Export<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                if let Some(name) = self.table.names.get(&param.id).or_else(|| self.table.running.get(&param.id)) {
+                    let t = param.val();
+                    self.out.insert(name.clone(), HostTensor::f32(t.dims().to_vec(), to_vec_f32(&t)));
+                }
+            }
+        }
+        let mut v = Export { table: self, out: BTreeMap::new() };
+        module.visit(&mut v);
+        let mut tensors = v.out;
+        let running: BTreeSet<&String> = self.running.values().collect();
+        for (name, t) in &self.buffers {
+            if !running.contains(name) {
+                tensors.insert(name.clone(), t.to_host());
+            }
+        }
+        for (name, t) in &self.bookkeeping {
+            tensors.insert(name.clone(), t.clone());
+        }
+        for (alias, target) in &self.aliases {
+            if let Some(t) = tensors.get(target).cloned() {
+                tensors.insert(alias.clone(), t);
+            }
+        }
+        StateDict { tensors }
+    }
+
     /// The state dict of the built module (parameters and buffers), e.g. to save a checkpoint.
     pub fn state_dict(&self) -> StateDict {
         let mut tensors: BTreeMap<String, HostTensor> =
@@ -374,9 +416,24 @@ impl VarBuilder {
     pub fn bookkeeping(&self, name: &str) {
         let full = self.full_name(name);
         let mut b = self.inner.borrow_mut();
-        if b.source.as_ref().is_some_and(|s| s.tensors.contains_key(&full)) {
-            b.used.insert(full);
+        let loaded = b.source.as_ref().and_then(|s| s.tensors.get(&full).cloned());
+        let value = loaded.clone().unwrap_or(HostTensor { shape: vec![], data: HostData::I64(vec![0]) });
+        if loaded.is_some() {
+            b.used.insert(full.clone());
         }
+        b.table.bookkeeping.insert(full, value);
+    }
+
+    /// A running-statistics buffer (updated in the forward pass, saved, never trained).
+    pub fn running<const D: usize>(&self, name: &str, shape: [usize; D], value: impl FnOnce(&Device) -> Tensor<D>) -> burn::module::RunningState<Tensor<D>>
+    where
+        Tensor<D>: IntoAny,
+    {
+        let tensor = self.buffer(name, shape, value);
+        let id = burn::module::ParamId::new();
+        let state = burn::module::RunningState::with_id(id, tensor);
+        self.inner.borrow_mut().table.running.insert(id, self.full_name(name));
+        state
     }
 
     /// `name` is a second name of the tensor `target` (both relative to this builder's prefix;

@@ -59,15 +59,10 @@ pub const BATCH_NORM_MOMENTUM: f64 = 0.1;
 
 impl BatchNorm2d {
     pub fn new(vb: &VarBuilder, c: usize) -> Self {
-        let running_mean = vb.buffer("running_mean", [c], |d| Tensor::zeros([c], d));
-        let running_var = vb.buffer("running_var", [c], |d| Tensor::ones([c], d));
+        let running_mean = vb.running("running_mean", [c], |d| Tensor::zeros([c], d));
+        let running_var = vb.running("running_var", [c], |d| Tensor::ones([c], d));
         vb.bookkeeping("num_batches_tracked");
-        BatchNorm2d {
-            weight: vb.param("weight", [c], Init::Ones),
-            bias: vb.param("bias", [c], Init::Zeros),
-            running_mean: RunningState::new(running_mean),
-            running_var: RunningState::new(running_var),
-        }
+        BatchNorm2d { weight: vb.param("weight", [c], Init::Ones), bias: vb.param("bias", [c], Init::Zeros), running_mean, running_var }
     }
 
     pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
@@ -82,6 +77,8 @@ impl BatchNorm2d {
         let m = BATCH_NORM_MOMENTUM;
         self.running_mean.update((self.running_mean.value_sync() * (1.0 - m) + out.mean.detach() * m).detach());
         self.running_var.update((self.running_var.value_sync() * (1.0 - m) + unbiased * m).detach());
+        // Flush the update now, so module visitors (checkpoint export) see the current statistics.
+        let _ = (self.running_mean.value_sync(), self.running_var.value_sync());
         out.output
     }
 }
