@@ -8,6 +8,7 @@
 //! `fonts-dejavu-core`, which `scripts/setup.sh` installs), so no system font library is involved
 //! and the same inputs give the same bytes.
 
+use super::skill_usage::SkillCount;
 use super::ReportError;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -77,15 +78,22 @@ pub struct BoundPlot {
     pub title: String,
     pub suites: Vec<String>,
     pub policies: Vec<String>,
-    /// [metric 0 = FWT, 1 = AUC][suite][policy] = (value, upper bound).
-    pub values: [Vec<Vec<(Option<f64>, Option<f64>)>>; 2],
+    /// [metric 0 = FWT, 1 = AUC][suite][policy].
+    pub values: [Vec<Vec<BoundBar>>; 2],
 }
 
-/// Fig. 4: per evaluated task, the top skills as (skill index, subset, count).
+/// One policy's bar pair of Fig. 5; `None` where no run exists.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundBar {
+    pub value: Option<f64>,
+    pub bound: Option<f64>,
+}
+
+/// Fig. 4: per evaluated task (panel title), its top skills.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SkillPlot {
     pub title: String,
-    pub panels: Vec<(String, Vec<(u32, u32, u64)>)>,
+    pub panels: Vec<(String, Vec<SkillCount>)>,
 }
 
 /// A figure written as `<stem>.png` and `<stem>.svg`; the SVG text is kept for inlining in HTML.
@@ -225,7 +233,7 @@ fn draw_bounds<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &BoundPl
             .label_style((FAMILY, 11))
             .draw()?;
         for (s, per_policy) in plot.values[m].iter().enumerate() {
-            for (p, (value, bound)) in per_policy.iter().enumerate() {
+            for (p, BoundBar { value, bound }) in per_policy.iter().enumerate() {
                 let left = s as f64 + 0.1 + 0.8 * p as f64 / n_pol;
                 let width = 0.8 / n_pol;
                 let c = colour(p);
@@ -262,11 +270,11 @@ fn draw_skills<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &SkillPl
     let (body, legend) = body.split_vertically(body.dim_in_pixel().1 as i32 - 40);
     let n = plot.panels.len().max(1);
     let cols = n.min(4);
-    let mut subsets: Vec<u32> = plot.panels.iter().flat_map(|(_, s)| s.iter().map(|x| x.1)).collect();
+    let mut subsets: Vec<u32> = plot.panels.iter().flat_map(|(_, s)| s.iter().map(|x| x.subset)).collect();
     subsets.sort_unstable();
     subsets.dedup();
     for ((title, skills), area) in plot.panels.iter().zip(body.split_evenly((n.div_ceil(cols), cols)).iter()) {
-        let max = skills.iter().map(|s| s.2).max().unwrap_or(1).max(1) as f64;
+        let max = skills.iter().map(|s| s.count).max().unwrap_or(1).max(1) as f64;
         let mut chart = ChartBuilder::on(area)
             .caption(title, (FAMILY, 14))
             .margin(8)
@@ -281,11 +289,10 @@ fn draw_skills<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &SkillPl
             .y_label_formatter(&|y| format!("{y:.0}"))
             .label_style((FAMILY, 10))
             .draw()?;
-        for (i, (skill, subset, count)) in skills.iter().enumerate() {
-            let c = colour(*subset as usize);
-            let x = i as f64;
-            chart.draw_series(std::iter::once(Rectangle::new([(x + 0.1, 0.0), (x + 0.9, *count as f64)], c.filled())))?;
-            chart.draw_series(std::iter::once(Text::new(format!("{skill}"), (x + 0.2, *count as f64 + max * 0.1), (FAMILY, 10))))?;
+        for (i, SkillCount { skill, subset, count }) in skills.iter().enumerate() {
+            let (c, x, y) = (colour(*subset as usize), i as f64, *count as f64);
+            chart.draw_series(std::iter::once(Rectangle::new([(x + 0.1, 0.0), (x + 0.9, y)], c.filled())))?;
+            chart.draw_series(std::iter::once(Text::new(format!("{skill}"), (x + 0.2, y + max * 0.1), (FAMILY, 10))))?;
         }
     }
     let labels: Vec<String> = subsets.iter().map(|s| format!("subset of task {}", s + 1)).collect();

@@ -11,7 +11,7 @@
 
 use super::paper::{self, PaperCell, TableLayout, METRICS, SUITES};
 use super::document::{cell, text, to_html, to_markdown, Block, Cell, Inline, Span};
-use super::plots::{self, BoundPlot, Figure, Line, SequencePlot, SkillPlot};
+use super::plots::{self, BoundBar, BoundPlot, Figure, Line, SequencePlot, SkillPlot};
 use super::skill_usage::{self, SkillSelection};
 use super::table::{definition_name, Aggregate, Measured, ResultsTable, RunResults};
 use crate::metrics::CKk;
@@ -440,10 +440,10 @@ impl Context<'_> {
             }
             v
         };
-        let mut values: [Vec<Vec<(Option<f64>, Option<f64>)>>; 2] = [Vec::new(), Vec::new()];
+        let mut values: [Vec<Vec<BoundBar>>; 2] = [Vec::new(), Vec::new()];
         for suite in &suites {
-            values[0].push(policies.iter().map(|p| (lookup(suite, algorithm, p, "FWT"), lookup(suite, "sequential", p, "FWT"))).collect());
-            values[1].push(policies.iter().map(|p| (lookup(suite, algorithm, p, "AUC"), lookup(suite, "multitask", p, "SR"))).collect());
+            values[0].push(policies.iter().map(|p| BoundBar { value: lookup(suite, algorithm, p, "FWT"), bound: lookup(suite, "sequential", p, "FWT") }).collect());
+            values[1].push(policies.iter().map(|p| BoundBar { value: lookup(suite, algorithm, p, "AUC"), bound: lookup(suite, "multitask", p, "SR") }).collect());
         }
         let plot = BoundPlot {
             title: format!("FWT / AUC vs upper bounds under {} ({}, {})", paper::algorithm_label(algorithm), setting.variant, setting.preset),
@@ -574,10 +574,10 @@ fn sequence_plot(runs: &[&RunResults], title: String) -> Result<SequencePlot, Re
             }
         }
         panels.resize(n_tasks, Vec::new());
-        for t in 0..n_tasks {
+        for (t, panel) in panels.iter_mut().enumerate() {
             let line: Vec<(f64, f64)> = points.range((t, 0)..(t + 1, 0)).map(|(&(_, x), v)| (x as f64, v.iter().sum::<f64>() / v.len() as f64)).collect();
             if !line.is_empty() {
-                panels[t].push(Line { label: policy_label(policy, ablation), colour: g, points: line });
+                panel.push(Line { label: policy_label(policy, ablation), colour: g, points: line });
             }
         }
     }
