@@ -168,11 +168,28 @@ impl ModuleMapper for Update<'_> {
             if frozen > 0 {
                 // Exact freezing: earlier tasks' rows come back bit-identical (weight decay included).
                 let row: usize = dims[1..].iter().product();
-                let flat = new.reshape([n]).slice_assign([0..frozen * row], old.reshape([n]).slice([0..frozen * row]));
+                let rows = 0..frozen * row;
+                let flat = new.reshape([n]).slice_assign(rows.clone(), old.reshape([n]).slice(rows));
                 new = flat.reshape(dims);
             }
             let new = new.detach();
             if new.device().is_autodiff() { new.require_grad() } else { new }
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cosine_lr;
+
+    #[test]
+    fn cosine_schedule_matches_the_closed_form() {
+        let (base, t_max, eta_min) = (1e-4, 50, 1e-5);
+        assert_eq!(cosine_lr(0, base, t_max, eta_min), base);
+        assert!((cosine_lr(t_max, base, t_max, eta_min) - eta_min).abs() < 1e-18);
+        // Half way: the mean of base and eta_min (torch's CosineAnnealingLR closed form).
+        assert!((cosine_lr(25, base, t_max, eta_min) - (base + eta_min) / 2.0).abs() < 1e-18);
+        // reference_py/speci_ref/train.py::cosine_lr(10) = 9.140576474687264e-05
+        assert!((cosine_lr(10, base, t_max, eta_min) - 9.140576474687264e-05).abs() < 1e-18);
     }
 }

@@ -11,6 +11,7 @@
 use crate::config::{QueuePadding, ResolvedConfig};
 use crate::model::layers::decoders::{ActionDecoder, ActionDecoderDims};
 use crate::model::layers::perception::{ExtraModalityTokens, LanguageEncoder, Observation};
+use crate::model::layers::resnet::ConvGeometry;
 use crate::model::layers::{gmm_nll, AttentionDims, BatchNorm2d, Conv2d, GmmHead, GmmParams, Linear};
 use crate::model::resnet_t::{decode_plain, last_step_head, pe_buffer};
 use crate::model::speci::{LatentQueue, ACTION_DIM};
@@ -35,9 +36,9 @@ pub struct PatchEncoder {
 impl PatchEncoder {
     pub fn new(vb: &VarBuilder, width: usize, embed: usize) -> Self {
         PatchEncoder {
-            conv: Conv2d::new(&vb.pp("conv").pp(0), 3, width, 7, 2, 3, false, Init::TorchDefault { fan_in: 3 * 49 }),
+            conv: Conv2d::new(&vb.pp("conv").pp(0), 3, width, ConvGeometry::new(7, 2, 3), false, Init::TorchDefault { fan_in: 3 * 49 }),
             conv_bn: BatchNorm2d::new(&vb.pp("conv").pp(1), width),
-            proj: Conv2d::new(&vb.pp("proj"), width, embed, PATCH, PATCH, 0, true, Init::TorchDefault { fan_in: width * PATCH * PATCH }),
+            proj: Conv2d::new(&vb.pp("proj"), width, embed, ConvGeometry::new(PATCH, PATCH, 0), true, Init::TorchDefault { fan_in: width * PATCH * PATCH }),
             bn: BatchNorm2d::new(&vb.pp("bn"), embed),
         }
     }

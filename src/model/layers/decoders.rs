@@ -6,6 +6,7 @@
 //!   LN1 for both), x += DropPath(FF(LN2 x)).
 //! * [`ActionDecoder`], layer = [LN1, MSA, LN2, FF]: x += MSA(LN1 x), x += DropPath(FF(LN2 x)).
 //!   Without mode approximation it is the code's plain `TransformerDecoder` (ResNet-T).
+//!
 //! Pre-norm, no final LayerNorm; stochastic depth only on the FF branch.
 
 use super::attention::{AttentionDims, FeedForward, ModeApproxFeedForward, PromptAttention, SelfAttention};

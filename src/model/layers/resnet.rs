@@ -25,8 +25,23 @@ pub struct Conv2d {
     pub padding: usize,
 }
 
+/// Square-kernel geometry of a convolution: (kernel, stride, padding).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvGeometry {
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl ConvGeometry {
+    pub const fn new(kernel: usize, stride: usize, padding: usize) -> Self {
+        ConvGeometry { kernel, stride, padding }
+    }
+}
+
 impl Conv2d {
-    pub fn new(vb: &VarBuilder, c_in: usize, c_out: usize, kernel: usize, stride: usize, padding: usize, bias: bool, init: Init) -> Self {
+    pub fn new(vb: &VarBuilder, c_in: usize, c_out: usize, geometry: ConvGeometry, bias: bool, init: Init) -> Self {
+        let ConvGeometry { kernel, stride, padding } = geometry;
         let weight = vb.param("weight", [c_out, c_in, kernel, kernel], init);
         let bias = bias.then(|| vb.param("bias", [c_out], Init::TorchDefault { fan_in: c_in * kernel * kernel }));
         Conv2d { weight, bias, stride, padding }
@@ -39,7 +54,7 @@ impl Conv2d {
 }
 
 fn resnet_conv(vb: &VarBuilder, c_in: usize, c_out: usize, kernel: usize, stride: usize, padding: usize) -> Conv2d {
-    Conv2d::new(vb, c_in, c_out, kernel, stride, padding, false, Init::KaimingNormalFanOut { fan_out: c_out * kernel * kernel })
+    Conv2d::new(vb, c_in, c_out, ConvGeometry::new(kernel, stride, padding), false, Init::KaimingNormalFanOut { fan_out: c_out * kernel * kernel })
 }
 
 /// `nn.BatchNorm2d(c)`: affine weight/bias, buffers running_mean / running_var / num_batches_tracked.
@@ -163,7 +178,7 @@ impl SpatialSoftmax {
         let (px, py) = spatial_grid(h, w);
         let grid = |v: Vec<f32>| move |d: &Device| Tensor::from_data(TensorData::new(v, [1, h * w]), d);
         SpatialSoftmax {
-            spatial_conv: Conv2d::new(&vb.pp("_spatial_conv"), c, num_kp, 1, 1, 0, true, Init::TorchDefault { fan_in: c }),
+            spatial_conv: Conv2d::new(&vb.pp("_spatial_conv"), c, num_kp, ConvGeometry::new(1, 1, 0), true, Init::TorchDefault { fan_in: c }),
             pos_x: vb.buffer("pos_x", [1, h * w], grid(px)),
             pos_y: vb.buffer("pos_y", [1, h * w], grid(py)),
             num_kp,
