@@ -144,7 +144,7 @@ impl ModelSize {
                 "num_heads ({}) x head_output_size ({}) must equal embed_size ({})",
                 self.num_heads, self.head_output_size, self.embed_size));
         }
-        if self.embed_size % 2 != 0 {
+        if !self.embed_size.is_multiple_of(2) {
             return bad("embed_size", format!("must be even (sinusoidal encoding, keypoints), got {}", self.embed_size));
         }
         if self.prompt_length != 2 {
@@ -156,7 +156,7 @@ impl ModelSize {
         if !(0.0..1.0).contains(&self.dropout) {
             return bad("dropout", format!("must be in [0, 1), got {}", self.dropout));
         }
-        if self.image_size < 16 || self.image_size % 16 != 0 {
+        if self.image_size < 16 || !self.image_size.is_multiple_of(16) {
             return bad("image_size", format!("must be a positive multiple of 16, got {}", self.image_size));
         }
         Ok(())
