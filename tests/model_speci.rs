@@ -135,3 +135,57 @@ fn exported_state_dict_round_trips_bit_for_bit() {
         assert_eq!(to_vec_f32(&a), to_vec_f32(&b), "{variant}");
     }
 }
+
+/// reference_spec.md §2.10 "Parameter counts (R=16, E=384, measured)" of the authors' SPECI: the
+/// `official` variant at `paper` size has exactly the authors' module sizes.
+#[test]
+fn official_paper_size_has_the_authors_parameter_counts() {
+    let cfg = ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "paper", "official", Ablation::default()).unwrap();
+    let (_, table) = SpeciPolicy::init(&cfg, 0, &Device::flex()).unwrap();
+    let count = |pred: &dyn Fn(&str) -> bool| -> usize {
+        table.params.iter().filter(|(n, _)| pred(n)).map(|(_, t)| t.shape().iter().product::<usize>()).sum()
+    };
+    assert_eq!(count(&|n| n.starts_with("temporal_transformer_skill.")), 10_637_824);
+    assert_eq!(count(&|n| n.starts_with("temporal_transformer_action.")), 7_685_376);
+    assert_eq!(count(&|n| n.starts_with("prompt.")), 614_400);
+    assert_eq!(count(&|n| n.starts_with("CP_")), 16_384);
+    assert_eq!(count(&|n| n.starts_with("temporal_transformer_action.layers.0.1.output_layer.")), 147_840);
+}
+
+/// Training mode with dropout on (the golden cases switch it off): at `quick` size both variants
+/// give a finite loss and a gradient for every parameter the forward uses.
+#[test]
+fn quick_size_trains_with_dropout_on() {
+    for variant in ["paper", "official"] {
+        let cfg = ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "quick", variant, Ablation::default()).unwrap();
+        let device = Device::flex().autodiff();
+        let (policy, table) = SpeciPolicy::init(&cfg, 1, &device).unwrap();
+        let s = &cfg.size;
+        let (b, t, img) = (2, s.seq_len, s.image_size);
+        // The device RNG is process-wide: draw inputs and dropout masks inside a seeded section so
+        // the other tests' seeded builds stay reproducible.
+        let (loss, value) = with_seed(&device, 2, || {
+            let rand = |shape: [usize; 3]| burn::tensor::Tensor::<3>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let image = || burn::tensor::Tensor::<5>::random([b, t, 3, img, img], burn::tensor::Distribution::Default, &device);
+            let obs = speci::model::layers::perception::Observation {
+                agentview: image(), eye_in_hand: image(), joint_states: rand([b, t, 7]), gripper_states: rand([b, t, 2]),
+            };
+            let emb = burn::tensor::Tensor::<2>::random([b, s.text_dim], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let out = policy.forward(&obs, emb, true);
+            assert_eq!(out.head.means.dims(), [b, t, s.gmm_modes, 7]);
+            let (loss, _) = policy.loss(&out, rand([b, t, 7]).tanh());
+            let value = loss.clone().into_scalar::<f32>();
+            (loss, value)
+        });
+        assert!(value.is_finite(), "{variant}: loss {value}");
+        let grads = table.grads(&policy, &loss.backward());
+        // Dead by construction: the MA attentions' `output_layer`, the unused 1x1 spatial conv
+        // (keypoints == channels), and codebook slots the window does not read get no gradient.
+        let dead = |n: &str| n.contains("output_layer") || n.contains("_spatial_conv");
+        for name in table.params.keys() {
+            if !dead(name) {
+                assert!(grads.contains_key(name), "{variant}: `{name}` got no gradient");
+            }
+        }
+    }
+}

@@ -271,7 +271,9 @@ pub fn to_vec_f32<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
 /// Every parameter and buffer a builder created, by its state-dict name.
 #[derive(Debug, Clone, Default)]
 pub struct ParamTable {
-    /// Trainable parameters (gradients are tracked on an autodiff device).
+    /// Trainable parameters as built (gradients are tracked on an autodiff device). A codebook
+    /// expansion or an optimizer step replaces a module's tensors: then read the module itself,
+    /// with [`ParamTable::export`] and [`ParamTable::grads`].
     pub params: BTreeMap<String, AnyTensor>,
     /// Buffers (running statistics, position grids): saved and loaded, never trained.
     pub buffers: BTreeMap<String, AnyTensor>,
@@ -286,6 +288,27 @@ pub struct ParamTable {
 }
 
 impl ParamTable {
+    /// The gradients in `grads` of `module`'s current parameters, by state-dict name (parameters
+    /// the loss does not reach are absent).
+    pub fn grads<M: burn::module::Module>(&self, module: &M, grads: &burn::tensor::Gradients) -> BTreeMap<String, HostTensor> {
+        struct Grads<'a> {
+            table: &'a ParamTable,
+            grads: &'a burn::tensor::Gradients,
+            out: BTreeMap<String, HostTensor>,
+        }
+        impl burn::module::ModuleVisitor for Grads<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let name = self.table.names.get(&param.id);
+                if let (Some(name), Some(g)) = (name, param.val().grad(self.grads)) {
+                    self.out.insert(name.clone(), HostTensor::f32(g.dims().to_vec(), to_vec_f32(&g)));
+                }
+            }
+        }
+        let mut v = Grads { table: self, grads, out: BTreeMap::new() };
+        module.visit(&mut v);
+        v.out
+    }
+
     /// The state dict of `module` as it is now (e.g. after training): parameters and running
     /// statistics read from the module by id, constant buffers, aliases and bookkeeping entries
     /// from the build. Names are the reference's; `safetensors.torch.load_file` + `load_state_dict`
