@@ -150,7 +150,7 @@ pub fn ortho_penalty(x: Tensor<2>) -> Tensor<1> {
     (g.clone() * g).mean()
 }
 
-/// One layer's selection: prefixes Ek, Ev (B, N or 1, l_p/2, E), the ortho loss ([1]) and alpha.
+/// One layer's selection: prefixes Ek, Ev (B, N or 1, l_p/2, E), the ortho loss (shape `[1]`) and alpha.
 #[derive(Debug, Clone)]
 pub struct Selection {
     pub ek: Tensor<4>,

@@ -4,6 +4,15 @@
 //! every module is built through a [`state::VarBuilder`] that either loads a safetensors state
 //! dict by those names (reporting every missing / extra / mis-shaped tensor) or draws a seeded
 //! initialisation.
+//!
+//! * policies, one file each: [`speci`] (with the Table III ablation switches), [`resnet_t`],
+//!   [`resnet_rnn`], [`vit_t`];
+//! * [`layers`]: what they share (perception, decoders, attention, GMM head, ResNet trunk);
+//! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-12), [`topk`] (torch's tie-breaking);
+//! * [`train`]: AdamW as torch computes it, global-norm clipping, exact freezing;
+//! * [`state`]: state dicts, the builder, seeded sections.
+//!
+//! Parity with `reference_py` is tested against golden/ in tests/golden_*.rs.
 
 pub mod codebook;
 pub mod layers;

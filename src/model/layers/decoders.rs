@@ -73,7 +73,7 @@ pub struct SkillLayer {
 pub struct SkillOutput {
     /// (B, N, E).
     pub x: Tensor<3>,
-    /// Sum over layers of the codebook's ortho loss (shape [1]).
+    /// Sum over layers of the codebook's ortho loss (shape `[1]`).
     pub prompt_loss: Tensor<1>,
     /// Selection weights per layer (B, N or 1, slots).
     pub alphas: Vec<Tensor<3>>,

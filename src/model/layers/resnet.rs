@@ -145,7 +145,7 @@ pub fn film(h: Tensor<4>, proj: &Linear, lang: Tensor<2>) -> Tensor<4> {
 
 /// The code's keypoint grids for an h x w map, flattened to length h*w:
 /// `meshgrid(linspace(-1,1,w), linspace(-1,1,h), indexing="ij")`, so flat index k gives
-/// pos_x[k] = lin_w[k / h] and pos_y[k] = lin_h[k % h]. For a square map, flat position
+/// `pos_x[k] = lin_w[k / h]` and `pos_y[k] = lin_h[k % h]`. For a square map, flat position
 /// k = row*W + col has pos_x = lin(row): "x" is the vertical coordinate.
 pub fn spatial_grid(h: usize, w: usize) -> (Vec<f32>, Vec<f32>) {
     let (lin_w, lin_h) = (linspace(w), linspace(h));
