@@ -58,7 +58,10 @@ fn train_case(variant: &str, tasks: usize) {
     policy.set_task(tasks).unwrap();
 
     let frozen = slot_window(cfg.switches.prompt_task_count, tasks, cfg.size.skills_per_task, true).frozen;
-    let membership = Membership::for_codebook(&table, cfg.switches.optimize_prompts, frozen);
+    let mut membership = Membership::for_codebook(&table, cfg.switches.optimize_prompts, frozen);
+    if cfg.switches.ma_task_specific {
+        membership = membership.with_task_factors(&table, tasks);
+    }
     let mut opt = AdamW::new(AdamWConfig { lr: 1e-3, ..AdamWConfig::default() }, membership);
     let batches = [batch(&case, 0), batch(&case, 1)];
     let (mut losses, mut norms) = (Vec::new(), Vec::new());
@@ -118,4 +121,40 @@ fn train_paper_task1() {
 #[test]
 fn train_official_task0() {
     train_case("official", 0);
+}
+
+/// `paper` keeps Q^j, lambda^j of the other tasks bit-identical while task k trains, weight decay
+/// included (the reference restores every row outside the active task's slice after a step).
+#[test]
+fn other_tasks_mode_factors_stay_bit_identical() {
+    let name = "speci_paper_task1";
+    let init = Case::open(name);
+    let cfg = case_config(name);
+    assert!(cfg.switches.ma_task_specific);
+    let vb = VarBuilder::load(init.tensors.strip_prefix("param."), &init.device);
+    let mut policy = SpeciPolicy::new(&vb, &cfg).unwrap();
+    let table = vb.finish().unwrap();
+    policy.set_task(1).unwrap();
+    let frozen = slot_window(cfg.switches.prompt_task_count, 1, cfg.size.skills_per_task, true).frozen;
+    let membership = Membership::for_codebook(&table, true, frozen).with_task_factors(&table, 1);
+    let mut opt = AdamW::new(AdamWConfig { lr: 1e-2, ..AdamWConfig::default() }, membership);
+    let before = collect_named(&policy, &table);
+    let case = Case::open("train_paper_task1");
+    let (obs, emb, actions) = batch(&case, 0);
+    for _ in 0..3 {
+        let out = policy.forward(&obs, emb.clone(), true);
+        let (loss, _) = policy.loss(&out, actions.clone());
+        policy = opt.step(policy, &loss.backward()).0;
+    }
+    let after = collect_named(&policy, &table);
+    let factor = "temporal_transformer_skill.layers.0.1.CP_attention";
+    for key in ["CP_lambda", factor] {
+        let (old, new) = (before[key].to_f32(), after[key].to_f32());
+        let per_task = old.len() / cfg.size.n_tasks;
+        for task in 0..cfg.size.n_tasks {
+            let slice = task * per_task..(task + 1) * per_task;
+            let same = old[slice.clone()] == new[slice];
+            assert_eq!(same, task != 1, "{key}: task {task} slice {}", if same { "unchanged" } else { "moved" });
+        }
+    }
 }

@@ -6,8 +6,9 @@
   prompts are re-created;
 * one step: zero the optimizer's gradients, loss, backward, global-norm clipping at 100 over
   **all** parameters (official: the prompts' stale, never-zeroed gradients count too), step;
-* exact freezing (paper): codebook rows of earlier tasks are restored after the step, so
-  neither their gradient (already zero) nor AdamW's decoupled weight decay moves them;
+* exact freezing (paper): codebook rows of earlier tasks, and the other tasks' slices of the
+  task-specific mode factors, are restored after the step, so neither their gradient (already
+  zero) nor AdamW's decoupled weight decay moves them;
 * the cosine learning-rate schedule, stepped once per epoch.
 """
 from __future__ import annotations
@@ -37,11 +38,29 @@ def cosine_lr(epoch: int, base: float = LR, t_max: int = T_MAX, eta_min: float =
     return eta_min + (base - eta_min) * (1 + math.cos(math.pi * epoch / t_max)) / 2
 
 
-def _frozen_rows(policy) -> list[tuple[torch.nn.Parameter, int]]:
-    if not hasattr(policy, "prompt") or not policy.cfg.switches.optimize_prompts:
-        return []
-    frozen, _ = policy.prompt.trainable_rows()
-    return [(p, frozen) for p in policy.prompt.parameters()] if frozen else []
+TASK_FACTORS = ("CP_lambda", ".CP_attention", ".mlp_CP")
+
+
+def trainable_row_ranges(policy) -> list[tuple[torch.nn.Parameter, int, int]]:
+    """(param, start, end): only rows [start, end) of the leading axis may change in a step.
+
+    * paper codebook (``optimize_prompts``): rows of earlier tasks are frozen, [kM, pool) may move;
+    * task-specific mode-approximation factors (Q^k, lambda^k with a task axis): only the active
+      task's slice may move.
+    Everything outside is restored after the step, so AdamW's decoupled weight decay, which
+    scales whole tensors, cannot touch it either.
+    """
+    ranges = []
+    if hasattr(policy, "prompt") and policy.cfg.switches.optimize_prompts:
+        frozen, _ = policy.prompt.trainable_rows()
+        if frozen:
+            ranges += [(p, frozen, p.shape[0]) for p in policy.prompt.parameters()]
+    ma = getattr(policy, "ma", None)
+    if ma is not None and ma.task_slots > 1:
+        k = ma.active_task
+        ranges += [(p, k, k + 1) for n, p in policy.named_parameters()
+                   if n == "CP_lambda" or n.endswith(TASK_FACTORS[1:])]
+    return ranges
 
 
 def train_step(policy, optimizer: torch.optim.Optimizer, batch: dict) -> tuple[float, float]:
@@ -50,9 +69,10 @@ def train_step(policy, optimizer: torch.optim.Optimizer, batch: dict) -> tuple[f
     total, _, _ = policy.loss(batch, train=True)
     total.backward()
     norm = torch.nn.utils.clip_grad_norm_([p for p in policy.parameters() if p.grad is not None], CLIP_NORM)
-    keep = [(p, rows, p.data[:rows].clone()) for p, rows in _frozen_rows(policy)]
+    keep = [(p, a, b, p.data.clone()) for p, a, b in trainable_row_ranges(policy)]
     optimizer.step()
     with torch.no_grad():
-        for p, rows, saved in keep:
-            p.data[:rows] = saved
+        for p, a, b, saved in keep:
+            p.data[:a] = saved[:a]
+            p.data[b:] = saved[b:]
     return total.item(), norm.item()

@@ -40,3 +40,19 @@ def test_paper_frozen_rows_stay_bit_identical_with_weight_decay():
 
 def test_cosine_schedule_endpoints():
     assert cosine_lr(0) == 1e-4 and abs(cosine_lr(50) - 1e-5) < 1e-18
+
+
+def test_other_tasks_mode_factors_stay_bit_identical_with_weight_decay():
+    cfg = resolve("speci", "tiny", "paper")
+    model = SpeciPolicy(cfg, 0)
+    torch.nn.init.normal_(model.CP_V.weight, std=0.1)
+    model.start_task(1)
+    factor = model.temporal_transformer_skill.layers[0][1].CP_attention
+    before_lambda, before_factor = model.CP_lambda.detach().clone(), factor.detach().clone()
+    opt = make_optimizer(model, lr=1e-2)
+    batch = make_batch(cfg)
+    for _ in range(3):
+        train_step(model, opt, batch)
+    for now, before in ((model.CP_lambda, before_lambda), (factor, before_factor)):
+        assert torch.equal(now[0], before[0]) and torch.equal(now[2], before[2])   # tasks 0 and 2 untouched
+        assert not torch.equal(now[1], before[1])                                   # task 1 trains

@@ -13,6 +13,7 @@
 use crate::model::state::ParamTable;
 use burn::module::{ModuleMapper, Param, ParamId};
 use burn::tensor::{Gradients, Tensor};
+use std::ops::Range;
 use std::collections::{HashMap, HashSet};
 
 /// The code's optimiser settings (§5.1).
@@ -47,23 +48,36 @@ type FlatGrads = HashMap<ParamId, Tensor<1>>;
 pub struct Membership {
     /// Parameters outside the optimizer whose gradients accumulate (never zeroed) and count in the norm.
     pub outside: HashSet<ParamId>,
-    /// Parameter -> number of leading rows restored after every step (exact freezing).
-    pub frozen_rows: HashMap<ParamId, usize>,
+    /// Parameter -> the rows of its leading axis a step may change; every other row is restored
+    /// bit-identical after the step (exact freezing: AdamW's weight decay scales whole tensors).
+    pub trainable_rows: HashMap<ParamId, Range<usize>>,
 }
 
 impl Membership {
-    /// The reference's rule for a policy whose codebook parameters are named `prompt.*`.
+    /// The reference's rule (`speci_ref.train.trainable_row_ranges`) for a policy whose codebook
+    /// parameters are named `prompt.*`: with `optimize_prompts` the first `frozen_rows` rows are
+    /// frozen, otherwise the prompts stay outside the optimizer.
     pub fn for_codebook(table: &ParamTable, optimize_prompts: bool, frozen_rows: usize) -> Self {
         let prompt: Vec<ParamId> = table.names.iter().filter(|(_, n)| n.starts_with("prompt.")).map(|(id, _)| *id).collect();
         let mut m = Membership::default();
         if optimize_prompts {
             if frozen_rows > 0 {
-                m.frozen_rows = prompt.into_iter().map(|id| (id, frozen_rows)).collect();
+                m.trainable_rows = prompt.into_iter().map(|id| (id, frozen_rows..usize::MAX)).collect();
             }
         } else {
             m.outside = prompt.into_iter().collect();
         }
         m
+    }
+
+    /// Task-specific mode factors (`CP_lambda`, `*.CP_attention`, `*.mlp_CP` with a leading task
+    /// axis): only the active task's slice may change.
+    pub fn with_task_factors(mut self, table: &ParamTable, active_task: usize) -> Self {
+        let factor = |n: &str| n == "CP_lambda" || n.ends_with(".CP_attention") || n.ends_with(".mlp_CP");
+        for (id, _) in table.names.iter().filter(|(_, n)| factor(n)) {
+            self.trainable_rows.insert(*id, active_task..active_task + 1);
+        }
+        self
     }
 }
 
@@ -158,18 +172,24 @@ impl ModuleMapper for Update<'_> {
             return param;
         }
         let Some(g) = self.grads.remove(&id) else { return param };
-        let frozen = self.opt.membership.frozen_rows.get(&id).copied().unwrap_or(0);
+        let trainable = self.opt.membership.trainable_rows.get(&id).cloned();
         let opt = &mut *self.opt;
         param.map(|t| {
             let dims = t.dims();
             let n = t.shape().num_elements();
             let old = t.clone().detach();
             let mut new = opt.update(id, old.clone().reshape([n]), g).reshape(dims);
-            if frozen > 0 {
-                // Exact freezing: earlier tasks' rows come back bit-identical (weight decay included).
+            if let Some(rows) = trainable {
+                // Exact freezing: rows outside the trainable range come back bit-identical.
                 let row: usize = dims[1..].iter().product();
-                let rows = 0..frozen * row;
-                let flat = new.reshape([n]).slice_assign(rows.clone(), old.reshape([n]).slice(rows));
+                let (start, end) = (rows.start.min(dims[0]) * row, rows.end.min(dims[0]) * row);
+                let (old, mut flat) = (old.reshape([n]), new.reshape([n]));
+                if start > 0 {
+                    flat = flat.slice_assign(0..start, old.clone().slice(0..start));
+                }
+                if end < n {
+                    flat = flat.slice_assign(end..n, old.slice(end..n));
+                }
                 new = flat.reshape(dims);
             }
             let new = new.detach();
