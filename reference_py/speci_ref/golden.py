@@ -232,12 +232,17 @@ def _first(out):
     return out[0] if isinstance(out, tuple) else out
 
 
-def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int) -> Case:
-    """The whole policy after `tasks` codebook expansions: loss, hooked outputs, grads, then 3 act() steps."""
+def expanded_policy(cfg: ResolvedConfig, seed: int, tasks: int):
+    """The policy from `seed`, its codebook expanded for tasks 1..`tasks`, in training mode."""
     policy = build_policy(cfg, seed)
     for k in range(1, tasks + 1):
         policy.start_task(k)
-    policy.train()
+    return policy.train()
+
+
+def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int) -> Case:
+    """The whole policy after `tasks` codebook expansions: loss, hooked outputs, grads, then 3 act() steps."""
+    policy = expanded_policy(cfg, seed, tasks)
     case = Case(name, f"whole {cfg.policy} ({cfg.variant}), training loss after {tasks} codebook expansions; "
                 "then 3 eval-mode act() steps (GMM parameters of the newest step)", cfg, seed)
     case.extra = {"tasks_expanded": tasks}
@@ -294,10 +299,7 @@ def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str) ->
     The initial state dict is the one stored in `init_case` (same config, seed and expansions).
     """
     from .train import make_optimizer, train_step
-    policy = build_policy(cfg, SEED)
-    for k in range(1, tasks + 1):
-        policy.start_task(k)
-    policy.train()
+    policy = expanded_policy(cfg, SEED, tasks)
     case = Case(name, f"{TRAIN_STEPS} AdamW steps of the whole tiny SPECI ({cfg.variant}) after {tasks} expansions: "
                 "loss and pre-clipping grad norm per step, final values of tracked parameters", cfg, SEED)
     case.extra = {"init_case": init_case, "steps": TRAIN_STEPS, "lr": 1e-3, "tasks_expanded": tasks,

@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from ..gmm import gmm_nll, gmm_sample
+from ..temporal import block_causal_mask
 
 ACTION_DIM = 7
 
@@ -36,6 +37,14 @@ class LatentQueue:
 
     def reset(self) -> None:
         self.items = []
+
+
+def temporal_decode(pe: nn.Module, transformer: nn.Module, tokens: torch.Tensor) -> torch.Tensor:
+    """PE + one block-causal transformer over (B, T, M, E) tokens; the language slot of each step."""
+    B, T, M, E = tokens.shape
+    x = tokens + pe(T)[None, :, None, :]
+    x = transformer(x.reshape(B, T * M, E), block_causal_mask(T, M), None)
+    return x.reshape(B, T, M, E)[:, :, 0]
 
 
 def with_time_axis(obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -16,8 +16,8 @@ from ..config import ResolvedConfig
 from ..decoders import ActionDecoder
 from ..gmm import GMMHead
 from ..perception import CAMERAS, ExtraModalityTokens, LanguageEncoder
-from ..temporal import SinusoidalPositionEncoding, block_causal_mask
-from .common import ACTION_DIM, LatentQueue, PolicyBase, with_time_axis
+from ..temporal import SinusoidalPositionEncoding
+from .common import ACTION_DIM, LatentQueue, PolicyBase, temporal_decode, with_time_axis
 
 PATCH = 8
 
@@ -73,10 +73,7 @@ class VitTPolicy(PolicyBase):
         return torch.cat([lang_t, summary, self.extra_encoder(obs)], dim=-2)
 
     def decode(self, tokens: torch.Tensor) -> torch.Tensor:
-        B, T, M, E = tokens.shape
-        x = tokens + self.temporal_position_encoding_fn(T)[None, :, None, :]
-        x = self.temporal_transformer(x.reshape(B, T * M, E), block_causal_mask(T, M), None)
-        return x.reshape(B, T, M, E)[:, :, 0]
+        return temporal_decode(self.temporal_position_encoding_fn, self.temporal_transformer, tokens)
 
     def head_params(self, batch: dict, train: bool):
         h = self.decode(self.encode(batch["obs"], batch["task_emb"]))
