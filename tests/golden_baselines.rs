@@ -39,11 +39,7 @@ fn resnet_t() {
         case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms());
     }
     let mut queue = ResnetTPolicy::queue(&cfg);
-    let emb = case.constant::<2>("input.act.task_emb");
-    for t in 0..3 {
-        let p = policy.step(&mut queue, &case.act_observation(t), emb.clone());
-        case.check_act(t, p);
-    }
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb));
     case.report();
 }
 
@@ -68,11 +64,7 @@ fn resnet_rnn() {
         case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms());
     }
     let mut state = None;
-    let emb = case.constant::<2>("input.act.task_emb");
-    for t in 0..3 {
-        let p = policy.step(&mut state, &case.act_observation(t), emb.clone());
-        case.check_act(t, p);
-    }
+    case.check_act_steps(|obs, emb| policy.step(&mut state, obs, emb));
     case.report();
 }
 
@@ -98,10 +90,6 @@ fn vit_t() {
         case.check_batch_norms(&format!("encoders.{i}"), vec![("conv.1".to_owned(), &enc.conv_bn), ("bn".to_owned(), &enc.bn)]);
     }
     let mut queue = VitTPolicy::queue(&cfg);
-    let emb = case.constant::<2>("input.act.task_emb");
-    for t in 0..3 {
-        let p = policy.step(&mut queue, &case.act_observation(t), emb.clone());
-        case.check_act(t, p);
-    }
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb));
     case.report();
 }

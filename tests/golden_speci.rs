@@ -49,11 +49,7 @@ fn speci_case(variant: &str, tasks: usize) {
 
     // Inference: three eval-mode control steps through the latent queue.
     let mut queue = LatentQueue::new(cfg.size.seq_len, cfg.switches.queue_padding);
-    let act_emb = case.constant::<2>("input.act.task_emb");
-    for t in 0..3 {
-        let p = policy.step(&mut queue, &case.act_observation(t), act_emb.clone());
-        case.check_act(t, p);
-    }
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb));
     case.report();
 }
 

@@ -169,6 +169,19 @@ impl Case {
         self.check(&format!("output.act.{t}.logits"), p.logits, FORWARD_TOL);
     }
 
+    /// The case's three eval-mode control steps: `step(observation, task_emb)` per step, checked
+    /// against `output.act.<t>.*`.
+    pub fn check_act_steps(
+        &mut self,
+        mut step: impl FnMut(&speci::model::layers::perception::Observation, Tensor<2>) -> speci::model::layers::GmmParams<2, 3>,
+    ) {
+        let emb = self.constant::<2>("input.act.task_emb");
+        for t in 0..3 {
+            let p = step(&self.act_observation(t), emb.clone());
+            self.check_act(t, p);
+        }
+    }
+
     /// The GMM outputs and the loss of a whole-model case (a baseline's loss is its NLL).
     pub fn check_head(&mut self, head: &speci::model::layers::GmmParams<3, 4>, nll: Tensor<1>, loss: Tensor<1>) {
         self.check("output.hook.policy_head", head.means.clone(), FORWARD_TOL);
