@@ -16,8 +16,9 @@ test: setup test-python test-rust
 test-python:
 	cd reference_py && $(PY) -m pytest -q
 
+# scripts/cargo.sh adds the one feature set (python,mujoco) and the library paths.
 test-rust:
-	PYO3_PYTHON=$(PY) $(CARGO) test --all-targets
+	bash scripts/cargo.sh test --all-targets
 
 golden: setup
 	cd reference_py && $(PY) -m speci_ref.golden --out ../golden

@@ -12,6 +12,6 @@ echo "reproduce: regenerating golden tensors (python -m speci_ref.golden) into $
 (cd reference_py && "$VENV/bin/python" -m speci_ref.golden --out "$out" --check ../golden)
 for v in paper official; do
   echo "reproduce: resolved config, speci / quick / $v:"
-  cargo run -q --bin speci -- config --size quick --variant "$v"
+  bash scripts/cargo.sh run -q --bin speci -- config --size quick --variant "$v"
 done
 echo "reproduce: not yet available: simulator benchmark, training, paper tables (see README.md status)."

@@ -88,6 +88,48 @@ if [ ! -f "$libero_stamp" ]; then
   echo "setup: LIBERO $LIBERO_VERSION: $n_bddl BDDL files verified and extracted"
 fi
 
+# --- MuJoCo 3.17.0 shared library (the `mujoco` cargo feature, issue 3 item 9) ------------------
+# mujoco-rs 7.0.0+mj-3.17.0 links libmujoco dynamically and checks mj_version() == 3017000 at run
+# time, so exactly 3.17.0 is needed. The PyPI wheel ships the library (it depends only on libc,
+# libm, libdl; the Python tag does not matter). We keep only the .so under third_party/mujoco/lib;
+# the Makefile points MUJOCO_DYNAMIC_LINK_DIR and LD_LIBRARY_PATH there. No MuJoCo Python package
+# is installed into the venv.
+MUJOCO_VERSION=3.17.0
+MUJOCO_WHEEL=mujoco-3.17.0-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl
+MUJOCO_SHA256=d66928d86a2d1b601bbaa4dc11db50214d17d5301bb8afd84721313b67ff0874
+MUJOCO_DIR="$PWD/third_party/mujoco"
+mujoco_stamp="$MUJOCO_DIR/.speci-stamp-${MUJOCO_SHA256:0:16}"
+if [ ! -f "$mujoco_stamp" ]; then
+  step "MuJoCo $MUJOCO_VERSION shared library into $MUJOCO_DIR/lib"
+  wheel="$LIBERO_CACHE/$MUJOCO_WHEEL"
+  if [ ! -f "$wheel" ] || ! echo "$MUJOCO_SHA256  $wheel" | sha256sum -c --quiet - >/dev/null 2>&1; then
+    rm -f "$wheel"
+    "$VENV/bin/pip" download -q --no-deps --only-binary :all: --python-version 3.11 \
+      --platform manylinux_2_28_x86_64 "mujoco==$MUJOCO_VERSION" -d "$LIBERO_CACHE"
+  fi
+  echo "$MUJOCO_SHA256  $wheel" | sha256sum -c --quiet - \
+    || { echo "setup: $wheel: sha256 mismatch, expected $MUJOCO_SHA256" >&2; exit 1; }
+  mkdir -p "$PWD/third_party"
+  rm -rf "$PWD"/third_party/.mujoco-*
+  scratch="$(mktemp -d "$PWD/third_party/.mujoco-XXXXXX")"
+  "$VENV/bin/python" - "$wheel" "$scratch" <<'PY'
+import sys, zipfile, pathlib
+wheel, out = sys.argv[1], pathlib.Path(sys.argv[2]) / "lib"
+out.mkdir(parents=True)
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        if name.startswith("mujoco/libmujoco.so") or name == "mujoco/LICENSE":
+            (out / pathlib.Path(name).name).write_bytes(z.read(name))
+PY
+  [ -f "$scratch/lib/libmujoco.so.$MUJOCO_VERSION" ] \
+    || { echo "setup: $wheel has no mujoco/libmujoco.so.$MUJOCO_VERSION" >&2; exit 1; }
+  ln -s "libmujoco.so.$MUJOCO_VERSION" "$scratch/lib/libmujoco.so"
+  rm -rf "$MUJOCO_DIR"
+  mv "$scratch" "$MUJOCO_DIR"
+  touch "$mujoco_stamp"
+  echo "setup: MuJoCo $MUJOCO_VERSION library verified and extracted"
+fi
+
 # --- Report tooling (issue 4): a font for the figures, headless Chromium for the HTML check ----
 # plotters lays out text with ab_glyph from DejaVu Sans (src/report/plots.rs); tests/report.rs
 # loads report.html in Debian's chromium. Installed only when missing; root is assumed (CI image).

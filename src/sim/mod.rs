@@ -3,8 +3,10 @@
 //!
 //! BDDL file ([`bddl`]) -> task registry ([`suites`]) -> scene description ([`scene`])
 //! -> physics, controller, renderer (later) -> success predicates ([`predicates`]).
+//! [`interface`] is the action/observation/camera contract between those stages.
 
 pub mod bddl;
+pub mod interface;
 pub mod predicates;
 pub mod rng;
 pub mod scene;

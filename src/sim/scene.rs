@@ -177,7 +177,7 @@ fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
 }
 
 /// `outer` composed with `inner` (inner expressed in outer's frame).
-fn compose(outer: &Pose, inner: &Pose) -> Pose {
+pub fn compose(outer: &Pose, inner: &Pose) -> Pose {
     let p = mat_vec(&outer.rot, inner.pos);
     Pose { pos: [0, 1, 2].map(|i| outer.pos[i] + p[i]), rot: mat_mul(&outer.rot, &inner.rot) }
 }
@@ -517,6 +517,16 @@ pub struct PlacedBody {
     pub support: String,
 }
 
+/// One primitive as drawn: its body, shape, world pose (cylinders along the pose's local z) and
+/// colour. Both the layout ([`Scene::visual_prims`]) and the physics world produce these.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct VisualPrim {
+    pub body: String,
+    pub primitive: Primitive,
+    pub pose: Pose,
+    pub colour: Rgb,
+}
+
 /// A sampled initial layout: body poses and joint values (keyed `<body>/<joint>`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Layout {
@@ -723,6 +733,26 @@ impl Scene {
                 link.parts.iter().map(move |p| BodyState::centred(compose(&world, &p.pose()), p.primitive.half_extents()))
             })
             .collect()
+    }
+
+    /// Every part of every body of a layout as a world-posed primitive with its colour: what
+    /// the renderer draws for a layout before any physics has run (`speci render`, contact sheet).
+    pub fn visual_prims(&self, layout: &Layout) -> Vec<VisualPrim> {
+        let mut out = Vec::new();
+        for body in layout.bodies.values() {
+            let model = &self.models[&body.name];
+            let links = model.link_poses(&self.joints_of(&body.name, layout));
+            for (link, lp) in model.links.iter().zip(&links) {
+                let world = compose(&body.pose, lp);
+                out.extend(link.parts.iter().map(|p| VisualPrim {
+                    body: body.name.clone(),
+                    primitive: p.primitive,
+                    pose: compose(&world, &p.pose()),
+                    colour: p.colour,
+                }));
+            }
+        }
+        out
     }
 
     /// Every part of every body of a layout as a world box, labelled `(body, part)`.
