@@ -11,7 +11,7 @@
 //! Cameras follow MuJoCo's convention: a camera looks along its local -z with local +y up.
 
 use super::predicates::Pose;
-use super::scene::VisualPrim;
+use super::scene::{VisualPrim, Workspace};
 
 /// Control frequency (Hz): one `Env::step` advances the world by 1/20 s.
 pub const CONTROL_HZ: f64 = 20.0;
@@ -61,4 +61,12 @@ pub struct CameraSpec {
 /// Anything that can draw a list of world-posed primitives from a camera.
 pub trait FrameRenderer: Send {
     fn render(&mut self, prims: &[VisualPrim], camera: &CameraSpec) -> Image;
+}
+
+/// Where the end effector starts an episode: 0.15 m behind and 0.25 m above the workspace
+/// centre, pointing straight down (local z = world -z), fingers opening along world y. This is
+/// roughly where LIBERO's Panda holds its gripper at `init_qpos` relative to the table.
+pub fn home_ee_pose(workspace: &Workspace) -> Pose {
+    let [ox, oy, oz] = workspace.offset;
+    Pose { pos: [ox - 0.15, oy, oz + 0.25], rot: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]] }
 }

@@ -487,6 +487,42 @@ impl Workspace {
         Workspace { name: class.workspace(), offset, size }
     }
 
+    /// The workspace's own primitives, shared by the physics world (as fixed colliders) and the
+    /// renderer: a 5 cm table top whose upper face is at `offset.z`, on four legs down to the
+    /// floor, plus the floor itself (a large thin slab whose top is z = 0). For the floor class
+    /// the workspace *is* the floor.
+    pub fn prims(&self) -> Vec<VisualPrim> {
+        const TOP_HALF_THICKNESS: f64 = 0.025;
+        const LEG_HALF_WIDTH: f64 = 0.025;
+        let floor = VisualPrim {
+            body: "floor".into(),
+            primitive: Primitive::Box { half: [3.0, 3.0, 0.05] },
+            pose: Pose::at([0.0, 0.0, -0.05]),
+            colour: [150, 140, 130],
+        };
+        if self.offset[2] <= 0.0 {
+            return vec![floor];
+        }
+        let [ox, oy, oz] = self.offset;
+        let [hx, hy] = [self.size[0] / 2.0, self.size[1] / 2.0];
+        let top = VisualPrim {
+            body: self.name.into(),
+            primitive: Primitive::Box { half: [hx, hy, TOP_HALF_THICKNESS] },
+            pose: Pose::at([ox, oy, oz - TOP_HALF_THICKNESS]),
+            colour: [186, 160, 120],
+        };
+        let leg_half_height = (oz - 2.0 * TOP_HALF_THICKNESS) / 2.0;
+        let legs = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)].map(|(sx, sy)| VisualPrim {
+            body: self.name.into(),
+            primitive: Primitive::Box { half: [LEG_HALF_WIDTH, LEG_HALF_WIDTH, leg_half_height] },
+            pose: Pose::at([ox + sx * (hx - 0.05), oy + sy * (hy - 0.05), leg_half_height]),
+            colour: [120, 100, 80],
+        });
+        let mut out = vec![floor, top];
+        out.extend(legs);
+        out
+    }
+
     /// A workspace region's site: LIBERO's `TargetZone` (half height 0.007, centred 5 mm below
     /// the surface, as `z_offset = 0.02` on a 5 cm table body puts it).
     pub fn zone(&self, rect: &super::bddl::Rect) -> SiteState {
