@@ -142,3 +142,29 @@ if [ ${#report_pkgs[@]} -gt 0 ]; then
   apt-get -o DPkg::Lock::Timeout=600 update -qq
   apt-get -o DPkg::Lock::Timeout=600 install -y -qq --no-install-recommends "${report_pkgs[@]}" >/dev/null
 fi
+
+# --- Stock lerobot for the LeRobot dataset interop test (issue 3 item 7) --------------------------
+# tests/data_lerobot.rs runs scripts/lerobot_check.py with lerobot 0.4.4 from PyPI, unmodified, in
+# its own venv so that its pins (huggingface-hub<0.36, datasets<5, ...) never touch the reference
+# venv. It gets exactly scripts/lerobot-requirements.txt (--no-deps: lerobot's dataset module and
+# what it imports, no robot/training extras). torch is not installed a second time (about 5 GB with
+# its CUDA libraries): a .pth file appends the reference venv's site-packages, read-only and after
+# the lerobot venv's own, so only what the lerobot venv lacks (torch and its CUDA libraries) comes
+# from there. pip must not see the reference's packages while installing, hence the .pth last.
+# Beside the reference venv by default (.venv-lerobot; CI's cache keeps both outside the clone).
+LEROBOT_VENV="${LEROBOT_VENV:-$VENV-lerobot}"
+lr_req=scripts/lerobot-requirements.txt
+ref_site="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+lr_stamp="$LEROBOT_VENV/.speci-stamp-$( { sha256sum "$lr_req"; echo "$ref_site"; } | sha256sum | cut -c1-16)"
+if [ ! -f "$lr_stamp" ]; then
+  step "lerobot venv at $LEROBOT_VENV"
+  base_py="$("$VENV/bin/python" -c 'import sys; print(sys._base_executable)')"
+  [ -x "$LEROBOT_VENV/bin/python" ] || "$base_py" -m venv "$LEROBOT_VENV"
+  lr_site="$("$LEROBOT_VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+  rm -f "$lr_site/zz-speci-reference-torch.pth" "$LEROBOT_VENV"/.speci-stamp-*
+  "$LEROBOT_VENV/bin/pip" install -q --no-deps -r "$lr_req"
+  echo "$ref_site" > "$lr_site/zz-speci-reference-torch.pth"
+  HF_HUB_OFFLINE=1 "$LEROBOT_VENV/bin/python" -c \
+    'import torch, lerobot, lerobot.datasets.lerobot_dataset; print(f"setup: lerobot {lerobot.__version__} (torch {torch.__version__} from the reference venv)")'
+  touch "$lr_stamp"
+fi

@@ -4,6 +4,7 @@
 //! Layout follows the paper's Figure 2; see `README.md` and `../shared/docs/architecture.md`.
 
 pub mod config;
+pub mod data;
 pub mod metrics;
 pub mod model;
 pub mod report;

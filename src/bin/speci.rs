@@ -40,6 +40,17 @@ enum Command {
         #[arg(long)]
         suite: Option<String>,
     },
+    /// Open a LeRobot v3.0 dataset (ours or a hub LIBERO conversion), check it and list its episodes.
+    Dataset {
+        /// The dataset folder (holding meta/ and data/).
+        root: PathBuf,
+        /// Feature-name mapping: speci, huggingface-vla, physical-intelligence.
+        #[arg(long, default_value = "speci")]
+        names: String,
+        /// Also decode every frame (images included) to check the data files.
+        #[arg(long)]
+        verify: bool,
+    },
 }
 
 /// reference_spec.md §6.2: c_kk of NBT as the paper defines it or as the authors' code computes it.
@@ -85,6 +96,7 @@ fn main() -> Result<()> {
         }
         Command::Report(args) => report(args)?,
         Command::Tasks { suite } => tasks(suite.as_deref())?,
+        Command::Dataset { root, names, verify } => dataset(&root, &names, verify)?,
     }
     Ok(())
 }
@@ -131,6 +143,27 @@ fn tasks(suite: Option<&str>) -> Result<()> {
             println!("      bddl:    {} ({})", t.language, t.problem_class.problem_name());
             println!("      goal:    {}", goal.join(" & "));
         }
+    }
+    Ok(())
+}
+
+/// `speci dataset`: the dataset's totals, tasks and episodes (and, with `--verify`, every frame read).
+fn dataset(root: &std::path::Path, names: &str, verify: bool) -> Result<()> {
+    use speci::data::lerobot::{DatasetReader, FeatureNames};
+    let mapping = FeatureNames::preset(names)
+        .with_context(|| format!("--names {names:?}: expected speci, huggingface-vla or physical-intelligence"))?;
+    let reader = DatasetReader::open(root, mapping)?;
+    println!("{}: {} episodes, {} frames, {} fps", root.display(), reader.num_episodes(), reader.total_frames(), reader.fps());
+    for (i, task) in reader.tasks().iter().enumerate() {
+        println!("  task {i:>3}  {task}");
+    }
+    for e in reader.episodes() {
+        println!("  episode {:>4}  {:>5} frames  file {:03}/{:03}  {}", e.episode_index, e.length, e.chunk_index, e.file_index, e.tasks.join(" | "));
+    }
+    if verify {
+        let episodes = reader.read_all()?;
+        let frames: usize = episodes.iter().map(|e| e.len()).sum();
+        println!("verified: {} episodes, {frames} frames decoded", episodes.len());
     }
     Ok(())
 }
