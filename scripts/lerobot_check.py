@@ -65,12 +65,45 @@ def check_stats(stats, key, samples, image):
             fail(f"stats.json {key}.{stat} has shape {np.asarray(stats[key][stat]).shape}, lerobot uses (3, 1, 1)")
 
 
+def check_arrow_types(root, names):
+    """The Arrow types pyarrow sees in our files: plain (not view or large) types, as datasets'
+    features for the info.json declare them, and pandas' index metadata on tasks.parquet."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    image = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+    want = {
+        names["agentview"]: image,
+        names["eye_in_hand"]: image,
+        names["state"]: pa.list_(pa.float32(), 8),
+        names["joint_state"]: pa.list_(pa.float32(), 7),
+        names["action"]: pa.list_(pa.float32(), 7),
+        "timestamp": pa.float32(),
+        "frame_index": pa.int64(),
+        "episode_index": pa.int64(),
+        "index": pa.int64(),
+        "task_index": pa.int64(),
+    }
+    for path in sorted(Path(root, "data").glob("*/*.parquet")):
+        schema = pq.read_schema(path)
+        got = {f.name: f.type for f in schema}
+        if got != want:
+            fail(f"{path}: Arrow schema {got}, expected {want}")
+    episodes = pq.read_schema(next(Path(root, "meta/episodes").glob("*/*.parquet")))
+    if episodes.field("tasks").type != pa.list_(pa.string()):
+        fail(f"meta/episodes tasks: {episodes.field('tasks').type}, expected list<string>")
+    tasks = pq.read_schema(Path(root, "meta/tasks.parquet"))
+    if tasks.field("__index_level_0__").type != pa.string() or b"pandas" not in (tasks.metadata or {}):
+        fail(f"meta/tasks.parquet: {tasks}, expected a string pandas index with pandas metadata")
+
+
 def check_ours(root, expected_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     expected = json.loads(Path(expected_path).read_text())
     names = expected["names"]
     episodes = expected["episodes"]
+    check_arrow_types(root, names)
     ds = LeRobotDataset("speci/check", root=root)
     total = sum(len(e["frames"]) for e in episodes)
     if ds.num_episodes != len(episodes) or len(ds) != total:

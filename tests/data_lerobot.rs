@@ -166,12 +166,13 @@ fn crashing_writer() {
 fn a_killed_writer_leaves_no_dataset() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("demos");
-    let status = Command::new(std::env::current_exe().unwrap())
+    let child = Command::new(std::env::current_exe().unwrap())
         .args(["--ignored", "--exact", "crashing_writer", "--nocapture", "--test-threads=1"])
         .env("SPECI_CRASH_DATASET", &root)
-        .status()
+        .output()
         .unwrap();
-    assert!(!status.success(), "the helper must die");
+    let log = String::from_utf8_lossy(&child.stdout);
+    assert!(!child.status.success() && log.contains("crashing_writer"), "the helper must run and die:\n{log}");
     assert!(!root.exists(), "nothing at the final path");
     let partial = listing(dir.path());
     assert_eq!(partial.len(), 1, "{partial:?}");
@@ -401,4 +402,38 @@ fn stock_lerobot_reads_our_dataset_and_we_read_lerobots() {
             }
         }
     }
+}
+
+#[test]
+fn record_episode_keeps_good_episodes_and_discards_failed_ones() {
+    use speci::data::record::{episode_progress, record_episode};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("demos");
+    let mut writer = DatasetWriter::create(&root, DatasetSpec::libero(4)).unwrap();
+    let progress = episode_progress(3);
+    let source = |episode: usize, len: usize, bad_at: Option<usize>| {
+        let mut t = 0;
+        move || {
+            (t < len).then(|| {
+                let (mut obs, action) = frame((4, 4), episode, t);
+                if bad_at == Some(t) {
+                    obs.eye_in_hand_rgb = Image::new(2, 2);
+                }
+                t += 1;
+                (obs, action)
+            })
+        }
+    };
+    let first = record_episode(&mut writer, "pick", source(0, 3, None), &progress).unwrap();
+    let e = record_episode(&mut writer, "place", source(1, 3, Some(2)), &progress).unwrap_err();
+    assert!(e.to_string().contains("episode 1, frame 2: eye_in_hand_rgb is 2x2"), "{e}");
+    let e = record_episode(&mut writer, "place", source(1, 0, None), &progress).unwrap_err();
+    assert!(e.to_string().contains("no frames"), "{e}");
+    let second = record_episode(&mut writer, "pick", source(1, 2, None), &progress).unwrap();
+    assert_eq!((first.episode_index, first.length, second.episode_index, second.length), (0, 3, 1, 2));
+    assert_eq!(progress.position(), 2);
+    writer.finish().unwrap();
+    let reader = DatasetReader::open(&root, FeatureNames::speci()).unwrap();
+    assert_eq!(reader.tasks(), ["pick"]);
+    assert_eq!(reader.episode(1).unwrap().action[1].to_vec(), f32s(&frame((4, 4), 1, 1).1));
 }

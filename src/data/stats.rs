@@ -59,8 +59,8 @@ fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
 /// Statistics of a fixed-width float feature, accumulated frame by frame.
 #[derive(Debug, Clone)]
 pub struct VectorStats {
-    /// Per dimension, every value seen (exact quantiles need them all; a few MB per 10^5 frames).
-    columns: Vec<Vec<f64>>,
+    /// Per dimension, every value seen (exact quantiles need them all; 4 bytes per value).
+    columns: Vec<Vec<f32>>,
 }
 
 impl VectorStats {
@@ -71,7 +71,7 @@ impl VectorStats {
     pub fn push(&mut self, row: &[f32]) {
         assert_eq!(row.len(), self.columns.len(), "VectorStats::push: row width");
         for (column, &v) in self.columns.iter_mut().zip(row) {
-            column.push(v as f64);
+            column.push(v);
         }
     }
 
@@ -98,9 +98,9 @@ impl VectorStats {
             count: n as u64,
         };
         for column in &self.columns {
-            let mean = column.iter().sum::<f64>() / n as f64;
-            let var = column.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
-            let mut sorted = column.clone();
+            let mut sorted: Vec<f64> = column.iter().map(|&v| v as f64).collect();
+            let mean = sorted.iter().sum::<f64>() / n as f64;
+            let var = sorted.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
             sorted.sort_by(f64::total_cmp);
             stats.min.push(sorted[0]);
             stats.max.push(sorted[n - 1]);

@@ -417,8 +417,8 @@ impl DatasetWriter {
             "total_frames": self.total_frames,
             "total_tasks": self.tasks.len(),
             "chunks_size": CHUNK_SIZE,
-            "data_files_size_in_mb": self.spec.data_file_size_mb,
-            "video_files_size_in_mb": VIDEO_FILE_SIZE_MB,
+            "data_files_size_in_mb": whole_if_integral(self.spec.data_file_size_mb),
+            "video_files_size_in_mb": whole_if_integral(VIDEO_FILE_SIZE_MB),
             "fps": self.spec.fps,
             "splits": {"train": format!("0:{}", self.episodes.len())},
             "data_path": DATA_PATH,
@@ -442,6 +442,15 @@ impl Drop for DatasetWriter {
             // Best effort: an unfinished dataset must not linger; nothing was at `root`.
             let _ = std::fs::remove_dir_all(&self.staging);
         }
+    }
+}
+
+/// `100` rather than `100.0` where the value is a whole number, as lerobot writes its sizes.
+fn whole_if_integral(v: f64) -> serde_json::Value {
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        serde_json::json!(v as i64)
+    } else {
+        serde_json::json!(v)
     }
 }
 
