@@ -44,7 +44,12 @@ fn stored(obs: &Observation, action: &[f64; 7]) -> (Vec<f32>, Vec<f32>, Vec<f32>
 }
 
 /// Writes `lengths.len()` episodes cycling through `tasks`; returns every frame written.
-fn write_dataset(root: &Path, spec: DatasetSpec, tasks: &[&str], lengths: &[usize]) -> Vec<(String, Vec<(Observation, [f64; 7])>)> {
+fn write_dataset(
+    root: &Path,
+    spec: DatasetSpec,
+    tasks: &[&str],
+    lengths: &[usize],
+) -> Vec<(String, Vec<(Observation, [f64; 7])>)> {
     let size = (spec.image_height, spec.image_width);
     let mut writer = DatasetWriter::create(root, spec).unwrap();
     let mut episodes = Vec::new();
@@ -124,7 +129,8 @@ proptest! {
 
 /// Entries of `dir` (file names), sorted.
 fn listing(dir: &Path) -> Vec<String> {
-    let mut names: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     names.sort();
     names
 }
@@ -180,7 +186,10 @@ fn a_killed_writer_leaves_no_dataset() {
     let partial_dir = dir.path().join(&partial[0]);
     assert!(partial_dir.join("data/chunk-000/file-000.parquet").is_file(), "the helper got as far as data files");
     for path in [&root, &partial_dir] {
-        assert!(matches!(DatasetReader::open(path, FeatureNames::speci()), Err(DataError::NotADataset { .. })), "{path:?}");
+        assert!(
+            matches!(DatasetReader::open(path, FeatureNames::speci()), Err(DataError::NotADataset { .. })),
+            "{path:?}"
+        );
     }
     // The next writer beside it removes the dead writer's folder.
     let written = write_dataset(&root, DatasetSpec::libero(4), &["task"], &[2]);
@@ -262,7 +271,8 @@ fn reader_errors_name_the_file_field_and_expectation() {
         write_dataset(&root, DatasetSpec::libero(4), &["t"], &[2, 1]);
         root
     };
-    let open_err = |root: &Path, names: FeatureNames| DatasetReader::open(root, names).err().expect("must fail").to_string();
+    let open_err =
+        |root: &Path, names: FeatureNames| DatasetReader::open(root, names).err().expect("must fail").to_string();
 
     let root = fresh("v21");
     edit_info(&root, |i| i["codebase_version"] = json!("v2.1"));
@@ -275,7 +285,10 @@ fn reader_errors_name_the_file_field_and_expectation() {
 
     let root = fresh("names");
     let e = open_err(&root, FeatureNames::physical_intelligence());
-    assert!(e.contains("info.json") && e.contains("feature \"image\" is missing") && e.contains("observation.images.image"), "{e}");
+    assert!(
+        e.contains("info.json") && e.contains("feature \"image\" is missing") && e.contains("observation.images.image"),
+        "{e}"
+    );
 
     let root = fresh("shape");
     edit_info(&root, |i| i["features"]["observation.state"]["shape"] = json!([9]));
@@ -302,7 +315,12 @@ fn reader_errors_name_the_file_field_and_expectation() {
     };
     let reader = DatasetReader::open(&root, names).unwrap();
     let e = reader.episode(0).unwrap_err().to_string();
-    assert!(e.contains("data/chunk-000/file-000.parquet") && e.contains("\"action\"") && e.contains("found shape [7], expected shape [8]"), "{e}");
+    assert!(
+        e.contains("data/chunk-000/file-000.parquet")
+            && e.contains("\"action\"")
+            && e.contains("found shape [7], expected shape [8]"),
+        "{e}"
+    );
 
     let root = fresh("tasks");
     std::fs::remove_file(root.join("meta/tasks.parquet")).unwrap();
@@ -393,12 +411,18 @@ fn stock_lerobot_reads_our_dataset_and_we_read_lerobots() {
         assert_eq!(episode.len(), frames.len());
         assert_eq!(episode.joint_state, None);
         for (t, f) in frames.iter().enumerate() {
-            let floats = |v: &Value| v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect::<Vec<_>>();
+            let floats =
+                |v: &Value| v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect::<Vec<_>>();
             assert_eq!(episode.state[t].to_vec(), floats(&f["state"]));
             assert_eq!(episode.action[t].to_vec(), floats(&f["action"]));
             for (image, key) in [(&episode.agentview[t], "agentview"), (&episode.eye_in_hand[t], "eye_in_hand")] {
                 assert_eq!((image.height, image.width), (h, w));
-                assert_eq!(image.rgb, unhex(f[key].as_str().unwrap()), "episode {} frame {t} {key}", episode.episode_index);
+                assert_eq!(
+                    image.rgb,
+                    unhex(f[key].as_str().unwrap()),
+                    "episode {} frame {t} {key}",
+                    episode.episode_index
+                );
             }
         }
     }
@@ -436,4 +460,27 @@ fn record_episode_keeps_good_episodes_and_discards_failed_ones() {
     let reader = DatasetReader::open(&root, FeatureNames::speci()).unwrap();
     assert_eq!(reader.tasks(), ["pick"]);
     assert_eq!(reader.episode(1).unwrap().action[1].to_vec(), f32s(&frame((4, 4), 1, 1).1));
+}
+
+/// A measurement, not a check: writer and reader throughput at LIBERO's 128 x 128 cameras.
+#[test]
+#[ignore = "measurement: cargo test --test data_lerobot -- --ignored --nocapture throughput"]
+fn throughput_at_128x128() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("demos");
+    let lengths = [150, 150, 150, 150];
+    let start = std::time::Instant::now();
+    write_dataset(&root, DatasetSpec::libero(128), &["task"], &lengths);
+    let write_s = start.elapsed().as_secs_f64();
+    let start = std::time::Instant::now();
+    let episodes = DatasetReader::open(&root, FeatureNames::speci()).unwrap().read_all().unwrap();
+    let read_s = start.elapsed().as_secs_f64();
+    let frames: usize = episodes.iter().map(|e| e.len()).sum();
+    let bytes: u64 = std::fs::read_dir(root.join("data/chunk-000")).unwrap().map(|e| e.unwrap().metadata().unwrap().len()).sum();
+    println!(
+        "{frames} frames: write {:.0} frames/s, read {:.0} frames/s, {:.1} kB per frame on disk",
+        frames as f64 / write_s,
+        frames as f64 / read_s,
+        bytes as f64 / frames as f64 / 1e3
+    );
 }

@@ -163,12 +163,9 @@ impl DatasetSpec {
 
     /// info.json `features`.
     pub(crate) fn features_json(&self) -> serde_json::Value {
-        let image = |h: usize, w: usize| {
-            serde_json::json!({"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channel"]})
-        };
-        let vector = |names: Vec<String>| {
-            serde_json::json!({"dtype": "float32", "shape": [names.len()], "names": names})
-        };
+        let image = |h: usize, w: usize| serde_json::json!({"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channel"]});
+        let vector =
+            |names: Vec<String>| serde_json::json!({"dtype": "float32", "shape": [names.len()], "names": names});
         let numbered = |prefix: &str, n: usize| (0..n).map(|i| format!("{prefix}_{i}")).collect::<Vec<_>>();
         let mut f = serde_json::Map::new();
         let n = &self.names;
@@ -248,9 +245,7 @@ pub(crate) fn decode_png(bytes: &[u8], path: &Path, field: &str) -> Result<Image
     buf.truncate(info.buffer_size());
     let rgb = match (info.color_type, info.bit_depth) {
         (png::ColorType::Rgb, png::BitDepth::Eight) => buf,
-        (png::ColorType::Rgba, png::BitDepth::Eight) => {
-            buf.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
-        }
+        (png::ColorType::Rgba, png::BitDepth::Eight) => buf.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
         (c, d) => return Err(bad(format!("a {c:?} {d:?} PNG"))),
     };
     Ok(Image { height: info.height as usize, width: info.width as usize, rgb })

@@ -21,14 +21,14 @@
 
 use super::{DataError, Result};
 use polars_arrow::array::{
-    Array, BinaryArray, BinaryViewArray, FixedSizeListArray, ListArray, PrimitiveArray, StructArray,
-    Utf8Array, Utf8ViewArray,
+    Array, BinaryArray, BinaryViewArray, FixedSizeListArray, ListArray, PrimitiveArray, StructArray, Utf8Array,
+    Utf8ViewArray,
 };
+use polars_arrow::datatypes::Metadata;
 use polars_arrow::datatypes::{ArrowDataType, ArrowSchema, Field};
 use polars_arrow::offset::Offsets;
 use polars_arrow::record_batch::RecordBatchT;
 use polars_parquet::read::{BasicDecompressor, PageReader};
-use polars_arrow::datatypes::Metadata;
 use polars_parquet::write::{
     CompressionOptions, FileWriter, KeyValue, RowGroupIterator, StatisticsOptions, Version, WriteOptions,
 };
@@ -42,7 +42,10 @@ pub(crate) enum Column {
     I64(Vec<i64>),
     F32(Vec<f32>),
     /// Row-major `rows x width` values.
-    F32Vector { values: Vec<f32>, width: usize },
+    F32Vector {
+        values: Vec<f32>,
+        width: usize,
+    },
     /// Encoded image files (PNG), `path` left null as lerobot's `embed_images` does.
     Image(Vec<Vec<u8>>),
     Str(Vec<String>),
@@ -68,8 +71,7 @@ impl Column {
             Column::F32Vector { values, width } => {
                 let rows = values.len() / width;
                 let dtype = fixed_size_list_f32(width);
-                FixedSizeListArray::new(dtype, rows, PrimitiveArray::<f32>::from_vec(values).boxed(), None)
-                    .boxed()
+                FixedSizeListArray::new(dtype, rows, PrimitiveArray::<f32>::from_vec(values).boxed(), None).boxed()
             }
             Column::Image(pngs) => {
                 let n = pngs.len();
@@ -203,7 +205,8 @@ pub(crate) fn write_parquet(path: &Path, columns: Vec<(String, Column)>, metadat
     for group in groups {
         writer.write(rows as u64, group.map_err(|e| err(e.to_string()))?).map_err(|e| err(e.to_string()))?;
     }
-    let mut footer = vec![KeyValue { key: "ARROW:schema".into(), value: Some(base64(&framed_schema_message(&declared))) }];
+    let mut footer =
+        vec![KeyValue { key: "ARROW:schema".into(), value: Some(base64(&framed_schema_message(&declared))) }];
     footer.extend(metadata.iter().map(|(k, v)| KeyValue { key: (*k).into(), value: Some(v.clone()) }));
     writer.end(Some(footer)).map_err(|e| err(e.to_string()))?;
     let file = writer.into_inner().into_inner().map_err(|e| DataError::io(path, e.into_error()))?;
@@ -262,8 +265,10 @@ impl Table {
 
     /// The footer's key-value pairs are not kept; callers that need them read them separately.
     fn chunks(&self, name: &str) -> Result<&[Box<dyn Array>]> {
-        self.columns.get(name).map(|(_, c)| c.as_slice()).ok_or_else(|| {
-            DataError::MissingFeature { path: self.path.clone(), feature: name.into(), expected: "a column".into() }
+        self.columns.get(name).map(|(_, c)| c.as_slice()).ok_or_else(|| DataError::MissingFeature {
+            path: self.path.clone(),
+            feature: name.into(),
+            expected: "a column".into(),
         })
     }
 
@@ -273,7 +278,12 @@ impl Table {
 
     fn no_nulls(&self, name: &str, array: &dyn Array) -> Result<()> {
         if array.null_count() > 0 {
-            return Err(DataError::mismatch(&self.path, name, format!("{} null values", array.null_count()), "no nulls"));
+            return Err(DataError::mismatch(
+                &self.path,
+                name,
+                format!("{} null values", array.null_count()),
+                "no nulls",
+            ));
         }
         Ok(())
     }
@@ -314,7 +324,12 @@ impl Table {
             let any = array.as_any();
             let values: &dyn Array = if let Some(a) = any.downcast_ref::<FixedSizeListArray>() {
                 if a.size() != width {
-                    return Err(DataError::mismatch(&self.path, name, format!("shape [{}]", a.size()), format!("shape [{width}]")));
+                    return Err(DataError::mismatch(
+                        &self.path,
+                        name,
+                        format!("shape [{}]", a.size()),
+                        format!("shape [{width}]"),
+                    ));
                 }
                 a.values().as_ref()
             } else if let Some(a) = any.downcast_ref::<ListArray<i64>>() {
@@ -322,7 +337,8 @@ impl Table {
                 let (start, end) = (*a.offsets().first() as usize, *a.offsets().last() as usize);
                 let sliced = a.values().sliced(start, end - start);
                 let mut flat = Vec::new();
-                extend_floats(&mut flat, sliced.as_ref()).ok_or_else(|| self.bad_type(name, array.as_ref(), &expected))?;
+                extend_floats(&mut flat, sliced.as_ref())
+                    .ok_or_else(|| self.bad_type(name, array.as_ref(), &expected))?;
                 out.extend(flat);
                 continue;
             } else if let Some(a) = any.downcast_ref::<ListArray<i32>>() {
@@ -330,7 +346,8 @@ impl Table {
                 let (start, end) = (*a.offsets().first() as usize, *a.offsets().last() as usize);
                 let sliced = a.values().sliced(start, end - start);
                 let mut flat = Vec::new();
-                extend_floats(&mut flat, sliced.as_ref()).ok_or_else(|| self.bad_type(name, array.as_ref(), &expected))?;
+                extend_floats(&mut flat, sliced.as_ref())
+                    .ok_or_else(|| self.bad_type(name, array.as_ref(), &expected))?;
                 out.extend(flat);
                 continue;
             } else {
@@ -373,7 +390,8 @@ impl Table {
         for array in self.chunks(name)? {
             self.no_nulls(name, array.as_ref())?;
             let any = array.as_any();
-            let (lengths, values): (Vec<usize>, Box<dyn Array>) = if let Some(a) = any.downcast_ref::<ListArray<i64>>() {
+            let (lengths, values): (Vec<usize>, Box<dyn Array>) = if let Some(a) = any.downcast_ref::<ListArray<i64>>()
+            {
                 let (s, e) = (*a.offsets().first() as usize, *a.offsets().last() as usize);
                 (a.offsets().lengths().collect(), a.values().sliced(s, e - s))
             } else if let Some(a) = any.downcast_ref::<ListArray<i32>>() {
@@ -383,7 +401,8 @@ impl Table {
                 return Err(self.bad_type(name, array.as_ref(), "list<string>"));
             };
             let mut flat = Vec::new();
-            extend_strings(&mut flat, values.as_ref()).ok_or_else(|| self.bad_type(name, array.as_ref(), "list<string>"))?;
+            extend_strings(&mut flat, values.as_ref())
+                .ok_or_else(|| self.bad_type(name, array.as_ref(), "list<string>"))?;
             let mut flat = flat.into_iter();
             out.extend(lengths.into_iter().map(|n| flat.by_ref().take(n).collect()));
         }
@@ -445,12 +464,7 @@ pub(crate) fn footer_metadata(path: &Path) -> Result<HashMap<String, String>> {
     let err = |message: String| DataError::Parquet { path: path.to_path_buf(), message };
     let mut file = std::fs::File::open(path).map_err(|e| DataError::io(path, e))?;
     let metadata = polars_parquet::read::read_metadata(&mut file).map_err(|e| err(e.to_string()))?;
-    Ok(metadata
-        .key_value_metadata
-        .unwrap_or_default()
-        .into_iter()
-        .filter_map(|kv| Some((kv.key, kv.value?)))
-        .collect())
+    Ok(metadata.key_value_metadata.unwrap_or_default().into_iter().filter_map(|kv| Some((kv.key, kv.value?))).collect())
 }
 
 #[cfg(test)]
@@ -474,7 +488,10 @@ mod tests {
         assert_eq!(t.rows, 3);
         assert_eq!(t.i64s("i").unwrap(), vec![1, -2, 3]);
         let f = t.f32s("f").unwrap();
-        assert_eq!(f.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), [0.5, f32::MIN_POSITIVE, -0.0f32].map(f32::to_bits));
+        assert_eq!(
+            f.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            [0.5, f32::MIN_POSITIVE, -0.0f32].map(f32::to_bits)
+        );
         assert_eq!(t.f32_vectors("v", 2).unwrap(), (0..6).map(|x| x as f32 / 3.0).collect::<Vec<_>>());
         assert!(matches!(t.f32_vectors("v", 3), Err(DataError::Mismatch { .. })));
         assert_eq!(t.image_bytes("img").unwrap(), vec![vec![1, 2], vec![], vec![255; 5]]);
@@ -488,7 +505,8 @@ mod tests {
     fn the_arrow_schema_declares_plain_types_and_carries_the_metadata() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.parquet");
-        let columns = vec![("img".into(), Column::Image(vec![vec![1]])), ("l".into(), Column::StrList(vec![vec!["a".into()]]))];
+        let columns =
+            vec![("img".into(), Column::Image(vec![vec![1]])), ("l".into(), Column::StrList(vec![vec!["a".into()]]))];
         write_parquet(&path, columns, &[("pandas", "{}".into())]).unwrap();
         let footer = footer_metadata(&path).unwrap();
         assert_eq!(footer.get("pandas").map(String::as_str), Some("{}"));

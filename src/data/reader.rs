@@ -86,7 +86,8 @@ impl DatasetReader {
             return Err(DataError::NotADataset { path: root });
         }
         let text = std::fs::read_to_string(&info_path).map_err(|e| DataError::io(&info_path, e))?;
-        let info: Value = serde_json::from_str(&text).map_err(|source| DataError::Json { path: info_path.clone(), source })?;
+        let info: Value =
+            serde_json::from_str(&text).map_err(|source| DataError::Json { path: info_path.clone(), source })?;
         check_version(&info_path, &info)?;
         let features = info.get("features").and_then(Value::as_object).ok_or_else(|| {
             DataError::mismatch(&info_path, "features", "nothing", "an object of feature definitions")
@@ -116,18 +117,34 @@ impl DatasetReader {
     fn check_totals(&self, info_path: &Path, info: &Value) -> Result<()> {
         let total_episodes = uint_field(info_path, info, "total_episodes")?;
         if total_episodes != self.episodes.len() {
-            return Err(DataError::mismatch(info_path, "total_episodes", total_episodes, format!("{} (rows of meta/episodes)", self.episodes.len())));
+            return Err(DataError::mismatch(
+                info_path,
+                "total_episodes",
+                total_episodes,
+                format!("{} (rows of meta/episodes)", self.episodes.len()),
+            ));
         }
         let total_frames = uint_field(info_path, info, "total_frames")?;
         let frames: usize = self.episodes.iter().map(|e| e.length).sum();
         if total_frames != frames {
-            return Err(DataError::mismatch(info_path, "total_frames", total_frames, format!("{frames} (sum of episode lengths)")));
+            return Err(DataError::mismatch(
+                info_path,
+                "total_frames",
+                total_frames,
+                format!("{frames} (sum of episode lengths)"),
+            ));
         }
         for (i, e) in self.episodes.iter().enumerate() {
             if e.episode_index != i || e.to < e.from || e.to - e.from != e.length {
                 let field = format!("meta/episodes row {i}");
-                let found = format!("episode_index {}, frames {}..{}, length {}", e.episode_index, e.from, e.to, e.length);
-                return Err(DataError::mismatch(self.root.join("meta/episodes"), field, found, format!("episode_index {i} and to - from = length")));
+                let found =
+                    format!("episode_index {}, frames {}..{}, length {}", e.episode_index, e.from, e.to, e.length);
+                return Err(DataError::mismatch(
+                    self.root.join("meta/episodes"),
+                    field,
+                    found,
+                    format!("episode_index {i} and to - from = length"),
+                ));
             }
         }
         Ok(())
@@ -161,7 +178,11 @@ impl DatasetReader {
     /// Reads one episode.
     pub fn episode(&self, episode_index: usize) -> Result<Episode> {
         let meta = self.episodes.get(episode_index).ok_or_else(|| {
-            DataError::Usage(format!("{}: episode {episode_index} does not exist ({} episodes)", self.root.display(), self.episodes.len()))
+            DataError::Usage(format!(
+                "{}: episode {episode_index} does not exist ({} episodes)",
+                self.root.display(),
+                self.episodes.len()
+            ))
         })?;
         let table = self.read_data_file(meta.chunk_index, meta.file_index)?;
         self.extract(&table, meta)
@@ -193,7 +214,11 @@ impl DatasetReader {
         let table = read_parquet(&path, Some(&wanted))?;
         for name in wanted {
             if !table.has(name) {
-                return Err(DataError::MissingFeature { path, feature: name.into(), expected: "a column (info.json lists it)".into() });
+                return Err(DataError::MissingFeature {
+                    path,
+                    feature: name.into(),
+                    expected: "a column (info.json lists it)".into(),
+                });
             }
         }
         Ok(table)
@@ -206,7 +231,12 @@ impl DatasetReader {
         let rows: Vec<usize> = (0..table.rows).filter(|&r| episode_index[r] == meta.episode_index as i64).collect();
         if rows.len() != meta.length {
             let found = format!("{} rows with episode_index {}", rows.len(), meta.episode_index);
-            return Err(DataError::mismatch(path, "episode_index", found, format!("{} (meta/episodes length)", meta.length)));
+            return Err(DataError::mismatch(
+                path,
+                "episode_index",
+                found,
+                format!("{} (meta/episodes length)", meta.length),
+            ));
         }
         let index = table.i64s("index")?;
         if let Some((k, &r)) = rows.iter().enumerate().find(|&(k, &r)| index[r] != (meta.from + k) as i64) {
@@ -218,7 +248,12 @@ impl DatasetReader {
         }
         let task_index = table.i64s("task_index")?[rows[0]];
         let task = usize::try_from(task_index).ok().and_then(|t| self.tasks.get(t)).ok_or_else(|| {
-            DataError::mismatch(path, "task_index", task_index, format!("an index into meta/tasks.parquet ({} tasks)", self.tasks.len()))
+            DataError::mismatch(
+                path,
+                "task_index",
+                task_index,
+                format!("an index into meta/tasks.parquet ({} tasks)", self.tasks.len()),
+            )
         })?;
         let n = &self.names;
         let timestamps = table.f32s("timestamp")?;
@@ -241,7 +276,12 @@ impl DatasetReader {
                 let field = format!("{name} (row {r})");
                 let image = decode_png(&bytes[r], &table.path, &field)?;
                 if (image.height, image.width) != (h, w) {
-                    return Err(DataError::mismatch(&table.path, field, format!("{}x{}", image.height, image.width), format!("{h}x{w} (info.json shape)")));
+                    return Err(DataError::mismatch(
+                        &table.path,
+                        field,
+                        format!("{}x{}", image.height, image.width),
+                        format!("{h}x{w} (info.json shape)"),
+                    ));
                 }
                 Ok(image)
             })
@@ -268,13 +308,22 @@ fn check_version(path: &Path, info: &Value) -> Result<()> {
 }
 
 fn uint_field(path: &Path, info: &Value, field: &str) -> Result<usize> {
-    info.get(field)
-        .and_then(Value::as_u64)
-        .map(|v| v as usize)
-        .ok_or_else(|| DataError::mismatch(path, field, info.get(field).map_or("nothing".into(), Value::to_string), "a non-negative integer"))
+    info.get(field).and_then(Value::as_u64).map(|v| v as usize).ok_or_else(|| {
+        DataError::mismatch(
+            path,
+            field,
+            info.get(field).map_or("nothing".into(), Value::to_string),
+            "a non-negative integer",
+        )
+    })
 }
 
-fn feature<'a>(path: &Path, features: &'a serde_json::Map<String, Value>, name: &str, expected: &str) -> Result<(&'a str, Vec<usize>)> {
+fn feature<'a>(
+    path: &Path,
+    features: &'a serde_json::Map<String, Value>,
+    name: &str,
+    expected: &str,
+) -> Result<(&'a str, Vec<usize>)> {
     let f = features.get(name).ok_or_else(|| DataError::MissingFeature {
         path: path.to_path_buf(),
         feature: name.into(),
@@ -285,7 +334,14 @@ fn feature<'a>(path: &Path, features: &'a serde_json::Map<String, Value>, name: 
         .get("shape")
         .and_then(Value::as_array)
         .and_then(|s| s.iter().map(|d| d.as_u64().map(|d| d as usize)).collect());
-    let shape = shape.ok_or_else(|| DataError::mismatch(path, format!("features.{name}.shape"), f.get("shape").map_or("nothing".into(), Value::to_string), "a list of sizes"))?;
+    let shape = shape.ok_or_else(|| {
+        DataError::mismatch(
+            path,
+            format!("features.{name}.shape"),
+            f.get("shape").map_or("nothing".into(), Value::to_string),
+            "a list of sizes",
+        )
+    })?;
     Ok((dtype, shape))
 }
 
@@ -296,9 +352,16 @@ fn image_feature(path: &Path, features: &serde_json::Map<String, Value>, name: &
     match dtype {
         "image" => {}
         "video" => {
-            return Err(DataError::mismatch(path, format!("features.{name}.dtype"), "\"video\" (mp4 frames)", "\"image\" (embedded PNG): decode video datasets with lerobot"));
+            return Err(DataError::mismatch(
+                path,
+                format!("features.{name}.dtype"),
+                "\"video\" (mp4 frames)",
+                "\"image\" (embedded PNG): decode video datasets with lerobot",
+            ));
         }
-        other => return Err(DataError::mismatch(path, format!("features.{name}.dtype"), format!("{other:?}"), expected)),
+        other => {
+            return Err(DataError::mismatch(path, format!("features.{name}.dtype"), format!("{other:?}"), expected))
+        }
     }
     match shape[..] {
         [h, w, 3] => Ok((h, w)),
@@ -311,10 +374,20 @@ fn vector_feature(path: &Path, features: &serde_json::Map<String, Value>, name: 
     let expected = format!("dtype float32 or float64, shape [{width}]");
     let (dtype, shape) = feature(path, features, name, &expected)?;
     if dtype != "float32" && dtype != "float64" {
-        return Err(DataError::mismatch(path, format!("features.{name}.dtype"), format!("{dtype:?}"), "\"float32\" or \"float64\""));
+        return Err(DataError::mismatch(
+            path,
+            format!("features.{name}.dtype"),
+            format!("{dtype:?}"),
+            "\"float32\" or \"float64\"",
+        ));
     }
     if shape != [width] {
-        return Err(DataError::mismatch(path, format!("features.{name}.shape"), format!("{shape:?}"), format!("[{width}]")));
+        return Err(DataError::mismatch(
+            path,
+            format!("features.{name}.shape"),
+            format!("{shape:?}"),
+            format!("[{width}]"),
+        ));
     }
     Ok(())
 }
@@ -322,7 +395,9 @@ fn vector_feature(path: &Path, features: &serde_json::Map<String, Value>, name: 
 /// Task strings by task_index: the pandas index column (ours and lerobot's), or a `task` column.
 fn read_tasks(path: &Path) -> Result<Vec<String>> {
     if !path.is_file() {
-        return Err(DataError::NotADataset { path: path.parent().and_then(Path::parent).unwrap_or(path).to_path_buf() });
+        return Err(DataError::NotADataset {
+            path: path.parent().and_then(Path::parent).unwrap_or(path).to_path_buf(),
+        });
     }
     let table = read_parquet(path, None)?;
     let index_column = footer_metadata(path)?
@@ -335,7 +410,11 @@ fn read_tasks(path: &Path) -> Result<Vec<String>> {
     } else if table.has("task") {
         table.strings("task")?
     } else {
-        return Err(DataError::MissingFeature { path: path.into(), feature: index_column, expected: "the task strings (pandas index or a `task` column)".into() });
+        return Err(DataError::MissingFeature {
+            path: path.into(),
+            feature: index_column,
+            expected: "the task strings (pandas index or a `task` column)".into(),
+        });
     };
     let indices = table.i64s("task_index")?;
     let mut tasks = vec![None; names.len()];
@@ -366,7 +445,11 @@ fn read_episodes(dir: &Path) -> Result<Vec<EpisodeMeta>> {
     }
     files.sort();
     if files.is_empty() {
-        return Err(DataError::MissingFeature { path: dir.into(), feature: "chunk-*/file-*.parquet".into(), expected: "episode metadata files".into() });
+        return Err(DataError::MissingFeature {
+            path: dir.into(),
+            feature: "chunk-*/file-*.parquet".into(),
+            expected: "episode metadata files".into(),
+        });
     }
     let mut out = Vec::new();
     for path in files {
@@ -377,8 +460,14 @@ fn read_episodes(dir: &Path) -> Result<Vec<EpisodeMeta>> {
                 .map(|v| usize::try_from(v).map_err(|_| DataError::mismatch(&path, name, v, "a non-negative integer")))
                 .collect()
         };
-        let (ep, len, chunk, file, from, to) =
-            (int("episode_index")?, int("length")?, int("data/chunk_index")?, int("data/file_index")?, int("dataset_from_index")?, int("dataset_to_index")?);
+        let (ep, len, chunk, file, from, to) = (
+            int("episode_index")?,
+            int("length")?,
+            int("data/chunk_index")?,
+            int("data/file_index")?,
+            int("dataset_from_index")?,
+            int("dataset_to_index")?,
+        );
         let tasks = t.string_lists("tasks")?;
         for r in 0..t.rows {
             out.push(EpisodeMeta {
@@ -396,5 +485,12 @@ fn read_episodes(dir: &Path) -> Result<Vec<EpisodeMeta>> {
     Ok(out)
 }
 
-const EPISODE_COLUMNS: [&str; 7] =
-    ["episode_index", "tasks", "length", "data/chunk_index", "data/file_index", "dataset_from_index", "dataset_to_index"];
+const EPISODE_COLUMNS: [&str; 7] = [
+    "episode_index",
+    "tasks",
+    "length",
+    "data/chunk_index",
+    "data/file_index",
+    "dataset_from_index",
+    "dataset_to_index",
+];

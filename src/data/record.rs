@@ -9,7 +9,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 /// Records one episode of `task` from `source`. A failed frame (bad image size, non-finite value)
 /// discards the whole episode and returns the error; an empty episode is discarded too.
-pub fn record_episode<S>(writer: &mut DatasetWriter, task: &str, mut source: S, progress: &ProgressBar) -> Result<EpisodeSummary>
+pub fn record_episode<S>(
+    writer: &mut DatasetWriter,
+    task: &str,
+    mut source: S,
+    progress: &ProgressBar,
+) -> Result<EpisodeSummary>
 where
     S: FnMut() -> Option<(Observation, [f64; ACTION_DIM])>,
 {

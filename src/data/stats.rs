@@ -164,7 +164,8 @@ impl ImageStats {
         for hist in &self.histogram {
             let level = |v: usize| v as f64 / 255.0;
             let mean = hist.iter().enumerate().map(|(v, &c)| c as f64 * level(v)).sum::<f64>() / n as f64;
-            let var = hist.iter().enumerate().map(|(v, &c)| c as f64 * (level(v) - mean).powi(2)).sum::<f64>() / n as f64;
+            let var =
+                hist.iter().enumerate().map(|(v, &c)| c as f64 * (level(v) - mean).powi(2)).sum::<f64>() / n as f64;
             stats.min.push(level(hist.iter().position(|&c| c > 0).expect("n > 0")));
             stats.max.push(level(hist.iter().rposition(|&c| c > 0).expect("n > 0")));
             stats.mean.push(mean);

@@ -7,8 +7,8 @@
 //! removed by the next [`DatasetWriter::create`] next to it once its process is gone.
 
 use super::lerobot::{
-    encode_png, format_path, next_file, DatasetSpec, CODEBASE_VERSION, CHUNK_SIZE, DATA_PATH, EPISODES_PATH,
-    JOINT_DIM, STATE_DIM, VIDEO_FILE_SIZE_MB,
+    encode_png, format_path, next_file, DatasetSpec, CHUNK_SIZE, CODEBASE_VERSION, DATA_PATH, EPISODES_PATH, JOINT_DIM,
+    STATE_DIM, VIDEO_FILE_SIZE_MB,
 };
 use super::parquet_io::{write_parquet, Column};
 use super::stats::{ImageStats, VectorStats};
@@ -139,7 +139,9 @@ impl DatasetWriter {
         let name = root
             .file_name()
             .and_then(|n| n.to_str())
-            .ok_or_else(|| DataError::Usage(format!("{}: a dataset path needs a UTF-8 final component", root.display())))?
+            .ok_or_else(|| {
+                DataError::Usage(format!("{}: a dataset path needs a UTF-8 final component", root.display()))
+            })?
             .to_string();
         let parent = root.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")).to_path_buf();
         std::fs::create_dir_all(&parent).map_err(|e| DataError::io(&parent, e))?;
@@ -185,7 +187,9 @@ impl DatasetWriter {
     pub fn begin_episode(&mut self, task: &str) -> Result<()> {
         self.check_usable()?;
         if self.open.is_some() {
-            return Err(DataError::Usage("begin_episode: the previous episode is still open (end_episode or discard_episode first)".into()));
+            return Err(DataError::Usage(
+                "begin_episode: the previous episode is still open (end_episode or discard_episode first)".into(),
+            ));
         }
         if task.is_empty() {
             return Err(DataError::Usage("begin_episode: the task string is empty".into()));
@@ -205,7 +209,10 @@ impl DatasetWriter {
         let global_index = self.total_frames + self.open.as_ref().map_or(0, |e| e.frames.len());
         let (h, w) = (self.spec.image_height, self.spec.image_width);
         let fps = self.spec.fps as f64;
-        let open = self.open.as_mut().ok_or_else(|| DataError::Usage("push_frame: no open episode (begin_episode first)".into()))?;
+        let open = self
+            .open
+            .as_mut()
+            .ok_or_else(|| DataError::Usage("push_frame: no open episode (begin_episode first)".into()))?;
         let frame = open.frames.len();
         let at = |what: &str| format!("episode {episode_index}, frame {frame}: {what}");
         for (name, image) in [("agentview_rgb", &obs.agentview_rgb), ("eye_in_hand_rgb", &obs.eye_in_hand_rgb)] {
@@ -285,7 +292,9 @@ impl DatasetWriter {
     /// After an I/O error the buffered frames are gone: the writer refuses everything but drop.
     fn check_usable(&self) -> Result<()> {
         if self.failed {
-            return Err(DataError::Usage("an earlier write failed; this dataset cannot be completed (drop the writer)".into()));
+            return Err(DataError::Usage(
+                "an earlier write failed; this dataset cannot be completed (drop the writer)".into(),
+            ));
         }
         Ok(())
     }
@@ -322,7 +331,9 @@ impl DatasetWriter {
     pub fn finish(mut self) -> Result<PathBuf> {
         self.check_usable()?;
         if self.open.is_some() {
-            return Err(DataError::Usage("finish: an episode is still open (end_episode or discard_episode first)".into()));
+            return Err(DataError::Usage(
+                "finish: an episode is still open (end_episode or discard_episode first)".into(),
+            ));
         }
         if self.episodes.is_empty() {
             return Err(DataError::Usage("finish: no episodes recorded".into()));
