@@ -151,7 +151,7 @@ fn dropping_an_unfinished_writer_leaves_nothing() {
     assert!(matches!(DatasetReader::open(&root, FeatureNames::speci()), Err(DataError::NotADataset { .. })));
 }
 
-/// Helper for `a_killed_writer_leaves_no_dataset`: records episodes and aborts before `finish`.
+/// Helper for `a_killed_writer_leaves_no_dataset`: records episodes and is killed before `finish`.
 #[test]
 #[ignore = "helper: run as a child process by a_killed_writer_leaves_no_dataset"]
 fn crashing_writer() {
@@ -165,7 +165,9 @@ fn crashing_writer() {
         writer.push_frame(&obs, &action).unwrap();
         writer.end_episode().unwrap();
     }
-    std::process::abort();
+    // SIGKILL: no destructor runs and, unlike abort, no core file is dumped.
+    let _ = Command::new("kill").args(["-KILL", &std::process::id().to_string()]).status();
+    std::process::abort(); // not reached unless `kill` is missing
 }
 
 #[test]
@@ -462,25 +464,51 @@ fn record_episode_keeps_good_episodes_and_discards_failed_ones() {
     assert_eq!(reader.episode(1).unwrap().action[1].to_vec(), f32s(&frame((4, 4), 1, 1).1));
 }
 
-/// A measurement, not a check: writer and reader throughput at LIBERO's 128 x 128 cameras.
+/// A measurement, not a check: writer and reader throughput at LIBERO's 128 x 128 cameras, for
+/// smooth images (the test pattern, PNG-friendly) and uniform noise (PNG's worst case).
 #[test]
 #[ignore = "measurement: cargo test --test data_lerobot -- --ignored --nocapture throughput"]
 fn throughput_at_128x128() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("demos");
-    let lengths = [150, 150, 150, 150];
-    let start = std::time::Instant::now();
-    write_dataset(&root, DatasetSpec::libero(128), &["task"], &lengths);
-    let write_s = start.elapsed().as_secs_f64();
-    let start = std::time::Instant::now();
-    let episodes = DatasetReader::open(&root, FeatureNames::speci()).unwrap().read_all().unwrap();
-    let read_s = start.elapsed().as_secs_f64();
-    let frames: usize = episodes.iter().map(|e| e.len()).sum();
-    let bytes: u64 = std::fs::read_dir(root.join("data/chunk-000")).unwrap().map(|e| e.unwrap().metadata().unwrap().len()).sum();
-    println!(
-        "{frames} frames: write {:.0} frames/s, read {:.0} frames/s, {:.1} kB per frame on disk",
-        frames as f64 / write_s,
-        frames as f64 / read_s,
-        bytes as f64 / frames as f64 / 1e3
-    );
+    for noise in [false, true] {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("demos");
+        let mut writer = DatasetWriter::create(&root, DatasetSpec::libero(128)).unwrap();
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut frames = Vec::new();
+        for t in 0..150 {
+            let (mut obs, action) = frame((128, 128), 0, t);
+            if noise {
+                for v in obs.agentview_rgb.rgb.iter_mut().chain(obs.eye_in_hand_rgb.rgb.iter_mut()) {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    *v = (seed >> 56) as u8;
+                }
+            }
+            frames.push((obs, action));
+        }
+        let start = std::time::Instant::now();
+        for _episode in 0..4 {
+            writer.begin_episode("task").unwrap();
+            for (obs, action) in &frames {
+                writer.push_frame(obs, action).unwrap();
+            }
+            writer.end_episode().unwrap();
+        }
+        writer.finish().unwrap();
+        let write_s = start.elapsed().as_secs_f64();
+        let start = std::time::Instant::now();
+        let episodes = DatasetReader::open(&root, FeatureNames::speci()).unwrap().read_all().unwrap();
+        let read_s = start.elapsed().as_secs_f64();
+        let n: usize = episodes.iter().map(|e| e.len()).sum();
+        let bytes: u64 =
+            std::fs::read_dir(root.join("data/chunk-000")).unwrap().map(|e| e.unwrap().metadata().unwrap().len()).sum();
+        println!(
+            "{} images, {n} frames: write {:.0} frames/s, read {:.0} frames/s, {:.1} kB per frame on disk",
+            if noise { "noise" } else { "smooth" },
+            n as f64 / write_s,
+            n as f64 / read_s,
+            bytes as f64 / n as f64 / 1e3
+        );
+    }
 }
