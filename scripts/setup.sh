@@ -162,7 +162,17 @@ if [ ! -f "$lr_stamp" ]; then
   [ -x "$LEROBOT_VENV/bin/python" ] || "$base_py" -m venv "$LEROBOT_VENV"
   lr_site="$("$LEROBOT_VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
   rm -f "$lr_site/zz-speci-reference-torch.pth" "$LEROBOT_VENV"/.speci-stamp-*
-  "$LEROBOT_VENV/bin/pip" install -q --no-deps -r "$lr_req"
+  # The registry's answers are not cached by pip here, so keep the pinned files ourselves: a
+  # re-created venv then installs offline from them in seconds.
+  lr_wheels="$LIBERO_CACHE/lerobot-wheels-$(sha256sum "$lr_req" | cut -c1-16)"
+  if [ ! -d "$lr_wheels" ]; then
+    mkdir -p "$LIBERO_CACHE"
+    rm -rf "$LIBERO_CACHE"/.lerobot-wheels-*   # left over by an interrupted run
+    scratch="$(mktemp -d "$LIBERO_CACHE/.lerobot-wheels-XXXXXX")"
+    "$LEROBOT_VENV/bin/pip" download -q --no-deps -r "$lr_req" -d "$scratch"
+    mv "$scratch" "$lr_wheels"
+  fi
+  "$LEROBOT_VENV/bin/pip" install -q --no-deps --no-index --find-links "$lr_wheels" -r "$lr_req"
   echo "$ref_site" > "$lr_site/zz-speci-reference-torch.pth"
   HF_HUB_OFFLINE=1 "$LEROBOT_VENV/bin/python" -c \
     'import torch, lerobot, lerobot.datasets.lerobot_dataset; print(f"setup: lerobot {lerobot.__version__} (torch {torch.__version__} from the reference venv)")'
