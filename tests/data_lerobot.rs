@@ -239,7 +239,7 @@ fn bad_frames_and_misuse_are_refused() {
     usage(writer.push_frame(&obs, &nan), "action[4] = NaN");
     let mut huge = obs.clone();
     huge.joint_states[2] = 1e300; // finite in f64, infinite in f32
-    usage(writer.push_frame(&huge, &action), "joint_states[2] = inf");
+    usage(writer.push_frame(&huge, &action), "joint_states[2] = 1e300 is not a finite float32");
     usage(writer.end_episode().map(|_| ()), "no frames");
     writer.push_frame(&obs, &action).unwrap();
     let writer_finish = |w: DatasetWriter| w.finish().map(|_| ());

@@ -221,9 +221,14 @@ impl DatasetWriter {
         let state: Vec<f32> = obs.ee_states.iter().chain(&obs.gripper_states).map(|&v| v as f32).collect();
         let joints: Vec<f32> = obs.joint_states.iter().map(|&v| v as f32).collect();
         let act: Vec<f32> = action.iter().map(|&v| v as f32).collect();
-        for (name, values) in [("state", &state), ("joint_states", &joints), ("action", &act)] {
-            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-                return Err(DataError::Usage(at(&format!("{name}[{i}] = {} is not a finite float32", values[i]))));
+        let sources: [(&str, Vec<f64>, &[f32]); 3] = [
+            ("state", obs.ee_states.iter().chain(&obs.gripper_states).copied().collect(), &state),
+            ("joint_states", obs.joint_states.to_vec(), &joints),
+            ("action", action.to_vec(), &act),
+        ];
+        for (name, source, stored) in sources {
+            if let Some(i) = stored.iter().position(|v| !v.is_finite()) {
+                return Err(DataError::Usage(at(&format!("{name}[{i}] = {:e} is not a finite float32", source[i]))));
             }
         }
         let pngs = [encode_png(&obs.agentview_rgb), encode_png(&obs.eye_in_hand_rgb)];
