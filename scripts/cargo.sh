@@ -9,8 +9,10 @@
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 VENV="${VENV:-$root/.venv}"
-export PYO3_PYTHON="$VENV/bin/python"
-export MUJOCO_DYNAMIC_LINK_DIR="$root/third_party/mujoco/lib"
+# Resolved paths: pyo3 and mujoco-rs rebuild whenever these variables change, so every checkout
+# (worktrees with symlinked .venv/third_party included) must pass the same strings.
+export PYO3_PYTHON="$(realpath "$VENV/bin/python")"
+export MUJOCO_DYNAMIC_LINK_DIR="$(realpath "$root/third_party/mujoco/lib")"
 py_libdir="$("$PYO3_PYTHON" -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')"
 export LD_LIBRARY_PATH="$MUJOCO_DYNAMIC_LINK_DIR:$py_libdir${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 features="${SPECI_CARGO_FEATURES-python,mujoco}"
