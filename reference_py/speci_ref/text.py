@@ -29,6 +29,35 @@ MAX_TOKENS = 25
 MINILM_SHA256 = "53aa51172d142c89d9012cce15ae4d6cc0ca6895895114379cacb4fab128d9db"
 REPO = Path(__file__).resolve().parents[2]
 CACHE = REPO / "data" / "task_embeddings.safetensors"
+# Tokenizer + encoder cases for the Rust port (tests/model_text.rs): `python -m speci_ref.text --write-fixture`.
+FIXTURE = REPO / "reference_py" / "tests" / "data" / "text_encoder_cases.json"
+# Strings that exercise each step of BERT's tokenizer: case, punctuation and ASCII symbols, accents
+# (NFD + dropping non-spacing marks), unknown words (sub-word pieces and [UNK]), control and
+# zero-width characters, CJK spacing, scripts whose NFD leaves spacing marks or jamo, special-token
+# literals, the 100-character word limit, and truncation at MAX_TOKENS.
+TRICKY_TEXTS = [
+    "open the top drawer of the cabinet",
+    "Put the BOWL on the plate, then push it!",
+    "put the bowl (left) on the plate's edge; 50% done... ok?",
+    "move 5cm -> left + up = $3 ~ ^ | `x` <y> {z} [w] @home #1 & _under_",
+    "caf\u00e9 na\u00efve r\u00e9sum\u00e9 \u00c5ngstr\u00f6m \u00fcber se\u00f1or fa\u00e7ade",
+    "\u201cdon\u2019t\u201d \u2013 stop\u2026 \u00bfqu\u00e9? \u00a1s\u00ed!",
+    "pick up the xylophonequartzblorp and the zyzzyva",
+    "robot \U0001F916 emoji \u2603 snowman \u2764\ufe0f",
+    "turn\ton the\nstove\r\n now\u0000 please\u200b ok\u00ad\u0085end",
+    "non\u00a0breaking\u2003em\u3000ideographic spaces",
+    "\u628a\u7897\u653e\u5728\u76d8\u5b50\u4e0a",
+    "\u0395\u03bb\u03bb\u03b7\u03bd\u03b9\u03ba\u03ac \u041f\u0440\u0438\u0432\u0435\u0442 \u043c\u0438\u0440",
+    "\ud55c\uad6d\uc5b4 \u0939\u093f\u0928\u094d\u0926\u0940 \u0627\u0644\u0639\u0631\u0628\u064a\u0629",
+    "\u0130stanbul STRASSE \u1e9e \uff21\uff22\uff23 \ufb01ne",
+    "open [MASK] drawer [SEP] now [UNK] then[CLS]x [pad]",
+    "a" * 101 + " short " + "b" * 100,
+    "a much longer instruction " * 8,
+    "put both the alphabet soup and the tomato sauce in the basket, then put the cream cheese box in the basket too",
+    "",
+    "   ",
+    "\u039f\u0394\u039f\u03a3 \u00df",
+]
 
 
 def minilm_dir() -> Path:
@@ -117,14 +146,37 @@ def write_cache(path: Path = CACHE) -> None:
     tmp.replace(path)
 
 
+def write_fixture(path: Path = FIXTURE) -> None:
+    """Token ids of the cached texts and of TRICKY_TEXTS, and the embeddings of TRICKY_TEXTS."""
+    enc = minilm()
+    cached = sorted(load_cached_embeddings())
+    tricky = [{"text": t, "ids": enc.tokenize(t), "embedding": e.tolist()}
+              for t, e in zip(TRICKY_TEXTS, enc.encode(TRICKY_TEXTS))]
+    head = {"generator": "cd reference_py && python -m speci_ref.text --write-fixture",
+            "encoder": "all-MiniLM-L6-v2", "sha256": MINILM_SHA256, "max_tokens": MAX_TOKENS}
+    # One case per line (ASCII, \\u escapes), so a change shows up as a readable diff.
+    lines = ["{", *(f" {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items())]
+    for key, cases in (("cached", [{"text": t, "ids": enc.tokenize(t)} for t in cached]), ("tricky", tricky)):
+        body = ",\n".join(f"  {json.dumps(c)}" for c in cases)
+        lines.append(f' {json.dumps(key)}: [\n{body}\n ]' + ("," if key == "cached" else ""))
+    lines.append("}")
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description="Frozen MiniLM text encoder and the instruction-embedding cache")
     ap.add_argument("--write", action="store_true", help=f"(re)write {CACHE.relative_to(REPO)}")
+    ap.add_argument("--write-fixture", action="store_true", help=f"(re)write {FIXTURE.relative_to(REPO)}")
     ap.add_argument("text", nargs="*", help="texts to embed (prints the first 5 dims)")
     args = ap.parse_args()
     if args.write:
         write_cache()
         print(f"wrote {CACHE}")
+    if args.write_fixture:
+        write_fixture()
+        print(f"wrote {FIXTURE}")
     if args.text:
         for t, e in zip(args.text, minilm().encode(args.text)):
             print(t, e[:5].tolist())

@@ -5,7 +5,9 @@ import torch
 
 from speci_ref import golden
 from speci_ref.instructions import SUITES, all_instructions, bddl_languages, instruction_from_filename
-from speci_ref.text import MAX_TOKENS, load_cached_embeddings, minilm, minilm_dir
+import json
+
+from speci_ref.text import FIXTURE, MAX_TOKENS, TRICKY_TEXTS, load_cached_embeddings, minilm, minilm_dir
 
 GOLDEN = Path(__file__).resolve().parents[2] / "golden"
 
@@ -35,6 +37,20 @@ def test_cache_holds_both_instruction_texts_and_equals_the_encoder():
     fresh = minilm().encode(texts)
     stored = torch.stack([cache[t] for t in texts])
     assert (fresh - stored).abs().max().item() < 1e-6
+
+
+def test_rust_fixture_is_current_and_vocab_txt_is_the_tokenizers_vocabulary():
+    """tests/model_text.rs reads vocab.txt and this fixture; both must say what the reference does."""
+    enc = minilm()
+    lines = (minilm_dir() / "vocab.txt").read_text(encoding="utf-8").split("\n")
+    assert lines[-1] == "" and {t: i for i, t in enumerate(lines[:-1])} == enc.tokenizer.get_vocab()
+    doc = json.loads(FIXTURE.read_text())
+    assert [c["text"] for c in doc["cached"]] == sorted(load_cached_embeddings())
+    assert [c["text"] for c in doc["tricky"]] == TRICKY_TEXTS
+    for case in doc["cached"] + doc["tricky"]:
+        assert enc.tokenize(case["text"]) == case["ids"], case["text"]
+    stored = torch.tensor([c["embedding"] for c in doc["tricky"]])
+    assert (enc.encode(TRICKY_TEXTS) - stored).abs().max().item() == 0.0, "stale: python -m speci_ref.text --write-fixture"
 
 
 def test_instructions_are_derived_from_the_bddl_file_names():

@@ -40,6 +40,29 @@ enum Command {
         #[arg(long)]
         suite: Option<String>,
     },
+    /// Embed texts with the frozen text encoder (all-MiniLM-L6-v2): token ids, first dims, norm;
+    /// or rebuild the instruction-embedding cache (`--write-cache`).
+    Embed(EmbedArgs),
+}
+
+#[derive(clap::Args)]
+struct EmbedArgs {
+    /// Texts to embed.
+    texts: Vec<String>,
+    /// A BERT-family model directory (config.json, model.safetensors, vocab.txt) instead of the
+    /// pinned all-MiniLM-L6-v2 found in the venv (whose sha256 is checked).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// How many leading dimensions to print.
+    #[arg(long, default_value_t = 5)]
+    dims: usize,
+    /// Rebuild the cache of the 40 instructions and their BDDL (:language) texts, as
+    /// `python -m speci_ref.text --write` does.
+    #[arg(long)]
+    write_cache: bool,
+    /// Where the cache lives (default: the repository's data/task_embeddings.safetensors).
+    #[arg(long)]
+    cache: Option<PathBuf>,
 }
 
 /// reference_spec.md §6.2: c_kk of NBT as the paper defines it or as the authors' code computes it.
@@ -85,6 +108,7 @@ fn main() -> Result<()> {
         }
         Command::Report(args) => report(args)?,
         Command::Tasks { suite } => tasks(suite.as_deref())?,
+        Command::Embed(args) => embed(args)?,
     }
     Ok(())
 }
@@ -131,6 +155,36 @@ fn tasks(suite: Option<&str>) -> Result<()> {
             println!("      bddl:    {} ({})", t.language, t.problem_class.problem_name());
             println!("      goal:    {}", goal.join(" & "));
         }
+    }
+    Ok(())
+}
+
+/// `speci embed`: print each text's tokens and embedding summary; optionally rebuild the cache.
+fn embed(args: EmbedArgs) -> Result<()> {
+    use speci::model::text::{self, TextEncoder};
+    let device = burn::tensor::Device::flex();
+    let start = std::time::Instant::now();
+    let encoder = match &args.model {
+        Some(dir) => TextEncoder::open(dir, None, &device),
+        None => TextEncoder::minilm(&device),
+    }
+    .context("loading the text encoder")?;
+    eprintln!("{} ({}), dim {}, sha256 {}, loaded in {:.2} s", encoder.name, encoder.model_dir.display(), encoder.dim(),
+        encoder.sha256, start.elapsed().as_secs_f64());
+    for t in &args.texts {
+        let ids = encoder.tokenize(t);
+        let e = encoder.embed(t);
+        let norm = e.iter().map(|x| x * x).sum::<f32>().sqrt();
+        let head: Vec<String> = e.iter().take(args.dims).map(|x| format!("{x:.6}")).collect();
+        println!("{t:?}\n  ids  {ids:?}\n  emb  [{}, ...]  norm {norm:.6}", head.join(", "));
+    }
+    if args.write_cache {
+        let path = args.cache.unwrap_or_else(text::default_cache_path);
+        let files = speci::sim::suites::LiberoFiles::locate()?;
+        let texts = text::cache_texts(&files).with_context(|| format!("reading the instructions from {}", files.root.display()))?;
+        let start = std::time::Instant::now();
+        let cache = text::write_embedding_cache(&encoder, &texts, &path).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {} ({} texts, {:.2} s)", path.display(), cache.embeddings.len(), start.elapsed().as_secs_f64());
     }
     Ok(())
 }

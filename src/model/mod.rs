@@ -10,7 +10,8 @@
 //! * [`layers`]: what they share (perception, decoders, attention, GMM head, ResNet trunk);
 //! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-12), [`topk`] (torch's tie-breaking);
 //! * [`train`]: AdamW as torch computes it, global-norm clipping, exact freezing;
-//! * [`state`]: state dicts, the builder, seeded sections.
+//! * [`state`]: state dicts, the builder, seeded sections;
+//! * [`text`]: the frozen text encoder (BERT WordPiece + all-MiniLM-L6-v2) and the embedding cache.
 //!
 //! Parity with `reference_py` is tested against golden/ in tests/golden_*.rs.
 
@@ -21,6 +22,7 @@ pub mod resnet_rnn;
 pub mod resnet_t;
 pub mod speci;
 pub mod state;
+pub mod text;
 pub mod topk;
 pub mod train;
 pub mod vit_t;

@@ -20,6 +20,8 @@ use std::rc::Rc;
 pub enum ModelError {
     #[error("{path}: cannot read: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: cannot write: {message}")]
+    Write { path: PathBuf, message: String },
     #[error("{path}: not a safetensors file: {message}")]
     Safetensors { path: PathBuf, message: String },
     #[error("tensor `{name}`: unsupported dtype {dtype} (expected F32, I64 or U8)")]
@@ -132,6 +134,7 @@ impl StateDict {
     }
 
     /// Write as safetensors (f32 / i64 / u8 little-endian), readable by `safetensors.torch.load_file`.
+    /// Atomic: a temporary file next to `path`, then a rename, so a crash never leaves half a checkpoint.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         let encoded: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = self.tensors.iter()
             .map(|(name, t)| {
@@ -149,8 +152,12 @@ impl StateDict {
                 .map_err(|e| ModelError::Invalid { what: format!("tensor `{name}`"), message: e.to_string() })?;
             views.push((name.clone(), view));
         }
-        safetensors::serialize_to_file(views, &None, path)
-            .map_err(|e| ModelError::Safetensors { path: path.to_owned(), message: e.to_string() })
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".tmp");
+        let tmp = PathBuf::from(tmp);
+        safetensors::serialize_to_file(views, &None, &tmp)
+            .map_err(|e| ModelError::Write { path: tmp.clone(), message: e.to_string() })?;
+        std::fs::rename(&tmp, path).map_err(|e| ModelError::Write { path: path.to_owned(), message: e.to_string() })
     }
 
     /// The tensors whose names start with `prefix`, with the prefix removed
