@@ -4,7 +4,8 @@
 //! authors' keys and shapes (`reference_py/tests/data/authors_speci_state_dict.json`, dumped from
 //! their `BCHierarchicalTransformerCPPromptPolicy` at paper size, CLIP width 512) and gives it back
 //! unchanged; a checkpoint of the other variant is named and not loaded; every missing, extra and
-//! mis-shaped tensor is listed with its expected and found shape.
+//! mis-shaped tensor is listed with its expected and found shape, and a second name of a shared
+//! tensor that carries other values is refused.
 
 mod golden_support;
 
@@ -237,6 +238,7 @@ fn a_broken_authors_state_dict_lists_every_bad_tensor() {
             assert_eq!(problems.missing, vec![("CP_U.weight".to_owned(), vec![16, 384])]);
             assert_eq!(problems.extra, vec!["stray.weight".to_owned()]);
             assert_eq!(problems.mismatched, vec![(head.to_owned(), want.clone(), vec![3, 5])]);
+            assert!(problems.conflicting.is_empty());
             let text = problems.to_string();
             for line in ["missing    CP_U.weight: expected shape [16, 384]", "extra      stray.weight",
                          &format!("mis-shaped {head}: expected shape {want:?}, found [3, 5]")] {
@@ -245,5 +247,22 @@ fn a_broken_authors_state_dict_lists_every_bad_tensor() {
         }
         Err(other) => panic!("expected a load error listing three tensors, got {other}"),
         Ok(_) => panic!("a broken state dict must not load"),
+    }
+}
+
+#[test]
+fn an_alias_with_other_values_than_its_tensor_is_refused() {
+    let mut state = authors_state();
+    let alias = format!("{PROPRIO_ALIAS}0.bias");
+    let HostData::F32(values) = &mut state.tensors.get_mut(&alias).unwrap().data else { panic!("{alias} is f32") };
+    values[0] += 1.0;
+    match SpeciPolicy::load(state, &authors_config("official"), 0, &Device::flex()) {
+        Err(ModelError::Load(problems)) => {
+            assert_eq!(problems.conflicting, vec![(alias.clone(), "extra_encoder.encoders.1.0.bias".to_owned())], "{problems}");
+            assert!(problems.missing.is_empty() && problems.extra.is_empty() && problems.mismatched.is_empty(), "{problems}");
+            assert!(problems.to_string().contains(&format!("conflicting {alias}: other values than extra_encoder.encoders.1.0.bias")), "{problems}");
+        }
+        Err(other) => panic!("expected a load error naming the alias, got {other}"),
+        Ok(_) => panic!("a state dict whose alias disagrees with its tensor must not load"),
     }
 }

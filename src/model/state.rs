@@ -4,8 +4,8 @@
 //!
 //! A builder either *loads* (tensors come from a [`StateDict`], shapes are checked) or *inits*
 //! (tensors are drawn from the seeded device RNG with the reference's initialiser). Loading
-//! never stops at the first problem: [`VarBuilder::finish`] reports every missing, extra and
-//! mis-shaped tensor at once (architecture.md, "Parity contract"; issue 5 item 1).
+//! never stops at the first problem: [`VarBuilder::finish`] reports every missing, extra,
+//! mis-shaped and conflicting (aliased) tensor at once (architecture.md, "Parity contract"; issue 5 item 1).
 
 use burn::module::Param;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
@@ -45,18 +45,22 @@ pub struct LoadError {
     pub extra: Vec<String>,
     /// (name, expected shape, found shape).
     pub mismatched: Vec<(String, Vec<usize>, Vec<usize>)>,
+    /// (alias, name): the state dict gives a second name of a shared tensor other values than the
+    /// name itself (torch would keep whichever it happens to copy last).
+    pub conflicting: Vec<(String, String)>,
 }
 
 impl LoadError {
     pub fn is_empty(&self) -> bool {
-        self.missing.is_empty() && self.extra.is_empty() && self.mismatched.is_empty()
+        self.missing.is_empty() && self.extra.is_empty() && self.mismatched.is_empty() && self.conflicting.is_empty()
     }
 }
 
 impl fmt::Display for LoadError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "state dict does not match the model: {} missing, {} extra, {} mis-shaped",
+        write!(f, "state dict does not match the model: {} missing, {} extra, {} mis-shaped",
             self.missing.len(), self.extra.len(), self.mismatched.len())?;
+        if self.conflicting.is_empty() { writeln!(f)? } else { writeln!(f, ", {} conflicting", self.conflicting.len())? }
         for (name, shape) in &self.missing {
             writeln!(f, "  missing    {name}: expected shape {shape:?}")?;
         }
@@ -65,6 +69,9 @@ impl fmt::Display for LoadError {
         }
         for (name, want, got) in &self.mismatched {
             writeln!(f, "  mis-shaped {name}: expected shape {want:?}, found {got:?}")?;
+        }
+        for (alias, name) in &self.conflicting {
+            writeln!(f, "  conflicting {alias}: other values than {name}, the tensor it names")?;
         }
         Ok(())
     }
@@ -512,6 +519,13 @@ impl VarBuilder {
         let mut problems = b.problems.clone();
         if let Some(source) = &b.source {
             problems.extra = source.tensors.keys().filter(|k| !b.used.contains(*k)).cloned().collect();
+            for (alias, name) in &b.table.aliases {
+                if let (Some(a), Some(t)) = (source.tensors.get(alias), source.tensors.get(name)) {
+                    if a != t {
+                        problems.conflicting.push((alias.clone(), name.clone()));
+                    }
+                }
+            }
         }
         if problems.is_empty() { Ok(b.table.clone()) } else { Err(problems) }
     }
