@@ -4,8 +4,8 @@
 //!
 //! A builder either *loads* (tensors come from a [`StateDict`], shapes are checked) or *inits*
 //! (tensors are drawn from the seeded device RNG with the reference's initialiser). Loading
-//! never stops at the first problem: [`VarBuilder::finish`] reports every missing, extra and
-//! mis-shaped tensor at once (architecture.md, "Parity contract"; issue 5 item 1).
+//! never stops at the first problem: [`VarBuilder::finish`] reports every missing, extra,
+//! mis-shaped and conflicting (aliased) tensor at once (architecture.md, "Parity contract"; issue 5 item 1).
 
 use burn::module::Param;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
@@ -20,6 +20,8 @@ use std::rc::Rc;
 pub enum ModelError {
     #[error("{path}: cannot read: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: cannot write: {message}")]
+    Write { path: PathBuf, message: String },
     #[error("{path}: not a safetensors file: {message}")]
     Safetensors { path: PathBuf, message: String },
     #[error("tensor `{name}`: unsupported dtype {dtype} (expected F32, I64 or U8)")]
@@ -43,18 +45,22 @@ pub struct LoadError {
     pub extra: Vec<String>,
     /// (name, expected shape, found shape).
     pub mismatched: Vec<(String, Vec<usize>, Vec<usize>)>,
+    /// (alias, name): the state dict gives a second name of a shared tensor other values than the
+    /// name itself (torch would keep whichever it happens to copy last).
+    pub conflicting: Vec<(String, String)>,
 }
 
 impl LoadError {
     pub fn is_empty(&self) -> bool {
-        self.missing.is_empty() && self.extra.is_empty() && self.mismatched.is_empty()
+        self.missing.is_empty() && self.extra.is_empty() && self.mismatched.is_empty() && self.conflicting.is_empty()
     }
 }
 
 impl fmt::Display for LoadError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "state dict does not match the model: {} missing, {} extra, {} mis-shaped",
+        write!(f, "state dict does not match the model: {} missing, {} extra, {} mis-shaped",
             self.missing.len(), self.extra.len(), self.mismatched.len())?;
+        if self.conflicting.is_empty() { writeln!(f)? } else { writeln!(f, ", {} conflicting", self.conflicting.len())? }
         for (name, shape) in &self.missing {
             writeln!(f, "  missing    {name}: expected shape {shape:?}")?;
         }
@@ -63,6 +69,9 @@ impl fmt::Display for LoadError {
         }
         for (name, want, got) in &self.mismatched {
             writeln!(f, "  mis-shaped {name}: expected shape {want:?}, found {got:?}")?;
+        }
+        for (alias, name) in &self.conflicting {
+            writeln!(f, "  conflicting {alias}: other values than {name}, the tensor it names")?;
         }
         Ok(())
     }
@@ -132,6 +141,7 @@ impl StateDict {
     }
 
     /// Write as safetensors (f32 / i64 / u8 little-endian), readable by `safetensors.torch.load_file`.
+    /// Atomic: a temporary file next to `path`, then a rename, so a crash never leaves half a checkpoint.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         let encoded: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = self.tensors.iter()
             .map(|(name, t)| {
@@ -149,8 +159,12 @@ impl StateDict {
                 .map_err(|e| ModelError::Invalid { what: format!("tensor `{name}`"), message: e.to_string() })?;
             views.push((name.clone(), view));
         }
-        safetensors::serialize_to_file(views, &None, path)
-            .map_err(|e| ModelError::Safetensors { path: path.to_owned(), message: e.to_string() })
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".tmp");
+        let tmp = PathBuf::from(tmp);
+        safetensors::serialize_to_file(views, &None, &tmp)
+            .map_err(|e| ModelError::Write { path: tmp.clone(), message: e.to_string() })?;
+        std::fs::rename(&tmp, path).map_err(|e| ModelError::Write { path: path.to_owned(), message: e.to_string() })
     }
 
     /// The tensors whose names start with `prefix`, with the prefix removed
@@ -505,6 +519,13 @@ impl VarBuilder {
         let mut problems = b.problems.clone();
         if let Some(source) = &b.source {
             problems.extra = source.tensors.keys().filter(|k| !b.used.contains(*k)).cloned().collect();
+            for (alias, name) in &b.table.aliases {
+                if let (Some(a), Some(t)) = (source.tensors.get(alias), source.tensors.get(name)) {
+                    if a != t {
+                        problems.conflicting.push((alias.clone(), name.clone()));
+                    }
+                }
+            }
         }
         if problems.is_empty() { Ok(b.table.clone()) } else { Err(problems) }
     }
