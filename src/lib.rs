@@ -6,5 +6,7 @@
 pub mod config;
 pub mod metrics;
 pub mod model;
+#[cfg(feature = "python")]
+pub mod python;
 pub mod report;
 pub mod sim;

@@ -240,15 +240,21 @@ def expanded_policy(cfg: ResolvedConfig, seed: int, tasks: int):
     return policy.train()
 
 
-def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int) -> Case:
-    """The whole policy after `tasks` codebook expansions: loss, hooked outputs, grads, then 3 act() steps."""
+def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int, batch_size: int = 2,
+               init_state: dict[str, torch.Tensor] | None = None) -> Case:
+    """The whole policy after `tasks` codebook expansions: loss, hooked outputs, grads, then 3 act() steps.
+
+    `init_state` (live parity: a state dict Rust built) replaces the seeded parameters, strictly.
+    """
     policy = expanded_policy(cfg, seed, tasks)
+    if init_state is not None:
+        policy.load_state_dict(init_state, strict=True)
     case = Case(name, f"whole {cfg.policy} ({cfg.variant}), training loss after {tasks} codebook expansions; "
                 "then 3 eval-mode act() steps (GMM parameters of the newest step)", cfg, seed)
     case.extra = {"tasks_expanded": tasks}
     case.put("param.", policy.state_dict())
     g = torch.Generator().manual_seed(seed + 11)
-    batch = make_batch(cfg, 2, g)
+    batch = make_batch(cfg, batch_size, g)
     # Gradients are taken wrt the low-dimensional inputs; the images' path is covered by the conv weights.
     leaves = {k: batch[k].clone().requires_grad_() for k in ("joint_states", "gripper_states", "task_emb")}
     hooked: dict[str, torch.Tensor] = {}
@@ -276,7 +282,7 @@ def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int) -> Case:
     # Inference path: eval mode (BatchNorm running statistics, as updated by the forward above).
     policy.eval()
     policy.reset()
-    steps = make_batch(cfg, 2, g)
+    steps = make_batch(cfg, batch_size, g)
     with torch.no_grad():
         for t in range(3):
             obs = {cam: u8[:, t].float() / 255.0 for cam, u8 in steps["obs_u8"].items()}
@@ -293,19 +299,20 @@ TRAIN_STEPS = 20
 TRACKED = ("CP_U.weight", "prompt.e_p_0", "policy_head.logits_layer.weight", "encoders.0.resnet18_base.0.weight")
 
 
-def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str) -> Case:
+def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, seed: int = SEED,
+                  batch_size: int = 2) -> Case:
     """20 AdamW steps (train.py settings, lr 1e-3 so parameters visibly move) on two alternating batches.
 
     The initial state dict is the one stored in `init_case` (same config, seed and expansions).
     """
     from .train import make_optimizer, train_step
-    policy = expanded_policy(cfg, SEED, tasks)
+    policy = expanded_policy(cfg, seed, tasks)
     case = Case(name, f"{TRAIN_STEPS} AdamW steps of the whole tiny SPECI ({cfg.variant}) after {tasks} expansions: "
-                "loss and pre-clipping grad norm per step, final values of tracked parameters", cfg, SEED)
+                "loss and pre-clipping grad norm per step, final values of tracked parameters", cfg, seed)
     case.extra = {"init_case": init_case, "steps": TRAIN_STEPS, "lr": 1e-3, "tasks_expanded": tasks,
                   "batch_order": "batch0, batch1, batch0, ..."}
-    g = torch.Generator().manual_seed(SEED + 23)
-    batches = [make_batch(cfg, 2, g) for _ in range(2)]
+    g = torch.Generator().manual_seed(seed + 23)
+    batches = [make_batch(cfg, batch_size, g) for _ in range(2)]
     opt = make_optimizer(policy, lr=1e-3)
     losses, norms = [], []
     for step in range(TRAIN_STEPS):

@@ -17,6 +17,7 @@
 pub mod codebook;
 pub mod layers;
 pub mod mode_approx;
+pub mod parity;
 pub mod resnet_rnn;
 pub mod resnet_t;
 pub mod speci;

@@ -121,8 +121,14 @@ impl StateDict {
     /// Read a safetensors file (F32, I64 and U8 tensors; the golden files and torch state dicts).
     pub fn load(path: &Path) -> Result<Self, ModelError> {
         let bytes = std::fs::read(path).map_err(|source| ModelError::Io { path: path.to_owned(), source })?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)
-            .map_err(|e| ModelError::Safetensors { path: path.to_owned(), message: e.to_string() })?;
+        Self::from_safetensors_bytes(&bytes, path)
+    }
+
+    /// Parse safetensors bytes (a file's contents, or `safetensors.torch.save` from the embedded
+    /// reference); `origin` names where they came from in errors.
+    pub fn from_safetensors_bytes(bytes: &[u8], origin: &Path) -> Result<Self, ModelError> {
+        let st = safetensors::SafeTensors::deserialize(bytes)
+            .map_err(|e| ModelError::Safetensors { path: origin.to_owned(), message: e.to_string() })?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
             let data = decode(&name, view.dtype(), view.data())?;
@@ -133,6 +139,12 @@ impl StateDict {
 
     /// Write as safetensors (f32 / i64 / u8 little-endian), readable by `safetensors.torch.load_file`.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        let bytes = self.to_safetensors_bytes()?;
+        std::fs::write(path, bytes).map_err(|source| ModelError::Io { path: path.to_owned(), source })
+    }
+
+    /// The safetensors encoding `save` writes (readable by `safetensors.torch.load`).
+    pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>, ModelError> {
         let encoded: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = self.tensors.iter()
             .map(|(name, t)| {
                 let (dtype, bytes) = match &t.data {
@@ -149,8 +161,8 @@ impl StateDict {
                 .map_err(|e| ModelError::Invalid { what: format!("tensor `{name}`"), message: e.to_string() })?;
             views.push((name.clone(), view));
         }
-        safetensors::serialize_to_file(views, &None, path)
-            .map_err(|e| ModelError::Safetensors { path: path.to_owned(), message: e.to_string() })
+        safetensors::serialize(views, &None)
+            .map_err(|e| ModelError::Invalid { what: "safetensors encoding".to_owned(), message: e.to_string() })
     }
 
     /// The tensors whose names start with `prefix`, with the prefix removed

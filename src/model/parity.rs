@@ -1,0 +1,996 @@
+//! Parity of the Rust model with the PyTorch reference: one comparison engine for the golden
+//! files (`golden/`, tests/golden_*.rs), live cases built through pyo3 (tests/parity_live.rs)
+//! and the `speci parity` report.
+//!
+//! A [`Case`] holds a reference case's tensors, named as `reference_py/speci_ref/golden.py`
+//! writes them: `input.<name>`, `param.<state-dict key>`, `output.<name>`,
+//! `input.cotangent.<output>`, `grad.input.<name>`, `grad.param.<key>`. [`run`] builds the Rust
+//! module from the case's parameters, feeds it the same inputs, and records one [`Record`] per
+//! compared tensor. Module cases differentiate loss = sum_k sum(output_k * cotangent_k); whole
+//! policies their training loss (GMM NLL + prompt loss); training cases replay 20 AdamW steps.
+//!
+//! Tolerances (architecture.md "Parity contract"; issue 5 item 3), the same for every layer and
+//! never loosened per case:
+//! * forward outputs and BatchNorm statistics: max |rust - torch| <= [`FORWARD_TOL`] x max(1, max |torch|);
+//! * gradients (and parameters after training): the same with [`GRAD_TOL`];
+//! * training loss and gradient norm: <= [`TRAIN_REL_TOL`] relative, every step;
+//! * masks: exact.
+
+use crate::config::{PromptMask, ResolvedConfig};
+use crate::model::codebook::{gram_schmidt, ortho_penalty, select_top_c, slot_window};
+use crate::model::layers::perception::Observation;
+use crate::model::layers::{
+    block_causal_mask, gmm_log_prob, gmm_nll, inv_freq, position_encoding, prompt_mask, AttentionDims, BatchNorm2d,
+    FeedForward, GmmHead, GmmParams, ModeApproxFeedForward, PromptAttention, ResnetEncoder, SelfAttention, SpatialSoftmax,
+};
+use crate::model::mode_approx::ModeApprox;
+use crate::model::resnet_rnn::ResnetRnnPolicy;
+use crate::model::resnet_t::ResnetTPolicy;
+use crate::model::speci::{LatentQueue, SpeciPolicy};
+use crate::model::state::{to_vec_f32, AnyTensor, HostTensor, IntoAny, ModelError, ParamTable, StateDict, VarBuilder};
+use crate::model::train::{AdamW, AdamWConfig, Membership};
+use crate::model::vit_t::VitTPolicy;
+use burn::tensor::{Device, Gradients, Tensor, TensorData};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::Path;
+
+/// Forward outputs: max-abs error bound at unit scale.
+pub const FORWARD_TOL: f64 = 1e-5;
+/// Gradients: max-abs error bound at unit scale.
+pub const GRAD_TOL: f64 = 1e-4;
+/// Training: loss and pre-clipping gradient norm, relative, per step.
+pub const TRAIN_REL_TOL: f64 = 1e-4;
+
+/// Tokens per step of the SPECI decoders: [lang, joint, gripper, agentview, eye_in_hand].
+pub const TOKENS_PER_STEP: usize = 5;
+
+/// One compared tensor (or, for training, one per-step series).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Record {
+    pub case: String,
+    /// The tensor's key in the case (`output.hook.encoders.0`, `grad.param.CP_U.weight`, ...).
+    pub name: String,
+    pub max_abs: f64,
+    /// max |rust - torch| / max |torch| (scale-relative; per step for training series).
+    pub max_rel: f64,
+    /// The stated tolerance (unit-scale for tensors, relative for training series).
+    pub tolerance: f64,
+    /// The absolute bound applied: tolerance x max(1, max |torch|) (training: = tolerance).
+    pub bound: f64,
+    pub pass: bool,
+}
+
+/// A case that cannot be compared at all (as opposed to one that compares and fails).
+#[derive(Debug, thiserror::Error)]
+pub enum ParityError {
+    #[error("parity case `{case}`: {message}")]
+    Case { case: String, message: String },
+    #[error("parity case `{case}`: {source}")]
+    Model { case: String, source: ModelError },
+}
+
+/// One reference case and the comparisons made so far.
+pub struct Case {
+    pub name: String,
+    pub tensors: StateDict,
+    pub config: Option<ResolvedConfig>,
+    /// The case's parameters: `kind` and its fields (form, mask, tasks_expanded, top_c, ...).
+    pub params: serde_json::Value,
+    pub device: Device,
+    /// Input leaves (with gradient tracking) by name, for `grad.input.*`.
+    inputs: BTreeMap<String, AnyTensor>,
+    pub records: Vec<Record>,
+}
+
+/// The autodiff Flex device every comparison runs on.
+pub fn device() -> Device {
+    Device::flex().autodiff()
+}
+
+impl Case {
+    pub fn new(name: impl Into<String>, tensors: StateDict, config: Option<ResolvedConfig>, params: serde_json::Value) -> Case {
+        Case { name: name.into(), tensors, config, params, device: device(), inputs: BTreeMap::new(), records: Vec::new() }
+    }
+
+    /// A golden case `golden/<name>.safetensors` with its manifest entry (config and extras);
+    /// `kind` and the kind's fields are derived from the case name (see [`golden_params`]).
+    pub fn open_golden(dir: &Path, name: &str) -> Result<Case, ParityError> {
+        let fail = |message: String| ParityError::Case { case: name.to_owned(), message };
+        let tensors = StateDict::load(&dir.join(format!("{name}.safetensors")))
+            .map_err(|source| ParityError::Model { case: name.to_owned(), source })?;
+        let manifest_path = dir.join("manifest.json");
+        let text = std::fs::read_to_string(&manifest_path).map_err(|e| fail(format!("{}: {e}", manifest_path.display())))?;
+        let manifest: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| fail(format!("{}: not JSON: {e}", manifest_path.display())))?;
+        let entry = &manifest["cases"][name];
+        if entry.is_null() {
+            return Err(fail(format!("{}: no entry `cases.{name}`", manifest_path.display())));
+        }
+        let config = match &entry["config"] {
+            serde_json::Value::Null => None,
+            cfg => Some(serde_json::from_value(cfg.clone()).map_err(|e| fail(format!("{}: cases.{name}.config: {e}", manifest_path.display())))?),
+        };
+        let mut params = golden_params(name);
+        for field in ["tasks_expanded", "steps", "lr", "top_c", "start", "end", "init_case"] {
+            if !entry[field].is_null() {
+                params[field] = entry[field].clone();
+            }
+        }
+        let mut case = Case::new(name, tensors, config, params);
+        if let Some(init) = case.params["init_case"].as_str().map(str::to_owned) {
+            // Training cases start from the state dict stored in their model case.
+            let init_tensors = StateDict::load(&dir.join(format!("{init}.safetensors")))
+                .map_err(|source| ParityError::Model { case: name.to_owned(), source })?;
+            for (key, value) in init_tensors.tensors.into_iter().filter(|(k, _)| k.starts_with("param.")) {
+                case.tensors.tensors.insert(key, value);
+            }
+        }
+        Ok(case)
+    }
+
+    fn fail(&self, message: impl Into<String>) -> ParityError {
+        ParityError::Case { case: self.name.clone(), message: message.into() }
+    }
+
+    fn model_err(&self, source: ModelError) -> ParityError {
+        ParityError::Model { case: self.name.clone(), source }
+    }
+
+    pub fn config(&self) -> Result<&ResolvedConfig, ParityError> {
+        self.config.as_ref().ok_or_else(|| self.fail("the case has no config"))
+    }
+
+    pub fn param_usize(&self, field: &str) -> Result<usize, ParityError> {
+        self.params[field].as_u64().map(|v| v as usize).ok_or_else(|| self.fail(format!("parameter `{field}`: expected an integer")))
+    }
+
+    pub fn param_str(&self, field: &str) -> Result<&str, ParityError> {
+        self.params[field].as_str().ok_or_else(|| self.fail(format!("parameter `{field}`: expected a string")))
+    }
+
+    /// A builder that loads the case's parameters (`param.` prefix stripped).
+    pub fn var_builder(&self) -> VarBuilder {
+        VarBuilder::load(self.tensors.strip_prefix("param."), &self.device)
+    }
+
+    fn finish_builder(&self, vb: VarBuilder) -> Result<ParamTable, ParityError> {
+        vb.finish().map_err(|e| self.model_err(e.into()))
+    }
+
+    pub fn host(&self, key: &str) -> Result<&HostTensor, ParityError> {
+        self.tensors.tensors.get(key).ok_or_else(|| self.fail(format!("tensor `{key}` not found")))
+    }
+
+    /// `input.<name>` as a leaf that tracks its gradient.
+    pub fn input<const D: usize>(&mut self, name: &str) -> Result<Tensor<D>, ParityError>
+    where
+        Tensor<D>: IntoAny,
+    {
+        let t = self.constant::<D>(&format!("input.{name}"))?.require_grad();
+        self.inputs.insert(name.to_owned(), t.clone().into_any());
+        Ok(t)
+    }
+
+    /// Any stored tensor as a constant (no gradient). torch scalars (shape []) are burn [1].
+    pub fn constant<const D: usize>(&self, key: &str) -> Result<Tensor<D>, ParityError> {
+        let host = self.host(key)?;
+        let shape = if host.shape.is_empty() && D == 1 { vec![1] } else { host.shape.clone() };
+        if shape.len() != D {
+            return Err(self.fail(format!("`{key}` has shape {:?}, expected rank {D}", host.shape)));
+        }
+        Ok(Tensor::from_data(TensorData::new(host.to_f32(), shape), &self.device))
+    }
+
+    /// Compare `actual` with the stored tensor `key`: max |a - e| <= tol * max(1, max |e|).
+    pub fn check<const D: usize>(&mut self, key: &str, actual: Tensor<D>, tol: f64) -> Result<(), ParityError> {
+        let got = HostTensor::f32(actual.dims().to_vec(), to_vec_f32(&actual));
+        self.check_host(key, &got, tol)
+    }
+
+    pub fn check_host(&mut self, key: &str, got: &HostTensor, tol: f64) -> Result<(), ParityError> {
+        let mut want = self.host(key)?.clone();
+        if want.shape.is_empty() {
+            want.shape = vec![1];
+        }
+        if got.shape != want.shape {
+            return Err(self.fail(format!("`{key}`: Rust shape {:?}, reference shape {:?}", got.shape, want.shape)));
+        }
+        let (err, scale) = max_abs_diff(&got.to_f32(), &want.to_f32());
+        let bound = tol * scale.max(1.0);
+        let max_rel = if scale > 0.0 { err / scale } else { err };
+        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: err, max_rel, tolerance: tol, bound, pass: err <= bound });
+        Ok(())
+    }
+
+    /// A per-step series (training losses, gradient norms) against `key`: relative error per step.
+    pub fn check_relative(&mut self, key: &str, got: &[f64], tol: f64) -> Result<(), ParityError> {
+        let want = self.host(key)?.to_f32();
+        if want.len() != got.len() {
+            return Err(self.fail(format!("`{key}`: Rust has {} steps, the reference {}", got.len(), want.len())));
+        }
+        let (mut abs, mut rel) = (0.0f64, 0.0f64);
+        for (g, w) in got.iter().zip(&want) {
+            let e = (g - *w as f64).abs();
+            abs = abs.max(e);
+            rel = rel.max(e / (*w as f64).abs().max(1e-12));
+        }
+        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: abs, max_rel: rel, tolerance: tol, bound: tol, pass: rel <= tol });
+        Ok(())
+    }
+
+    /// loss = sum_k sum(output_k * cotangent_k) over the outputs the case stores a cotangent for.
+    pub fn cotangent_loss(&self, outputs: Vec<(&str, AnyTensor)>) -> Result<Tensor<1>, ParityError> {
+        let mut total: Option<Tensor<1>> = None;
+        for (name, out) in outputs {
+            let key = format!("input.cotangent.{name}");
+            if !self.tensors.tensors.contains_key(&key) {
+                continue;
+            }
+            let term = match out {
+                AnyTensor::D1(t) => (t * self.constant::<1>(&key)?).sum(),
+                AnyTensor::D2(t) => (t * self.constant::<2>(&key)?).sum(),
+                AnyTensor::D3(t) => (t * self.constant::<3>(&key)?).sum(),
+                AnyTensor::D4(t) => (t * self.constant::<4>(&key)?).sum(),
+            };
+            total = Some(match total { Some(acc) => acc + term, None => term });
+        }
+        total.ok_or_else(|| self.fail("no output has a stored cotangent"))
+    }
+
+    /// Every `grad.param.*` and `grad.input.*` against burn's gradients. A parameter the loss
+    /// does not reach must have an all-zero reference gradient.
+    pub fn check_grads(&mut self, table: &ParamTable, grads: &Gradients, tol: f64) -> Result<(), ParityError> {
+        let keys: Vec<String> = self.tensors.tensors.keys().filter(|k| k.starts_with("grad.")).cloned().collect();
+        if keys.is_empty() {
+            return Err(self.fail("no gradients stored"));
+        }
+        for key in keys {
+            let leaf = if let Some(name) = key.strip_prefix("grad.param.") {
+                table.params.get(name).ok_or_else(|| self.fail(format!("`{key}`: the Rust module has no parameter `{name}`")))?.clone()
+            } else {
+                let name = key.strip_prefix("grad.input.").ok_or_else(|| self.fail(format!("`{key}`: not grad.param. or grad.input.")))?;
+                self.inputs.get(name).ok_or_else(|| self.fail(format!("`{key}`: input `{name}` was not used")))?.clone()
+            };
+            let got = leaf.grad(grads).unwrap_or_else(|| {
+                let shape = leaf.shape();
+                HostTensor::f32(shape.clone(), vec![0.0; shape.iter().product()])
+            });
+            self.check_host(&key, &got, tol)?;
+        }
+        Ok(())
+    }
+
+    /// `output.bn_after.<prefix>.<name>.running_{mean,var}`: BatchNorm statistics after the training forward.
+    pub fn check_batch_norms(&mut self, prefix: &str, bns: Vec<(String, &BatchNorm2d)>) -> Result<(), ParityError> {
+        for (name, bn) in bns {
+            let key = format!("output.bn_after.{prefix}.{name}");
+            self.check(&format!("{key}.running_mean"), bn.running_mean.value_sync(), FORWARD_TOL)?;
+            self.check(&format!("{key}.running_var"), bn.running_var.value_sync(), FORWARD_TOL)?;
+        }
+        Ok(())
+    }
+
+    /// The training window of a whole-model case: images u8 / 255, proprio as gradient-tracking inputs.
+    pub fn observation(&mut self) -> Result<Observation, ParityError> {
+        Ok(Observation {
+            agentview: self.constant::<5>("input.agentview_rgb_u8")? / 255.0,
+            eye_in_hand: self.constant::<5>("input.eye_in_hand_rgb_u8")? / 255.0,
+            joint_states: self.input::<3>("joint_states")?,
+            gripper_states: self.input::<3>("gripper_states")?,
+        })
+    }
+
+    /// Control step `t` of the case's eval rollout (`input.act.*`), as (B, 1, ...) tensors.
+    fn act_observation(&self, t: usize) -> Result<Observation, ParityError> {
+        let image = |key: &str| -> Result<Tensor<5>, ParityError> { Ok((self.constant::<5>(key)? / 255.0).narrow(1, t, 1)) };
+        let proprio = |key: &str| -> Result<Tensor<3>, ParityError> { Ok(self.constant::<3>(key)?.narrow(1, t, 1)) };
+        Ok(Observation {
+            agentview: image("input.act.agentview_rgb_u8")?,
+            eye_in_hand: image("input.act.eye_in_hand_rgb_u8")?,
+            joint_states: proprio("input.act.joint_states")?,
+            gripper_states: proprio("input.act.gripper_states")?,
+        })
+    }
+
+    /// The case's three eval-mode control steps, checked against `output.act.<t>.{means,stds,logits}`.
+    pub fn check_act_steps(&mut self, mut step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>) -> Result<(), ParityError> {
+        let emb = self.constant::<2>("input.act.task_emb")?;
+        for t in 0..3 {
+            let p = step(&self.act_observation(t)?, emb.clone());
+            self.check(&format!("output.act.{t}.means"), p.means, FORWARD_TOL)?;
+            self.check(&format!("output.act.{t}.stds"), p.stds, FORWARD_TOL)?;
+            self.check(&format!("output.act.{t}.logits"), p.logits, FORWARD_TOL)?;
+        }
+        Ok(())
+    }
+
+    /// The GMM outputs and the loss of a whole-model case (a baseline's loss is its NLL).
+    pub fn check_head(&mut self, head: &GmmParams<3, 4>, nll: Tensor<1>, loss: Tensor<1>) -> Result<(), ParityError> {
+        self.check("output.hook.policy_head", head.means.clone(), FORWARD_TOL)?;
+        self.check("output.means", head.means.clone(), FORWARD_TOL)?;
+        self.check("output.stds", head.stds.clone(), FORWARD_TOL)?;
+        self.check("output.logits", head.logits.clone(), FORWARD_TOL)?;
+        self.check("output.nll", nll, FORWARD_TOL)?;
+        self.check("output.loss", loss, FORWARD_TOL)
+    }
+
+    /// `output.*` and `grad.*` tensors of the case no comparison covered (must be none).
+    pub fn unchecked(&self) -> Vec<String> {
+        let checked: BTreeSet<&str> = self.records.iter().map(|r| r.name.as_str()).collect();
+        self.tensors.tensors.keys()
+            .filter(|k| (k.starts_with("output.") || k.starts_with("grad.")) && !checked.contains(k.as_str()))
+            .cloned()
+            .collect()
+    }
+
+    pub fn failures(&self) -> Vec<&Record> {
+        self.records.iter().filter(|r| !r.pass).collect()
+    }
+}
+
+/// (max |a - b|, max |b|).
+pub fn max_abs_diff(a: &[f32], b: &[f32]) -> (f64, f64) {
+    let err = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()).fold(0.0, f64::max);
+    let scale = b.iter().map(|y| (*y as f64).abs()).fold(0.0, f64::max);
+    (err, scale)
+}
+
+/// `kind` and fixed fields of a golden case, from its name (golden.py's case list).
+pub fn golden_params(name: &str) -> serde_json::Value {
+    use serde_json::json;
+    let form = |rest: &str| rest.split('_').next().unwrap_or_default().to_owned();
+    if let Some(rest) = name.strip_prefix("self_attention_") {
+        json!({"kind": "self_attention", "form": rest})
+    } else if let Some(rest) = name.strip_prefix("prompt_attention_") {
+        json!({"kind": "prompt_attention", "form": form(rest), "mask": rest.rsplit('_').next().unwrap_or_default()})
+    } else if let Some(rest) = name.strip_prefix("ff_mode_approx_") {
+        json!({"kind": "ff_mode_approx", "form": rest})
+    } else if let Some(rest) = name.strip_prefix("delta_w_") {
+        json!({"kind": "delta_w", "form": rest})
+    } else if name == "spatial_softmax" {
+        json!({"kind": "spatial_softmax", "channels": 6, "height": 4, "width": 5, "num_kp": 3})
+    } else if name.starts_with("train_") {
+        json!({"kind": "train"})
+    } else if name.starts_with("speci_") || ["resnet_t", "resnet_rnn", "vit_t"].contains(&name) {
+        json!({"kind": "model", "tasks_expanded": 0})
+    } else {
+        json!({"kind": name})
+    }
+}
+
+/// Run the Rust side of `case` (by `params.kind`) and record every comparison. Errors only when
+/// the case cannot be compared (missing tensor, shape mismatch, unloadable parameters, a tensor
+/// left uncompared); out-of-tolerance values are records with `pass = false`.
+pub fn run(case: &mut Case) -> Result<(), ParityError> {
+    let kind = case.param_str("kind")?.to_owned();
+    match kind.as_str() {
+        "temporal" => temporal(case),
+        "self_attention" => self_attention(case),
+        "prompt_attention" => prompt_attention(case),
+        "ff_mode_approx" => ff_mode_approx(case),
+        "ff_plain" => ff_plain(case),
+        "delta_w" => delta_w(case),
+        "gram_schmidt" => gram_schmidt_case(case),
+        "select_top_c" => select_top_c_case(case),
+        "ortho_penalty" => ortho_penalty_case(case),
+        "gmm_head" => gmm_head(case),
+        "spatial_softmax" => spatial_softmax(case),
+        "resnet_encoder" => resnet_encoder(case),
+        "model" => match case.config()?.policy.as_str() {
+            "speci" => speci_model(case),
+            "resnet_t" => resnet_t(case),
+            "resnet_rnn" => resnet_rnn(case),
+            "vit_t" => vit_t(case),
+            other => Err(case.fail(format!("config.policy: unknown policy `{other}`"))),
+        },
+        "train" => train(case),
+        other => Err(case.fail(format!("parameter `kind`: unknown case kind `{other}`"))),
+    }?;
+    let unchecked = case.unchecked();
+    if !unchecked.is_empty() {
+        return Err(case.fail(format!("tensors never compared: {unchecked:?}")));
+    }
+    Ok(())
+}
+
+// -------------------------------------------------------------------------------------------
+// modules
+// -------------------------------------------------------------------------------------------
+
+fn dims(cfg: &ResolvedConfig) -> AttentionDims {
+    let s = &cfg.size;
+    AttentionDims { dim: s.embed_size, heads: s.num_heads, head_size: s.head_output_size, dropout: s.dropout }
+}
+
+/// The mode approximation of an attention case: `ma.*` in its state dict, none for form `none`.
+fn mode_approx(case: &Case, cfg: &ResolvedConfig, vb: &VarBuilder) -> Result<Option<ModeApprox>, ParityError> {
+    Ok((case.param_str("form")? != "none").then(|| ModeApprox::new(&vb.pp("ma"), cfg)))
+}
+
+fn prompt_mask_kind(case: &Case) -> Result<PromptMask, ParityError> {
+    match case.param_str("mask")? {
+        "aligned" => Ok(PromptMask::Aligned),
+        "misaligned" => Ok(PromptMask::Misaligned),
+        other => Err(case.fail(format!("parameter `mask`: expected aligned or misaligned, got `{other}`"))),
+    }
+}
+
+/// Differentiate sum(y * cotangent) and compare `output.y` and every gradient.
+fn check_y<const D: usize>(case: &mut Case, table: &ParamTable, y: Tensor<D>) -> Result<(), ParityError>
+where
+    Tensor<D>: IntoAny,
+{
+    case.check("output.y", y.clone(), FORWARD_TOL)?;
+    let grads = case.cotangent_loss(vec![("y", y.into_any())])?.backward();
+    case.check_grads(table, &grads, GRAD_TOL)
+}
+
+fn temporal(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let (t, e, m) = (cfg.size.seq_len, cfg.size.embed_size, TOKENS_PER_STEP);
+    let pe = position_encoding(&inv_freq(e, 10.0), t, &case.device);
+    case.check("output.position_encoding", pe, FORWARD_TOL)?;
+    let bad = |e: String| ParityError::Case { case: case.name.clone(), message: e };
+    let masks = [
+        ("output.block_causal_mask", block_causal_mask(t, m)),
+        ("output.prompt_mask_misaligned", prompt_mask(t, m, t * m, PromptMask::Misaligned).map_err(|e| bad(e.to_string()))?),
+        ("output.prompt_mask_aligned", prompt_mask(t, m, t * m, PromptMask::Aligned).map_err(|e| bad(e.to_string()))?),
+        ("output.prompt_mask_pooled", prompt_mask(t, m, 1, PromptMask::Aligned).map_err(|e| bad(e.to_string()))?),
+    ];
+    for (key, mask) in masks {
+        let got = HostTensor::f32(vec![mask.rows, mask.cols], mask.allowed.iter().map(|&a| a as u8 as f32).collect());
+        case.check_host(key, &got, 0.0)?; // masks are exact
+    }
+    Ok(())
+}
+
+fn self_attention(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let vb = case.var_builder();
+    let ma = mode_approx(case, &cfg, &vb)?;
+    let block = SelfAttention::new(&vb.pp("block"), dims(&cfg), ma.as_ref());
+    let table = case.finish_builder(vb)?;
+    let x = case.input::<3>("x")?;
+    let mask = block_causal_mask(cfg.size.seq_len, TOKENS_PER_STEP).to_tensor(&case.device);
+    let y = block.forward(x, Some(&mask), ma.as_ref(), true);
+    check_y(case, &table, y)
+}
+
+fn prompt_attention(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let kind = prompt_mask_kind(case)?;
+    let vb = case.var_builder();
+    let ma = mode_approx(case, &cfg, &vb)?;
+    let block = PromptAttention::new(&vb.pp("block"), dims(&cfg), ma.as_ref());
+    let table = case.finish_builder(vb)?;
+    let (x, pk, pv) = (case.input::<3>("x")?, case.input::<4>("pk")?, case.input::<4>("pv")?);
+    let n = cfg.size.seq_len * TOKENS_PER_STEP;
+    let mask = prompt_mask(cfg.size.seq_len, TOKENS_PER_STEP, n, kind).map_err(|e| case.fail(e.to_string()))?.to_tensor(&case.device);
+    let y = block.forward(x, Some(&mask), ma.as_ref(), Some((pk, pv)), true);
+    check_y(case, &table, y)
+}
+
+fn ff_mode_approx(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let vb = case.var_builder();
+    let ma = ModeApprox::new(&vb.pp("ma"), &cfg);
+    let e = cfg.size.embed_size;
+    let block = ModeApproxFeedForward::new(&vb.pp("block"), e, 4 * e, cfg.size.dropout, cfg.switches.cp_mlp_dropout, &ma)
+        .map_err(|e| case.fail(e.to_string()))?;
+    let table = case.finish_builder(vb)?;
+    let y = block.forward(case.input::<3>("x")?, &ma, true);
+    check_y(case, &table, y)
+}
+
+fn ff_plain(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let vb = case.var_builder();
+    let block = FeedForward::new(&vb, cfg.size.embed_size, cfg.size.mlp_hidden_size, cfg.size.dropout);
+    let table = case.finish_builder(vb)?;
+    let y = block.forward(case.input::<3>("x")?, true);
+    check_y(case, &table, y)
+}
+
+fn delta_w(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let vb = case.var_builder();
+    let ma = ModeApprox::new(&vb.pp("ma"), &cfg);
+    let block = SelfAttention::new(&vb.pp("block"), dims(&cfg), Some(&ma));
+    case.finish_builder(vb)?;
+    let factor = block.cp_attention.as_ref().ok_or_else(|| case.fail("the attention block has no CP_attention factor"))?;
+    let delta = ma.reconstruct_delta(factor);
+    case.check("output.delta_w", delta, FORWARD_TOL)
+}
+
+fn gram_schmidt_case(case: &mut Case) -> Result<(), ParityError> {
+    let (start, end) = (case.param_usize("start")?, case.param_usize("end")?);
+    let rows = case.host("input.rows")?.clone();
+    let draws = case.host("input.draws")?.to_f32();
+    let cols = *rows.shape.get(1).ok_or_else(|| case.fail("input.rows: expected rank 2"))?;
+    let mut next = draws.chunks_exact(cols).map(|c| c.to_vec());
+    let mut wrong_width = false;
+    let out = gram_schmidt(&rows.to_f32(), cols, start, end, |d| {
+        wrong_width |= d != cols;
+        next.next().unwrap_or_else(|| vec![0.0; d])
+    })
+    .map_err(|e| case.fail(e.to_string()))?;
+    let unused = next.count();
+    if wrong_width || unused != 0 {
+        return Err(case.fail(format!("Rust used a different number of draws than the reference ({unused} left over)")));
+    }
+    case.check_host("output.rows", &HostTensor::f32(rows.shape.clone(), out), FORWARD_TOL)
+}
+
+fn select_top_c_case(case: &mut Case) -> Result<(), ParityError> {
+    let top_c = case.param_usize("top_c")?;
+    let (q, k, a) = (case.input::<3>("query")?, case.input::<2>("keys")?, case.input::<2>("attn")?);
+    let alpha = select_top_c(q, k, a, top_c);
+    case.check("output.alpha", alpha.clone(), FORWARD_TOL)?;
+    let grads = case.cotangent_loss(vec![("alpha", alpha.into_any())])?.backward();
+    case.check_grads(&ParamTable::default(), &grads, GRAD_TOL)
+}
+
+fn ortho_penalty_case(case: &mut Case) -> Result<(), ParityError> {
+    let p = ortho_penalty(case.input::<2>("x")?);
+    case.check("output.penalty", p.clone(), FORWARD_TOL)?;
+    let grads = case.cotangent_loss(vec![("penalty", p.into_any())])?.backward();
+    case.check_grads(&ParamTable::default(), &grads, GRAD_TOL)
+}
+
+fn gmm_head(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let s = &cfg.size;
+    let vb = case.var_builder();
+    let head = GmmHead::new(&vb, s.embed_size, 7, s.gmm_hidden, s.gmm_layers, s.gmm_modes, s.gmm_min_std);
+    let table = case.finish_builder(vb)?;
+    let (x, action) = (case.input::<3>("x")?, case.input::<3>("action")?);
+    let p = head.forward(x);
+    let log_prob = gmm_log_prob(&p, action.clone());
+    let nll = gmm_nll(&p, action);
+    case.check("output.means", p.means.clone(), FORWARD_TOL)?;
+    case.check("output.stds", p.stds.clone(), FORWARD_TOL)?;
+    case.check("output.logits", p.logits.clone(), FORWARD_TOL)?;
+    case.check("output.log_prob", log_prob.clone(), FORWARD_TOL)?;
+    case.check("output.nll", nll.clone(), FORWARD_TOL)?;
+    let outputs = vec![("means", p.means.into_any()), ("stds", p.stds.into_any()), ("logits", p.logits.into_any()),
+        ("log_prob", log_prob.into_any()), ("nll", nll.into_any())];
+    let grads = case.cotangent_loss(outputs)?.backward();
+    case.check_grads(&table, &grads, GRAD_TOL)
+}
+
+fn spatial_softmax(case: &mut Case) -> Result<(), ParityError> {
+    let (c, h, w, k) = (case.param_usize("channels")?, case.param_usize("height")?, case.param_usize("width")?, case.param_usize("num_kp")?);
+    let vb = case.var_builder();
+    let ss = SpatialSoftmax::new(&vb, c, h, w, k);
+    let table = case.finish_builder(vb)?;
+    // The coordinate grids Rust computes equal the reference's buffers.
+    let (px, py) = crate::model::layers::resnet::spatial_grid(h, w);
+    case.check_host("param.pos_x", &HostTensor::f32(vec![1, h * w], px), FORWARD_TOL)?;
+    case.check_host("param.pos_y", &HostTensor::f32(vec![1, h * w], py), FORWARD_TOL)?;
+    let y = ss.forward(case.input::<4>("x")?);
+    check_y(case, &table, y)
+}
+
+fn resnet_encoder(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let s = &cfg.size;
+    let vb = case.var_builder();
+    let enc = ResnetEncoder::new(&vb, s.image_size, s.resnet_width, s.text_dim, s.embed_size);
+    let table = case.finish_builder(vb)?;
+    let (x, lang) = (case.input::<4>("x")?, case.input::<2>("lang")?);
+    let y: Tensor<2> = enc.forward(x, lang, true);
+    check_y(case, &table, y)
+}
+
+// -------------------------------------------------------------------------------------------
+// whole policies
+// -------------------------------------------------------------------------------------------
+
+fn speci_model(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let tasks = case.param_usize("tasks_expanded")?;
+    let vb = case.var_builder();
+    let mut policy = SpeciPolicy::new(&vb, &cfg).map_err(|e| case.model_err(e))?;
+    let table = case.finish_builder(vb)?;
+    policy.set_task(tasks).map_err(|e| case.model_err(e))?;
+
+    let obs = case.observation()?;
+    let task_emb = case.input::<2>("task_emb")?;
+    let out = policy.forward(&obs, task_emb, true);
+    let (loss, nll) = policy.loss(&out, case.constant::<3>("input.actions")?);
+
+    case.check("output.hook.encoders.0", out.encoded.cameras[0].clone(), FORWARD_TOL)?;
+    case.check("output.hook.encoders.1", out.encoded.cameras[1].clone(), FORWARD_TOL)?;
+    case.check("output.hook.language_encoder", out.encoded.language.clone(), FORWARD_TOL)?;
+    case.check("output.hook.extra_encoder", out.encoded.extra.clone(), FORWARD_TOL)?;
+    let first_hook = if cfg.ablation.hier { "output.hook.temporal_transformer_skill" } else { "output.hook.temporal_transformer" };
+    case.check(first_hook, out.first.clone(), FORWARD_TOL)?;
+    if let Some(action) = &out.action {
+        case.check("output.hook.temporal_transformer_action", action.clone(), FORWARD_TOL)?;
+    }
+    for (i, alpha) in out.alphas.iter().enumerate() {
+        case.check(&format!("output.alpha.{i}"), alpha.clone(), FORWARD_TOL)?;
+    }
+    case.check("output.prompt_loss", out.prompt_loss.clone(), FORWARD_TOL)?;
+    case.check_head(&out.head, nll, loss.clone())?;
+    case.check_grads(&table, &loss.backward(), GRAD_TOL)?;
+    // The training forward updated BatchNorm's running statistics (momentum 0.1, unbiased variance).
+    for (i, enc) in policy.perception.encoders.iter().enumerate() {
+        case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms())?;
+    }
+    let mut queue = LatentQueue::new(cfg.size.seq_len, cfg.switches.queue_padding);
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))
+}
+
+/// The baselines have no auxiliary loss: the reference stores a zero prompt loss.
+fn no_aux_loss(case: &mut Case) -> Result<(), ParityError> {
+    case.check_host("output.prompt_loss", &HostTensor::f32(vec![1], vec![0.0]), 0.0)
+}
+
+fn resnet_t(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let vb = case.var_builder();
+    let policy = ResnetTPolicy::new(&vb, &cfg).map_err(|e| case.model_err(e))?;
+    let table = case.finish_builder(vb)?;
+    let obs = case.observation()?;
+    let out = policy.forward(&obs, case.input::<2>("task_emb")?, true);
+    let loss = policy.loss(&out, case.constant::<3>("input.actions")?);
+    case.check("output.hook.encoders.0", out.encoded.cameras[0].clone(), FORWARD_TOL)?;
+    case.check("output.hook.encoders.1", out.encoded.cameras[1].clone(), FORWARD_TOL)?;
+    case.check("output.hook.language_encoder", out.encoded.language.clone(), FORWARD_TOL)?;
+    case.check("output.hook.extra_encoder", out.encoded.extra.clone(), FORWARD_TOL)?;
+    case.check("output.hook.temporal_transformer", out.decoded.clone(), FORWARD_TOL)?;
+    case.check_head(&out.head, loss.clone(), loss.clone())?;
+    no_aux_loss(case)?;
+    case.check_grads(&table, &loss.backward(), GRAD_TOL)?;
+    for (i, enc) in policy.perception.encoders.iter().enumerate() {
+        case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms())?;
+    }
+    let mut queue = ResnetTPolicy::queue(&cfg);
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))
+}
+
+fn resnet_rnn(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let vb = case.var_builder();
+    let policy = ResnetRnnPolicy::new(&vb, &cfg);
+    let table = case.finish_builder(vb)?;
+    let obs = case.observation()?;
+    let out = policy.forward(&obs, case.input::<2>("task_emb")?, true);
+    let loss = policy.loss(&out, case.constant::<3>("input.actions")?);
+    case.check("output.hook.encoders.0", out.cameras[0].clone(), FORWARD_TOL)?;
+    case.check("output.hook.encoders.1", out.cameras[1].clone(), FORWARD_TOL)?;
+    case.check("output.hook.language_encoder", out.language.clone(), FORWARD_TOL)?;
+    case.check("output.hook.rnn", out.rnn.clone(), FORWARD_TOL)?;
+    case.check_head(&out.head, loss.clone(), loss.clone())?;
+    no_aux_loss(case)?;
+    case.check_grads(&table, &loss.backward(), GRAD_TOL)?;
+    for (i, enc) in policy.encoders.iter().enumerate() {
+        case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms())?;
+    }
+    let mut state = None;
+    case.check_act_steps(|obs, emb| policy.step(&mut state, obs, emb))
+}
+
+fn vit_t(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let vb = case.var_builder();
+    let policy = VitTPolicy::new(&vb, &cfg).map_err(|e| case.model_err(e))?;
+    let table = case.finish_builder(vb)?;
+    let obs = case.observation()?;
+    let out = policy.forward(&obs, case.input::<2>("task_emb")?, true);
+    let loss = policy.loss(&out, case.constant::<3>("input.actions")?);
+    case.check("output.hook.encoders.0", out.patches[0].clone(), FORWARD_TOL)?;
+    case.check("output.hook.encoders.1", out.patches[1].clone(), FORWARD_TOL)?;
+    case.check("output.hook.spatial_transformer", out.spatial.clone(), FORWARD_TOL)?;
+    case.check("output.hook.extra_encoder", out.extra.clone(), FORWARD_TOL)?;
+    case.check("output.hook.temporal_transformer", out.temporal.clone(), FORWARD_TOL)?;
+    case.check_head(&out.head, loss.clone(), loss.clone())?;
+    no_aux_loss(case)?;
+    case.check_grads(&table, &loss.backward(), GRAD_TOL)?;
+    for (i, enc) in policy.encoders.iter().enumerate() {
+        case.check_batch_norms(&format!("encoders.{i}"), vec![("conv.1".to_owned(), &enc.conv_bn), ("bn".to_owned(), &enc.bn)])?;
+    }
+    let mut queue = VitTPolicy::queue(&cfg);
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))
+}
+
+// -------------------------------------------------------------------------------------------
+// training
+// -------------------------------------------------------------------------------------------
+
+fn batch(case: &Case, i: usize) -> Result<(Observation, Tensor<2>, Tensor<3>), ParityError> {
+    let key = |k: &str| format!("input.batch{i}.{k}");
+    let obs = Observation {
+        agentview: case.constant::<5>(&key("agentview_rgb_u8"))? / 255.0,
+        eye_in_hand: case.constant::<5>(&key("eye_in_hand_rgb_u8"))? / 255.0,
+        joint_states: case.constant::<3>(&key("joint_states"))?,
+        gripper_states: case.constant::<3>(&key("gripper_states"))?,
+    };
+    Ok((obs, case.constant::<2>(&key("task_emb"))?, case.constant::<3>(&key("actions"))?))
+}
+
+/// `steps` AdamW steps (the reference's settings at `lr`) of the whole SPECI from the case's
+/// `param.*`, alternating `input.batch0` / `input.batch1`: per-step loss and pre-clipping
+/// gradient norm (relative), then the tracked parameters `output.final.*` (gradient bound:
+/// each step moves a parameter by an Adam-normalised function of its gradient).
+fn train(case: &mut Case) -> Result<(), ParityError> {
+    let cfg = case.config()?.clone();
+    let tasks = case.param_usize("tasks_expanded")?;
+    let steps = case.param_usize("steps")?;
+    let lr = case.params["lr"].as_f64().ok_or_else(|| case.fail("parameter `lr`: expected a number"))?;
+    let vb = case.var_builder();
+    let mut policy = SpeciPolicy::new(&vb, &cfg).map_err(|e| case.model_err(e))?;
+    let table = case.finish_builder(vb)?;
+    policy.set_task(tasks).map_err(|e| case.model_err(e))?;
+
+    let frozen = slot_window(cfg.switches.prompt_task_count, tasks, cfg.size.skills_per_task, true).frozen;
+    let mut membership = Membership::for_codebook(&table, cfg.switches.optimize_prompts, frozen);
+    if cfg.switches.ma_task_specific {
+        membership = membership.with_task_factors(&table, tasks);
+    }
+    let mut opt = AdamW::new(AdamWConfig { lr, ..AdamWConfig::default() }, membership);
+    let batches = [batch(case, 0)?, batch(case, 1)?];
+    let (mut losses, mut norms) = (Vec::new(), Vec::new());
+    for step in 0..steps {
+        let (obs, emb, actions) = &batches[step % 2];
+        let out = policy.forward(obs, emb.clone(), true);
+        let (loss, _) = policy.loss(&out, actions.clone());
+        losses.push(loss.clone().into_scalar::<f32>() as f64);
+        let grads = loss.backward();
+        let (next, norm) = opt.step(policy, &grads);
+        policy = next;
+        norms.push(norm);
+    }
+    case.check_relative("output.losses", &losses, TRAIN_REL_TOL)?;
+    case.check_relative("output.grad_norms", &norms, TRAIN_REL_TOL)?;
+    let by_name = named_values(&policy, &table);
+    let finals: Vec<String> = case.tensors.tensors.keys().filter_map(|k| k.strip_prefix("output.final.").map(str::to_owned)).collect();
+    for key in finals {
+        let got = by_name.get(&key).ok_or_else(|| case.fail(format!("no parameter `{key}`")))?.clone();
+        case.check_host(&format!("output.final.{key}"), &got, GRAD_TOL)?;
+    }
+    Ok(())
+}
+
+/// Current parameter values of `module` by state-dict name (ids recorded when it was built).
+pub fn named_values<M: burn::module::Module>(module: &M, table: &ParamTable) -> HashMap<String, HostTensor> {
+    struct Named<'a> {
+        table: &'a ParamTable,
+        out: HashMap<String, HostTensor>,
+    }
+    impl burn::module::ModuleVisitor for Named<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            if let Some(name) = self.table.names.get(&param.id) {
+                let t = param.val();
+                self.out.insert(name.clone(), HostTensor::f32(t.dims().to_vec(), to_vec_f32(&t)));
+            }
+        }
+    }
+    let mut v = Named { table, out: HashMap::new() };
+    module.visit(&mut v);
+    v.out
+}
+
+/// A policy's initial state dict drawn by Rust from `seed` (SPECI: codebook expanded for task
+/// 0), for live cases where the reference loads Rust's weights.
+pub fn rust_init_state(cfg: &ResolvedConfig, seed: u64) -> Result<StateDict, ModelError> {
+    let device = device();
+    if cfg.policy == "speci" {
+        let (policy, table) = SpeciPolicy::init(cfg, seed, &device)?;
+        return Ok(table.export(&policy));
+    }
+    crate::model::state::with_seed(&device, seed, || {
+        let vb = VarBuilder::init(seed, &device);
+        Ok(match cfg.policy.as_str() {
+            "resnet_t" => {
+                let p = ResnetTPolicy::new(&vb, cfg)?;
+                vb.finish()?.export(&p)
+            }
+            "resnet_rnn" => {
+                let p = ResnetRnnPolicy::new(&vb, cfg);
+                vb.finish()?.export(&p)
+            }
+            "vit_t" => {
+                let p = VitTPolicy::new(&vb, cfg)?;
+                vb.finish()?.export(&p)
+            }
+            other => return Err(ModelError::Invalid { what: "config.policy".into(), message: format!("unknown policy `{other}`") }),
+        })
+    })
+}
+
+// -------------------------------------------------------------------------------------------
+// tables
+// -------------------------------------------------------------------------------------------
+
+/// One row of the per-layer table: the records of one case whose keys share a layer.
+#[derive(Debug, Clone)]
+pub struct LayerRow {
+    pub case: String,
+    pub layer: String,
+    pub tensors: usize,
+    pub max_abs: f64,
+    pub max_rel: f64,
+    pub tolerance: f64,
+    pub pass: bool,
+}
+
+/// The layer a record belongs to: its kind (`output`, `grad`, `bn`, `act`, `train`) and module
+/// path up to `depth` components (`grad temporal_transformer_skill.layers.0`).
+pub fn layer_of(name: &str, depth: usize) -> String {
+    let (group, path) = if let Some(p) = name.strip_prefix("grad.param.") {
+        ("grad", p)
+    } else if let Some(p) = name.strip_prefix("grad.input.") {
+        ("grad input", p)
+    } else if let Some(p) = name.strip_prefix("output.bn_after.") {
+        ("bn stats", p)
+    } else if let Some(p) = name.strip_prefix("output.act.") {
+        ("act step", p)
+    } else if let Some(p) = name.strip_prefix("output.hook.") {
+        ("forward", p)
+    } else if let Some(p) = name.strip_prefix("output.final.") {
+        ("trained param", p)
+    } else if let Some(p) = name.strip_prefix("output.") {
+        ("forward", p)
+    } else {
+        ("other", name)
+    };
+    let parts: Vec<&str> = path.split('.').collect();
+    let keep = if group == "grad" || group == "bn stats" || group == "trained param" { parts.len().saturating_sub(1).clamp(1, depth) } else { parts.len().min(depth) };
+    format!("{group} {}", parts[..keep.max(1)].join("."))
+}
+
+/// Group records by (case, layer), in first-seen order.
+pub fn layer_rows(records: &[Record], depth: usize) -> Vec<LayerRow> {
+    let mut rows: Vec<LayerRow> = Vec::new();
+    let mut index: HashMap<(String, String, u64), usize> = HashMap::new();
+    for r in records {
+        let layer = layer_of(&r.name, depth);
+        let key = (r.case.clone(), layer.clone(), r.tolerance.to_bits());
+        match index.get(&key) {
+            Some(&i) => {
+                let row = &mut rows[i];
+                row.tensors += 1;
+                row.max_abs = row.max_abs.max(r.max_abs);
+                row.max_rel = row.max_rel.max(r.max_rel);
+                row.pass &= r.pass;
+            }
+            None => {
+                index.insert(key, rows.len());
+                rows.push(LayerRow { case: r.case.clone(), layer, tensors: 1, max_abs: r.max_abs, max_rel: r.max_rel, tolerance: r.tolerance, pass: r.pass });
+            }
+        }
+    }
+    rows
+}
+
+/// A Markdown table of `rows`.
+pub fn markdown_table(rows: &[LayerRow]) -> String {
+    let mut out = String::from("| case | layer | tensors | max abs | max rel | tolerance | pass |\n|---|---|---:|---:|---:|---:|:---:|\n");
+    for r in rows {
+        out.push_str(&format!("| {} | {} | {} | {:.2e} | {:.2e} | {:.0e} | {} |\n", r.case, r.layer, r.tensors, r.max_abs, r.max_rel,
+            r.tolerance, if r.pass { "yes" } else { "**NO**" }));
+    }
+    out
+}
+
+// -------------------------------------------------------------------------------------------
+// live cases (feature `python`)
+// -------------------------------------------------------------------------------------------
+
+/// Build the reference case `args` (see `reference_py/speci_ref/live.py`) in the embedded
+/// interpreter, handing it `tensors` (e.g. `param.*` Rust initialised), and wrap it as a [`Case`].
+#[cfg(feature = "python")]
+pub fn live_case(name: &str, args: &serde_json::Value, tensors: &StateDict) -> Result<Case, ParityError> {
+    let fail = |message: String| ParityError::Case { case: name.to_owned(), message };
+    let (tensors, meta) = crate::python::with_python(|py| crate::python::call_json(py, "speci_ref.live", "case", args, tensors))
+        .map_err(|e| fail(e.to_string()))?;
+    let config = match &meta["config"] {
+        serde_json::Value::Null => None,
+        cfg => Some(serde_json::from_value(cfg.clone()).map_err(|e| fail(format!("reference config: {e}")))?),
+    };
+    let mut params = meta["args"].clone();
+    for field in ["tasks_expanded", "steps", "lr"] {
+        if !meta[field].is_null() {
+            params[field] = meta[field].clone();
+        }
+    }
+    Ok(Case::new(name, tensors, config, params))
+}
+
+/// A live whole-policy case whose weights Rust draws (`rust_init_state`) and the reference loads
+/// strictly: besides the usual comparisons, the state dict must come back bit for bit.
+#[cfg(feature = "python")]
+pub fn live_rust_init_case(name: &str, args: &serde_json::Value) -> Result<Case, ParityError> {
+    let fail = |message: String| ParityError::Case { case: name.to_owned(), message };
+    let cfg_json = crate::python::with_python(|py| {
+        let live = crate::python::import(py, "speci_ref.live")?;
+        let json = crate::python::import(py, "json")?;
+        let to_py = || -> pyo3::PyResult<String> {
+            use pyo3::types::PyAnyMethods;
+            let py_args = json.call_method1("loads", (args.to_string(),))?;
+            let cfg = live.call_method1("config", (py_args,))?.call_method0("to_json")?;
+            cfg.extract()
+        };
+        to_py().map_err(|e| crate::python::PythonError::from_py(py, "speci_ref.live.config", e))
+    })
+    .map_err(|e| fail(e.to_string()))?;
+    let cfg: ResolvedConfig = serde_json::from_str(&cfg_json).map_err(|e| fail(format!("reference config: {e}")))?;
+    let seed = args["seed"].as_u64().ok_or_else(|| fail("args.seed: expected an integer".into()))?;
+    let state = rust_init_state(&cfg, seed).map_err(|source| ParityError::Model { case: name.to_owned(), source })?;
+    let mut sent = StateDict::default();
+    for (k, v) in &state.tensors {
+        sent.tensors.insert(format!("param.{k}"), v.clone());
+    }
+    let mut case = live_case(name, args, &sent)?;
+    for (key, value) in &sent.tensors {
+        if !matches!(value.data, crate::model::state::HostData::F32(_)) {
+            continue; // bookkeeping counters: torch keeps its own
+        }
+        case.check_host(key, value, 0.0)?;
+    }
+    Ok(case)
+}
+
+/// One entry of the full live set `speci parity` runs: a name, the reference args, and whether
+/// Rust draws the initial weights.
+#[derive(Debug, Clone)]
+pub struct LiveSpec {
+    pub name: String,
+    pub args: serde_json::Value,
+    pub rust_init: bool,
+}
+
+/// The full live set: every module (both mode-approximation forms and `none`, both prompt masks,
+/// top-C with and without ties), SPECI in both variants after 0, 1, 2 expansions, the three
+/// baselines, Rust-initialised SPECI (both variants) and baselines, and 20 AdamW steps of
+/// SPECI in both variants, all from `seed`.
+pub fn live_suite(seed: u64) -> Vec<LiveSpec> {
+    use serde_json::json;
+    let mut out = Vec::new();
+    let mut add = |name: String, args: serde_json::Value, rust_init: bool| out.push(LiveSpec { name, args, rust_init });
+    add("temporal".into(), json!({"kind": "temporal", "seed": seed}), false);
+    add("resnet_encoder".into(), json!({"kind": "resnet_encoder", "seed": seed, "batch": 3}), false);
+    add("spatial_softmax".into(), json!({"kind": "spatial_softmax", "seed": seed, "batch": 2, "channels": 6, "height": 4, "width": 5, "num_kp": 3}), false);
+    for form in ["tucker", "cp", "none"] {
+        add(format!("self_attention_{form}"), json!({"kind": "self_attention", "seed": seed, "batch": 2, "form": form}), false);
+        for mask in ["aligned", "misaligned"] {
+            add(format!("prompt_attention_{form}_{mask}"), json!({"kind": "prompt_attention", "seed": seed, "batch": 2, "form": form, "mask": mask}), false);
+        }
+        if form != "none" {
+            add(format!("ff_mode_approx_{form}"), json!({"kind": "ff_mode_approx", "seed": seed, "batch": 2, "form": form}), false);
+            add(format!("delta_w_{form}"), json!({"kind": "delta_w", "seed": seed, "batch": 1, "form": form}), false);
+        }
+    }
+    add("ff_plain".into(), json!({"kind": "ff_plain", "seed": seed, "batch": 2}), false);
+    add("gram_schmidt".into(), json!({"kind": "gram_schmidt", "seed": seed, "rows": 9, "cols": 6, "start": 3, "end": 6}), false);
+    for (top_c, ties) in [(3, false), (3, true), (1, false), (9, false)] {
+        let tag = if ties { "_ties" } else { "" };
+        add(format!("select_top_c_{top_c}{tag}"), json!({"kind": "select_top_c", "seed": seed, "batch": 2, "tokens": 5, "slots": 7, "dim": 8, "top_c": top_c, "ties": ties}), false);
+    }
+    add("ortho_penalty".into(), json!({"kind": "ortho_penalty", "seed": seed, "rows": 5, "dim": 8}), false);
+    add("gmm_head".into(), json!({"kind": "gmm_head", "seed": seed, "batch": 2}), false);
+    for variant in ["paper", "official"] {
+        for tasks in 0..3 {
+            add(format!("speci_{variant}_task{tasks}"), json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2}), false);
+        }
+        add(format!("speci_{variant}_rust_init"), json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": 0, "seed": seed, "batch": 2}), true);
+    }
+    for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
+        add(policy.into(), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), false);
+        add(format!("{policy}_rust_init"), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), true);
+    }
+    for variant in ["paper", "official"] {
+        add(format!("train_{variant}"), json!({"kind": "train", "variant": variant, "tasks": 0, "seed": seed, "batch": 2}), false);
+    }
+    out
+}
+
+/// Build and compare one live case; the records on success.
+#[cfg(feature = "python")]
+pub fn run_live(spec: &LiveSpec) -> Result<Vec<Record>, ParityError> {
+    let mut case = if spec.rust_init { live_rust_init_case(&spec.name, &spec.args)? } else { live_case(&spec.name, &spec.args, &StateDict::default())? };
+    run(&mut case)?;
+    Ok(case.records)
+}
