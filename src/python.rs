@@ -218,3 +218,11 @@ pub fn call_json(
         .map_err(|e| PythonError::Python { context: format!("{context}: meta"), message: e.to_string() })?;
     Ok((state, meta))
 }
+
+/// `torch.__version__` of the embedded reference (recorded in reports).
+pub fn torch_version() -> Result<String, PythonError> {
+    with_python(|py| {
+        import(py, "torch")?.getattr("__version__").and_then(|v| v.str()).map(|s| s.to_string())
+            .map_err(|e| PythonError::from_py(py, "torch.__version__", e))
+    })
+}

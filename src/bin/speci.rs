@@ -40,6 +40,23 @@ enum Command {
         #[arg(long)]
         suite: Option<String>,
     },
+    /// Live parity with the PyTorch reference through pyo3 (feature `python`): every module, the
+    /// whole tiny SPECI (both variants, 0-2 expansions), the baselines, 20 AdamW steps; prints the
+    /// per-layer table and writes it to a Markdown report.
+    Parity(ParityArgs),
+}
+
+#[derive(clap::Args)]
+struct ParityArgs {
+    /// The Markdown report (written atomically).
+    #[arg(long, default_value = "reports/parity.md")]
+    out: PathBuf,
+    /// Seed of every case's weights and inputs.
+    #[arg(long, default_value_t = 20261214)]
+    seed: u64,
+    /// Layers are module paths cut to this many components.
+    #[arg(long, default_value_t = 2)]
+    depth: usize,
 }
 
 /// reference_spec.md §6.2: c_kk of NBT as the paper defines it or as the authors' code computes it.
@@ -85,6 +102,7 @@ fn main() -> Result<()> {
         }
         Command::Report(args) => report(args)?,
         Command::Tasks { suite } => tasks(suite.as_deref())?,
+        Command::Parity(args) => parity(args)?,
     }
     Ok(())
 }
@@ -112,6 +130,40 @@ fn report(args: ReportArgs) -> Result<()> {
         println!("{}", path.display());
     }
     Ok(())
+}
+
+/// `speci parity`: the full live set, one progress bar, the per-layer table, the report.
+#[cfg(feature = "python")]
+fn parity(args: ParityArgs) -> Result<()> {
+    use speci::model::parity;
+    let suite = parity::live_suite(args.seed);
+    let bar = indicatif::ProgressBar::new(suite.len() as u64)
+        .with_style(indicatif::ProgressStyle::with_template("parity {bar:30} {pos}/{len} {msg}")?);
+    let mut records = Vec::new();
+    for spec in &suite {
+        bar.set_message(spec.name.clone());
+        records.extend(parity::run_live(spec).with_context(|| format!("live parity case `{}`", spec.name))?);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let rows = parity::layer_rows(&records, args.depth);
+    println!("{:<26} {:<52} {:>4} {:>10} {:>10} {:>9}  pass", "case", "layer", "n", "max abs", "max rel", "tolerance");
+    for r in &rows {
+        println!("{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}", r.case, r.layer, r.tensors, r.max_abs, r.max_rel, r.tolerance,
+            if r.pass { "yes" } else { "NO" });
+    }
+    let torch = speci::python::torch_version()?;
+    let report = parity::markdown_report(&command_line(), &torch, &records, args.depth);
+    parity::write_atomic(&args.out, &report).with_context(|| format!("writing {}", args.out.display()))?;
+    let failed = records.iter().filter(|r| !r.pass).count();
+    println!("{} tensors in {} cases, {failed} out of tolerance; report: {}", records.len(), suite.len(), args.out.display());
+    anyhow::ensure!(failed == 0, "{failed} tensors out of tolerance (see {})", args.out.display());
+    Ok(())
+}
+
+#[cfg(not(feature = "python"))]
+fn parity(_args: ParityArgs) -> Result<()> {
+    anyhow::bail!("`speci parity` needs the embedded reference: build with `--features python` (bash scripts/cargo.sh run -- parity)")
 }
 
 /// `speci tasks`: every task of the chosen suites in training order.

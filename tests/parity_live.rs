@@ -1,0 +1,151 @@
+//! Live parity through pyo3 (issue 5 item 3): Rust builds each reference case in the embedded
+//! PyTorch (`reference_py/speci_ref/live.py`) for shapes, seeds, batch sizes, tasks learned so
+//! far and top-C drawn by proptest, runs the same inputs through the Rust module, and compares
+//! outputs and all gradients (src/model/parity.rs). Also: Rust-drawn weights loaded strictly by
+//! the reference, and 20 AdamW steps of the whole tiny SPECI in both variants.
+//!
+//! Tolerances (stated once, in src/model/parity.rs, the same for every layer): forward max-abs
+//! <= 1e-5 and gradients <= 1e-4 at unit scale; training loss and grad norm <= 1e-4 relative per
+//! step; masks exact. Few proptest cases (CI budget); `speci parity` runs the full set.
+#![cfg(feature = "python")]
+
+use proptest::prelude::*;
+use serde_json::{json, Value};
+use speci::model::parity::{live_case, live_rust_init_case, run, Case};
+use speci::model::StateDict;
+
+fn config(cases: u32) -> ProptestConfig {
+    ProptestConfig { cases, failure_persistence: None, max_shrink_iters: 8, ..ProptestConfig::default() }
+}
+
+/// Build, compare, and fail the test (as a proptest failure) on any out-of-tolerance tensor.
+fn check(case: Result<Case, speci::model::parity::ParityError>) -> Result<(), TestCaseError> {
+    let mut case = case.map_err(|e| TestCaseError::fail(e.to_string()))?;
+    run(&mut case).map_err(|e| TestCaseError::fail(e.to_string()))?;
+    let worst = case.records.iter().map(|r| r.max_abs).fold(0.0, f64::max);
+    println!("{:<28} {} tensors, worst max-abs {worst:.2e}", case.name, case.records.len());
+    let failures: Vec<String> = case.failures().iter()
+        .map(|r| format!("{}: max abs {:.3e} > bound {:.3e}", r.name, r.max_abs, r.bound)).collect();
+    prop_assert!(failures.is_empty(), "case {} ({}): {failures:?}", case.name, case.params);
+    Ok(())
+}
+
+fn live(name: &str, args: Value) -> Result<(), TestCaseError> {
+    check(live_case(name, &args, &StateDict::default()))
+}
+
+/// Tiny size overrides: width E (heads 2), window T, top-C.
+fn size(embed: usize, seq_len: usize, top_c: usize) -> Value {
+    json!({"embed_size": embed, "head_output_size": embed / 2, "mlp_hidden_size": 4 * embed, "seq_len": seq_len, "top_c": top_c})
+}
+
+proptest! {
+    #![proptest_config(config(4))]
+
+    /// Every module kind at drawn shapes: perception, attention (all forms, both masks),
+    /// feed-forwards, dW reconstruction, PE and masks, Gram-Schmidt, top-C (with ties), GMM head.
+    #[test]
+    fn modules_match_reference(
+        seed in 0u64..1_000_000,
+        batch in 1usize..=3,
+        embed in prop::sample::select(vec![16usize, 32]),
+        seq_len in 2usize..=4,
+        form in prop::sample::select(vec!["tucker", "cp", "none"]),
+        mask in prop::sample::select(vec!["aligned", "misaligned"]),
+        (channels, height, width, num_kp) in (1usize..=6, 2usize..=5, 2usize..=5, 1usize..=4),
+        (slots, top_c, ties) in (2usize..=8, 1usize..=6, any::<bool>()),
+        (gs_rows, gs_start, gs_len) in (4usize..=9, 0usize..=3, 1usize..=3),
+    ) {
+        let sz = size(embed, seq_len, 3);
+        live("temporal", json!({"kind": "temporal", "seed": seed, "size": sz}))?;
+        live("resnet_encoder", json!({"kind": "resnet_encoder", "seed": seed, "batch": batch, "size": sz}))?;
+        live("spatial_softmax", json!({"kind": "spatial_softmax", "seed": seed, "batch": batch,
+            "channels": channels, "height": height, "width": width, "num_kp": num_kp}))?;
+        let attn = |kind: &str| json!({"kind": kind, "seed": seed, "batch": batch, "form": form, "mask": mask, "size": sz});
+        live("self_attention", attn("self_attention"))?;
+        live("prompt_attention", attn("prompt_attention"))?;
+        if form != "none" {
+            live("ff_mode_approx", attn("ff_mode_approx"))?;
+            live("delta_w", attn("delta_w"))?;
+        }
+        live("ff_plain", json!({"kind": "ff_plain", "seed": seed, "batch": batch, "size": sz}))?;
+        let end = (gs_start + gs_len).min(gs_rows);
+        live("gram_schmidt", json!({"kind": "gram_schmidt", "seed": seed, "rows": gs_rows, "cols": 6, "start": gs_start, "end": end}))?;
+        live("select_top_c", json!({"kind": "select_top_c", "seed": seed, "batch": batch, "tokens": 5, "slots": slots,
+            "dim": 8, "top_c": top_c, "ties": ties}))?;
+        live("ortho_penalty", json!({"kind": "ortho_penalty", "seed": seed, "rows": slots, "dim": 8}))?;
+        live("gmm_head", json!({"kind": "gmm_head", "seed": seed, "batch": batch, "size": sz}))?;
+    }
+}
+
+proptest! {
+    #![proptest_config(config(4))]
+
+    /// The whole tiny SPECI: outputs of every stage, loss, every gradient, BN statistics and three
+    /// control steps, for drawn variant, tasks learned so far, batch, window, width, top-C.
+    #[test]
+    fn speci_matches_reference(
+        seed in 0u64..1_000_000,
+        variant in prop::sample::select(vec!["paper", "official"]),
+        tasks in 0usize..=2,
+        batch in 1usize..=2,
+        seq_len in 3usize..=4,
+        embed in prop::sample::select(vec![16usize, 32]),
+        top_c in 1usize..=4,
+    ) {
+        live("speci", json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": tasks, "seed": seed,
+            "batch": batch, "size": size(embed, seq_len, top_c)}))?;
+    }
+}
+
+proptest! {
+    #![proptest_config(config(2))]
+
+    /// The three baselines at a drawn seed and batch.
+    #[test]
+    fn baselines_match_reference(seed in 0u64..1_000_000, batch in 1usize..=2) {
+        for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
+            live(policy, json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": batch}))?;
+        }
+    }
+}
+
+/// Rust draws the weights (SPECI both variants, the baselines); the reference loads them strictly,
+/// hands them back bit for bit, and the two forward / backward passes agree.
+#[test]
+fn rust_initialised_weights_load_into_reference() {
+    let mut specs = vec![("speci", "paper"), ("speci", "official")];
+    specs.extend(["resnet_t", "resnet_rnn", "vit_t"].map(|p| (p, "paper")));
+    for (policy, variant) in specs {
+        let args = json!({"kind": "model", "policy": policy, "variant": variant, "tasks": 0, "seed": 7, "batch": 2});
+        check(live_rust_init_case(&format!("{policy}_{variant}_rust_init"), &args)).unwrap();
+    }
+}
+
+/// 20 AdamW steps from the same init and data: loss and grad norm per step (<= 1e-4 relative)
+/// and the tracked parameters, both variants.
+#[test]
+fn twenty_adamw_steps_match_reference() {
+    for (variant, tasks) in [("paper", 1), ("official", 0)] {
+        let args = json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": 11, "batch": 2});
+        check(live_case(&format!("train_{variant}_task{tasks}"), &args, &StateDict::default())).unwrap();
+    }
+}
+
+/// The comparison can fail: nudging one reference value just past its bound (forward 1e-5,
+/// gradient 1e-4 at unit scale) is reported against exactly that tensor.
+#[test]
+fn a_perturbed_reference_is_caught() {
+    use speci::model::state::HostData;
+    let args = json!({"kind": "self_attention", "seed": 3, "batch": 2, "form": "cp"});
+    for (key, nudge) in [("output.y", 3e-5f32), ("grad.param.block.qkv.weight", 3e-4)] {
+        let mut case = live_case("perturbed", &args, &StateDict::default()).unwrap();
+        let t = case.tensors.tensors.get_mut(key).unwrap_or_else(|| panic!("no `{key}`"));
+        let HostData::F32(values) = &mut t.data else { panic!("`{key}` is f32") };
+        let scale = values.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        values[0] += nudge * scale;
+        run(&mut case).unwrap();
+        let failed: Vec<&str> = case.failures().iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(failed, vec![key], "nudging `{key}`");
+    }
+}
