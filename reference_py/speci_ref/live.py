@@ -80,7 +80,7 @@ def _attention_setup(args: dict):
     cfg = config(args).with_switches(ma_form=form if form != "none" else "tucker", ma_task_specific=False)
     s = cfg.size
     g = _gen(args)
-    x = rand(args["batch"], s.seq_len * TOKENS_PER_STEP, s.embed_size, g=g)
+    x = rand(args.get("batch", 1), s.seq_len * TOKENS_PER_STEP, s.embed_size, g=g)  # delta_w has no input
     torch.manual_seed(args["seed"] + 1)
     ma = ModeApprox(cfg) if form != "none" else None
     if ma is not None:  # non-zero V so the CP branch is exercised

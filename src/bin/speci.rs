@@ -55,7 +55,7 @@ struct ParityArgs {
     #[arg(long, default_value_t = 20261214)]
     seed: u64,
     /// Layers are module paths cut to this many components.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 3)]
     depth: usize,
 }
 

@@ -699,7 +699,8 @@ fn vit_t(case: &mut Case) -> Result<(), ParityError> {
 // training
 // -------------------------------------------------------------------------------------------
 
-fn batch(case: &Case, i: usize) -> Result<(Observation, Tensor<2>, Tensor<3>), ParityError> {
+/// Training batch `i` of a training case (`input.batch<i>.*`): observation, task embedding, actions.
+pub fn training_batch(case: &Case, i: usize) -> Result<(Observation, Tensor<2>, Tensor<3>), ParityError> {
     let key = |k: &str| format!("input.batch{i}.{k}");
     let obs = Observation {
         agentview: case.constant::<5>(&key("agentview_rgb_u8"))? / 255.0,
@@ -730,7 +731,7 @@ fn train(case: &mut Case) -> Result<(), ParityError> {
         membership = membership.with_task_factors(&table, tasks);
     }
     let mut opt = AdamW::new(AdamWConfig { lr, ..AdamWConfig::default() }, membership);
-    let batches = [batch(case, 0)?, batch(case, 1)?];
+    let batches = [training_batch(case, 0)?, training_batch(case, 1)?];
     let (mut losses, mut norms) = (Vec::new(), Vec::new());
     for step in 0..steps {
         let (obs, emb, actions) = &batches[step % 2];
@@ -816,8 +817,9 @@ pub struct LayerRow {
     pub pass: bool,
 }
 
-/// The layer a record belongs to: its kind (`output`, `grad`, `bn`, `act`, `train`) and module
-/// path up to `depth` components (`grad temporal_transformer_skill.layers.0`).
+/// The layer a record belongs to: its kind (forward, grad, grad input, bn stats, act step,
+/// trained param, weights) and module path up to `depth` components, a parameter's own name
+/// dropped (`grad temporal_transformer_skill.layers.0`).
 pub fn layer_of(name: &str, depth: usize) -> String {
     let (group, path) = if let Some(p) = name.strip_prefix("grad.param.") {
         ("grad", p)
@@ -833,11 +835,13 @@ pub fn layer_of(name: &str, depth: usize) -> String {
         ("trained param", p)
     } else if let Some(p) = name.strip_prefix("output.") {
         ("forward", p)
+    } else if let Some(p) = name.strip_prefix("param.") {
+        ("weights", p)
     } else {
         ("other", name)
     };
     let parts: Vec<&str> = path.split('.').collect();
-    let keep = if group == "grad" || group == "bn stats" || group == "trained param" { parts.len().saturating_sub(1).clamp(1, depth) } else { parts.len().min(depth) };
+    let keep = if ["grad", "bn stats", "trained param", "weights"].contains(&group) { parts.len().saturating_sub(1).clamp(1, depth) } else { parts.len().min(depth) };
     format!("{group} {}", parts[..keep.max(1)].join("."))
 }
 
@@ -945,7 +949,7 @@ pub struct LiveSpec {
 /// The full live set: every module (both mode-approximation forms and `none`, both prompt masks,
 /// top-C with and without ties), SPECI in both variants after 0, 1, 2 expansions, the three
 /// baselines, Rust-initialised SPECI (both variants) and baselines, and 20 AdamW steps of
-/// SPECI in both variants, all from `seed`.
+/// SPECI in both variants (paper also after one expansion), all from `seed`.
 pub fn live_suite(seed: u64) -> Vec<LiveSpec> {
     use serde_json::json;
     let mut out = Vec::new();
@@ -981,8 +985,8 @@ pub fn live_suite(seed: u64) -> Vec<LiveSpec> {
         add(policy.into(), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), false);
         add(format!("{policy}_rust_init"), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), true);
     }
-    for variant in ["paper", "official"] {
-        add(format!("train_{variant}"), json!({"kind": "train", "variant": variant, "tasks": 0, "seed": seed, "batch": 2}), false);
+    for (variant, tasks) in [("paper", 0), ("paper", 1), ("official", 0)] {
+        add(format!("train_{variant}_task{tasks}"), json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2}), false);
     }
     out
 }
@@ -995,17 +999,31 @@ pub fn run_live(spec: &LiveSpec) -> Result<Vec<Record>, ParityError> {
     Ok(case.records)
 }
 
-/// Per-case summary: (case, tensors, worst forward max-abs, worst gradient max-abs, pass).
-fn case_summary(records: &[Record]) -> Vec<(String, usize, f64, f64, bool)> {
-    let mut out: Vec<(String, usize, f64, f64, bool)> = Vec::new();
+/// Per-case summary row of the report.
+struct CaseSummary {
+    case: String,
+    tensors: usize,
+    forward: f64,
+    grad: f64,
+    /// The closest call: max over records of error / bound (relative error / tolerance for
+    /// training series); pass means <= 1.
+    margin: f64,
+    pass: bool,
+}
+
+fn case_summary(records: &[Record]) -> Vec<CaseSummary> {
+    let mut out: Vec<CaseSummary> = Vec::new();
     for r in records {
-        if out.last().map(|s| s.0 != r.case).unwrap_or(true) {
-            out.push((r.case.clone(), 0, 0.0, 0.0, true));
+        if out.last().map(|s| s.case != r.case).unwrap_or(true) {
+            out.push(CaseSummary { case: r.case.clone(), tensors: 0, forward: 0.0, grad: 0.0, margin: 0.0, pass: true });
         }
         let s = out.last_mut().expect("pushed above");
-        s.1 += 1;
-        if r.name.starts_with("grad.") { s.3 = s.3.max(r.max_abs) } else { s.2 = s.2.max(r.max_abs) }
-        s.4 &= r.pass;
+        s.tensors += 1;
+        if r.name.starts_with("grad.") { s.grad = s.grad.max(r.max_abs) } else { s.forward = s.forward.max(r.max_abs) }
+        let series = r.name == "output.losses" || r.name == "output.grad_norms";
+        let ratio = if series { r.max_rel / r.tolerance } else if r.bound > 0.0 { r.max_abs / r.bound } else if r.max_abs > 0.0 { f64::INFINITY } else { 0.0 };
+        s.margin = s.margin.max(ratio);
+        s.pass &= r.pass;
     }
     out
 }
@@ -1026,10 +1044,15 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
         series). `rust_init` cases: Rust draws the weights, the reference loads them strictly (`param.*` rows: the weights \
         come back bit for bit).\n\n"));
     md.push_str("Known ties: torch's `topk` order among equal similarities is replayed in src/model/topk.rs \
-        (`select_top_c_3_ties` duplicates a slot).\n\n");
-    md.push_str("## Per case\n\n| case | tensors | worst forward max abs | worst gradient max abs | pass |\n|---|---:|---:|---:|:---:|\n");
-    for (case, n, fwd, grad, pass) in case_summary(records) {
-        md.push_str(&format!("| {case} | {n} | {fwd:.2e} | {grad:.2e} | {} |\n", if pass { "yes" } else { "**NO**" }));
+        (`select_top_c_3_ties` duplicates a slot). Closest call: the `official` training gradient norm, whose f32 \
+        rounding differences grow over the 20 steps (Adam divides by sqrt(v), and the official prompts' gradients \
+        are never zeroed, as in the authors' code), as in the golden case train_official_task0.\n\n");
+    md.push_str("## Per case\n\n`worst error / bound`: the closest call of the case (training series: relative error / \
+        tolerance); it passes at <= 1.\n\n\
+        | case | tensors | worst forward max abs | worst gradient max abs | worst error / bound | pass |\n|---|---:|---:|---:|---:|:---:|\n");
+    for s in case_summary(records) {
+        md.push_str(&format!("| {} | {} | {:.2e} | {:.2e} | {:.3} | {} |\n", s.case, s.tensors, s.forward, s.grad, s.margin,
+            if s.pass { "yes" } else { "**NO**" }));
     }
     md.push_str(&format!("\n## Per layer\n\nRecords grouped by case and layer (module path up to {depth} components).\n\n"));
     md.push_str(&markdown_table(&layer_rows(records, depth)));

@@ -1,0 +1,51 @@
+"""speci_ref.live: the cases Rust builds through pyo3 (tests/parity_live.rs) are well-formed."""
+import pytest
+import torch
+
+from speci_ref import live
+from speci_ref.config import ConfigError
+
+SMALL = {
+    "temporal": {}, "resnet_encoder": {"batch": 1}, "ff_plain": {"batch": 1}, "gmm_head": {"batch": 1},
+    "spatial_softmax": {"batch": 1, "channels": 3, "height": 2, "width": 3, "num_kp": 2},
+    "self_attention": {"batch": 1, "form": "cp"}, "prompt_attention": {"batch": 1, "form": "none", "mask": "aligned"},
+    "ff_mode_approx": {"batch": 1, "form": "tucker"}, "delta_w": {"form": "cp"},
+    "gram_schmidt": {"rows": 5, "cols": 4, "start": 1, "end": 3},
+    "select_top_c": {"batch": 1, "tokens": 2, "slots": 4, "dim": 3, "top_c": 2, "ties": True},
+    "ortho_penalty": {"rows": 3, "dim": 4}, "model": {"batch": 1, "tasks": 1},
+}
+
+
+@pytest.mark.parametrize("kind", sorted(SMALL))
+def test_every_kind_builds_golden_format(kind):
+    tensors, meta = live.case({"kind": kind, "seed": 5, **SMALL[kind]}, {})
+    assert meta["args"]["kind"] == kind
+    assert any(k.startswith("output.") for k in tensors)
+    prefixes = {k.split(".")[0] for k in tensors}
+    assert prefixes <= {"input", "param", "output", "grad"}
+    for key, t in tensors.items():
+        assert t.is_contiguous() and not t.requires_grad, key
+
+
+def test_same_args_same_bits():
+    args = {"kind": "model", "seed": 9, "batch": 1, "variant": "paper"}
+    a, _ = live.case(args, {})
+    b, _ = live.case(args, {})
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_given_weights_are_loaded_strictly():
+    args = {"kind": "model", "seed": 9, "batch": 1, "policy": "resnet_t", "variant": "paper"}
+    base, _ = live.case(args, {})
+    params = {k: v + 1.0 if v.is_floating_point() else v for k, v in base.items() if k.startswith("param.")}
+    moved, _ = live.case(args, params)
+    assert all(torch.equal(moved[k], params[k]) for k in params)
+    with pytest.raises(RuntimeError):
+        live.case(args, {"param.not_a_weight": torch.zeros(1)})
+
+
+def test_bad_args_name_the_field():
+    with pytest.raises(ValueError, match="field `kind`"):
+        live.case({"kind": "nope", "seed": 0}, {})
+    with pytest.raises(ConfigError, match="head_output_size"):
+        live.case({"kind": "ff_plain", "seed": 0, "batch": 1, "size": {"embed_size": 24}}, {})
