@@ -300,13 +300,16 @@ TRACKED = ("CP_U.weight", "prompt.e_p_0", "policy_head.logits_layer.weight", "en
 
 
 def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, seed: int = SEED,
-                  batch_size: int = 2) -> Case:
+                  batch_size: int = 2, init_state: dict[str, torch.Tensor] | None = None) -> Case:
     """20 AdamW steps (train.py settings, lr 1e-3 so parameters visibly move) on two alternating batches.
 
-    The initial state dict is the one stored in `init_case` (same config, seed and expansions).
+    The initial state dict is the one stored in `init_case` (same config, seed and expansions),
+    or `init_state` (loaded strictly) when given.
     """
     from .train import make_optimizer, train_step
     policy = expanded_policy(cfg, seed, tasks)
+    if init_state is not None:
+        policy.load_state_dict(init_state, strict=True)
     case = Case(name, f"{TRAIN_STEPS} AdamW steps of the whole tiny SPECI ({cfg.variant}) after {tasks} expansions: "
                 "loss and pre-clipping grad norm per step, final values of tracked parameters", cfg, seed)
     case.extra = {"init_case": init_case, "steps": TRAIN_STEPS, "lr": 1e-3, "tasks_expanded": tasks,

@@ -216,8 +216,10 @@ def model(args: dict, tensors: dict) -> Case:
 def train(args: dict, tensors: dict) -> Case:
     cfg = config(args)
     tasks = args.get("tasks", 0)
-    case = training_case("train", cfg, tasks, "<live>", args["seed"], args["batch"])
-    case.put("param.", expanded_policy(cfg, args["seed"], tasks).state_dict())
+    # One initial state dict for both the training and the case (Rust starts from `param.*`).
+    init = {k: v.clone() for k, v in expanded_policy(cfg, args["seed"], tasks).state_dict().items()}
+    case = training_case("train", cfg, tasks, "<live>", args["seed"], args["batch"], init)
+    case.put("param.", init)
     return case
 
 

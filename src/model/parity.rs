@@ -883,11 +883,17 @@ pub fn markdown_table(rows: &[LayerRow]) -> String {
 // live cases (feature `python`)
 // -------------------------------------------------------------------------------------------
 
+#[cfg(feature = "python")]
+static LIVE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Build the reference case `args` (see `reference_py/speci_ref/live.py`) in the embedded
 /// interpreter, handing it `tensors` (e.g. `param.*` Rust initialised), and wrap it as a [`Case`].
 #[cfg(feature = "python")]
 pub fn live_case(name: &str, args: &serde_json::Value, tensors: &StateDict) -> Result<Case, ParityError> {
     let fail = |message: String| ParityError::Case { case: name.to_owned(), message };
+    // One case at a time: the reference seeds torch's global RNG and sets its thread count, and
+    // torch releases the GIL inside ops, so two threads building cases would interleave draws.
+    let _guard = LIVE.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     let (tensors, meta) = crate::python::with_python(|py| crate::python::call_json(py, "speci_ref.live", "case", args, tensors))
         .map_err(|e| fail(e.to_string()))?;
     let config = match &meta["config"] {

@@ -138,9 +138,14 @@ impl StateDict {
     }
 
     /// Write as safetensors (f32 / i64 / u8 little-endian), readable by `safetensors.torch.load_file`.
+    /// Atomic: a temporary file next to `path`, then a rename, so a crash never leaves half a file.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         let bytes = self.to_safetensors_bytes()?;
-        std::fs::write(path, bytes).map_err(|source| ModelError::Io { path: path.to_owned(), source })
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".tmp");
+        let tmp = PathBuf::from(tmp);
+        std::fs::write(&tmp, bytes).map_err(|source| ModelError::Io { path: tmp.clone(), source })?;
+        std::fs::rename(&tmp, path).map_err(|source| ModelError::Io { path: path.to_owned(), source })
     }
 
     /// The safetensors encoding `save` writes (readable by `safetensors.torch.load`).

@@ -14,25 +14,57 @@ pub fn golden_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden")
 }
 
+#[allow(unused_imports)]
+pub use speci::model::parity::{FORWARD_TOL, GRAD_TOL};
+
 /// A golden case with panicking accessors (tests want a failure, not a `Result`).
-pub struct Case(pub ParityCase);
+pub struct Case {
+    pub inner: ParityCase,
+    /// (key, max abs error, bound) of every comparison so far, updated by the checks below.
+    pub lines: Vec<(String, f64, f64)>,
+}
 
 impl Deref for Case {
     type Target = ParityCase;
     fn deref(&self) -> &ParityCase {
-        &self.0
+        &self.inner
     }
 }
 
 impl DerefMut for Case {
     fn deref_mut(&mut self) -> &mut ParityCase {
-        &mut self.0
+        &mut self.inner
     }
 }
 
 impl Case {
     pub fn open(name: &str) -> Case {
-        Case(ParityCase::open_golden(&golden_dir(), name).unwrap_or_else(|e| panic!("{e}")))
+        let inner = ParityCase::open_golden(&golden_dir(), name).unwrap_or_else(|e| panic!("{e}"));
+        Case { inner, lines: Vec::new() }
+    }
+
+    /// Refresh `lines` from the engine's records and fail on any tensor out of tolerance.
+    fn settle(&mut self) {
+        self.lines = self.inner.records.iter().map(|r| (r.name.clone(), r.max_abs, r.bound)).collect();
+        let failures: Vec<String> = self.inner.failures().iter()
+            .map(|r| format!("`{}` max abs {:.3e} > {:.3e} (tol {:e})", r.name, r.max_abs, r.bound, r.tolerance)).collect();
+        assert!(failures.is_empty(), "golden {}: {failures:?}", self.inner.name);
+    }
+
+    /// Compare `actual` with the stored tensor `key` (bound tol x max(1, max |expected|)); the error.
+    pub fn check<const D: usize>(&mut self, key: &str, actual: Tensor<D>, tol: f64) -> f64 {
+        self.inner.check(key, actual, tol).unwrap_or_else(|e| panic!("{e}"));
+        self.settle();
+        self.lines.last().map(|l| l.1).unwrap_or_default()
+    }
+
+    /// The case's three eval-mode control steps against `output.act.<t>.*`.
+    pub fn check_act_steps(
+        &mut self,
+        step: impl FnMut(&speci::model::layers::perception::Observation, Tensor<2>) -> speci::model::layers::GmmParams<2, 3>,
+    ) {
+        self.inner.check_act_steps(step).unwrap_or_else(|e| panic!("{e}"));
+        self.settle();
     }
 
     /// `input.<name>` as a gradient-tracking leaf.
@@ -40,17 +72,17 @@ impl Case {
     where
         Tensor<D>: IntoAny,
     {
-        self.0.input::<D>(name).unwrap_or_else(|e| panic!("{e}"))
+        self.inner.input::<D>(name).unwrap_or_else(|e| panic!("{e}"))
     }
 
     /// Any stored tensor as a constant.
     pub fn constant<const D: usize>(&self, key: &str) -> Tensor<D> {
-        self.0.constant::<D>(key).unwrap_or_else(|e| panic!("{e}"))
+        self.inner.constant::<D>(key).unwrap_or_else(|e| panic!("{e}"))
     }
 
     /// The training window of a whole-model case (images u8 / 255, proprio tracking gradients).
     pub fn observation(&mut self) -> speci::model::layers::perception::Observation {
-        self.0.observation().unwrap_or_else(|e| panic!("{e}"))
+        self.inner.observation().unwrap_or_else(|e| panic!("{e}"))
     }
 }
 
@@ -59,16 +91,14 @@ impl Case {
 /// any tensor out of tolerance.
 pub fn check_golden(name: &str) -> Case {
     let mut case = Case::open(name);
-    parity::run(&mut case.0).unwrap_or_else(|e| panic!("{e}"));
+    parity::run(&mut case.inner).unwrap_or_else(|e| panic!("{e}"));
     let (mut fwd, mut grad) = (0.0f64, 0.0f64);
     for r in &case.records {
         println!("{:<28} {:<60} {:>10.3e} <= {:.1e}", r.case, r.name, r.max_abs, r.bound);
         if r.name.starts_with("grad.") { grad = grad.max(r.max_abs) } else { fwd = fwd.max(r.max_abs) }
     }
     println!("SUMMARY {:<28} forward {:.3e} grad {:.3e}", name, fwd, grad);
-    let failures: Vec<String> = case.failures().iter()
-        .map(|r| format!("`{}` max abs {:.3e} > {:.3e} (tol {:e})", r.name, r.max_abs, r.bound, r.tolerance)).collect();
-    assert!(failures.is_empty(), "golden {name}: {failures:?}");
+    case.settle();
     case
 }
 
