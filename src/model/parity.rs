@@ -1047,7 +1047,9 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
         statistics max |rust - torch| <= {FORWARD_TOL:e} x max(1, max |torch|); gradients and trained parameters {GRAD_TOL:e} at \
         the same scale; training loss and pre-clipping gradient norm <= {TRAIN_REL_TOL:e} relative at every one of the 20 \
         AdamW steps; masks and round-tripped weights exact (0). `max rel` = max abs / max |torch| (per step for training \
-        series). `rust_init` cases: Rust draws the weights, the reference loads them strictly (`param.*` rows: the weights \
+        series); it is large only where the reference itself is ~0, e.g. a bias whose gradient vanishes analytically (a \
+        per-keypoint bias before a spatial softmax) or the official prompt loss at 1e-15, which is why pass uses the \
+        unit-scale bound. `rust_init` cases: Rust draws the weights, the reference loads them strictly (`param.*` rows: the weights \
         come back bit for bit).\n\n"));
     md.push_str("Known ties: torch's `topk` order among equal similarities is replayed in src/model/topk.rs \
         (`select_top_c_3_ties` duplicates a slot). Closest call: the `official` training gradient norm, whose f32 \
