@@ -7,5 +7,7 @@ pub mod config;
 pub mod data;
 pub mod metrics;
 pub mod model;
+#[cfg(feature = "python")]
+pub mod python;
 pub mod report;
 pub mod sim;
