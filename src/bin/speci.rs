@@ -34,6 +34,9 @@ enum Command {
     },
     /// Render the paper's Tables I-III and Figures 3-5 from a results table: Markdown, HTML, LaTeX, PNG/SVG.
     Report(ReportArgs),
+    /// Speed benchmarks (Rust against the PyTorch reference in the same process).
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// List the benchmark's suites and tasks: instruction, bddl language, goal (LIBERO's BDDL files).
     Tasks {
         /// Only this suite (libero_object, libero_goal, libero_spatial, libero_10).
@@ -57,6 +60,47 @@ struct ParityArgs {
     /// Layers are module paths cut to this many components.
     #[arg(long, default_value_t = 3)]
     depth: usize,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Forward, train step and batch-1 inference of SPECI, Rust vs PyTorch; writes reports/bench.md.
+    Model(BenchModelArgs),
+}
+
+#[derive(clap::Args)]
+struct BenchModelArgs {
+    /// Model sizes to measure, in order (tiny, quick, paper); one report section each.
+    #[arg(long, value_delimiter = ',', default_value = "tiny,quick")]
+    size: Vec<String>,
+    #[arg(long, default_value = "paper")]
+    variant: String,
+    /// Training batch of the forward and train-step cases (default: per size, see BenchConfig::for_size).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Timed repetitions per case and side (default: per size).
+    #[arg(long)]
+    reps: Option<usize>,
+    /// Untimed warm-up runs per case and side.
+    #[arg(long, default_value_t = 1)]
+    warmup: usize,
+    /// Timed inference steps per repetition (default: per size).
+    #[arg(long)]
+    infer_steps: Option<usize>,
+    /// Threads on each side (rayon pool for burn, torch.set_num_threads for PyTorch).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Measure only the Rust side (no embedded Python).
+    #[arg(long)]
+    no_torch: bool,
+    /// The report (written atomically).
+    #[arg(long, default_value = "reports/bench.md")]
+    out: PathBuf,
+    /// A note printed under the report's header (e.g. what else ran on the machine).
+    #[arg(long)]
+    note: Vec<String>,
 }
 
 /// reference_spec.md §6.2: c_kk of NBT as the paper defines it or as the authors' code computes it.
@@ -101,6 +145,7 @@ fn main() -> Result<()> {
             println!("{}", cfg.to_json());
         }
         Command::Report(args) => report(args)?,
+        Command::Bench(BenchCommand::Model(args)) => bench_model(args)?,
         Command::Tasks { suite } => tasks(suite.as_deref())?,
         Command::Parity(args) => parity(args)?,
     }
@@ -164,6 +209,57 @@ fn parity(args: ParityArgs) -> Result<()> {
 #[cfg(not(feature = "python"))]
 fn parity(_args: ParityArgs) -> Result<()> {
     anyhow::bail!("`speci parity` needs the embedded reference: build with `--features python` (bash scripts/cargo.sh run -- parity)")
+}
+
+/// `speci bench model`: measure each size, print each section as it finishes, write the report.
+fn bench_model(args: BenchModelArgs) -> Result<()> {
+    use speci::model::bench;
+    // Before any tensor work: burn's Flex backend (and its gemm) run on rayon's global pool.
+    rayon::ThreadPoolBuilder::new().num_threads(args.threads).build_global()
+        .context("setting the rayon thread pool (it must be set before any tensor work)")?;
+    let command = command_line();
+    let mut results = Vec::new();
+    for size in &args.size {
+        let mut config = bench::BenchConfig::for_size(size);
+        config.variant = args.variant.clone();
+        config.batch = args.batch.unwrap_or(config.batch);
+        config.reps = args.reps.unwrap_or(config.reps);
+        config.infer_steps = args.infer_steps.unwrap_or(config.infer_steps);
+        config.warmup = args.warmup;
+        config.threads = args.threads;
+        config.seed = args.seed;
+        let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", size, &args.variant, Ablation::default())
+            .with_context(|| format!("resolving speci / {size} / {}", args.variant))?;
+        let bar = indicatif::ProgressBar::new_spinner().with_prefix(size.clone());
+        bar.set_style(indicatif::ProgressStyle::with_template("{spinner} {prefix}: {msg} [{elapsed}]").expect("a valid template"));
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+        let no_torch = args.no_torch;
+        let result = bench::run(&config, &cfg, |b, cfg, state, inputs| bench_torch_side(no_torch, b, cfg, state, inputs), |m| bar.set_message(m.to_owned()))
+            .with_context(|| format!("benchmarking size {size}"))?;
+        bar.finish_and_clear();
+        print!("{}", result.section());
+        results.push(result);
+    }
+    bench::write_atomic(&args.out, &bench::render_report(&results, &command, &args.note))?;
+    println!("{}", args.out.display());
+    Ok(())
+}
+
+#[cfg(feature = "python")]
+fn bench_torch_side(no_torch: bool, bench: &speci::model::bench::BenchConfig, cfg: &ResolvedConfig, state: &speci::model::StateDict, inputs: &speci::model::bench::BenchInputs)
+    -> std::result::Result<(Box<dyn speci::model::bench::Contender>, String), String> {
+    if no_torch {
+        return Err("`--no-torch`".into());
+    }
+    let side = speci::model::bench::TorchContender::new(bench, cfg, state, inputs).map_err(|e| e.to_string())?;
+    let version = side.version.clone();
+    Ok((Box::new(side), version))
+}
+
+#[cfg(not(feature = "python"))]
+fn bench_torch_side(_: bool, _: &speci::model::bench::BenchConfig, _: &ResolvedConfig, _: &speci::model::StateDict, _: &speci::model::bench::BenchInputs)
+    -> std::result::Result<(Box<dyn speci::model::bench::Contender>, String), String> {
+    Err("built without the `python` feature (build through scripts/cargo.sh)".into())
 }
 
 /// `speci tasks`: every task of the chosen suites in training order.

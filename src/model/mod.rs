@@ -9,11 +9,13 @@
 //!   [`resnet_rnn`], [`vit_t`];
 //! * [`layers`]: what they share (perception, decoders, attention, GMM head, ResNet trunk);
 //! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-12), [`topk`] (torch's tie-breaking);
+//! * [`bench`]: `speci bench model`, Rust against PyTorch in one process;
 //! * [`train`]: AdamW as torch computes it, global-norm clipping, exact freezing;
 //! * [`state`]: state dicts, the builder, seeded sections.
 //!
 //! Parity with `reference_py` is tested against golden/ in tests/golden_*.rs.
 
+pub mod bench;
 pub mod codebook;
 pub mod layers;
 pub mod mode_approx;

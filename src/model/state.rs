@@ -295,8 +295,30 @@ pub struct ParamTable {
     pub names: std::collections::HashMap<burn::module::ParamId, String>,
     /// Running-statistics buffer id -> state-dict name (BatchNorm's running mean / variance).
     pub running: std::collections::HashMap<burn::module::ParamId, String>,
-    /// Non-float entries kept verbatim from a loaded state dict (BatchNorm's `num_batches_tracked`).
+    /// Non-float entries kept verbatim from a loaded state dict.
     pub bookkeeping: BTreeMap<String, HostTensor>,
+    /// Step counters the modules advance (BatchNorm's `num_batches_tracked`), shared with them.
+    pub counters: BTreeMap<String, Counter>,
+}
+
+/// An int64 step counter shared by a module and its [`ParamTable`]: BatchNorm increments its
+/// `num_batches_tracked` in every training-mode forward, as torch does, and the export writes the
+/// current count. Clones of a module share the counter, as they share burn's running statistics.
+#[derive(Debug, Clone, Default)]
+pub struct Counter(std::sync::Arc<std::sync::atomic::AtomicI64>);
+
+impl Counter {
+    pub fn new(value: i64) -> Self {
+        Counter(std::sync::Arc::new(std::sync::atomic::AtomicI64::new(value)))
+    }
+
+    pub fn get(&self) -> i64 {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    pub fn increment(&self) {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 impl ParamTable {
@@ -323,9 +345,8 @@ impl ParamTable {
 
     /// The state dict of `module` as it is now (e.g. after training): parameters and running
     /// statistics read from the module by id, constant buffers, aliases and bookkeeping entries
-    /// from the build. Names are the reference's; `safetensors.torch.load_file` + `load_state_dict`
-    /// read it back. (`num_batches_tracked` is written as loaded, or 0: our BatchNorm has a fixed
-    /// momentum, so it never reads it.)
+    /// from the build, counters at their current value. Names are the reference's;
+    /// `safetensors.torch.load_file` + `load_state_dict` read it back.
     pub fn export<M: burn::module::Module>(&self, module: &M) -> StateDict {
         struct Export<'a> {
             table: &'a ParamTable,
@@ -350,6 +371,9 @@ impl ParamTable {
         }
         for (name, t) in &self.bookkeeping {
             tensors.insert(name.clone(), t.clone());
+        }
+        for (name, c) in &self.counters {
+            tensors.insert(name.clone(), HostTensor { shape: vec![], data: HostData::I64(vec![c.get()]) });
         }
         for (alias, target) in &self.aliases {
             if let Some(t) = tensors.get(target).cloned() {
@@ -457,6 +481,28 @@ impl VarBuilder {
             b.used.insert(full.clone());
         }
         b.table.bookkeeping.insert(full, value);
+    }
+
+    /// A step counter `name` (an int64 scalar in the state dict, e.g. `num_batches_tracked`): the
+    /// loaded value, or 0 when building fresh; exported at its current value.
+    pub fn counter(&self, name: &str) -> Counter {
+        let full = self.full_name(name);
+        let mut b = self.inner.borrow_mut();
+        let loaded = b.source.as_ref().and_then(|s| s.tensors.get(&full).cloned());
+        let value = match &loaded {
+            Some(HostTensor { data: HostData::I64(v), .. }) if v.len() == 1 => v[0],
+            Some(host) => {
+                b.problems.mismatched.push((full.clone(), vec![], host.shape.clone()));
+                0
+            }
+            None => 0,
+        };
+        if loaded.is_some() {
+            b.used.insert(full.clone());
+        }
+        let counter = Counter::new(value);
+        b.table.counters.insert(full, counter.clone());
+        counter
     }
 
     /// A running-statistics buffer (updated in the forward pass, saved, never trained).

@@ -9,7 +9,7 @@
 //!   coordinate (see [`spatial_grid`]).
 
 use super::linear::Linear;
-use crate::model::state::{Init, VarBuilder};
+use crate::model::state::{Counter, Init, VarBuilder};
 use burn::module::{Module, Param, RunningState};
 use burn::tensor::ops::{ConvOptions, MaxPoolOptions};
 use burn::tensor::{activation, module, Device, Tensor, TensorData};
@@ -49,7 +49,7 @@ impl Conv2d {
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let options = ConvOptions::new([self.stride; 2], [self.padding; 2], [1, 1], 1);
-        module::conv2d(x, self.weight.val(), self.bias.as_ref().map(|b| b.val()), options)
+        super::conv::conv2d(x, self.weight.val(), self.bias.as_ref().map(|b| b.val()), options)
     }
 }
 
@@ -61,13 +61,17 @@ fn resnet_conv(vb: &VarBuilder, c_in: usize, c_out: usize, kernel: usize, stride
 ///
 /// Training mode normalises with the batch statistics (biased variance) and updates the running
 /// statistics as torch does: momentum 0.1 and the *unbiased* batch variance (burn's own
-/// `nn::BatchNorm` uses the biased one). Eval mode normalises with the running statistics.
+/// `nn::BatchNorm` uses the biased one), and counts the batch in `num_batches_tracked` (torch
+/// only reads the count when momentum is None; it is kept so checkpoints match). Eval mode
+/// normalises with the running statistics.
 #[derive(Module, Debug)]
 pub struct BatchNorm2d {
     pub weight: Param<Tensor<1>>,
     pub bias: Param<Tensor<1>>,
     pub running_mean: RunningState<Tensor<1>>,
     pub running_var: RunningState<Tensor<1>>,
+    #[module(skip)]
+    pub num_batches_tracked: Counter,
 }
 
 pub const BATCH_NORM_MOMENTUM: f64 = 0.1;
@@ -76,8 +80,8 @@ impl BatchNorm2d {
     pub fn new(vb: &VarBuilder, c: usize) -> Self {
         let running_mean = vb.running("running_mean", [c], |d| Tensor::zeros([c], d));
         let running_var = vb.running("running_var", [c], |d| Tensor::ones([c], d));
-        vb.bookkeeping("num_batches_tracked");
-        BatchNorm2d { weight: vb.param("weight", [c], Init::Ones), bias: vb.param("bias", [c], Init::Zeros), running_mean, running_var }
+        let num_batches_tracked = vb.counter("num_batches_tracked");
+        BatchNorm2d { weight: vb.param("weight", [c], Init::Ones), bias: vb.param("bias", [c], Init::Zeros), running_mean, running_var, num_batches_tracked }
     }
 
     pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
@@ -94,6 +98,7 @@ impl BatchNorm2d {
         self.running_var.update((self.running_var.value_sync() * (1.0 - m) + unbiased * m).detach());
         // Flush the update now, so module visitors (checkpoint export) see the current statistics.
         let _ = (self.running_mean.value_sync(), self.running_var.value_sync());
+        self.num_batches_tracked.increment();
         out.output
     }
 }
@@ -268,5 +273,29 @@ impl ResnetEncoder {
             h = film(block.forward(h, train), proj, lang.clone());
         }
         self.projection_layer.forward(h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::state::{HostData, HostTensor};
+
+    /// torch's BatchNorm2d adds 1 to `num_batches_tracked` per training-mode forward and leaves it
+    /// alone in eval mode; the exported state dict carries the count as an int64 scalar.
+    #[test]
+    fn batch_norm_counts_training_batches_like_torch() {
+        let device = Device::flex();
+        let vb = VarBuilder::init(3, &device);
+        let bn = BatchNorm2d::new(&vb.pp("bn"), 4);
+        let table = vb.finish().unwrap();
+        let x = Tensor::<4>::random([2, 4, 3, 3], burn::tensor::Distribution::Default, &device);
+        for _ in 0..2 {
+            let _ = bn.forward(x.clone(), true);
+        }
+        let _ = bn.forward(x, false);
+        assert_eq!(bn.num_batches_tracked.get(), 2);
+        let exported = table.export(&bn);
+        assert_eq!(exported.tensors["bn.num_batches_tracked"], HostTensor { shape: vec![], data: HostData::I64(vec![2]) });
     }
 }

@@ -1,0 +1,557 @@
+//! `speci bench model`: the speed of the Rust SPECI against the PyTorch reference, measured in the
+//! same process (issue 5, item 5).
+//!
+//! Three cases, with the same config, seed, weights and inputs on both sides:
+//!
+//! * `forward`: the training-mode forward over a window (B, T) and the loss, no gradient
+//!   recorded (BatchNorm on batch statistics, dropout on, as in training);
+//! * `train step`: forward, loss, backward, global-norm clipping and one AdamW step
+//!   (`speci_ref.train.train_step` / [`crate::model::train::AdamW`]);
+//! * `inference`: one batch-1 control step in eval mode through the latent queue (encode the step,
+//!   push it, decode the window of T steps, GMM head of the newest step), queue already full.
+//!
+//! Weights: the Rust policy is initialised from `seed`, its state dict is loaded into the torch
+//! policy. Inputs: drawn once on the host from `seed` ([`BenchInputs::draw`]) and handed to both.
+//! Repetitions are interleaved (Rust and torch alternate which runs first), after warm-up runs that
+//! are not timed; each side's median is reported and the ratio is torch median / Rust median
+//! (> 1: Rust is faster). Both sides run on the same number of threads (rayon's global pool for
+//! burn's Flex backend, `torch.set_num_threads` for PyTorch). The load average before and after
+//! is recorded, because the numbers mean little on a busy machine.
+
+use crate::config::ResolvedConfig;
+use crate::model::layers::perception::Observation;
+use crate::model::speci::{LatentQueue, SpeciPolicy};
+use crate::model::state::{HostTensor, StateDict};
+use crate::model::train::{AdamW, AdamWConfig, Membership};
+use crate::model::ParamTable;
+use burn::tensor::{Device, Tensor, TensorData};
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+/// What one benchmark run measures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchConfig {
+    /// `tiny`, `quick` or `paper` (configs/model/).
+    pub size: String,
+    /// `paper` or `official` (configs/variants/).
+    pub variant: String,
+    /// Training batch B of the forward and train-step cases (inference is always batch 1).
+    pub batch: usize,
+    /// Timed repetitions of each case and side.
+    pub reps: usize,
+    /// Untimed runs of each case and side before the first timed one.
+    pub warmup: usize,
+    /// Timed inference steps per repetition (each step is one sample).
+    pub infer_steps: usize,
+    /// Threads of both sides.
+    pub threads: usize,
+    pub seed: u64,
+}
+
+impl BenchConfig {
+    /// Defaults per size, chosen to fit a few minutes on a 2-core machine: the batch is the
+    /// paper's 32 at `tiny`, 16 at `quick` and 4 at `paper` (one paper-size step of B = 32 takes
+    /// minutes on two cores).
+    pub fn for_size(size: &str) -> Self {
+        let (batch, reps, infer_steps) = match size {
+            "tiny" => (32, 10, 20),
+            "quick" => (16, 3, 10),
+            _ => (4, 2, 5),
+        };
+        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0 }
+    }
+}
+
+/// The three measured cases, in the order they run within a repetition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Case {
+    Forward,
+    TrainStep,
+    Inference,
+}
+
+impl Case {
+    pub const ALL: [Case; 3] = [Case::Forward, Case::TrainStep, Case::Inference];
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Case::Forward => "forward (train mode, no grad)",
+            Case::TrainStep => "train step (fwd + bwd + AdamW)",
+            Case::Inference => "batch-1 inference (latent queue)",
+        }
+    }
+}
+
+/// One implementation under test: each call runs the case once and returns its wall time (s).
+pub trait Contender {
+    fn name(&self) -> &'static str;
+    fn run(&mut self, case: Case) -> Result<f64, BenchError>;
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("bench: {0}")]
+    Config(String),
+    #[error("bench: model: {0}")]
+    Model(#[from] crate::model::ModelError),
+    #[error("bench: writing {path}: {source}")]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+    #[error("bench: PyTorch side: {0}")]
+    Torch(String),
+}
+
+/// Inputs shared by both sides, on the host: the training window and one control step.
+#[derive(Debug, Clone)]
+pub struct BenchInputs {
+    /// `agentview_rgb`, `eye_in_hand_rgb` (B, T, 3, S, S) in [0, 1] (8-bit levels, as camera
+    /// frames), `joint_states` (B, T, 7), `gripper_states` (B, T, 2), `task_emb` (B, text_dim),
+    /// `actions` (B, T, 7) in (-1, 1); `step.*` the same observations for one step of batch 1
+    /// ((1, 3, S, S), (1, 7), (1, 2), task_emb (1, text_dim)).
+    pub tensors: StateDict,
+}
+
+/// splitmix64: a small, seedable generator, so both sides get the same inputs without an RNG crate.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1) with 24 random bits.
+    fn uniform(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// Standard normal (Box-Muller, one value per pair of draws).
+    fn normal(&mut self) -> f32 {
+        let u1 = (self.uniform() as f64).max(1e-12);
+        let u2 = self.uniform() as f64;
+        ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+    }
+}
+
+impl BenchInputs {
+    pub fn draw(cfg: &ResolvedConfig, batch: usize, seed: u64) -> Self {
+        let s = &cfg.size;
+        let (b, t, img) = (batch, s.seq_len, s.image_size);
+        let mut rng = SplitMix(seed ^ 0x5EED_BE4C);
+        let mut tensors = StateDict::default();
+        let mut put = |name: &str, shape: Vec<usize>, f: &mut dyn FnMut() -> f32| {
+            let n = shape.iter().product();
+            tensors.tensors.insert(name.to_owned(), HostTensor::f32(shape, (0..n).map(|_| f()).collect()));
+        };
+        let pixel = |r: &mut SplitMix| (r.next_u64() % 256) as f32 / 255.0;
+        for (prefix, lead) in [("", vec![b, t]), ("step.", vec![1])] {
+            let shape = |rest: &[usize]| lead.iter().chain(rest).copied().collect::<Vec<_>>();
+            put(&format!("{prefix}agentview_rgb"), shape(&[3, img, img]), &mut || pixel(&mut rng));
+            put(&format!("{prefix}eye_in_hand_rgb"), shape(&[3, img, img]), &mut || pixel(&mut rng));
+            put(&format!("{prefix}joint_states"), shape(&[7]), &mut || rng.normal());
+            put(&format!("{prefix}gripper_states"), shape(&[2]), &mut || rng.normal());
+            put(&format!("{prefix}task_emb"), vec![lead[0], s.text_dim], &mut || rng.normal());
+        }
+        put("actions", vec![b, t, 7], &mut || (2.0 * rng.uniform() - 1.0) * 0.999);
+        BenchInputs { tensors }
+    }
+
+    fn tensor<const D: usize>(&self, name: &str, device: &Device) -> Result<Tensor<D>, BenchError> {
+        let host = self.tensors.get(name)?;
+        Ok(host.to_tensor::<D>(name, device)?)
+    }
+
+    /// Observations with a time axis: the window (B, T, ...) or, for `step.`, (1, 1, ...).
+    fn observation(&self, prefix: &str, device: &Device) -> Result<Observation, BenchError> {
+        let with_time = |name: &str| -> Result<Vec<usize>, BenchError> {
+            let shape = &self.tensors.get(&format!("{prefix}{name}"))?.shape;
+            Ok(if prefix.is_empty() { shape.clone() } else { [&shape[..1], &[1], &shape[1..]].concat() })
+        };
+        let load = |name: &str, shape: Vec<usize>| -> Result<TensorData, BenchError> {
+            Ok(TensorData::new(self.tensors.get(&format!("{prefix}{name}"))?.to_f32(), shape))
+        };
+        Ok(Observation {
+            agentview: Tensor::from_data(load("agentview_rgb", with_time("agentview_rgb")?)?, device),
+            eye_in_hand: Tensor::from_data(load("eye_in_hand_rgb", with_time("eye_in_hand_rgb")?)?, device),
+            joint_states: Tensor::from_data(load("joint_states", with_time("joint_states")?)?, device),
+            gripper_states: Tensor::from_data(load("gripper_states", with_time("gripper_states")?)?, device),
+        })
+    }
+}
+
+/// The Rust side: one policy on the autodiff device for the train step, one copy of the same
+/// weights on the plain Flex device for the forward and inference cases.
+pub struct RustContender {
+    train_policy: Option<SpeciPolicy>,
+    eval_policy: SpeciPolicy,
+    opt: AdamW,
+    queue: LatentQueue,
+    window_train: (Observation, Tensor<2>, Tensor<3>),
+    window_eval: (Observation, Tensor<2>, Tensor<3>),
+    step_obs: (Observation, Tensor<2>),
+}
+
+impl RustContender {
+    /// Build from a state dict (the exported initial weights) and the shared inputs.
+    pub fn new(cfg: &ResolvedConfig, state: &StateDict, inputs: &BenchInputs) -> Result<Self, BenchError> {
+        let (train_dev, eval_dev) = (Device::flex().autodiff(), Device::flex());
+        let (train_policy, table) = SpeciPolicy::load(state.clone(), cfg, 0, &train_dev)?;
+        let (eval_policy, _) = SpeciPolicy::load(state.clone(), cfg, 0, &eval_dev)?;
+        let opt = AdamW::new(AdamWConfig::default(), membership(cfg, &table));
+        let window = |d: &Device| -> Result<(Observation, Tensor<2>, Tensor<3>), BenchError> {
+            Ok((inputs.observation("", d)?, inputs.tensor::<2>("task_emb", d)?, inputs.tensor::<3>("actions", d)?))
+        };
+        Ok(RustContender {
+            train_policy: Some(train_policy),
+            eval_policy,
+            opt,
+            queue: LatentQueue::new(cfg.size.seq_len, cfg.switches.queue_padding),
+            window_train: window(&train_dev)?,
+            window_eval: window(&eval_dev)?,
+            step_obs: (inputs.observation("step.", &eval_dev)?, inputs.tensor::<2>("step.task_emb", &eval_dev)?),
+        })
+    }
+
+    fn forward(&self) -> f32 {
+        let (obs, emb, actions) = &self.window_eval;
+        let out = self.eval_policy.forward(obs, emb.clone(), true);
+        self.eval_policy.loss(&out, actions.clone()).0.into_scalar::<f32>()
+    }
+
+    fn train_step(&mut self) -> f32 {
+        let policy = self.train_policy.take().expect("the train policy is put back after every step");
+        let (obs, emb, actions) = &self.window_train;
+        let out = policy.forward(obs, emb.clone(), true);
+        let (loss, _) = policy.loss(&out, actions.clone());
+        let value = loss.clone().into_scalar::<f32>();
+        let grads = loss.backward();
+        let (next, _) = self.opt.step(policy, &grads);
+        self.train_policy = Some(next);
+        value
+    }
+
+    fn infer(&mut self) -> f32 {
+        let (obs, emb) = &self.step_obs;
+        let p = self.eval_policy.step(&mut self.queue, obs, emb.clone());
+        // Reading the action parameters back is part of a control step (they are sampled on the host).
+        p.means.into_data().try_to_vec::<f32>().map(|v| v[0]).unwrap_or(f32::NAN)
+    }
+}
+
+/// The optimizer's membership for a fresh task-0 policy (the trainer's rule, nothing frozen).
+fn membership(cfg: &ResolvedConfig, table: &ParamTable) -> Membership {
+    let m = Membership::for_codebook(table, cfg.switches.optimize_prompts, 0);
+    if cfg.switches.ma_task_specific { m.with_task_factors(table, 0) } else { m }
+}
+
+impl Contender for RustContender {
+    fn name(&self) -> &'static str {
+        "Rust (burn Flex)"
+    }
+
+    fn run(&mut self, case: Case) -> Result<f64, BenchError> {
+        let start = Instant::now();
+        let value = match case {
+            Case::Forward => self.forward(),
+            Case::TrainStep => self.train_step(),
+            Case::Inference => self.infer(),
+        };
+        let elapsed = start.elapsed().as_secs_f64();
+        if !value.is_finite() {
+            return Err(BenchError::Config(format!("Rust {}: non-finite result {value}", case.label())));
+        }
+        Ok(elapsed)
+    }
+}
+
+/// Wall times of one case, per side (seconds).
+#[derive(Debug, Clone)]
+pub struct CaseTimes {
+    pub case: Case,
+    pub rust: Vec<f64>,
+    pub torch: Vec<f64>,
+}
+
+pub fn median(xs: &[f64]) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
+    }
+    let mut v = xs.to_vec();
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    Some(if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 })
+}
+
+impl CaseTimes {
+    /// torch median / Rust median: > 1 when Rust is faster.
+    pub fn ratio(&self) -> Option<f64> {
+        Some(median(&self.torch)? / median(&self.rust)?)
+    }
+}
+
+/// The 1-minute load average (Linux `/proc/loadavg`), `None` elsewhere.
+pub fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
+}
+
+/// Everything a run measured, and how.
+#[derive(Debug, Clone)]
+pub struct BenchResult {
+    pub config: BenchConfig,
+    pub cases: Vec<CaseTimes>,
+    pub parameters: usize,
+    /// T, the window of the forward and train-step cases.
+    pub steps: usize,
+    pub cores: usize,
+    pub load_before: Option<f64>,
+    pub load_after: Option<f64>,
+    pub torch_version: Option<String>,
+    /// Why there is no PyTorch column, when there is none.
+    pub torch_missing: Option<String>,
+    pub wall_s: f64,
+}
+
+/// Run every case: `warmup` untimed runs, then `reps` interleaved timed repetitions (even
+/// repetitions time Rust first, odd ones torch first, so a drift in machine load hits both).
+pub fn measure(
+    config: &BenchConfig,
+    rust: &mut dyn Contender,
+    mut torch: Option<&mut dyn Contender>,
+    mut progress: impl FnMut(&str),
+) -> Result<Vec<CaseTimes>, BenchError> {
+    let mut out: Vec<CaseTimes> = Case::ALL.iter().map(|&case| CaseTimes { case, rust: vec![], torch: vec![] }).collect();
+    for times in &mut out {
+        let runs = if times.case == Case::Inference { config.warmup.max(1) * config.infer_steps } else { config.warmup };
+        for _ in 0..runs {
+            progress(&format!("warm-up {}", times.case.label()));
+            rust.run(times.case)?;
+            if let Some(t) = torch.as_deref_mut() {
+                t.run(times.case)?;
+            }
+        }
+    }
+    for rep in 0..config.reps {
+        for times in &mut out {
+            let samples = if times.case == Case::Inference { config.infer_steps } else { 1 };
+            progress(&format!("rep {}/{} {}", rep + 1, config.reps, times.case.label()));
+            for _ in 0..samples {
+                let torch_first = rep % 2 == 1;
+                if torch_first {
+                    if let Some(t) = torch.as_deref_mut() {
+                        times.torch.push(t.run(times.case)?);
+                    }
+                }
+                times.rust.push(rust.run(times.case)?);
+                if !torch_first {
+                    if let Some(t) = torch.as_deref_mut() {
+                        times.torch.push(t.run(times.case)?);
+                    }
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn ms(x: Option<f64>) -> String {
+    x.map(|s| format!("{:.1}", s * 1e3)).unwrap_or_else(|| "-".into())
+}
+
+/// The Markdown report (reports/bench.md): one section per size, with the command that made it.
+pub fn render_report(results: &[BenchResult], command: &str, notes: &[String]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# Speed: Rust SPECI against the PyTorch reference\n");
+    let _ = writeln!(s, "Made by `{command}` (src/model/bench.rs). Same process, same config, seed, weights and inputs on both");
+    let _ = writeln!(s, "sides; untimed warm-up, then interleaved repetitions (Rust and PyTorch alternate which goes first);");
+    let _ = writeln!(s, "medians; **ratio = PyTorch median / Rust median** (> 1: Rust is faster). Forward: training-mode forward");
+    let _ = writeln!(s, "and loss without gradient recording; train step: forward, backward, clipping, AdamW; inference: one");
+    let _ = writeln!(s, "batch-1 eval step through the full latent queue, each step one sample.\n");
+    for note in notes {
+        let _ = writeln!(s, "{note}\n");
+    }
+    for r in results {
+        s.push_str(&r.section());
+    }
+    s
+}
+
+impl BenchResult {
+    /// This size's section of the report: settings, then one row per case.
+    pub fn section(&self) -> String {
+        let mut out = String::new();
+        let s = &mut out;
+        let c = &self.config;
+        let _ = writeln!(s, "## `{}` size\n", c.size);
+        let _ = writeln!(s, "| setting | value |\n|---|---|");
+        let _ = writeln!(s, "| model | SPECI, `{}` variant, {} parameters |", c.variant, self.parameters);
+        let _ = writeln!(s, "| batch (forward, train step) | B = {} x T = {} steps |", c.batch, self.steps);
+        let _ = writeln!(s, "| repetitions | {} warm-up, {} timed (inference: {} steps each) |", c.warmup, c.reps, c.infer_steps);
+        let _ = writeln!(s, "| threads | {} on each side (burn Flex: rayon global pool; PyTorch: `torch.set_num_threads`), {} cores |", c.threads, self.cores);
+        let load = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "unknown".into());
+        let _ = writeln!(s, "| load average (1 min) | {} before, {} after |", load(self.load_before), load(self.load_after));
+        let _ = writeln!(s, "| PyTorch | {} |", self.torch_version.clone().unwrap_or_else(|| "not run".into()));
+        let _ = writeln!(s, "| wall time | {:.0} s |\n", self.wall_s);
+        if let Some(why) = &self.torch_missing {
+            let _ = writeln!(s, "No PyTorch column: {why}.\n");
+        }
+        let _ = writeln!(s, "| case | Rust median (ms) | PyTorch median (ms) | ratio | Rust samples (ms) | PyTorch samples (ms) |");
+        let _ = writeln!(s, "|---|---:|---:|---:|---|---|");
+        let list = |xs: &[f64]| xs.iter().map(|x| format!("{:.0}", x * 1e3)).collect::<Vec<_>>().join(", ");
+        for t in &self.cases {
+            let ratio = t.ratio().map(|r| format!("**{r:.2}x**")).unwrap_or_else(|| "-".into());
+            let _ = writeln!(s, "| {} | {} | {} | {} | {} | {} |", t.case.label(), ms(median(&t.rust)), ms(median(&t.torch)), ratio, list(&t.rust), list(&t.torch));
+        }
+        let _ = writeln!(s);
+        out
+    }
+}
+
+/// Write `text` to `path` atomically (a temporary file in the same folder, then a rename).
+pub fn write_atomic(path: &Path, text: &str) -> Result<(), BenchError> {
+    let io = |source| BenchError::Io { path: path.to_owned(), source };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let tmp = path.with_extension("md.tmp");
+    std::fs::write(&tmp, text).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Build both sides and measure. `torch` builds the PyTorch side from the config, the initial
+/// state dict and the inputs (or says why it cannot).
+pub fn run(
+    config: &BenchConfig,
+    cfg: &ResolvedConfig,
+    torch: impl FnOnce(&BenchConfig, &ResolvedConfig, &StateDict, &BenchInputs) -> Result<(Box<dyn Contender>, String), String>,
+    progress: impl FnMut(&str),
+) -> Result<BenchResult, BenchError> {
+    if config.reps == 0 || config.batch == 0 || config.infer_steps == 0 {
+        return Err(BenchError::Config("reps, batch and infer steps must be at least 1".into()));
+    }
+    let start = Instant::now();
+    let load_before = load_average();
+    let (policy, table) = SpeciPolicy::init(cfg, config.seed, &Device::flex())?;
+    let state = table.export(&policy);
+    let parameters = table.params.values().map(|t| t.shape().iter().product::<usize>()).sum();
+    let inputs = BenchInputs::draw(cfg, config.batch, config.seed);
+    let mut rust = RustContender::new(cfg, &state, &inputs)?;
+    let (mut torch_side, torch_version, torch_missing) = match torch(config, cfg, &state, &inputs) {
+        Ok((side, version)) => (Some(side), Some(version), None),
+        Err(why) => (None, None, Some(why)),
+    };
+    let torch_ref: Option<&mut dyn Contender> = match torch_side.as_mut() {
+        Some(side) => Some(side.as_mut()),
+        None => None,
+    };
+    let cases = measure(config, &mut rust, torch_ref, progress)?;
+    Ok(BenchResult {
+        config: config.clone(),
+        cases,
+        parameters,
+        steps: cfg.size.seq_len,
+        cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        load_before,
+        load_after: load_average(),
+        torch_version,
+        torch_missing,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median(&[]), None);
+    }
+
+    #[test]
+    fn inputs_are_reproducible_and_in_range() {
+        let cfg = ResolvedConfig::resolve(&crate::config::default_configs_dir(), "speci", "tiny", "paper", Default::default()).unwrap();
+        let (a, b) = (BenchInputs::draw(&cfg, 2, 7), BenchInputs::draw(&cfg, 2, 7));
+        assert_eq!(a.tensors, b.tensors);
+        assert_ne!(a.tensors, BenchInputs::draw(&cfg, 2, 8).tensors);
+        let img = a.tensors.get("agentview_rgb").unwrap();
+        assert_eq!(img.shape, vec![2, cfg.size.seq_len, 3, cfg.size.image_size, cfg.size.image_size]);
+        assert!(img.to_f32().iter().all(|&x| (0.0..=1.0).contains(&x)));
+        assert!(a.tensors.get("actions").unwrap().to_f32().iter().all(|&x| x.abs() < 1.0));
+        assert_eq!(a.tensors.get("step.joint_states").unwrap().shape, vec![1, 7]);
+    }
+}
+
+/// The PyTorch side (feature `python`): `bench_reference.py`'s `ModelBench` in the embedded
+/// interpreter (src/python.rs), built from the same state dict and inputs.
+#[cfg(feature = "python")]
+pub struct TorchContender {
+    bench: pyo3::Py<pyo3::PyAny>,
+    /// `torch.__version__`.
+    pub version: String,
+}
+
+#[cfg(feature = "python")]
+impl TorchContender {
+    const SOURCE: &'static str = include_str!("bench_reference.py");
+
+    pub fn new(bench: &BenchConfig, cfg: &ResolvedConfig, state: &StateDict, inputs: &BenchInputs) -> Result<Self, BenchError> {
+        use pyo3::prelude::*;
+        let torch_err = |e: crate::python::PythonError| BenchError::Torch(e.to_string());
+        crate::python::with_python(|py| {
+            let code = std::ffi::CString::new(Self::SOURCE).expect("no NUL in bench_reference.py");
+            let module = pyo3::types::PyModule::from_code(py, &code, c"bench_reference.py", c"speci_bench_reference")
+                .map_err(|e| crate::python::PythonError::from_py(py, "bench_reference.py", e))?;
+            let mut tensors = StateDict::default();
+            for (k, v) in &state.tensors {
+                tensors.tensors.insert(format!("param.{k}"), v.clone());
+            }
+            for (k, v) in &inputs.tensors.tensors {
+                tensors.tensors.insert(format!("input.{k}"), v.clone());
+            }
+            let py_tensors = crate::python::to_torch(py, &tensors)?;
+            let args = pyo3::types::PyDict::new(py);
+            let set = |k: &str, v: Bound<'_, PyAny>| args.set_item(k, v).map_err(|e| crate::python::PythonError::from_py(py, "bench args", e));
+            set("size", cfg.size.size.clone().into_pyobject(py).expect("a str converts").into_any())?;
+            set("variant", cfg.variant.clone().into_pyobject(py).expect("a str converts").into_any())?;
+            set("seed", bench.seed.into_pyobject(py).expect("an int converts").into_any())?;
+            set("threads", bench.threads.into_pyobject(py).expect("an int converts").into_any())?;
+            let bench = module.getattr("ModelBench")
+                .and_then(|c| c.call1((args, py_tensors)))
+                .map_err(|e| crate::python::PythonError::from_py(py, "ModelBench(...)", e))?;
+            let version: String = module.getattr("version").and_then(|f| f.call0()).and_then(|v| v.extract())
+                .map_err(|e| crate::python::PythonError::from_py(py, "torch.__version__", e))?;
+            Ok(TorchContender { bench: bench.unbind(), version })
+        })
+        .map_err(torch_err)
+    }
+}
+
+#[cfg(feature = "python")]
+impl Contender for TorchContender {
+    fn name(&self) -> &'static str {
+        "PyTorch"
+    }
+
+    fn run(&mut self, case: Case) -> Result<f64, BenchError> {
+        let method = match case {
+            Case::Forward => "forward",
+            Case::TrainStep => "train_step",
+            Case::Inference => "inference",
+        };
+        use pyo3::prelude::*;
+        let (elapsed, value): (f64, f64) = crate::python::with_python(|py| {
+            self.bench.bind(py).call_method0(method).and_then(|r| r.extract())
+                .map_err(|e| crate::python::PythonError::from_py(py, format!("ModelBench.{method}"), e))
+        })
+        .map_err(|e| BenchError::Torch(e.to_string()))?;
+        if !value.is_finite() {
+            return Err(BenchError::Torch(format!("{}: non-finite result {value}", case.label())));
+        }
+        Ok(elapsed)
+    }
+}

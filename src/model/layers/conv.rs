@@ -1,0 +1,296 @@
+//! A 2-D convolution with a faster backward pass on the Flex CPU backend (issue 5, item 5).
+//!
+//! burn 0.22's Flex backend loses to PyTorch on our ResNet trunk in three places: its default
+//! weight gradient is a *convolution* of the input with the output gradient as kernel (channels
+//! and batch swapped), which runs as im2col tiles of kh·kw output positions against a K of
+//! N·Ho·Wo; its input gradient is a transposed convolution; and its forward sends convolutions
+//! with <= 4 input and <= 16 output channels (the tiny model's 7x7 stem) to a direct loop. Here all
+//! three are GEMMs over an im2col matrix, as in PyTorch's CPU path
+//! (`aten/src/ATen/native/ConvolutionMM2d.cpp`, "slow_conv2d"):
+//!
+//! * y (C_out, n·Ho·Wo) = W (C_out, C_in·kh·kw) · colsᵀ(x) (C_in·kh·kw, n·Ho·Wo), only where
+//!   Flex would take its direct loop (elsewhere Flex's tiled im2col forward is faster);
+//! * dW (C_out, C_in·kh·kw) = dY (C_out, n·Ho·Wo) · cols(x) (n·Ho·Wo, C_in·kh·kw), one GEMM
+//!   per chunk of n images (im2col of the chunk, bounded at 64 MiB);
+//! * dx = col2im(Wᵀ · dY): the column gradient (C_in·kh·kw, n·Ho·Wo), summed back onto the input
+//!   positions each column entry was read from.
+//!
+//! The op is a burn backend extension: a trait implemented for `Flex` and for `Autodiff<Flex, _>`
+//! (which records the backward above). Other backends, biased, grouped or dilated
+//! convolutions fall back to `burn::tensor::module::conv2d`. The golden ResNet, SPECI and training
+//! cases (tests/golden_*.rs) check it against PyTorch; `tests/conv_kernel.rs` checks it against
+//! burn's own conv on random shapes.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::ops::{FloatTensorOps, ModuleOps};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{module, Tensor, TensorData};
+use rayon::prelude::*;
+
+/// Upper bound on the im2col buffer of one chunk of images (floats; 8 MiB): small enough for the
+/// allocator to reuse freed chunks instead of mapping (and page-faulting) fresh memory each time.
+const CHUNK_FLOATS: usize = 2 << 20;
+
+#[backend_extension(Flex, Autodiff)]
+pub trait FastConv: Backend {
+    /// conv2d without bias, groups 1, dilation 1, symmetric padding.
+    fn fast_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, options: ConvOptions<2>) -> FloatTensor<Self>;
+}
+
+impl FastConv for Flex {
+    fn fast_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, options: ConvOptions<2>) -> FloatTensor<Self> {
+        forward(&x, &weight, &options)
+    }
+}
+
+#[derive(Debug)]
+struct FastConvBackward;
+
+impl Backward<Flex, 2> for FastConvBackward {
+    type State = (FlexTensor, FlexTensor, ConvOptions<2>);
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (x, w, options) = ops.state;
+        let geometry = Geometry::new(&x, &w, &options);
+        let grad_t = channels_first(grad);
+        if let Some(node) = node_w {
+            grads.register::<Flex>(node.id, weight_grad(&x, &grad_t, &geometry));
+        }
+        if let Some(node) = node_x {
+            grads.register::<Flex>(node.id, input_grad(&w, &grad_t, &geometry));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> FastConv for Autodiff<Flex, C> {
+    fn fast_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, options: ConvOptions<2>) -> FloatTensor<Self> {
+        let prep = FastConvBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful();
+        let (x, w) = (x.into_primitive(), weight.into_primitive());
+        let out = forward(&x, &w, &options);
+        match prep {
+            OpsKind::Tracked(prep) => prep.finish((x, w, options), out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+}
+
+/// `module::conv2d`, through the fast path when it applies (no bias, groups 1, dilation 1,
+/// symmetric padding, a Flex device with or without autodiff).
+pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options: ConvOptions<2>) -> Tensor<4> {
+    let simple = bias.is_none()
+        && options.groups == 1
+        && options.dilation == [1, 1]
+        && options.padding.iter().all(|(a, b)| a == b)
+        && x.device().without_autodiff() == burn::tensor::Device::flex();
+    if !simple {
+        return module::conv2d(x, weight, bias, options);
+    }
+    Tensor::from_dispatch(<Dispatch as FastConv>::fast_conv2d(x.into_dispatch(), weight.into_dispatch(), options))
+}
+
+/// Shapes of one convolution.
+#[derive(Debug, Clone, Copy)]
+struct Geometry {
+    n: usize,
+    c_in: usize,
+    h: usize,
+    w: usize,
+    c_out: usize,
+    kh: usize,
+    kw: usize,
+    ho: usize,
+    wo: usize,
+    stride: [usize; 2],
+    pad: [usize; 2],
+}
+
+impl Geometry {
+    fn new(x: &FlexTensor, w: &FlexTensor, options: &ConvOptions<2>) -> Self {
+        let xs = x.layout().shape();
+        let ws = w.layout().shape();
+        let (stride, pad) = (options.stride, options.padding_begin());
+        let out = |size: usize, k: usize, i: usize| (size + 2 * pad[i] - k) / stride[i] + 1;
+        Geometry {
+            n: xs[0], c_in: xs[1], h: xs[2], w: xs[3], c_out: ws[0], kh: ws[2], kw: ws[3],
+            ho: out(xs[2], ws[2], 0), wo: out(xs[3], ws[3], 1), stride, pad,
+        }
+    }
+
+    /// Rows of the column matrix: (c_in, kh, kw), torch's weight layout flattened.
+    fn ckk(&self) -> usize {
+        self.c_in * self.kh * self.kw
+    }
+
+    fn positions(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    /// Images per chunk so that one chunk's columns stay under `CHUNK_FLOATS`.
+    fn chunk(&self) -> usize {
+        (CHUNK_FLOATS / (self.ckk() * self.positions()).max(1)).clamp(1, self.n)
+    }
+
+    /// For kernel offset `k` along an axis of input size `size`: output positions `o` whose input
+    /// index `o * stride + k - pad` lies inside the image, as a half-open range.
+    fn valid(&self, k: usize, size: usize, out: usize, axis: usize) -> (usize, usize) {
+        let (s, p) = (self.stride[axis], self.pad[axis]);
+        let lo = p.saturating_sub(k).div_ceil(s);
+        let hi = if size + p > k { ((size + p - k - 1) / s + 1).min(out) } else { 0 };
+        (lo.min(hi), hi)
+    }
+}
+
+/// (N, C, H, W) -> contiguous (C, N·H·W): the output gradient with channels as rows.
+fn channels_first(t: FlexTensor) -> FlexTensor {
+    let s = t.layout().shape().clone();
+    let (n, c, h, w) = (s[0], s[1], s[2], s[3]);
+    let t = Flex::float_permute(t, &[1, 0, 2, 3]);
+    Flex::float_reshape(t.to_contiguous(), [c, n * h * w].into())
+}
+
+fn f32_values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) if t.is_contiguous() => std::borrow::Cow::Borrowed(s),
+        _ => std::borrow::Cow::Owned(t.to_contiguous().storage::<f32>().to_vec()),
+    }
+}
+
+fn flex(values: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+/// colsᵀ (C_in·kh·kw, nb·Ho·Wo) of images [n0, n0 + nb): row (ci, i, j) holds, for every output
+/// position, the input value under kernel tap (i, j) of channel ci (0 in the padding).
+fn im2col_t(x: &[f32], g: &Geometry, n0: usize, nb: usize) -> Vec<f32> {
+    let (l, row_len) = (g.positions(), nb * g.positions());
+    let mut cols = vec![0.0f32; g.ckk() * row_len];
+    cols.par_chunks_mut(row_len).enumerate().for_each(|(row, dst)| {
+        let (ci, i, j) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
+        let (oh_lo, oh_hi) = g.valid(i, g.h, g.ho, 0);
+        let (ow_lo, ow_hi) = g.valid(j, g.w, g.wo, 1);
+        for b in 0..nb {
+            let plane = &x[((n0 + b) * g.c_in + ci) * g.h * g.w..][..g.h * g.w];
+            let out = &mut dst[b * l..(b + 1) * l];
+            for oh in oh_lo..oh_hi {
+                let src = &plane[(oh * g.stride[0] + i - g.pad[0]) * g.w..][..g.w];
+                let row_out = &mut out[oh * g.wo..(oh + 1) * g.wo];
+                let first = ow_lo * g.stride[1] + j - g.pad[1];
+                if g.stride[1] == 1 {
+                    row_out[ow_lo..ow_hi].copy_from_slice(&src[first..first + (ow_hi - ow_lo)]);
+                } else {
+                    for (v, x) in row_out[ow_lo..ow_hi].iter_mut().zip(src[first..].iter().step_by(g.stride[1])) {
+                        *v = *x;
+                    }
+                }
+            }
+        }
+    });
+    cols
+}
+
+/// The forward: burn's own, except where Flex would pick its direct small-channel loop (<= 4
+/// input and <= 16 output channels, `burn_flex::ops::conv`), which is slow for the 7x7 stem;
+/// measured, Flex's tiled im2col forward beats [`im2col_forward`] on every other ResNet shape.
+fn forward(x: &FlexTensor, w: &FlexTensor, options: &ConvOptions<2>) -> FlexTensor {
+    let g = Geometry::new(x, w, options);
+    if g.c_in <= 4 && g.c_out <= 16 {
+        im2col_forward(x, w, &g)
+    } else {
+        Flex::conv2d(x.clone(), w.clone(), None, options.clone())
+    }
+}
+
+/// y (N, C_out, Ho, Wo) = W (C_out, C_in·kh·kw) · colsᵀ per chunk of images.
+fn im2col_forward(x: &FlexTensor, w: &FlexTensor, g: &Geometry) -> FlexTensor {
+    let xv = f32_values(x);
+    let w2 = Flex::float_reshape(w.to_contiguous(), [g.c_out, g.ckk()].into());
+    let (l, chunk) = (g.positions(), g.chunk());
+    let mut y = vec![0.0f32; g.n * g.c_out * l];
+    for n0 in (0..g.n).step_by(chunk) {
+        let nb = chunk.min(g.n - n0);
+        let cols_t = flex(im2col_t(&xv, g, n0, nb), [g.ckk(), nb * l]);
+        let part = Flex::float_matmul(w2.clone(), cols_t); // (C_out, nb·L)
+        let part = f32_values(&part);
+        let dst = &mut y[n0 * g.c_out * l..(n0 + nb) * g.c_out * l];
+        dst.par_chunks_mut(l).enumerate().for_each(|(idx, out)| {
+            let (b, co) = (idx / g.c_out, idx % g.c_out);
+            out.copy_from_slice(&part[(co * nb + b) * l..][..l]);
+        });
+    }
+    FlexTensor::from_data(TensorData::new(y, [g.n, g.c_out, g.ho, g.wo]))
+}
+
+/// dW (C_out, C_in·kh·kw) = Σ_chunks dYᵀ (C_out, nb·L) · cols (nb·L, C_in·kh·kw).
+fn weight_grad(x: &FlexTensor, grad_t: &FlexTensor, g: &Geometry) -> FlexTensor {
+    let xv = f32_values(x);
+    let (l, chunk) = (g.positions(), g.chunk());
+    let mut acc: Option<FlexTensor> = None;
+    for n0 in (0..g.n).step_by(chunk) {
+        let nb = chunk.min(g.n - n0);
+        let cols_t = flex(im2col_t(&xv, g, n0, nb), [g.ckk(), nb * l]);
+        let dy = grad_t.narrow(1, n0 * l, nb * l);
+        let part = Flex::float_matmul(dy, Flex::float_transpose(cols_t));
+        acc = Some(match acc {
+            Some(a) => Flex::float_add(a, part),
+            None => part,
+        });
+    }
+    let dw = acc.expect("a convolution has at least one image");
+    Flex::float_reshape(dw.to_contiguous(), [g.c_out, g.c_in, g.kh, g.kw].into())
+}
+
+/// dx (N, C_in, H, W) = col2im(Wᵀ · dY) per chunk of images.
+fn input_grad(w: &FlexTensor, grad_t: &FlexTensor, g: &Geometry) -> FlexTensor {
+    let w_t = Flex::float_transpose(Flex::float_reshape(w.to_contiguous(), [g.c_out, g.ckk()].into()));
+    let (l, chunk) = (g.positions(), g.chunk());
+    let plane = g.h * g.w;
+    let mut dx = vec![0.0f32; g.n * g.c_in * plane];
+    for n0 in (0..g.n).step_by(chunk) {
+        let nb = chunk.min(g.n - n0);
+        let dy = grad_t.narrow(1, n0 * l, nb * l);
+        let dcols_t = Flex::float_matmul(w_t.clone(), dy); // (C_in·kh·kw, nb·L)
+        let dcols_t = f32_values(&dcols_t).into_owned();
+        let dst = &mut dx[n0 * g.c_in * plane..(n0 + nb) * g.c_in * plane];
+        dst.par_chunks_mut(plane).enumerate().for_each(|(idx, out)| {
+            let (b, ci) = (idx / g.c_in, idx % g.c_in);
+            col2im_plane(&dcols_t, nb * l, b * l, g, ci, out);
+        });
+    }
+    FlexTensor::from_data(TensorData::new(dx, [g.n, g.c_in, g.h, g.w]))
+}
+
+/// Add the column entries of channel `ci` of one image onto the input positions they were read
+/// from. `dcols_t` is (C_in·kh·kw, row_len); this image's positions start at `offset` in each row.
+fn col2im_plane(dcols_t: &[f32], row_len: usize, offset: usize, g: &Geometry, ci: usize, out: &mut [f32]) {
+    for i in 0..g.kh {
+        let (oh_lo, oh_hi) = g.valid(i, g.h, g.ho, 0);
+        for j in 0..g.kw {
+            let (ow_lo, ow_hi) = g.valid(j, g.w, g.wo, 1);
+            let row = (ci * g.kh + i) * g.kw + j;
+            let src = &dcols_t[row * row_len + offset..][..g.positions()];
+            for oh in oh_lo..oh_hi {
+                let ih = oh * g.stride[0] + i - g.pad[0];
+                let dst = &mut out[ih * g.w..(ih + 1) * g.w];
+                let first = ow_lo * g.stride[1] + j - g.pad[1];
+                let src_row = &src[oh * g.wo + ow_lo..oh * g.wo + ow_hi];
+                if g.stride[1] == 1 {
+                    for (d, v) in dst[first..first + src_row.len()].iter_mut().zip(src_row) {
+                        *d += v;
+                    }
+                } else {
+                    for (d, v) in dst[first..].iter_mut().step_by(g.stride[1]).zip(src_row) {
+                        *d += v;
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,65 @@
+//! The fast conv2d (src/model/layers/conv.rs) against burn's own conv2d: outputs and the
+//! gradients of x and the weight agree on random shapes (kernel 1/3/7, stride 1/2, padding 0..3,
+//! non-square images, odd sizes). The golden tests check both against PyTorch.
+
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{module, Device, Distribution, Tensor};
+use speci::model::layers::conv::conv2d;
+use speci::model::state::{to_vec_f32, with_seed};
+
+fn max_abs_diff(a: &Tensor<4>, b: &Tensor<4>) -> (f32, f32) {
+    let (a, b) = (to_vec_f32(a), to_vec_f32(b));
+    let scale = b.iter().fold(1.0f32, |m, x| m.max(x.abs()));
+    (a.iter().zip(&b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())), scale)
+}
+
+/// (N, C_in, H, W, C_out, kernel, stride, padding)
+const SHAPES: [(usize, usize, usize, usize, usize, usize, usize, usize); 7] = [
+    (2, 3, 9, 11, 4, 3, 1, 1),
+    (3, 3, 16, 16, 5, 7, 2, 3),
+    (2, 4, 8, 8, 6, 3, 2, 1),
+    (2, 4, 7, 9, 6, 1, 2, 0),
+    (1, 2, 5, 5, 3, 3, 1, 0),
+    (2, 5, 6, 4, 2, 1, 1, 0),
+    (2, 2, 6, 7, 3, 3, 2, 2),
+];
+
+#[test]
+fn fast_conv_matches_burns_conv_forward_and_backward() {
+    let device = Device::flex().autodiff();
+    for (case, &(n, ci, h, w, co, k, s, p)) in SHAPES.iter().enumerate() {
+        let (x, wt, cot) = with_seed(&device, 100 + case as u64, || {
+            (
+                Tensor::<4>::random([n, ci, h, w], Distribution::Normal(0.0, 1.0), &device),
+                Tensor::<4>::random([co, ci, k, k], Distribution::Normal(0.0, 1.0), &device),
+                Tensor::<4>::random([n, co, (h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1], Distribution::Normal(0.0, 1.0), &device),
+            )
+        });
+        let options = ConvOptions::new([s, s], [p, p], [1, 1], 1);
+        let run = |fast: bool| {
+            let (x, wt) = (x.clone().detach().require_grad(), wt.clone().detach().require_grad());
+            let y = if fast { conv2d(x.clone(), wt.clone(), None, options.clone()) } else { module::conv2d(x.clone(), wt.clone(), None, options.clone()) };
+            let grads = (y.clone() * cot.clone()).sum().backward();
+            (y, x.grad(&grads).unwrap(), wt.grad(&grads).unwrap())
+        };
+        let (y0, dx0, dw0) = run(false);
+        let (y1, dx1, dw1) = run(true);
+        for (what, a, b) in [("y", &y1, &y0), ("dx", &dx1.clone(), &dx0.clone()), ("dw", &dw1.clone(), &dw0.clone())] {
+            let (err, scale) = max_abs_diff(a, b);
+            assert!(err <= 1e-5 * scale, "shape {case} {what}: max |diff| {err} at scale {scale}");
+        }
+    }
+}
+
+#[test]
+fn fast_conv_without_autodiff_matches_burns_forward() {
+    let device = Device::flex();
+    let (x, w) = with_seed(&device, 7, || {
+        (Tensor::<4>::random([2, 3, 10, 10], Distribution::Default, &device), Tensor::<4>::random([4, 3, 7, 7], Distribution::Default, &device))
+    });
+    let options = ConvOptions::new([2, 2], [3, 3], [1, 1], 1);
+    let a = conv2d(x.clone(), w.clone(), None, options.clone());
+    let b = module::conv2d(x, w, None, options);
+    let (err, scale) = max_abs_diff(&a, &b);
+    assert!(err <= 1e-5 * scale, "max |diff| {err} at scale {scale}");
+}
