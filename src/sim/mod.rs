@@ -6,8 +6,11 @@
 //! [`interface`] is the action/observation/camera contract between those stages.
 
 pub mod bddl;
+pub mod cameras;
+pub mod contact_sheet;
 pub mod interface;
 pub mod predicates;
+pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod suites;

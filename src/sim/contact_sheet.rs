@@ -1,0 +1,104 @@
+//! What `speci render` draws: a task's initial layout from both cameras, with the gripper at
+//! `interface::home_ee_pose`, open; and the contact sheet, one agentview frame per task of
+//! the four suites in a grid labelled by suite (rows) and task index (columns).
+
+use super::cameras::{agentview, eye_in_hand, gripper_prims, MAX_FINGER_OPENING};
+use super::interface::{home_ee_pose, FrameRenderer, Image};
+use super::render::Renderer;
+use super::scene::{Scene, SceneError, VisualPrim};
+use super::suites::Task;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Gaps and label sizes of the contact sheet (pixels).
+const GAP: usize = 4;
+const HEADER_HEIGHT: usize = 22;
+const ROW_LABEL_WIDTH: usize = 118;
+const FONT_PX: u32 = 14;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SheetError {
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error(transparent)]
+    Report(#[from] crate::report::ReportError),
+    #[error("contact sheet: {0}")]
+    Draw(String),
+    #[error("contact sheet: row {row} has a {got_h}x{got_w} frame, expected {want}x{want}")]
+    FrameSize { row: String, got_h: usize, got_w: usize, want: usize },
+}
+
+/// Both camera frames of one scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskFrames {
+    pub agentview: Image,
+    pub eye_in_hand: Image,
+}
+
+/// Everything drawn for a task's initial layout (`seed`): workspace, bodies, open gripper at
+/// the home pose.
+pub fn initial_prims(scene: &Scene, seed: u64) -> Result<Vec<VisualPrim>, SceneError> {
+    let layout = scene.sample_layout(seed)?;
+    let mut prims = scene.workspace.prims();
+    prims.extend(scene.visual_prims(&layout));
+    prims.extend(gripper_prims(&home_ee_pose(&scene.workspace), MAX_FINGER_OPENING));
+    Ok(prims)
+}
+
+/// A task's initial layout from both cameras at `size` x `size`.
+pub fn render_initial(task: &Task, seed: u64, size: usize, renderer: &mut Renderer) -> Result<TaskFrames, SceneError> {
+    let scene = Scene::for_task(task)?;
+    let prims = initial_prims(&scene, seed)?;
+    let ee = home_ee_pose(&scene.workspace);
+    Ok(TaskFrames {
+        agentview: renderer.render(&prims, &agentview(task.problem_class, size)),
+        eye_in_hand: renderer.render(&prims, &eye_in_hand(&ee, size)),
+    })
+}
+
+/// A grid of square frames: one row per `(label, frames)`, columns headed "task 0", "task 1",
+/// ...; text in the TrueType font at `font` (see `report::plots::use_font`).
+pub fn compose_sheet(rows: &[(String, Vec<Image>)], size: usize, font: &Path) -> Result<Image, SheetError> {
+    crate::report::plots::use_font(font)?;
+    for (label, frames) in rows {
+        if let Some(f) = frames.iter().find(|f| f.height != size || f.width != size) {
+            return Err(SheetError::FrameSize { row: label.clone(), got_h: f.height, got_w: f.width, want: size });
+        }
+    }
+    let columns = rows.iter().map(|(_, f)| f.len()).max().unwrap_or(0);
+    let width = ROW_LABEL_WIDTH + columns * (size + GAP) + GAP;
+    let height = HEADER_HEIGHT + rows.len() * (size + GAP) + GAP;
+    let mut sheet = Image::new(height, width);
+    draw_labels(&mut sheet, rows, columns, size)?;
+    for (r, (_, frames)) in rows.iter().enumerate() {
+        for (c, frame) in frames.iter().enumerate() {
+            blit(&mut sheet, frame, ROW_LABEL_WIDTH + c * (size + GAP), HEADER_HEIGHT + r * (size + GAP));
+        }
+    }
+    Ok(sheet)
+}
+
+fn draw_labels(sheet: &mut Image, rows: &[(String, Vec<Image>)], columns: usize, size: usize) -> Result<(), SheetError> {
+    let draw_err = |e: String| SheetError::Draw(e);
+    let (w, h) = (sheet.width as u32, sheet.height as u32);
+    let root = BitMapBackend::with_buffer(&mut sheet.rgb, (w, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(e.to_string()))?;
+    let style = TextStyle::from(("sans-serif", FONT_PX).into_font()).color(&BLACK);
+    for c in 0..columns {
+        let x = (ROW_LABEL_WIDTH + c * (size + GAP) + size / 2 - 20) as i32;
+        root.draw_text(&format!("task {c}"), &style, (x, 4)).map_err(|e| draw_err(e.to_string()))?;
+    }
+    for (r, (label, _)) in rows.iter().enumerate() {
+        let y = (HEADER_HEIGHT + r * (size + GAP) + size / 2 - FONT_PX as usize / 2) as i32;
+        root.draw_text(label, &style, (6, y)).map_err(|e| draw_err(e.to_string()))?;
+    }
+    root.present().map_err(|e| draw_err(e.to_string()))
+}
+
+fn blit(dst: &mut Image, src: &Image, x0: usize, y0: usize) {
+    for y in 0..src.height {
+        let from = &src.rgb[y * src.width * 3..(y + 1) * src.width * 3];
+        let start = ((y0 + y) * dst.width + x0) * 3;
+        dst.rgb[start..start + from.len()].copy_from_slice(from);
+    }
+}
