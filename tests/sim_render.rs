@@ -521,31 +521,43 @@ fn png_round_trip_and_contact_sheet_layout() {
     assert!(compose_sheet(&wrong, 16, font).is_err());
 }
 
-#[test]
-fn timing_both_cameras_on_a_real_scene() {
-    // A print, not an assertion: frames/s at 128 x 128 for the busiest scene of the 40 tasks.
-    let tasks = all_tasks();
-    let (task, scene, prims) = tasks
-        .iter()
+/// The busiest scene of the 40 tasks (most primitives), with both cameras at 128 x 128.
+fn busiest_scene() -> (Task, Vec<VisualPrim>, [CameraSpec; 2]) {
+    let (task, scene, prims) = all_tasks()
+        .into_iter()
         .map(|t| {
-            let scene = Scene::for_task(t).unwrap();
+            let scene = Scene::for_task(&t).unwrap();
             let prims = initial_prims(&scene, 0).unwrap();
             (t, scene, prims)
         })
         .max_by_key(|(_, _, p)| p.len())
         .unwrap();
     let cams = [agentview(task.problem_class, 128), eye_in_hand(&home_ee_pose(&scene.workspace), 128)];
-    for shadows in [false, true] {
-        let mut r = Renderer::new(RenderOptions { shadows, ..RenderOptions::default() }).unwrap();
-        let b = bench(&mut r, &prims, &cams, if shadows { 20 } else { 100 }).unwrap();
-        let per_cpu = b.frames_per_cpu_s().map_or("n/a".into(), |f| format!("{f:.0}"));
-        println!(
-            "render timing: {} task {} ({} primitives), both cameras 128x128, shadows {shadows}: {} frames, {:.0} frames/s wall, {per_cpu} frames per CPU-second",
-            task.suite,
-            task.index,
-            prims.len(),
-            b.frames,
-            b.frames_per_s()
-        );
-    }
+    (task, prims, cams)
+}
+
+fn print_timing(shadows: bool, rounds: usize) {
+    let (task, prims, cams) = busiest_scene();
+    let mut r = Renderer::new(RenderOptions { shadows, ..RenderOptions::default() }).unwrap();
+    let b = bench(&mut r, &prims, &cams, rounds).unwrap();
+    let per_cpu = b.frames_per_cpu_s().map_or("n/a".into(), |f| format!("{f:.0}"));
+    println!(
+        "render timing: {} task {} ({} primitives), both cameras 128x128, shadows {shadows}: {} frames, {:.0} frames/s wall, {per_cpu} frames per CPU-second",
+        task.suite,
+        task.index,
+        prims.len(),
+        b.frames,
+        b.frames_per_s()
+    );
+}
+
+/// A print, not an assertion (`cargo test --test sim_render timing -- --nocapture`).
+#[test]
+fn timing_both_cameras_on_a_real_scene() {
+    print_timing(false, 200);
+}
+
+#[test]
+fn timing_both_cameras_with_shadows() {
+    print_timing(true, 20);
 }

@@ -431,17 +431,17 @@ impl Renderer {
                 }
             }
             let Some((i0, i1)) = pixel_range(xl, xr, w) else { continue };
-            let base = (c0 + av * yc + au * 0.5) as f32;
             let step = au as f32;
+            let mut z = (c0 + av * yc + au * (i0 as f64 + 0.5)) as f32;
             let row = j * w;
             let depth = &mut self.inv_depth[row + i0..=row + i1];
             let surf = &mut self.surface_of[row + i0..=row + i1];
-            for (k, (d, sf)) in depth.iter_mut().zip(surf.iter_mut()).enumerate() {
-                let z = base + step * (i0 + k) as f32;
+            for (d, sf) in depth.iter_mut().zip(surf.iter_mut()) {
                 if z > *d {
                     *d = z;
                     *sf = id;
                 }
+                z += step;
             }
         }
     }
@@ -450,6 +450,7 @@ impl Renderer {
     fn resolve(&self, view: &View, image: &mut Image) {
         let bg = self.options.background;
         let shadows = self.options.shadows;
+        let mut pixels = image.rgb.chunks_exact_mut(3);
         for j in 0..view.height {
             for i in 0..view.width {
                 let idx = j * view.width + i;
@@ -479,7 +480,11 @@ impl Renderer {
                         }
                     }
                 };
-                image.rgb[idx * 3..idx * 3 + 3].copy_from_slice(&rgb);
+                if let Some(px) = pixels.next() {
+                    px[0] = rgb[0];
+                    px[1] = rgb[1];
+                    px[2] = rgb[2];
+                }
             }
         }
     }
