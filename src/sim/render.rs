@@ -101,6 +101,7 @@ pub struct Renderer {
     surface_of: Vec<u32>,
     surfaces: Vec<Surface>,
     casters: Vec<Caster>,
+    shadow_grid: ShadowGrid,
     scratch: Scratch,
     stats: FrameStats,
 }
@@ -246,6 +247,7 @@ impl Renderer {
             surface_of: Vec::new(),
             surfaces: Vec::new(),
             casters: Vec::new(),
+            shadow_grid: ShadowGrid::default(),
             scratch: Scratch::default(),
             stats: FrameStats::default(),
         })
@@ -282,6 +284,9 @@ impl Renderer {
         self.surfaces.clear();
         self.stats = FrameStats::default();
         self.collect_casters(prims);
+        if self.options.shadows {
+            self.shadow_grid.build(&self.casters, self.light);
+        }
         for idx in 0..self.casters.len() {
             let caster = self.casters[idx];
             let centre = view.to_camera(caster.pos);
@@ -498,7 +503,118 @@ impl Renderer {
     /// the ray from `p` towards the light.
     fn in_shadow(&self, p: Vec3, normal: Vec3, own: usize) -> bool {
         let origin = add(p, scale(normal, SHADOW_BIAS));
-        self.casters.iter().enumerate().any(|(k, c)| k != own && ray_hits(c, origin, self.light))
+        let g = &self.shadow_grid;
+        let [a, b] = g.light_coords(origin);
+        g.candidates(a, b).any(|k| k != own && g.covers(k, a, b) && ray_hits(&self.casters[k], origin, self.light))
+    }
+}
+
+/// Shadow-ray culling: every caster's bounding sphere seen along the light is a circle in the
+/// plane perpendicular to it; small circles are bucketed in a uniform grid of that plane, so a
+/// shadow ray tests the large casters (table, floor, legs) and the few small ones in its cell.
+#[derive(Debug, Default)]
+struct ShadowGrid {
+    axes: [Vec3; 2],
+    /// Per caster: centre in light-plane coordinates and radius.
+    circles: Vec<[f64; 3]>,
+    large: Vec<usize>,
+    origin: [f64; 2],
+    cell: f64,
+    dims: [usize; 2],
+    /// Cell c's casters are `items[starts[c]..starts[c + 1]]` (compressed rows).
+    starts: Vec<usize>,
+    items: Vec<usize>,
+}
+
+impl ShadowGrid {
+    /// Casters with a bounding radius above this are tested by every shadow ray.
+    const LARGE_RADIUS: f64 = 0.3;
+    const CELL: f64 = 0.04;
+    const MAX_CELLS_PER_SIDE: usize = 64;
+
+    fn build(&mut self, casters: &[Caster], light: Vec3) {
+        let e1 = normalise(cross(light, [0.0, 0.0, 1.0])).or_else(|| normalise(cross(light, [1.0, 0.0, 0.0]))).unwrap_or([1.0, 0.0, 0.0]);
+        self.axes = [e1, cross(light, e1)];
+        let axes = self.axes;
+        self.circles.clear();
+        self.circles.extend(casters.iter().map(|c| [dot(c.pos, axes[0]), dot(c.pos, axes[1]), c.radius]));
+        self.large.clear();
+        self.large.extend((0..casters.len()).filter(|&k| casters[k].radius > Self::LARGE_RADIUS));
+        let small = || (0..casters.len()).filter(|&k| casters[k].radius <= Self::LARGE_RADIUS);
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for k in small() {
+            let [a, b, r] = self.circles[k];
+            lo = [lo[0].min(a - r), lo[1].min(b - r)];
+            hi = [hi[0].max(a + r), hi[1].max(b + r)];
+        }
+        self.starts.clear();
+        self.items.clear();
+        if !(lo[0] <= hi[0]) {
+            self.dims = [0, 0];
+            self.starts.push(0);
+            return;
+        }
+        let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        self.cell = Self::CELL.max(extent / Self::MAX_CELLS_PER_SIDE as f64);
+        self.origin = lo;
+        self.dims = [0, 1].map(|i| (((hi[i] - lo[i]) / self.cell).floor() as usize + 1).min(Self::MAX_CELLS_PER_SIDE));
+        let cells = self.dims[0] * self.dims[1];
+        // Counting pass, prefix sums, filling pass: deterministic order within each cell.
+        let mut counts = vec![0usize; cells + 1];
+        for k in small() {
+            self.for_cells_of(k, |c| counts[c + 1] += 1);
+        }
+        for c in 0..cells {
+            counts[c + 1] += counts[c];
+        }
+        self.starts = counts.clone();
+        let mut items = std::mem::take(&mut self.items);
+        items.resize(counts[cells], 0);
+        for k in small() {
+            self.for_cells_of(k, |c| {
+                items[counts[c]] = k;
+                counts[c] += 1;
+            });
+        }
+        self.items = items;
+    }
+
+    fn light_coords(&self, p: Vec3) -> [f64; 2] {
+        [dot(p, self.axes[0]), dot(p, self.axes[1])]
+    }
+
+    fn cell_index(&self, a: f64, b: f64) -> Option<usize> {
+        let i = ((a - self.origin[0]) / self.cell).floor();
+        let j = ((b - self.origin[1]) / self.cell).floor();
+        let inside = i >= 0.0 && j >= 0.0 && (i as usize) < self.dims[0] && (j as usize) < self.dims[1];
+        inside.then(|| j as usize * self.dims[0] + i as usize)
+    }
+
+    fn for_cells_of(&self, k: usize, mut f: impl FnMut(usize)) {
+        let [a, b, r] = self.circles[k];
+        let clamp = |v: f64, n: usize| (v.floor().max(0.0) as usize).min(n - 1);
+        let (i0, i1) = (clamp((a - r - self.origin[0]) / self.cell, self.dims[0]), clamp((a + r - self.origin[0]) / self.cell, self.dims[0]));
+        let (j0, j1) = (clamp((b - r - self.origin[1]) / self.cell, self.dims[1]), clamp((b + r - self.origin[1]) / self.cell, self.dims[1]));
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                f(j * self.dims[0] + i);
+            }
+        }
+    }
+
+    /// The casters a shadow ray through light-plane point (a, b) may meet, in caster order
+    /// within each of the two groups.
+    fn candidates(&self, a: f64, b: f64) -> impl Iterator<Item = usize> + '_ {
+        let cell: &[usize] = match self.cell_index(a, b) {
+            Some(c) => &self.items[self.starts[c]..self.starts[c + 1]],
+            None => &[],
+        };
+        self.large.iter().copied().chain(cell.iter().copied())
+    }
+
+    fn covers(&self, k: usize, a: f64, b: f64) -> bool {
+        let [ca, cb, r] = self.circles[k];
+        (a - ca) * (a - ca) + (b - cb) * (b - cb) <= r * r
     }
 }
 
@@ -816,4 +932,51 @@ fn thread_cpu_seconds() -> Option<f64> {
     let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
     let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
     Some(ns * 1e-9)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::cameras::{agentview, eye_in_hand};
+    use crate::sim::contact_sheet::initial_prims;
+    use crate::sim::interface::home_ee_pose;
+    use crate::sim::scene::Scene;
+    use crate::sim::suites::{LiberoFiles, SuiteId};
+
+    /// The shadow grid only culls: every shadow ray it answers, testing all casters answers
+    /// the same, on real scenes seen by both cameras.
+    #[test]
+    fn shadow_grid_agrees_with_testing_every_caster() {
+        let files = LiberoFiles::locate().unwrap();
+        for (suite, index) in [(SuiteId::LiberoSpatial, 9), (SuiteId::Libero10, 3), (SuiteId::LiberoObject, 0)] {
+            let task = files.load_task(suite, index).unwrap();
+            let scene = Scene::for_task(&task).unwrap();
+            let prims = initial_prims(&scene, 1).unwrap();
+            let mut r = Renderer::new(RenderOptions { shadows: true, ..RenderOptions::default() }).unwrap();
+            for cam in [agentview(task.problem_class, 64), eye_in_hand(&home_ee_pose(&scene.workspace), 64)] {
+                r.try_render(&prims, &cam).unwrap();
+                let view = View::new(&cam);
+                let mut shadowed = 0;
+                for j in 0..64 {
+                    for i in 0..64 {
+                        let id = r.surface_of[j * 64 + i];
+                        if id == NO_SURFACE {
+                            continue;
+                        }
+                        let s = r.surfaces[id as usize];
+                        let p = view.world_point(i, j, r.inv_depth[j * 64 + i]);
+                        let normal = match s.shade {
+                            Shade::Flat { normal, .. } => normal,
+                            Shade::CylinderSide { point, axis } => cylinder_normal(p, point, axis),
+                        };
+                        let origin = add(p, scale(normal, SHADOW_BIAS));
+                        let all = r.casters.iter().enumerate().any(|(k, c)| k != s.caster && ray_hits(c, origin, r.light));
+                        assert_eq!(r.in_shadow(p, normal, s.caster), all, "{suite} {index}: pixel ({i}, {j})");
+                        shadowed += all as usize;
+                    }
+                }
+                assert!(shadowed > 0, "{suite} {index}: some pixels are in shadow");
+            }
+        }
+    }
 }
