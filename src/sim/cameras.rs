@@ -5,8 +5,8 @@
 //!   w, x, y, z), field of view MuJoCo's default 45 degrees (the scene XMLs give none). It
 //!   stands on the far side of the workspace from the robot (+x), raised, and looks back at it
 //!   and down (39 degrees below horizontal over the 0.9 m tables, 32 over the floor and the
-//!   living-room table), image right
-//!   = world +y. LIBERO's stored frames are upside down (OpenGL rows); ours are upright.
+//!   living-room table), image right = world +y. LIBERO's stored frames are upside down
+//!   (OpenGL rows); ours are upright.
 //! - `eye_in_hand`: robosuite's Panda `eye_in_hand` camera (fovy 75) on the hand,
 //!   [`EYE_IN_HAND_OFFSET`] from the grasp point in the end-effector frame, looking along the
 //!   approach direction (end-effector +z) with image up = end-effector +x, so the fingers show
