@@ -7,6 +7,9 @@
 
 pub mod bddl;
 pub mod interface;
+pub mod mjcf;
+#[cfg(feature = "mujoco")]
+pub mod mujoco_backend;
 pub mod predicates;
 pub mod rng;
 pub mod scene;

@@ -1,0 +1,461 @@
+//! MJCF export of a task scene (issue 3 item 9): the same scene description the Rapier world is
+//! built from ([`super::scene`]), written as a MuJoCo model so the MuJoCo backend
+//! (`mujoco_backend.rs`, cargo feature `mujoco`) can cross-check the default physics. Pure
+//! string generation: no MuJoCo needed to build or test the text itself.
+//!
+//! What is written (MuJoCo XML reference, <https://mujoco.readthedocs.io/en/3.17.0/XMLreference.html>):
+//! - the workspace's primitives ([`Workspace::prims`](super::scene::Workspace::prims): floor, table top, legs) as static geoms,
+//!   and each of its BDDL regions as a site (LIBERO's `TargetZone`, [`Workspace::zone`](super::scene::Workspace::zone));
+//! - every object (a `freejoint` body) and fixture (welded to the world) with its parts as
+//!   box/cylinder geoms in its category colour; articulated links as child bodies with LIBERO's
+//!   slide/hinge joint, range and damping (`articulated_objects/*.xml`: cabinet drawers 50,
+//!   microwave door 0.5, stove knob 1); model sites for the regions they provide;
+//! - a floating parallel gripper (see [`GRIPPER`]): a mocap target, a dynamic palm with gravity
+//!   compensation welded to it, and two slide fingers driven by force-limited position
+//!   actuators with robosuite's `PandaGripper` gains (kp 1000, force range +-20 N, 0.04 m travel);
+//! - `<visual><quality shadowsize="0" offsamples="0"/>` (research/sim_scope.md §1: MuJoCo's
+//!   default 4096 shadow map makes CPU rendering 40-60x slower), timestep 0.002 with the
+//!   `implicitfast` integrator (the drawers' damping of 50 needs it), elliptic friction cones;
+//! - LIBERO's `agentview` camera for the problem class and an `eye_in_hand` camera on the palm;
+//! - a keyframe `layout` holding the layout's poses and joint values, so the file alone
+//!   reproduces the initial state (`mj_resetDataKeyframe`).
+//!
+//! Names: a body is called by its scene name (`wooden_cabinet_1`), its links `<body>/<link>`,
+//! joints by their [`joint_key`] (`wooden_cabinet_1/top_level`), geoms `<body>/<link>/<part>`,
+//! model sites `<body>_<site>` and workspace regions by their full BDDL name, exactly the names
+//! [`WorldState`](super::predicates::WorldState) uses. Output is deterministic: bodies in name
+//! order, numbers rounded to 1e-9.
+
+use super::interface::home_ee_pose;
+use super::predicates::{ArticulationModel, Mat3, Pose, Vec3};
+use super::scene::{joint_key, JointKind, Layout, Model, Primitive, Rgb, Scene, VisualPrim};
+use super::suites::ProblemClass;
+use std::fmt::Write;
+
+/// Physics timestep (s): 25 substeps per 20 Hz control step.
+pub const TIMESTEP: f64 = 0.002;
+/// Density of every object and articulated link (kg/m^3), as in the Rapier scenes of
+/// research/sim_scope.md §3.
+pub const DENSITY: f64 = 500.0;
+/// Sliding friction of every geom (Rapier's scenes use 1.0 too).
+pub const FRICTION: f64 = 1.0;
+
+/// Body and joint names of the gripper in the exported model.
+pub const GRIPPER_BODY: &str = "gripper";
+pub const GRIPPER_TARGET: &str = "gripper_target";
+pub const GRIPPER_FREE_JOINT: &str = "gripper/free";
+pub const FINGER_BODIES: [&str; 2] = ["gripper/finger_left", "gripper/finger_right"];
+pub const FINGER_JOINTS: [&str; 2] = ["gripper/finger_left", "gripper/finger_right"];
+pub const AGENTVIEW_CAMERA: &str = "agentview";
+pub const EYE_IN_HAND_CAMERA: &str = "eye_in_hand";
+/// The name of the keyframe holding the layout.
+pub const LAYOUT_KEY: &str = "layout";
+
+/// The floating gripper, in its own frame, which is the end-effector frame of
+/// [`home_ee_pose`]: the origin is the grasp point between the finger pads, local +z points
+/// from the palm towards the fingertips (the approach direction), the fingers open along
+/// local y. Each finger slides outwards from the centre plane by its joint value
+/// (0 = closed, pads touching; [`GripperSpec::finger_travel`] = fully open).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GripperSpec {
+    pub palm_half: Vec3,
+    pub palm_centre: Vec3,
+    pub palm_mass: f64,
+    pub finger_half: Vec3,
+    /// Centre height (local z) of both fingers.
+    pub finger_z: f64,
+    pub finger_mass: f64,
+    pub finger_travel: f64,
+    /// Position-servo gain (N/m) and velocity gain (N s/m) of each finger actuator.
+    pub finger_kp: f64,
+    pub finger_kv: f64,
+    /// Largest force (N) each finger actuator exerts.
+    pub finger_force: f64,
+    /// `solref` time constant (s) of the weld holding the palm to its mocap target.
+    pub weld_timeconst: f64,
+    /// Eye-in-hand camera position in the gripper frame (looking along local +z).
+    pub eye_in_hand_pos: Vec3,
+    pub eye_in_hand_fovy_deg: f64,
+    pub palm_colour: Rgb,
+    pub finger_colour: Rgb,
+}
+
+/// The gripper: a Panda-hand-sized palm (5 x 13 x 3 cm) and 5 cm fingers, with robosuite's
+/// `PandaGripper` actuators (`robosuite/models/assets/grippers/panda_gripper.xml`: kp 1000,
+/// forcerange -20..20, ctrlrange 0..0.04 per finger).
+pub const GRIPPER: GripperSpec = GripperSpec {
+    palm_half: [0.025, 0.065, 0.015],
+    palm_centre: [0.0, 0.0, -0.055],
+    palm_mass: 0.5,
+    finger_half: [0.01, 0.006, 0.025],
+    finger_z: -0.015,
+    finger_mass: 0.05,
+    finger_travel: 0.04,
+    finger_kp: 1000.0,
+    finger_kv: 10.0,
+    finger_force: 20.0,
+    weld_timeconst: 0.01,
+    eye_in_hand_pos: [0.04, 0.0, -0.06],
+    eye_in_hand_fovy_deg: 75.0,
+    palm_colour: [70, 70, 78],
+    finger_colour: [200, 200, 205],
+};
+
+impl GripperSpec {
+    /// The gripper's primitives in its own frame for finger joint values `q` (left, right).
+    pub fn prims_local(&self, q: [f64; 2]) -> Vec<(&'static str, Primitive, Pose, Rgb)> {
+        let fy = self.finger_half[1];
+        vec![
+            ("palm", Primitive::Box { half: self.palm_half }, Pose::at(self.palm_centre), self.palm_colour),
+            ("finger_left", Primitive::Box { half: self.finger_half }, Pose::at([0.0, fy + q[0], self.finger_z]), self.finger_colour),
+            ("finger_right", Primitive::Box { half: self.finger_half }, Pose::at([0.0, -fy - q[1], self.finger_z]), self.finger_colour),
+        ]
+    }
+
+    /// The finger joint target for a gripper command in [-1, 1] (-1 open, +1 closed), a linear
+    /// map onto the actuators' control range.
+    pub fn finger_target(&self, command: f64) -> f64 {
+        (1.0 - command.clamp(-1.0, 1.0)) / 2.0 * self.finger_travel
+    }
+}
+
+/// LIBERO's `agentview` camera of a problem class (`mujoco_arena.set_camera(camera_name=
+/// "agentview", ...)` in `libero/libero/envs/problems/*.py`), as a world pose in MuJoCo's
+/// convention (looking along local -z, local +y up), and its vertical field of view (robosuite's
+/// default 45 degrees).
+pub fn agentview_camera(class: ProblemClass) -> (Pose, f64) {
+    const TABLE_QUAT: [f64; 4] = [0.6380177736282349, 0.3048497438430786, 0.30484986305236816, 0.6380177736282349];
+    const LOW_QUAT: [f64; 4] = [0.6182166934013367, 0.3432307541370392, 0.3432314395904541, 0.6182177066802979];
+    let (pos, quat) = match class {
+        ProblemClass::Floor => ([0.8965773716836134, 5.216182733499864e-07, 0.65], LOW_QUAT),
+        ProblemClass::Tabletop | ProblemClass::KitchenTabletop => ([0.6586131746834771, 0.0, 1.6103500240372423], TABLE_QUAT),
+        ProblemClass::LivingRoomTabletop => ([0.6065773716836134, 0.0, 0.96], LOW_QUAT),
+        ProblemClass::StudyTabletop => ([0.4586131746834771, 0.0, 1.6103500240372423], TABLE_QUAT),
+    };
+    (Pose { pos, rot: quat_to_mat(quat) }, 45.0)
+}
+
+/// Errors of the export: the layout does not fit the scene.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MjcfError {
+    #[error("{task}: the layout has no pose for `{body}` (expected one per object and fixture of the scene)")]
+    MissingBody { task: String, body: String },
+    #[error("{task}: the layout places `{body}`, which is not in the scene")]
+    UnknownBody { task: String, body: String },
+}
+
+/// The MJCF text of `scene` with its bodies at `layout` (also stored as keyframe [`LAYOUT_KEY`]).
+pub fn scene_mjcf(scene: &Scene, layout: &Layout) -> Result<String, MjcfError> {
+    let task = &scene.task;
+    let label = format!("{} task {}", task.suite, task.index);
+    if let Some(body) = scene.models.keys().find(|n| !layout.bodies.contains_key(*n)) {
+        return Err(MjcfError::MissingBody { task: label, body: body.clone() });
+    }
+    if let Some(body) = layout.bodies.keys().find(|n| !scene.models.contains_key(*n)) {
+        return Err(MjcfError::UnknownBody { task: label, body: body.clone() });
+    }
+    let home = home_ee_pose(&scene.workspace);
+    let mut x = String::new();
+    let _ = writeln!(x, "<mujoco model=\"speci {label}: {}\">", task.name);
+    x.push_str("  <compiler angle=\"radian\" autolimits=\"true\"/>\n");
+    let _ = writeln!(x, "  <option timestep=\"{}\" integrator=\"implicitfast\" cone=\"elliptic\" impratio=\"10\"/>", num(TIMESTEP));
+    x.push_str("  <visual>\n    <quality shadowsize=\"0\" offsamples=\"0\"/>\n    <global offwidth=\"128\" offheight=\"128\"/>\n  </visual>\n");
+    let _ = writeln!(x, "  <default>\n    <geom density=\"{}\" friction=\"{} 0.005 0.0001\"/>\n    <site type=\"box\" group=\"3\" rgba=\"0 0 0 0\"/>\n  </default>", num(DENSITY), num(FRICTION));
+    x.push_str("  <worldbody>\n");
+    x.push_str("    <light name=\"sun\" directional=\"true\" pos=\"0 0 4\" dir=\"0 0 -1\" castshadow=\"false\" diffuse=\"0.8 0.8 0.8\" ambient=\"0.3 0.3 0.3\"/>\n");
+    let (agent, fovy) = agentview_camera(task.problem_class);
+    let _ = writeln!(x, "    <camera name=\"{AGENTVIEW_CAMERA}\" {} fovy=\"{}\"/>", pose_attrs(&agent), num(fovy));
+    write_workspace(&mut x, scene);
+    write_gripper(&mut x, &home);
+    for (name, model) in &scene.models {
+        write_model(&mut x, name, model, &layout.bodies[name].pose, is_fixture(scene, name));
+    }
+    x.push_str("  </worldbody>\n");
+    let _ = writeln!(
+        x,
+        "  <equality>\n    <weld name=\"gripper_weld\" body1=\"{GRIPPER_TARGET}\" body2=\"{GRIPPER_BODY}\" relpose=\"0 0 0 1 0 0 0\" solref=\"{} 1\"/>\n  </equality>",
+        num(GRIPPER.weld_timeconst)
+    );
+    let _ = writeln!(x, "  <contact>\n    <exclude body1=\"{}\" body2=\"{}\"/>\n  </contact>", FINGER_BODIES[0], FINGER_BODIES[1]);
+    x.push_str("  <actuator>\n");
+    for joint in FINGER_JOINTS {
+        let g = &GRIPPER;
+        let _ = writeln!(
+            x,
+            "    <position name=\"{joint}\" joint=\"{joint}\" kp=\"{}\" kv=\"{}\" ctrlrange=\"0 {}\" forcerange=\"{} {}\"/>",
+            num(g.finger_kp),
+            num(g.finger_kv),
+            num(g.finger_travel),
+            num(-g.finger_force),
+            num(g.finger_force)
+        );
+    }
+    x.push_str("  </actuator>\n");
+    write_keyframe(&mut x, scene, layout, &home);
+    x.push_str("</mujoco>\n");
+    Ok(x)
+}
+
+fn write_workspace(x: &mut String, scene: &Scene) {
+    let mut counts = std::collections::BTreeMap::<String, usize>::new();
+    for prim in scene.workspace.prims() {
+        let k = counts.entry(prim.body.clone()).or_default();
+        let name = format!("{}/{k}", prim.body);
+        *k += 1;
+        let _ = writeln!(x, "    <geom name=\"{name}\" {} {} rgba=\"{}\"/>", shape_attrs(&prim.primitive), pose_attrs(&prim.pose), rgba(prim.colour));
+    }
+    for region in scene.task.regions.iter().filter(|r| r.target == scene.workspace.name) {
+        if let Some(rect) = region.ranges.first() {
+            let zone = scene.workspace.zone(rect);
+            let _ = writeln!(x, "    <site name=\"{}\" {} size=\"{}\"/>", region.full_name(), pose_attrs(&zone.pose), vec3(zone.half_size));
+        }
+    }
+}
+
+fn write_gripper(x: &mut String, home: &Pose) {
+    let g = &GRIPPER;
+    let _ = writeln!(x, "    <body name=\"{GRIPPER_TARGET}\" mocap=\"true\" {}/>", pose_attrs(home));
+    let _ = writeln!(x, "    <body name=\"{GRIPPER_BODY}\" {} gravcomp=\"1\">", pose_attrs(home));
+    let _ = writeln!(x, "      <freejoint name=\"{GRIPPER_FREE_JOINT}\"/>");
+    let _ = writeln!(
+        x,
+        "      <geom name=\"gripper/palm\" type=\"box\" size=\"{}\" pos=\"{}\" mass=\"{}\" rgba=\"{}\"/>",
+        vec3(g.palm_half),
+        vec3(g.palm_centre),
+        num(g.palm_mass),
+        rgba(g.palm_colour)
+    );
+    // The camera looks along its local -z: turned half a turn about x, it looks along the
+    // gripper's +z (the approach direction).
+    let _ = writeln!(x, "      <camera name=\"{EYE_IN_HAND_CAMERA}\" pos=\"{}\" quat=\"0 1 0 0\" fovy=\"{}\"/>", vec3(g.eye_in_hand_pos), num(g.eye_in_hand_fovy_deg));
+    for (i, side) in [1.0, -1.0].into_iter().enumerate() {
+        let y = side * g.finger_half[1];
+        let _ = writeln!(x, "      <body name=\"{}\" pos=\"0 {} {}\" gravcomp=\"1\">", FINGER_BODIES[i], num(y), num(g.finger_z));
+        let _ = writeln!(x, "        <joint name=\"{}\" type=\"slide\" axis=\"0 {} 0\" range=\"0 {}\"/>", FINGER_JOINTS[i], num(side), num(g.finger_travel));
+        let _ = writeln!(
+            x,
+            "        <geom name=\"{}\" type=\"box\" size=\"{}\" mass=\"{}\" condim=\"4\" rgba=\"{}\"/>",
+            FINGER_BODIES[i],
+            vec3(g.finger_half),
+            num(g.finger_mass),
+            rgba(g.finger_colour)
+        );
+        x.push_str("      </body>\n");
+    }
+    x.push_str("    </body>\n");
+}
+
+/// LIBERO's joint damping per articulated model (`articulated_objects/*.xml`).
+pub fn joint_damping(model: Option<ArticulationModel>) -> f64 {
+    match model {
+        Some(ArticulationModel::CabinetDrawers) => 50.0,
+        Some(ArticulationModel::MicrowaveDoor) => 0.5,
+        Some(ArticulationModel::StoveKnob) => 1.0,
+        None => 0.0,
+    }
+}
+
+fn write_model(x: &mut String, name: &str, model: &Model, pose: &Pose, fixed: bool) {
+    let _ = writeln!(x, "    <body name=\"{name}\" {}>", pose_attrs(pose));
+    if !fixed {
+        let _ = writeln!(x, "      <freejoint name=\"{}\"/>", free_joint_name(name));
+    }
+    for (k, link) in model.links.iter().enumerate() {
+        let indent = if k == 0 { "      " } else { "        " };
+        if let Some(j) = &link.joint {
+            let _ = writeln!(x, "      <body name=\"{name}/{}\">", link.name);
+            let kind = match j.kind {
+                JointKind::Slide => "slide",
+                JointKind::Hinge => "hinge",
+            };
+            let _ = writeln!(
+                x,
+                "        <joint name=\"{}\" type=\"{kind}\" pos=\"{}\" axis=\"{}\" range=\"{} {}\" damping=\"{}\"/>",
+                joint_key(name, j.name),
+                vec3(j.anchor),
+                vec3(j.axis),
+                num(j.range[0]),
+                num(j.range[1]),
+                num(joint_damping(model.articulation))
+            );
+        }
+        for p in &link.parts {
+            let _ = writeln!(
+                x,
+                "{indent}<geom name=\"{name}/{}/{}\" {} {} rgba=\"{}\"/>",
+                link.name,
+                p.name,
+                shape_attrs(&p.primitive),
+                pose_attrs(&Pose::with_yaw(p.centre, p.yaw)),
+                rgba(p.colour)
+            );
+        }
+        for s in model.sites.iter().filter(|s| s.link == k) {
+            let _ = writeln!(x, "{indent}<site name=\"{name}_{}\" pos=\"{}\" size=\"{}\"/>", s.name, vec3(s.centre), vec3(s.half_size));
+        }
+        if link.joint.is_some() {
+            x.push_str("      </body>\n");
+        }
+    }
+    x.push_str("    </body>\n");
+}
+
+/// Fixtures are welded to the world; objects float on a free joint.
+pub fn is_fixture(scene: &Scene, name: &str) -> bool {
+    scene.task.fixtures.iter().any(|d| d.name == name)
+}
+
+/// The free joint of an object.
+pub fn free_joint_name(body: &str) -> String {
+    format!("{body}/free")
+}
+
+/// qpos in MuJoCo's order (bodies depth-first in document order, each body's joints in order):
+/// the gripper's free joint and fingers, then every model in name order with its free joint
+/// (objects only) and its link joints.
+fn write_keyframe(x: &mut String, scene: &Scene, layout: &Layout, home: &Pose) {
+    let mut qpos: Vec<f64> = free_qpos(home).to_vec();
+    qpos.extend([GRIPPER.finger_travel; 2]);
+    for (name, model) in &scene.models {
+        if !is_fixture(scene, name) {
+            qpos.extend(free_qpos(&layout.bodies[name].pose));
+        }
+        for j in model.joints() {
+            qpos.push(layout.joints.get(&joint_key(name, j.name)).copied().unwrap_or(0.0));
+        }
+    }
+    let list = |v: &[f64]| v.iter().map(|&q| num(q)).collect::<Vec<_>>().join(" ");
+    let q = mat_to_quat(&home.rot);
+    let _ = writeln!(
+        x,
+        "  <keyframe>\n    <key name=\"{LAYOUT_KEY}\" qpos=\"{}\" mpos=\"{}\" mquat=\"{}\" ctrl=\"{}\"/>\n  </keyframe>",
+        list(&qpos),
+        vec3(home.pos),
+        list(&q),
+        list(&[GRIPPER.finger_travel; 2])
+    );
+}
+
+fn free_qpos(pose: &Pose) -> [f64; 7] {
+    let q = mat_to_quat(&pose.rot);
+    [pose.pos[0], pose.pos[1], pose.pos[2], q[0], q[1], q[2], q[3]]
+}
+
+fn shape_attrs(p: &Primitive) -> String {
+    match *p {
+        Primitive::Box { half } => format!("type=\"box\" size=\"{}\"", vec3(half)),
+        Primitive::Cylinder { radius, half_height } => format!("type=\"cylinder\" size=\"{} {}\"", num(radius), num(half_height)),
+    }
+}
+
+fn pose_attrs(p: &Pose) -> String {
+    let q = mat_to_quat(&p.rot);
+    format!("pos=\"{}\" quat=\"{} {} {} {}\"", vec3(p.pos), num(q[0]), num(q[1]), num(q[2]), num(q[3]))
+}
+
+fn rgba(c: Rgb) -> String {
+    format!("{} {} {} 1", num(c[0] as f64 / 255.0), num(c[1] as f64 / 255.0), num(c[2] as f64 / 255.0))
+}
+
+fn vec3(v: Vec3) -> String {
+    format!("{} {} {}", num(v[0]), num(v[1]), num(v[2]))
+}
+
+/// A number rounded to 1e-9, shortest form, never `-0`.
+fn num(v: f64) -> String {
+    let r = (v * 1e9).round() / 1e9;
+    if r == 0.0 {
+        "0".into()
+    } else {
+        format!("{r}")
+    }
+}
+
+/// Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method, w >= 0).
+pub fn mat_to_quat(m: &Mat3) -> [f64; 4] {
+    let trace = m[0][0] + m[1][1] + m[2][2];
+    let q = if trace > 0.0 {
+        let s = (trace + 1.0).sqrt() * 2.0;
+        [0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s]
+    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
+        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
+        [(m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s]
+    } else if m[1][1] > m[2][2] {
+        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
+        [(m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s]
+    } else {
+        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
+        [(m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s]
+    };
+    let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    q.map(|v| sign * v / n)
+}
+
+/// Rotation matrix of a quaternion (w, x, y, z); normalises it first.
+pub fn quat_to_mat(q: [f64; 4]) -> Mat3 {
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let [w, x, y, z] = q.map(|v| v / n);
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+/// The gripper's primitives as world-posed [`VisualPrim`]s (body `gripper`), for a gripper
+/// frame `pose` and finger joint values `q`.
+pub fn gripper_prims(pose: &Pose, q: [f64; 2]) -> Vec<VisualPrim> {
+    GRIPPER
+        .prims_local(q)
+        .into_iter()
+        .map(|(_, primitive, local, colour)| VisualPrim { body: GRIPPER_BODY.into(), primitive, pose: super::scene::compose(pose, &local), colour })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::scene::Workspace;
+
+    #[test]
+    fn quaternions_round_trip() {
+        for (axis, angle) in [([1.0, 0.0, 0.0], 3.14159), ([0.0, 0.0, 1.0], -2.0), ([0.0, 0.6, 0.8], 1.0), ([0.6, 0.0, 0.8], 3.1)] {
+            let half: f64 = angle / 2.0;
+            let q = [half.cos(), axis[0] * half.sin(), axis[1] * half.sin(), axis[2] * half.sin()];
+            let q = if q[0] < 0.0 { q.map(|v| -v) } else { q };
+            let back = mat_to_quat(&quat_to_mat(q));
+            for i in 0..4 {
+                assert!((back[i] - q[i]).abs() < 1e-12, "{q:?} -> {back:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn numbers_are_short_and_never_negative_zero() {
+        assert_eq!(num(0.1 + 0.2), "0.3");
+        assert_eq!(num(-1e-12), "0");
+        assert_eq!(num(-0.16), "-0.16");
+        assert_eq!(num(500.0), "500");
+    }
+
+    #[test]
+    fn gripper_command_maps_onto_the_finger_range() {
+        assert_eq!(GRIPPER.finger_target(-1.0), GRIPPER.finger_travel);
+        assert_eq!(GRIPPER.finger_target(1.0), 0.0);
+        assert_eq!(GRIPPER.finger_target(5.0), 0.0);
+        assert!((GRIPPER.finger_target(0.0) - GRIPPER.finger_travel / 2.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn agentview_looks_down_at_the_workspace() {
+        for class in ProblemClass::ALL {
+            let (pose, _) = agentview_camera(class);
+            let ws = Workspace::for_class(class);
+            let look = pose.axis(2).map(|v| -v);
+            // Towards -x (the robot side) and down onto the table.
+            assert!(look[0] < -0.3 && look[2] < -0.5 && look[1].abs() < 1e-6, "{class:?}: {look:?}");
+            assert!(pose.pos[2] > ws.offset[2] + 0.3, "{class:?}");
+        }
+    }
+}

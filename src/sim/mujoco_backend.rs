@@ -1,0 +1,400 @@
+//! MuJoCo backend (issue 3 item 9, cargo feature `mujoco`): the scene exported by [`mjcf`]
+//! compiled by MuJoCo 3.17.0 (mujoco-rs 7.0.0, research/sim_scope.md §5), driven by the same
+//! 7-D action as the default Rapier backend and read back as a [`WorldState`], so the same
+//! predicates decide success on either physics.
+//!
+//! Control (interface.rs, LIBERO's `OSC_POSE` at 20 Hz): per control step the goal is the
+//! current end-effector pose moved by `action[0..3] * MAX_DELTA_POS` (world frame) and turned
+//! by the axis-angle `action[3..6] * MAX_DELTA_ROT` (world frame, `R_goal = R_delta R`), as
+//! robosuite's OSC sets its goal from the measured pose. The mocap target the palm is welded
+//! to travels from the current pose to the goal in equal parts over the [`SUBSTEPS`] physics
+//! steps (linear in position, along the rotation's geodesic), so the palm follows smoothly and
+//! stays compliant when it is blocked (a drawer at its stop). `action[6]` sets both fingers'
+//! position targets ([`GripperSpec::finger_target`](super::mjcf::GripperSpec::finger_target)).
+//!
+//! Read-back: body poses from `xpos`/`xmat`, joint values from `qpos`, contacts from
+//! `data.contact` (pairs of owning scene bodies, like LIBERO's `check_contact`), sites and
+//! articulations through [`Scene::world_state`] on the current poses; [`MujocoEnv::visual_prims`]
+//! lists every MuJoCo geom at its current pose for the project's renderer.
+
+use super::interface::{home_ee_pose, CameraSpec, FrameRenderer, Image, Observation, ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT};
+use super::mjcf::{self, free_joint_name, is_fixture, MjcfError, GRIPPER};
+use super::predicates::{Mat3, Pose, Vec3, WorldState};
+use super::scene::{joint_key, Layout, PlacedBody, Primitive, Scene, VisualPrim};
+use mujoco_rs::prelude::*;
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Physics steps per control step: (1 / CONTROL_HZ) / TIMESTEP = 25 (checked in the tests).
+pub const SUBSTEPS: usize = 25;
+
+#[derive(Debug, thiserror::Error)]
+pub enum MujocoError {
+    #[error(transparent)]
+    Mjcf(#[from] MjcfError),
+    #[error("{task}: MuJoCo rejected the exported model: {message}")]
+    Compile { task: String, message: String },
+    #[error("{task}: the compiled model has no {kind} `{name}` (the export and the backend disagree)")]
+    MissingName { task: String, kind: &'static str, name: String },
+    #[error("action: expected {ACTION_DIM} finite numbers in [-1, 1], got {got}")]
+    Action { got: String },
+}
+
+/// Where each named thing of the exported model lives in MuJoCo's arrays.
+#[derive(Debug, Clone)]
+struct Index {
+    /// Scene body -> MuJoCo body id of its base link.
+    bodies: BTreeMap<String, usize>,
+    /// Object -> qpos address of its free joint.
+    free_qpos: BTreeMap<String, usize>,
+    /// Joint key -> qpos address.
+    joints: BTreeMap<String, usize>,
+    gripper_body: usize,
+    gripper_qpos: usize,
+    mocap: usize,
+    finger_qpos: [usize; 2],
+    finger_ctrl: [usize; 2],
+    agentview: usize,
+    eye_in_hand: usize,
+    /// Geom id -> owning scene body (`gripper`, the workspace, `floor` or an object/fixture).
+    geom_owner: Vec<String>,
+}
+
+/// One scene simulated by MuJoCo.
+pub struct MujocoEnv {
+    scene: Scene,
+    /// What each body was placed on (carried into the layouts read back).
+    supports: BTreeMap<String, String>,
+    data: MjData<Box<MjModel>>,
+    index: Index,
+    /// Control steps since the last reset.
+    steps: u64,
+}
+
+impl MujocoEnv {
+    /// Compiles `scene` (exported with [`mjcf::scene_mjcf`]) and puts it in `layout`.
+    pub fn new(scene: &Scene, layout: &Layout) -> Result<Self, MujocoError> {
+        let label = format!("{} task {}", scene.task.suite, scene.task.index);
+        let xml = mjcf::scene_mjcf(scene, layout)?;
+        let model = MjModel::from_xml_string(&xml).map_err(|e| MujocoError::Compile { task: label.clone(), message: e.to_string() })?;
+        let index = Index::build(scene, &model, &label)?;
+        let data = MjData::new(Box::new(model));
+        let mut env = MujocoEnv { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0 };
+        env.reset(layout);
+        Ok(env)
+    }
+
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The compiled model (for inspection and tests).
+    pub fn model(&self) -> &MjModel {
+        self.data.model()
+    }
+
+    /// Simulated time since the last reset (s).
+    pub fn time(&self) -> f64 {
+        self.data.ffi().time
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Starts an episode at `layout` (same scene, any of its layouts): zero velocities, the
+    /// gripper at [`home_ee_pose`] with its fingers open.
+    pub fn reset(&mut self, layout: &Layout) {
+        self.data.reset();
+        let home = home_ee_pose(&self.scene.workspace);
+        let ix = &self.index;
+        let qpos = self.data.qpos_mut();
+        write_free(qpos, ix.gripper_qpos, &home);
+        for &adr in &ix.finger_qpos {
+            qpos[adr] = GRIPPER.finger_travel;
+        }
+        for (name, &adr) in &ix.free_qpos {
+            if let Some(body) = layout.bodies.get(name) {
+                write_free(qpos, adr, &body.pose);
+            }
+        }
+        for (key, &adr) in &ix.joints {
+            qpos[adr] = layout.joints.get(key).copied().unwrap_or(0.0);
+        }
+        for &c in &ix.finger_ctrl {
+            self.data.ctrl_mut()[c] = GRIPPER.finger_travel;
+        }
+        self.set_mocap(&home);
+        self.supports = layout.bodies.iter().map(|(n, b)| (n.clone(), b.support.clone())).collect();
+        self.steps = 0;
+        self.data.forward();
+    }
+
+    /// Resets to the keyframe stored in the exported model (the layout it was built with).
+    pub fn reset_to_keyframe(&mut self) {
+        self.data.reset_keyframe(0).expect("the exported model has one keyframe");
+        self.steps = 0;
+        self.data.forward();
+    }
+
+    /// One 20 Hz control step: [`SUBSTEPS`] physics steps toward the action's goal.
+    pub fn step(&mut self, action: &[f64]) -> Result<(), MujocoError> {
+        if action.len() != ACTION_DIM || action.iter().any(|a| !a.is_finite()) {
+            return Err(MujocoError::Action { got: format!("{action:?}") });
+        }
+        let a: Vec<f64> = action.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
+        let start = self.ee_pose();
+        let delta_pos = [a[0], a[1], a[2]].map(|v| v * MAX_DELTA_POS);
+        let delta_rot = [a[3], a[4], a[5]].map(|v| v * MAX_DELTA_ROT);
+        let target = GRIPPER.finger_target(a[6]);
+        for &c in &self.index.finger_ctrl {
+            self.data.ctrl_mut()[c] = target;
+        }
+        for k in 1..=SUBSTEPS {
+            let t = k as f64 / SUBSTEPS as f64;
+            let pos = [0, 1, 2].map(|i| start.pos[i] + t * delta_pos[i]);
+            let rot = mat_mul(&rotation_vector(delta_rot.map(|v| v * t)), &start.rot);
+            self.set_mocap(&Pose { pos, rot });
+            self.data.step();
+        }
+        // mj_step leaves xpos/contacts at the state before its last integration: recompute
+        // them so every read-back sees the state the step ended in.
+        self.data.forward();
+        self.steps += 1;
+        Ok(())
+    }
+
+    fn set_mocap(&mut self, pose: &Pose) {
+        let m = self.index.mocap;
+        self.data.mocap_pos_mut()[m] = pose.pos;
+        self.data.mocap_quat_mut()[m] = mjcf::mat_to_quat(&pose.rot);
+    }
+
+    /// The end-effector (gripper frame) pose.
+    pub fn ee_pose(&self) -> Pose {
+        self.body_pose(self.index.gripper_body)
+    }
+
+    /// Finger joint values (left, right), 0 closed to 0.04 open.
+    pub fn finger_q(&self) -> [f64; 2] {
+        self.index.finger_qpos.map(|adr| self.data.qpos()[adr])
+    }
+
+    fn body_pose(&self, id: usize) -> Pose {
+        Pose { pos: self.data.xpos()[id], rot: mat3(&self.data.xmat()[id]) }
+    }
+
+    /// The current poses and joint values as a layout of the scene.
+    pub fn current_layout(&self) -> Layout {
+        let bodies = self
+            .index
+            .bodies
+            .iter()
+            .map(|(name, &id)| {
+                let support = self.supports.get(name).cloned().unwrap_or_default();
+                (name.clone(), PlacedBody { name: name.clone(), pose: self.body_pose(id), support })
+            })
+            .collect();
+        let joints = self.index.joints.iter().map(|(k, &adr)| (k.clone(), self.data.qpos()[adr])).collect();
+        Layout { bodies, joints }
+    }
+
+    /// Pairs of scene bodies (and `gripper`) MuJoCo reports in contact.
+    pub fn contacts(&self) -> BTreeSet<(String, String)> {
+        let owner = &self.index.geom_owner;
+        let mut out = BTreeSet::new();
+        for c in self.data.contact() {
+            let [g1, g2] = c.geom;
+            if g1 < 0 || g2 < 0 {
+                continue;
+            }
+            let (a, b) = (&owner[g1 as usize], &owner[g2 as usize]);
+            if a != b {
+                out.insert(if a < b { (a.clone(), b.clone()) } else { (b.clone(), a.clone()) });
+            }
+        }
+        out
+    }
+
+    /// The predicates' view of the current state, contacts from MuJoCo.
+    pub fn world_state(&self) -> WorldState {
+        let mut w = self.scene.world_state(&self.current_layout(), 0.0);
+        w.contacts = self.contacts();
+        w
+    }
+
+    /// Whether the task's goal holds now.
+    pub fn success(&self) -> Result<bool, super::predicates::PredicateError> {
+        self.world_state().satisfies(&self.scene.task.goal)
+    }
+
+    /// Every geom of the model (workspace, objects, fixtures, gripper) at its current pose,
+    /// with its colour, for the project's renderer.
+    pub fn visual_prims(&self) -> Vec<VisualPrim> {
+        let model = self.data.model();
+        let (types, sizes, rgba) = (model.geom_type(), model.geom_size(), model.geom_rgba());
+        let (xpos, xmat) = (self.data.geom_xpos(), self.data.geom_xmat());
+        (0..types.len())
+            .filter_map(|g| {
+                let s = sizes[g];
+                let primitive = match types[g] {
+                    MjtGeomBase::mjGEOM_BOX => Primitive::Box { half: s },
+                    MjtGeomBase::mjGEOM_CYLINDER => Primitive::Cylinder { radius: s[0], half_height: s[1] },
+                    _ => return None,
+                };
+                let colour = [0, 1, 2].map(|i| (rgba[g][i] * 255.0).round().clamp(0.0, 255.0) as u8);
+                Some(VisualPrim { body: self.index.geom_owner[g].clone(), primitive, pose: Pose { pos: xpos[g], rot: mat3(&xmat[g]) }, colour })
+            })
+            .collect()
+    }
+
+    /// A camera of the model (`agentview` or `eye_in_hand`) at its current pose.
+    pub fn camera(&self, name: &str, height: usize, width: usize) -> Option<CameraSpec> {
+        let id = match name {
+            mjcf::AGENTVIEW_CAMERA => self.index.agentview,
+            mjcf::EYE_IN_HAND_CAMERA => self.index.eye_in_hand,
+            _ => return None,
+        };
+        let pose = Pose { pos: self.data.cam_xpos()[id], rot: mat3(&self.data.cam_xmat()[id]) };
+        Some(CameraSpec { pose, fovy_deg: self.data.model().cam_fovy()[id], height, width })
+    }
+
+    /// LIBERO's observation, both cameras drawn by `renderer` from [`Self::visual_prims`].
+    /// There is no arm: `joint_states` holds the gripper's pose coordinates (position and
+    /// axis-angle, as `ee_states`) and its opening, so every field varies with the state.
+    pub fn observe(&self, renderer: &mut dyn FrameRenderer, size: usize) -> Observation {
+        let prims = self.visual_prims();
+        let mut draw = |name: &str| match self.camera(name, size, size) {
+            Some(cam) => renderer.render(&prims, &cam),
+            None => Image::new(size, size),
+        };
+        let agentview_rgb = draw(mjcf::AGENTVIEW_CAMERA);
+        let eye_in_hand_rgb = draw(mjcf::EYE_IN_HAND_CAMERA);
+        let ee = self.ee_pose();
+        let aa = axis_angle_of(&ee.rot);
+        let ee_states = [ee.pos[0], ee.pos[1], ee.pos[2], aa[0], aa[1], aa[2]];
+        let q = self.finger_q();
+        let mut joint_states = [0.0; 7];
+        joint_states[..6].copy_from_slice(&ee_states);
+        joint_states[6] = q[0] + q[1];
+        Observation { agentview_rgb, eye_in_hand_rgb, joint_states, gripper_states: [q[0], -q[1]], ee_states }
+    }
+}
+
+impl Index {
+    fn build(scene: &Scene, model: &MjModel, label: &str) -> Result<Self, MujocoError> {
+        let missing = |kind: &'static str, name: &str| MujocoError::MissingName { task: label.to_owned(), kind, name: name.to_owned() };
+        let id = |obj: MjtObjBase, kind: &'static str, name: &str| model.name_to_id(obj, name).ok_or_else(|| missing(kind, name));
+        let qpos_of = |name: &str| -> Result<usize, MujocoError> {
+            let j = id(MjtObjBase::mjOBJ_JOINT, "joint", name)?;
+            Ok(model.jnt_qposadr()[j] as usize)
+        };
+        let mut bodies = BTreeMap::new();
+        let mut free_qpos = BTreeMap::new();
+        let mut joints = BTreeMap::new();
+        for (name, m) in &scene.models {
+            bodies.insert(name.clone(), id(MjtObjBase::mjOBJ_BODY, "body", name)?);
+            if !is_fixture(scene, name) {
+                free_qpos.insert(name.clone(), qpos_of(&free_joint_name(name))?);
+            }
+            for j in m.joints() {
+                let key = joint_key(name, j.name);
+                joints.insert(key.clone(), qpos_of(&key)?);
+            }
+        }
+        let gripper_body = id(MjtObjBase::mjOBJ_BODY, "body", mjcf::GRIPPER_BODY)?;
+        let target = id(MjtObjBase::mjOBJ_BODY, "body", mjcf::GRIPPER_TARGET)?;
+        let mocap = usize::try_from(model.body_mocapid()[target]).map_err(|_| missing("mocap body", mjcf::GRIPPER_TARGET))?;
+        let finger_qpos = [qpos_of(mjcf::FINGER_JOINTS[0])?, qpos_of(mjcf::FINGER_JOINTS[1])?];
+        let finger_ctrl = [
+            id(MjtObjBase::mjOBJ_ACTUATOR, "actuator", mjcf::FINGER_JOINTS[0])?,
+            id(MjtObjBase::mjOBJ_ACTUATOR, "actuator", mjcf::FINGER_JOINTS[1])?,
+        ];
+        let ngeom = model.geom_type().len();
+        let geom_owner = (0..ngeom)
+            .map(|g| {
+                let name = model.id_to_name(MjtObjBase::mjOBJ_GEOM, g).unwrap_or("");
+                name.split('/').next().unwrap_or("").to_owned()
+            })
+            .collect();
+        Ok(Index {
+            bodies,
+            free_qpos,
+            joints,
+            gripper_body,
+            gripper_qpos: qpos_of(mjcf::GRIPPER_FREE_JOINT)?,
+            mocap,
+            finger_qpos,
+            finger_ctrl,
+            agentview: id(MjtObjBase::mjOBJ_CAMERA, "camera", mjcf::AGENTVIEW_CAMERA)?,
+            eye_in_hand: id(MjtObjBase::mjOBJ_CAMERA, "camera", mjcf::EYE_IN_HAND_CAMERA)?,
+            geom_owner,
+        })
+    }
+}
+
+fn write_free(qpos: &mut [f64], adr: usize, pose: &Pose) {
+    let q = mjcf::mat_to_quat(&pose.rot);
+    qpos[adr..adr + 3].copy_from_slice(&pose.pos);
+    qpos[adr + 3..adr + 7].copy_from_slice(&q);
+}
+
+fn mat3(m: &[f64; 9]) -> Mat3 {
+    [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]]
+}
+
+fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    let mut out = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    out
+}
+
+/// The rotation by the rotation vector `v` (axis times angle, radians).
+pub fn rotation_vector(v: Vec3) -> Mat3 {
+    let angle = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if angle < 1e-12 {
+        return super::predicates::IDENTITY;
+    }
+    let half = angle / 2.0;
+    let s = half.sin() / angle;
+    mjcf::quat_to_mat([half.cos(), v[0] * s, v[1] * s, v[2] * s])
+}
+
+/// The rotation vector (axis-angle, robosuite's `quat2axisangle`) of a rotation matrix.
+pub fn axis_angle_of(m: &Mat3) -> Vec3 {
+    let q = mjcf::mat_to_quat(m);
+    let w = q[0].clamp(-1.0, 1.0);
+    let angle = 2.0 * w.acos();
+    let s = (1.0 - w * w).sqrt();
+    if s < 1e-12 {
+        return [0.0; 3];
+    }
+    [q[1] / s * angle, q[2] / s * angle, q[3] / s * angle]
+}
+
+/// Control steps per second of wall time, one thread, no cameras: `steps` control steps of
+/// `scene` from `layout` under a seeded random-walk action (every axis and the gripper
+/// moving), excluding model compilation. The number `speci bench sim --backend mujoco` and
+/// the `sim_mujoco` speed print report.
+pub fn control_steps_per_second(scene: &Scene, layout: &Layout, steps: usize, seed: u64) -> Result<f64, MujocoError> {
+    let mut env = MujocoEnv::new(scene, layout)?;
+    let mut rng = super::rng::SplitMix64::new(seed);
+    let mut action = [0.0; ACTION_DIM];
+    let start = std::time::Instant::now();
+    for _ in 0..steps {
+        for a in action.iter_mut() {
+            *a = (0.8 * *a + rng.uniform(-0.5, 0.5)).clamp(-1.0, 1.0);
+        }
+        // Keep the gripper near home so it stays over the table.
+        let home = home_ee_pose(&scene.workspace).pos;
+        let ee = env.ee_pose().pos;
+        for i in 0..3 {
+            action[i] = (action[i] + 4.0 * (home[i] - ee[i])).clamp(-1.0, 1.0);
+        }
+        env.step(&action)?;
+    }
+    Ok(steps as f64 / start.elapsed().as_secs_f64())
+}

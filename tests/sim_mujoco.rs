@@ -1,0 +1,332 @@
+//! MuJoCo cross-check backend (issue 3 item 9; `--features mujoco`, on in `make test`).
+//!
+//! - every one of the 40 tasks' MJCF exports compiles in MuJoCo 3.17.0, is deterministic text,
+//!   and, compiled, reproduces the scene description: its keyframe equals the layout, its geoms
+//!   are the scene's primitives at the layout's poses, and after settling for 0.5 s the
+//!   `(:init ...)` predicates hold on MuJoCo's state;
+//! - a box dropped from 10 cm comes to rest on the table top (analytic height, tolerance from
+//!   MuJoCo's soft contact, see [`REST_TOLERANCE`]);
+//! - a drawer pushed by the gripper slides along its joint and stops at its upper limit;
+//! - a scripted grasp of a box lifts and holds it;
+//! - same layout and actions give bit-identical states;
+//! - control steps per second on a real task scene are printed (not asserted: see style.md).
+#![cfg(feature = "mujoco")]
+
+use speci::sim::bddl::Problem;
+use speci::sim::interface::{home_ee_pose, ACTION_DIM, CONTROL_HZ, MAX_DELTA_POS, MAX_DELTA_ROT};
+use speci::sim::mjcf::{gripper_prims, scene_mjcf, GRIPPER, TIMESTEP};
+use speci::sim::mujoco_backend::{axis_angle_of, control_steps_per_second, MujocoEnv, SUBSTEPS};
+use speci::sim::predicates::{Pose, Vec3};
+use speci::sim::scene::{Layout, Scene, VisualPrim};
+use speci::sim::suites::{LiberoFiles, SuiteId, Task};
+use std::path::PathBuf;
+
+/// Resting objects sink into MuJoCo's soft contacts: with the default `solref` (0.02 s, damping
+/// ratio 1) and `solimp` (0.9-0.95 over 1 mm) the steady-state penetration under gravity is
+/// (1 - d) g / (d k), k = 1 / (0.95^2 0.02^2) = 2770 s^-2, i.e. 0.19-0.39 mm. 1 mm bounds it
+/// with margin, and is far below a box's size (a wrong support would be off by centimetres).
+const REST_TOLERANCE: f64 = 0.001;
+
+fn all_tasks() -> Vec<Task> {
+    let files = LiberoFiles::locate().unwrap_or_else(|e| panic!("{e}\n(run `make setup`)"));
+    SuiteId::ALL.into_iter().flat_map(|s| files.load_suite(s).unwrap_or_else(|e| panic!("{s}: {e}"))).collect()
+}
+
+/// A task of our own: a plain table with the given `(:regions ...)`, fixtures, objects and
+/// init, goal `(And goal)`.
+fn custom_task(regions: &str, fixtures: &str, objects: &str, init: &str, goal: &str) -> Task {
+    let text = format!(
+        "(define (problem LIBERO_Tabletop_Manipulation) (:domain robosuite) (:language test)
+          (:regions {regions}) (:fixtures main_table - table {fixtures}) (:objects {objects})
+          (:init {init}) (:goal (And {goal})))"
+    );
+    let problem = Problem::parse(&text, "test.bddl").unwrap_or_else(|e| panic!("{e}"));
+    Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, PathBuf::from("test.bddl")).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// One milk carton (5.3 x 5.3 x 13.1 cm box) at the table centre.
+fn milk_scene() -> (Scene, Layout) {
+    let task = custom_task(
+        "(milk_region (:target main_table) (:ranges ((-0.001 -0.001 0.001 0.001))))",
+        "",
+        "milk_1 - milk",
+        "(On milk_1 main_table_milk_region)",
+        "(On milk_1 main_table_milk_region)",
+    );
+    let scene = Scene::for_task(&task).unwrap();
+    let layout = scene.sample_layout(0).unwrap();
+    (scene, layout)
+}
+
+fn zero_action(gripper: f64) -> [f64; ACTION_DIM] {
+    let mut a = [0.0; ACTION_DIM];
+    a[6] = gripper;
+    a
+}
+
+/// A scripted expert's action: move the end effector towards `target`, hold `rot`, gripper
+/// command `gripper`.
+fn servo(env: &MujocoEnv, target: Vec3, rot: &Pose, gripper: f64) -> [f64; ACTION_DIM] {
+    let ee = env.ee_pose();
+    let mut a = zero_action(gripper);
+    for i in 0..3 {
+        a[i] = ((target[i] - ee.pos[i]) / MAX_DELTA_POS).clamp(-1.0, 1.0);
+    }
+    // R_err = R_goal R^T as a rotation vector, in the world frame like the action.
+    let r = &ee.rot;
+    let g = &rot.rot;
+    let mut err = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            err[i][j] = (0..3).map(|k| g[i][k] * r[j][k]).sum();
+        }
+    }
+    let v = axis_angle_of(&err);
+    for i in 0..3 {
+        a[3 + i] = (v[i] / MAX_DELTA_ROT).clamp(-1.0, 1.0);
+    }
+    a
+}
+
+fn dist(a: Vec3, b: Vec3) -> f64 {
+    (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
+}
+
+fn same_pose(a: &Pose, b: &Pose, tol: f64) -> bool {
+    dist(a.pos, b.pos) < tol && (0..3).all(|i| (0..3).all(|j| (a.rot[i][j] - b.rot[i][j]).abs() < tol))
+}
+
+#[test]
+fn control_step_is_25_physics_steps() {
+    assert!((SUBSTEPS as f64 * TIMESTEP - 1.0 / CONTROL_HZ).abs() < 1e-12);
+}
+
+#[test]
+fn every_task_exports_deterministically_and_compiles() {
+    for task in all_tasks() {
+        let label = format!("{} task {}", task.suite, task.index);
+        let scene = Scene::for_task(&task).unwrap();
+        let layout = scene.sample_layout(0).unwrap();
+        let xml = scene_mjcf(&scene, &layout).unwrap();
+        assert_eq!(xml, scene_mjcf(&scene, &layout).unwrap(), "{label}: export is not deterministic");
+        assert!(xml.contains("<quality shadowsize=\"0\" offsamples=\"0\"/>"), "{label}");
+        let mut env = MujocoEnv::new(&scene, &layout).unwrap_or_else(|e| panic!("{label}: {e}\n{xml}"));
+        let model = env.model();
+        assert!((model.opt().timestep - TIMESTEP).abs() < 1e-15, "{label}");
+        // Bodies: world, gripper target, palm, two fingers, one per model, one per joint.
+        let links: usize = scene.models.values().map(|m| m.joints().count()).sum();
+        assert_eq!(model.ffi().nbody as usize, 5 + scene.models.len() + links, "{label}");
+        assert_eq!(model.ffi().nu, 2, "{label}");
+
+        // The reset and the file's keyframe agree, and both match the layout.
+        let by_reset = env.current_layout();
+        env.reset_to_keyframe();
+        let by_key = env.current_layout();
+        for (name, body) in &layout.bodies {
+            for got in [&by_reset.bodies[name].pose, &by_key.bodies[name].pose] {
+                assert!(same_pose(got, &body.pose, 1e-6), "{label}: {name} at {got:?}, layout {:?}", body.pose);
+            }
+        }
+        for (key, q) in &layout.joints {
+            assert!((by_reset.joints[key] - q).abs() < 1e-9 && (by_key.joints[key] - q).abs() < 1e-9, "{label}: {key}");
+        }
+
+        // MuJoCo's geoms are the scene's primitives where the layout puts them.
+        let mut expected: Vec<VisualPrim> = scene.workspace.prims();
+        expected.extend(scene.visual_prims(&layout));
+        expected.extend(gripper_prims(&home_ee_pose(&scene.workspace), [GRIPPER.finger_travel; 2]));
+        let got = env.visual_prims();
+        assert_eq!(got.len(), expected.len(), "{label}: geom count");
+        for e in &expected {
+            let found = got.iter().any(|g| g.body == e.body && g.primitive == e.primitive && g.colour == e.colour && same_pose(&g.pose, &e.pose, 1e-6));
+            assert!(found, "{label}: no MuJoCo geom for {e:?}");
+        }
+
+        // Settled for 0.5 s, MuJoCo's state satisfies the init and not the goal.
+        env.reset(&layout);
+        for _ in 0..10 {
+            env.step(&zero_action(-1.0)).unwrap();
+        }
+        let w = env.world_state();
+        for atom in &task.init {
+            assert!(w.holds(atom).unwrap(), "{label}: {atom} fails after settling; contacts {:?}", w.contacts);
+        }
+        assert!(!w.satisfies(&task.goal).unwrap(), "{label}: goal already holds");
+        for (name, body) in &layout.bodies {
+            let moved = dist(w.bodies[name].pose.pos, body.pose.pos);
+            assert!(moved < 0.01, "{label}: {name} moved {moved:.4} m while settling");
+        }
+    }
+}
+
+#[test]
+fn bad_actions_are_rejected_with_a_clear_error() {
+    let (scene, layout) = milk_scene();
+    let mut env = MujocoEnv::new(&scene, &layout).unwrap();
+    let msg = env.step(&[0.0; 6]).unwrap_err().to_string();
+    assert!(msg.contains("expected 7 finite numbers"), "{msg}");
+    let msg = env.step(&[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]).unwrap_err().to_string();
+    assert!(msg.contains("NaN"), "{msg}");
+}
+
+/// The rest height of a box dropped from 10 cm above its layout pose, after 1.5 s, with the
+/// largest tilt (|R - I|) and the remaining speed over the last control step.
+fn drop_box_in_mujoco(scene: &Scene, layout: &Layout) -> (f64, f64, f64) {
+    let mut dropped = layout.clone();
+    dropped.bodies.get_mut("milk_1").unwrap().pose.pos[2] += 0.10;
+    let mut env = MujocoEnv::new(scene, &dropped).unwrap();
+    let mut last = 0.0;
+    for _ in 0..30 {
+        last = env.world_state().bodies["milk_1"].pose.pos[2];
+        env.step(&zero_action(-1.0)).unwrap();
+    }
+    let pose = env.world_state().bodies["milk_1"].pose;
+    let tilt = (0..3).flat_map(|i| (0..3).map(move |j| (i, j))).map(|(i, j)| (pose.rot[i][j] - if i == j { 1.0 } else { 0.0 }).abs()).fold(0.0, f64::max);
+    (pose.pos[2], tilt, (pose.pos[2] - last).abs() * CONTROL_HZ)
+}
+
+#[test]
+fn box_dropped_from_10_cm_rests_on_the_table() {
+    let (scene, layout) = milk_scene();
+    let table_top = scene.workspace.offset[2];
+    // The carton's origin is the centre of its bottom face: it rests at the table's height.
+    assert!((layout.bodies["milk_1"].pose.pos[2] - table_top).abs() < 1e-12);
+    let (z, tilt, speed) = drop_box_in_mujoco(&scene, &layout);
+    println!("MuJoCo: box rests at {z:.5} m, table top {table_top} m (sinks {:.2} mm), tilt {tilt:.1e}, speed {speed:.1e} m/s", (table_top - z) * 1e3);
+    assert!((z - table_top).abs() < REST_TOLERANCE, "rest height {z}, expected {table_top}");
+    assert!(tilt < 1e-3 && speed < 1e-3, "tilt {tilt}, speed {speed}");
+}
+
+/// A cabinet (yaw 0: drawers pull out towards -y) with its top drawer open.
+fn cabinet_scene() -> (Scene, Layout) {
+    let task = custom_task(
+        "(cabinet_region (:target main_table) (:ranges ((0.1 0.05 0.1001 0.0501)))) (top_region (:target wooden_cabinet_1))",
+        "wooden_cabinet_1 - wooden_cabinet",
+        "",
+        "(On wooden_cabinet_1 main_table_cabinet_region) (Open wooden_cabinet_1_top_region)",
+        "(Close wooden_cabinet_1_top_region)",
+    );
+    let scene = Scene::for_task(&task).unwrap();
+    let layout = scene.sample_layout(0).unwrap();
+    (scene, layout)
+}
+
+#[test]
+fn pushed_drawer_slides_along_its_joint_and_stops_at_the_limit() {
+    let (scene, layout) = cabinet_scene();
+    let key = "wooden_cabinet_1/top_level";
+    let q0 = layout.joints[key];
+    assert!(q0 < -0.14, "the drawer starts open: {q0}");
+    let upper = scene.models["wooden_cabinet_1"].joints().next().unwrap().range[1];
+    let mut env = MujocoEnv::new(&scene, &layout).unwrap();
+    let cabinet = layout.bodies["wooden_cabinet_1"].pose;
+    let at = |local: Vec3| speci::sim::scene::compose(&cabinet, &Pose::at(local)).pos;
+    // The drawer's front (handle face at y = -0.093 + q in the cabinet frame): start the
+    // fingertips 6 cm in front of it, level with the drawer's wall, fingers closed.
+    let front_z = 0.1856;
+    let start = at([0.06, -0.093 + q0 - 0.06, front_z]);
+    let home = home_ee_pose(&scene.workspace);
+    let above = [start[0], start[1], start[2] + 0.15];
+    for _ in 0..40 {
+        let a = servo(&env, above, &home, 1.0);
+        env.step(&a).unwrap();
+    }
+    for _ in 0..30 {
+        let a = servo(&env, start, &home, 1.0);
+        env.step(&a).unwrap();
+    }
+    assert!(dist(env.ee_pose().pos, start) < 0.01, "gripper did not reach the drawer front: {:?}", env.ee_pose().pos);
+    // Push along the drawer's closing direction (+y of the cabinet) at full speed for 2 s.
+    let mut q_prev = env.world_state().joints[key];
+    let mut q_max_moved = 0.0_f64;
+    let mut q_hist = vec![];
+    for _ in 0..40 {
+        let goal = at([0.06, 0.1, front_z]);
+        let a = servo(&env, goal, &home, 1.0);
+        env.step(&a).unwrap();
+        let q = env.world_state().joints[key];
+        assert!(q >= q_prev - 1e-4, "drawer moved backwards: {q_prev} -> {q}");
+        q_max_moved = q_max_moved.max(q - q0);
+        q_prev = q;
+        q_hist.push(q);
+    }
+    let w = env.world_state();
+    let q = w.joints[key];
+    println!("drawer: q {q0:.4} -> {q:.5} (limit {upper}); last steps {:?}", &q_hist[q_hist.len() - 5..]);
+    assert!(q_max_moved > 0.15, "the drawer moved only {q_max_moved}");
+    // Stops at the limit: within 2 mm while the gripper is still pushing at full speed.
+    assert!((q - upper).abs() < 0.002, "drawer at {q}, limit {upper}");
+    assert!(w.satisfies(&scene.task.goal).unwrap(), "the drawer is not Close at q = {q}");
+    // The drawer's link stayed on its joint: same height and x as the cabinet says.
+    let region = &w.sites["wooden_cabinet_1_top_region"];
+    let local = cabinet.to_local(region.pose.pos);
+    assert!((local[0] - 0.0033).abs() < 1e-6 && (local[2] - front_z).abs() < 1e-6, "{local:?}");
+}
+
+#[test]
+fn scripted_grasp_lifts_the_box() {
+    let (scene, layout) = milk_scene();
+    let mut env = MujocoEnv::new(&scene, &layout).unwrap();
+    let home = home_ee_pose(&scene.workspace);
+    let milk = layout.bodies["milk_1"].pose.pos;
+    let grip = [milk[0], milk[1], milk[2] + 0.07];
+    let above = [grip[0], grip[1], grip[2] + 0.12];
+    let mut run = |env: &mut MujocoEnv, target: Vec3, gripper: f64, steps: usize| {
+        for _ in 0..steps {
+            let a = servo(env, target, &home, gripper);
+            env.step(&a).unwrap();
+        }
+    };
+    run(&mut env, above, -1.0, 30);
+    run(&mut env, grip, -1.0, 30);
+    assert!(dist(env.ee_pose().pos, grip) < 0.005, "did not reach the grasp pose: {:?}", env.ee_pose().pos);
+    run(&mut env, grip, 1.0, 15);
+    let q = env.finger_q();
+    // Closed on the 5.3 cm carton: each finger stopped at about half its width.
+    assert!(q.iter().all(|&v| (v - 0.0265).abs() < 0.003), "fingers at {q:?}");
+    let lifted = [grip[0], grip[1], grip[2] + 0.20];
+    run(&mut env, lifted, 1.0, 40);
+    let before_hold = env.world_state().bodies["milk_1"].pose.pos;
+    run(&mut env, lifted, 1.0, 40);
+    let w = env.world_state();
+    let box_pos = w.bodies["milk_1"].pose.pos;
+    let ee = env.ee_pose().pos;
+    println!("grasp: box lifted {:.4} m, offset to the grasp point {:.4} m, drift over 2 s hold {:.2} mm", box_pos[2] - milk[2], dist([ee[0], ee[1], ee[2] - 0.07], box_pos), dist(box_pos, before_hold) * 1e3);
+    assert!(box_pos[2] - milk[2] > 0.18, "the box rose only {:.3} m", box_pos[2] - milk[2]);
+    assert!(dist([ee[0], ee[1], ee[2] - 0.07], box_pos) < 0.02, "the box slipped in the fingers");
+    assert!(dist(box_pos, before_hold) < 0.003, "the box drifts while held");
+    assert!(w.in_contact("gripper", "milk_1") && !w.in_contact("main_table", "milk_1"));
+}
+
+#[test]
+fn same_layout_and_actions_give_identical_states() {
+    let files = LiberoFiles::locate().unwrap();
+    let task = files.load_task(SuiteId::LiberoGoal, 1).unwrap();
+    let scene = Scene::for_task(&task).unwrap();
+    let layout = scene.sample_layout(3).unwrap();
+    let run = || {
+        let mut env = MujocoEnv::new(&scene, &layout).unwrap();
+        for k in 0..20 {
+            let t = k as f64 * 0.3;
+            env.step(&[t.sin(), t.cos(), -0.5, 0.1 * t.sin(), 0.0, 0.2, if k < 10 { -1.0 } else { 1.0 }]).unwrap();
+        }
+        (env.current_layout(), env.ee_pose(), env.finger_q())
+    };
+    let (a, b) = (run(), run());
+    assert!(a == b, "two runs differ");
+}
+
+#[test]
+fn prints_control_steps_per_second_on_a_real_task() {
+    let files = LiberoFiles::locate().unwrap();
+    let task = files.load_task(SuiteId::Libero10, 0).unwrap();
+    let scene = Scene::for_task(&task).unwrap();
+    let layout = scene.sample_layout(0).unwrap();
+    let rate = control_steps_per_second(&scene, &layout, 100, 7).unwrap();
+    println!(
+        "MuJoCo {}: {rate:.0} control steps/s ({:.0} physics steps/s), one thread, no cameras",
+        task.name,
+        rate * SUBSTEPS as f64
+    );
+    assert!(rate.is_finite() && rate > 0.0);
+}
