@@ -17,7 +17,7 @@ use speci::sim::interface::{home_ee_pose, ACTION_DIM, CONTROL_HZ, MAX_DELTA_POS,
 use speci::sim::mjcf::{gripper_prims, scene_mjcf, GRIPPER, TIMESTEP};
 use speci::sim::mujoco_backend::{axis_angle_of, control_steps_per_second, MujocoEnv, SUBSTEPS};
 use speci::sim::predicates::{Pose, Vec3};
-use speci::sim::scene::{Layout, Scene, VisualPrim};
+use speci::sim::scene::{Layout, Primitive, Scene, VisualPrim};
 use speci::sim::suites::{LiberoFiles, SuiteId, Task};
 use std::path::PathBuf;
 
@@ -96,6 +96,15 @@ fn same_pose(a: &Pose, b: &Pose, tol: f64) -> bool {
     dist(a.pos, b.pos) < tol && (0..3).all(|i| (0..3).all(|j| (a.rot[i][j] - b.rot[i][j]).abs() < tol))
 }
 
+/// Sizes agree to the export's 1e-9 rounding.
+fn same_shape(a: &Primitive, b: &Primitive) -> bool {
+    match (a, b) {
+        (Primitive::Box { half: x }, Primitive::Box { half: y }) => dist(*x, *y) < 1e-8,
+        (Primitive::Cylinder { radius: r, half_height: h }, Primitive::Cylinder { radius: s, half_height: k }) => (r - s).abs() < 1e-8 && (h - k).abs() < 1e-8,
+        _ => false,
+    }
+}
+
 #[test]
 fn control_step_is_25_physics_steps() {
     assert!((SUBSTEPS as f64 * TIMESTEP - 1.0 / CONTROL_HZ).abs() < 1e-12);
@@ -113,9 +122,9 @@ fn every_task_exports_deterministically_and_compiles() {
         let mut env = MujocoEnv::new(&scene, &layout).unwrap_or_else(|e| panic!("{label}: {e}\n{xml}"));
         let model = env.model();
         assert!((model.opt().timestep - TIMESTEP).abs() < 1e-15, "{label}");
-        // Bodies: world, gripper target, palm, two fingers, one per model, one per joint.
+        // Bodies: world, palm, two fingers, one per model, one per joint.
         let links: usize = scene.models.values().map(|m| m.joints().count()).sum();
-        assert_eq!(model.ffi().nbody as usize, 5 + scene.models.len() + links, "{label}");
+        assert_eq!(model.ffi().nbody as usize, 4 + scene.models.len() + links, "{label}");
         assert_eq!(model.ffi().nu, 2, "{label}");
 
         // The reset and the file's keyframe agree, and both match the layout.
@@ -138,7 +147,7 @@ fn every_task_exports_deterministically_and_compiles() {
         let got = env.visual_prims();
         assert_eq!(got.len(), expected.len(), "{label}: geom count");
         for e in &expected {
-            let found = got.iter().any(|g| g.body == e.body && g.primitive == e.primitive && g.colour == e.colour && same_pose(&g.pose, &e.pose, 1e-6));
+            let found = got.iter().any(|g| g.body == e.body && same_shape(&g.primitive, &e.primitive) && g.colour == e.colour && same_pose(&g.pose, &e.pose, 1e-6));
             assert!(found, "{label}: no MuJoCo geom for {e:?}");
         }
 
@@ -211,6 +220,16 @@ fn cabinet_scene() -> (Scene, Layout) {
     (scene, layout)
 }
 
+/// The rotation by `angle` about world x.
+fn about_x(angle: f64) -> [[f64; 3]; 3] {
+    let (s, c) = angle.sin_cos();
+    [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
+}
+
+fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
 #[test]
 fn pushed_drawer_slides_along_its_joint_and_stops_at_the_limit() {
     let (scene, layout) = cabinet_scene();
@@ -221,46 +240,69 @@ fn pushed_drawer_slides_along_its_joint_and_stops_at_the_limit() {
     let mut env = MujocoEnv::new(&scene, &layout).unwrap();
     let cabinet = layout.bodies["wooden_cabinet_1"].pose;
     let at = |local: Vec3| speci::sim::scene::compose(&cabinet, &Pose::at(local)).pos;
-    // The drawer's front (handle face at y = -0.093 + q in the cabinet frame): start the
-    // fingertips 6 cm in front of it, level with the drawer's wall, fingers closed.
-    let front_z = 0.1856;
-    let start = at([0.06, -0.093 + q0 - 0.06, front_z]);
+    // Poke the drawer's front wall (outer face at y = -0.0762 + q in the cabinet frame, from
+    // z 0.1536 to 0.2136) just below the handle (z 0.1796-0.1916, protruding to y = -0.093 + q)
+    // with the closed fingertips, the gripper turned to point along +y so the palm stays
+    // behind. Closed, the pads span 12 mm either side of the TCP along z. The drawer's
+    // region is centred at z 0.1856.
+    let region_z = 0.1856;
+    let poke_z = 0.166;
+    let approach = at([0.0033, -0.093 + q0 - 0.08, poke_z]);
     let home = home_ee_pose(&scene.workspace);
-    let above = [start[0], start[1], start[2] + 0.15];
-    for _ in 0..40 {
-        let a = servo(&env, above, &home, 1.0);
-        env.step(&a).unwrap();
-    }
-    for _ in 0..30 {
-        let a = servo(&env, start, &home, 1.0);
-        env.step(&a).unwrap();
-    }
-    assert!(dist(env.ee_pose().pos, start) < 0.01, "gripper did not reach the drawer front: {:?}", env.ee_pose().pos);
-    // Push along the drawer's closing direction (+y of the cabinet) at full speed for 2 s.
+    let poke = Pose { pos: approach, rot: mat_mul(&about_x(std::f64::consts::FRAC_PI_2), &home.rot) };
+    let above = [approach[0], approach[1], approach[2] + 0.2];
+    let run = |env: &mut MujocoEnv, target: Vec3, rot: &Pose, steps: usize| {
+        for _ in 0..steps {
+            let a = servo(env, target, rot, 1.0);
+            env.step(&a).unwrap();
+        }
+    };
+    run(&mut env, above, &home, 30);
+    run(&mut env, above, &poke, 20);
+    run(&mut env, approach, &poke, 30);
+    let ee = env.ee_pose();
+    assert!(same_pose(&ee, &poke, 0.01), "gripper did not reach the approach pose: {ee:?}");
+    // Push along the drawer's closing direction (+y of the cabinet) for 2 s, aiming 3 cm past
+    // the closed position so the palm servo pushes with its full force at the stop.
+    let goal = at([0.0033, -0.0762 + upper + 0.03, poke_z]);
     let mut q_prev = env.world_state().joints[key];
-    let mut q_max_moved = 0.0_f64;
-    let mut q_hist = vec![];
+    let mut peak = f64::NEG_INFINITY;
+    let mut pushing = vec![];
+    let mut at_stop = false;
     for _ in 0..40 {
-        let goal = at([0.06, 0.1, front_z]);
-        let a = servo(&env, goal, &home, 1.0);
+        let a = servo(&env, goal, &poke, 1.0);
         env.step(&a).unwrap();
         let q = env.world_state().joints[key];
-        assert!(q >= q_prev - 1e-4, "drawer moved backwards: {q_prev} -> {q}");
-        q_max_moved = q_max_moved.max(q - q0);
+        // Until it first reaches the stop (where it may rebound a little), it only closes.
+        at_stop |= q > upper - 0.001;
+        if !at_stop {
+            assert!(q >= q_prev - 1e-4, "the drawer moved backwards while pushed: {q_prev} -> {q}");
+        }
+        peak = peak.max(q);
         q_prev = q;
-        q_hist.push(q);
+        pushing.push(q);
     }
+    // At rest against the stop, the limit (MuJoCo's default solreflimit 0.02 s, solimp
+    // d = 0.95) yields under the push F by F (1 - d) d tc^2 / m, m the drawer's mass.
+    let model = env.model();
+    let drawer = model.name_to_id(mujoco_rs::prelude::MjtObjBase::mjOBJ_BODY, "wooden_cabinet_1/drawer_top").unwrap();
+    let mass = model.body_mass()[drawer];
+    let yield_bound = GRIPPER.palm_force * 0.05 * 0.95 * 0.02 * 0.02 / mass;
+    let settled = &pushing[pushing.len() - 10..];
+    println!("drawer: q {q0:.4} -> {:.5} while pushed with {} N (limit {upper}, peak {peak:.5}, bound {yield_bound:.5})", settled[9], GRIPPER.palm_force);
+    for &q in settled {
+        assert!(q > upper - 0.0005 && q < upper + yield_bound + 0.0005, "pushed drawer at {q}, limit {upper}, yield bound {yield_bound}");
+    }
+    // Released, it stays at the stop (within 0.5 mm) and the goal `Close` holds.
+    let back = at([0.0033, -0.0762 + upper - 0.05, poke_z]);
+    run(&mut env, back, &poke, 20);
     let w = env.world_state();
     let q = w.joints[key];
-    println!("drawer: q {q0:.4} -> {q:.5} (limit {upper}); last steps {:?}", &q_hist[q_hist.len() - 5..]);
-    assert!(q_max_moved > 0.15, "the drawer moved only {q_max_moved}");
-    // Stops at the limit: within 2 mm while the gripper is still pushing at full speed.
-    assert!((q - upper).abs() < 0.002, "drawer at {q}, limit {upper}");
+    assert!((q - upper).abs() < 0.0005, "released drawer at {q}, limit {upper}");
     assert!(w.satisfies(&scene.task.goal).unwrap(), "the drawer is not Close at q = {q}");
-    // The drawer's link stayed on its joint: same height and x as the cabinet says.
-    let region = &w.sites["wooden_cabinet_1_top_region"];
-    let local = cabinet.to_local(region.pose.pos);
-    assert!((local[0] - 0.0033).abs() < 1e-6 && (local[2] - front_z).abs() < 1e-6, "{local:?}");
+    // The drawer's region moved along the joint only: same x and height in the cabinet frame.
+    let local = cabinet.to_local(w.sites["wooden_cabinet_1_top_region"].pose.pos);
+    assert!((local[0] - 0.0033).abs() < 1e-6 && (local[2] - region_z).abs() < 1e-6 && (local[1] - 0.0113 - q).abs() < 1e-6, "{local:?}");
 }
 
 #[test]
@@ -269,9 +311,12 @@ fn scripted_grasp_lifts_the_box() {
     let mut env = MujocoEnv::new(&scene, &layout).unwrap();
     let home = home_ee_pose(&scene.workspace);
     let milk = layout.bodies["milk_1"].pose.pos;
-    let grip = [milk[0], milk[1], milk[2] + 0.07];
+    // The TCP 4 cm below the carton's top (13.1 cm): the pads (4.8 cm) hold its upper part
+    // and the palm, 4.6 cm above the TCP, clears the top.
+    let grip_depth = 0.131 - 0.04;
+    let grip = [milk[0], milk[1], milk[2] + grip_depth];
     let above = [grip[0], grip[1], grip[2] + 0.12];
-    let mut run = |env: &mut MujocoEnv, target: Vec3, gripper: f64, steps: usize| {
+    let run = |env: &mut MujocoEnv, target: Vec3, gripper: f64, steps: usize| {
         for _ in 0..steps {
             let a = servo(env, target, &home, gripper);
             env.step(&a).unwrap();
@@ -291,9 +336,9 @@ fn scripted_grasp_lifts_the_box() {
     let w = env.world_state();
     let box_pos = w.bodies["milk_1"].pose.pos;
     let ee = env.ee_pose().pos;
-    println!("grasp: box lifted {:.4} m, offset to the grasp point {:.4} m, drift over 2 s hold {:.2} mm", box_pos[2] - milk[2], dist([ee[0], ee[1], ee[2] - 0.07], box_pos), dist(box_pos, before_hold) * 1e3);
+    println!("grasp: box lifted {:.4} m, offset to the grasp point {:.4} m, drift over 2 s hold {:.2} mm", box_pos[2] - milk[2], dist([ee[0], ee[1], ee[2] - grip_depth], box_pos), dist(box_pos, before_hold) * 1e3);
     assert!(box_pos[2] - milk[2] > 0.18, "the box rose only {:.3} m", box_pos[2] - milk[2]);
-    assert!(dist([ee[0], ee[1], ee[2] - 0.07], box_pos) < 0.02, "the box slipped in the fingers");
+    assert!(dist([ee[0], ee[1], ee[2] - grip_depth], box_pos) < 0.02, "the box slipped in the fingers");
     assert!(dist(box_pos, before_hold) < 0.003, "the box drifts while held");
     assert!(w.in_contact("gripper", "milk_1") && !w.in_contact("main_table", "milk_1"));
 }

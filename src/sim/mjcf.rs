@@ -10,9 +10,11 @@
 //!   box/cylinder geoms in its category colour; articulated links as child bodies with LIBERO's
 //!   slide/hinge joint, range and damping (`articulated_objects/*.xml`: cabinet drawers 50,
 //!   microwave door 0.5, stove knob 1); model sites for the regions they provide;
-//! - a floating parallel gripper (see [`GRIPPER`]): a mocap target, a dynamic palm with gravity
-//!   compensation welded to it, and two slide fingers driven by force-limited position
-//!   actuators with robosuite's `PandaGripper` gains (kp 1000, force range +-20 N, 0.04 m travel);
+//! - a floating parallel gripper (see [`GRIPPER`]): a dynamic palm on a free joint with gravity
+//!   compensation, which the backend servoes to its goal pose with a force- and torque-limited
+//!   Cartesian PD (no mocap weld: MuJoCo gives mocap bodies zero velocity, so friction could not
+//!   carry a grasped object, and a weld cannot be force-limited), and two slide fingers driven
+//!   by force-limited position actuators (robosuite's `PandaGripper`: +-20 N, 0.04 m stroke);
 //! - `<visual><quality shadowsize="0" offsamples="0"/>` (research/sim_scope.md §1: MuJoCo's
 //!   default 4096 shadow map makes CPU rendering 40-60x slower), timestep 0.002 with the
 //!   `implicitfast` integrator (the drawers' damping of 50 needs it), elliptic friction cones;
@@ -37,12 +39,14 @@ pub const TIMESTEP: f64 = 0.002;
 /// Density of every object and articulated link (kg/m^3), as in the Rapier scenes of
 /// research/sim_scope.md §3.
 pub const DENSITY: f64 = 500.0;
-/// Sliding friction of every geom (Rapier's scenes use 1.0 too).
+/// Sliding friction of objects and fixtures (MuJoCo's default, as in `physics.rs`).
 pub const FRICTION: f64 = 1.0;
+/// Sliding friction of the table and floor (LIBERO's `table_friction`). MuJoCo combines two
+/// geoms' frictions by their maximum, so objects slide on the table with [`FRICTION`].
+pub const WORKSPACE_FRICTION: f64 = 0.6;
 
 /// Body and joint names of the gripper in the exported model.
 pub const GRIPPER_BODY: &str = "gripper";
-pub const GRIPPER_TARGET: &str = "gripper_target";
 pub const GRIPPER_FREE_JOINT: &str = "gripper/free";
 pub const FINGER_BODIES: [&str; 2] = ["gripper/finger_left", "gripper/finger_right"];
 pub const FINGER_JOINTS: [&str; 2] = ["gripper/finger_left", "gripper/finger_right"];
@@ -51,18 +55,19 @@ pub const EYE_IN_HAND_CAMERA: &str = "eye_in_hand";
 /// The name of the keyframe holding the layout.
 pub const LAYOUT_KEY: &str = "layout";
 
-/// The floating gripper, in its own frame, which is the end-effector frame of
+/// The floating gripper, in its own frame, which is the end-effector (TCP) frame of
 /// [`home_ee_pose`]: the origin is the grasp point between the finger pads, local +z points
 /// from the palm towards the fingertips (the approach direction), the fingers open along
 /// local y. Each finger slides outwards from the centre plane by its joint value
-/// (0 = closed, pads touching; [`GripperSpec::finger_travel`] = fully open).
+/// (0 = closed, pads touching; [`GripperSpec::finger_travel`] = fully open). Sizes, finger
+/// servo and masses are the Rapier gripper's (`robot.rs`), so both backends grasp alike.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GripperSpec {
     pub palm_half: Vec3,
     pub palm_centre: Vec3,
     pub palm_mass: f64,
     pub finger_half: Vec3,
-    /// Centre height (local z) of both fingers.
+    /// Centre height (local z) of both finger pads.
     pub finger_z: f64,
     pub finger_mass: f64,
     pub finger_travel: f64,
@@ -71,49 +76,59 @@ pub struct GripperSpec {
     pub finger_kv: f64,
     /// Largest force (N) each finger actuator exerts.
     pub finger_force: f64,
-    /// `solref` time constant (s) of the weld holding the palm to its mocap target.
-    pub weld_timeconst: f64,
-    /// Eye-in-hand camera position in the gripper frame (looking along local +z).
-    pub eye_in_hand_pos: Vec3,
+    /// Change of the gripper command per physics step (robosuite `PandaGripper.speed`).
+    pub command_speed: f64,
+    /// Natural frequency (rad/s, critically damped) of the palm's pose servo.
+    pub palm_omega: f64,
+    /// Largest force (N) and torque (N m) the palm servo applies: what the palm can push with
+    /// against a drawer at its stop or the table (a Panda under OSC pushes with tens of N).
+    pub palm_force: f64,
+    pub palm_torque: f64,
+    /// Eye-in-hand camera pose in the gripper frame (MuJoCo convention: looks along its -z).
+    pub eye_in_hand: Pose,
     pub eye_in_hand_fovy_deg: f64,
-    pub palm_colour: Rgb,
-    pub finger_colour: Rgb,
+    pub colour: Rgb,
+    pub friction: f64,
 }
 
-/// The gripper: a Panda-hand-sized palm (5 x 13 x 3 cm) and 5 cm fingers, with robosuite's
-/// `PandaGripper` actuators (`robosuite/models/assets/grippers/panda_gripper.xml`: kp 1000,
-/// forcerange -20..20, ctrlrange 0..0.04 per finger).
+/// The gripper: Panda-hand-sized palm and pads (the Rapier gripper's, `robot.rs`), robosuite's
+/// `PandaGripper` stroke (0.04 m per finger), force range (+-20 N) and command speed (0.01 per
+/// physics step); the eye-in-hand camera 5 cm beside the flange (0.1034 m behind the TCP),
+/// looking along the fingers, as in `env.rs`.
 pub const GRIPPER: GripperSpec = GripperSpec {
-    palm_half: [0.025, 0.065, 0.015],
-    palm_centre: [0.0, 0.0, -0.055],
+    palm_half: [0.02, 0.09, 0.028],
+    palm_centre: [0.0, 0.0, -0.074],
     palm_mass: 0.5,
-    finger_half: [0.01, 0.006, 0.025],
-    finger_z: -0.015,
+    finger_half: [0.01, 0.006, 0.024],
+    finger_z: -0.018,
     finger_mass: 0.05,
     finger_travel: 0.04,
-    finger_kp: 1000.0,
-    finger_kv: 10.0,
+    finger_kp: 2000.0,
+    finger_kv: 60.0,
     finger_force: 20.0,
-    weld_timeconst: 0.01,
-    eye_in_hand_pos: [0.04, 0.0, -0.06],
+    command_speed: 0.01,
+    palm_omega: 100.0,
+    palm_force: 40.0,
+    palm_torque: 4.0,
+    eye_in_hand: Pose { pos: [0.05, 0.0, -0.1034], rot: [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]] },
     eye_in_hand_fovy_deg: 75.0,
-    palm_colour: [70, 70, 78],
-    finger_colour: [200, 200, 205],
+    colour: [230, 230, 235],
+    friction: 1.0,
 };
 
 impl GripperSpec {
     /// The gripper's primitives in its own frame for finger joint values `q` (left, right).
-    pub fn prims_local(&self, q: [f64; 2]) -> Vec<(&'static str, Primitive, Pose, Rgb)> {
+    pub fn prims_local(&self, q: [f64; 2]) -> Vec<(&'static str, Primitive, Pose)> {
         let fy = self.finger_half[1];
         vec![
-            ("palm", Primitive::Box { half: self.palm_half }, Pose::at(self.palm_centre), self.palm_colour),
-            ("finger_left", Primitive::Box { half: self.finger_half }, Pose::at([0.0, fy + q[0], self.finger_z]), self.finger_colour),
-            ("finger_right", Primitive::Box { half: self.finger_half }, Pose::at([0.0, -fy - q[1], self.finger_z]), self.finger_colour),
+            ("palm", Primitive::Box { half: self.palm_half }, Pose::at(self.palm_centre)),
+            ("finger_left", Primitive::Box { half: self.finger_half }, Pose::at([0.0, fy + q[0], self.finger_z])),
+            ("finger_right", Primitive::Box { half: self.finger_half }, Pose::at([0.0, -fy - q[1], self.finger_z])),
         ]
     }
 
-    /// The finger joint target for a gripper command in [-1, 1] (-1 open, +1 closed), a linear
-    /// map onto the actuators' control range.
+    /// The finger joint target for robosuite's gripper command in [-1, 1] (-1 open, +1
+    /// closed), mapped linearly onto the actuators' control range.
     pub fn finger_target(&self, command: f64) -> f64 {
         (1.0 - command.clamp(-1.0, 1.0)) / 2.0 * self.finger_travel
     }
@@ -171,12 +186,7 @@ pub fn scene_mjcf(scene: &Scene, layout: &Layout) -> Result<String, MjcfError> {
         write_model(&mut x, name, model, &layout.bodies[name].pose, is_fixture(scene, name));
     }
     x.push_str("  </worldbody>\n");
-    let _ = writeln!(
-        x,
-        "  <equality>\n    <weld name=\"gripper_weld\" body1=\"{GRIPPER_TARGET}\" body2=\"{GRIPPER_BODY}\" relpose=\"0 0 0 1 0 0 0\" solref=\"{} 1\"/>\n  </equality>",
-        num(GRIPPER.weld_timeconst)
-    );
-    let _ = writeln!(x, "  <contact>\n    <exclude body1=\"{}\" body2=\"{}\"/>\n  </contact>", FINGER_BODIES[0], FINGER_BODIES[1]);
+    write_excludes(&mut x, scene);
     x.push_str("  <actuator>\n");
     for joint in FINGER_JOINTS {
         let g = &GRIPPER;
@@ -196,13 +206,36 @@ pub fn scene_mjcf(scene: &Scene, layout: &Layout) -> Result<String, MjcfError> {
     Ok(x)
 }
 
+/// Contacts MuJoCo must not compute: between the two fingers, and between each articulated
+/// link and its base (the joint alone positions a drawer in its carcass, as in `physics.rs`,
+/// whose joints have contacts disabled; our boxy carcasses would otherwise stop a drawer a few
+/// millimetres before its LIBERO limit). MuJoCo's own parent filter does not apply here
+/// because fixture bases are welded to the world.
+fn write_excludes(x: &mut String, scene: &Scene) {
+    x.push_str("  <contact>\n");
+    let _ = writeln!(x, "    <exclude body1=\"{}\" body2=\"{}\"/>", FINGER_BODIES[0], FINGER_BODIES[1]);
+    for (name, model) in &scene.models {
+        for link in model.links.iter().filter(|l| l.joint.is_some()) {
+            let _ = writeln!(x, "    <exclude body1=\"{name}\" body2=\"{name}/{}\"/>", link.name);
+        }
+    }
+    x.push_str("  </contact>\n");
+}
+
 fn write_workspace(x: &mut String, scene: &Scene) {
     let mut counts = std::collections::BTreeMap::<String, usize>::new();
     for prim in scene.workspace.prims() {
         let k = counts.entry(prim.body.clone()).or_default();
         let name = format!("{}/{k}", prim.body);
         *k += 1;
-        let _ = writeln!(x, "    <geom name=\"{name}\" {} {} rgba=\"{}\"/>", shape_attrs(&prim.primitive), pose_attrs(&prim.pose), rgba(prim.colour));
+        let _ = writeln!(
+            x,
+            "    <geom name=\"{name}\" {} {} friction=\"{} 0.005 0.0001\" rgba=\"{}\"/>",
+            shape_attrs(&prim.primitive),
+            pose_attrs(&prim.pose),
+            num(WORKSPACE_FRICTION),
+            rgba(prim.colour)
+        );
     }
     for region in scene.task.regions.iter().filter(|r| r.target == scene.workspace.name) {
         if let Some(rect) = region.ranges.first() {
@@ -214,31 +247,30 @@ fn write_workspace(x: &mut String, scene: &Scene) {
 
 fn write_gripper(x: &mut String, home: &Pose) {
     let g = &GRIPPER;
-    let _ = writeln!(x, "    <body name=\"{GRIPPER_TARGET}\" mocap=\"true\" {}/>", pose_attrs(home));
+    let colour = rgba(g.colour);
     let _ = writeln!(x, "    <body name=\"{GRIPPER_BODY}\" {} gravcomp=\"1\">", pose_attrs(home));
     let _ = writeln!(x, "      <freejoint name=\"{GRIPPER_FREE_JOINT}\"/>");
     let _ = writeln!(
         x,
-        "      <geom name=\"gripper/palm\" type=\"box\" size=\"{}\" pos=\"{}\" mass=\"{}\" rgba=\"{}\"/>",
+        "      <geom name=\"gripper/palm\" type=\"box\" size=\"{}\" pos=\"{}\" mass=\"{}\" friction=\"{} 0.005 0.0001\" rgba=\"{colour}\"/>",
         vec3(g.palm_half),
         vec3(g.palm_centre),
         num(g.palm_mass),
-        rgba(g.palm_colour)
+        num(g.friction)
     );
-    // The camera looks along its local -z: turned half a turn about x, it looks along the
-    // gripper's +z (the approach direction).
-    let _ = writeln!(x, "      <camera name=\"{EYE_IN_HAND_CAMERA}\" pos=\"{}\" quat=\"0 1 0 0\" fovy=\"{}\"/>", vec3(g.eye_in_hand_pos), num(g.eye_in_hand_fovy_deg));
+    let _ = writeln!(x, "      <camera name=\"{EYE_IN_HAND_CAMERA}\" {} fovy=\"{}\"/>", pose_attrs(&g.eye_in_hand), num(g.eye_in_hand_fovy_deg));
     for (i, side) in [1.0, -1.0].into_iter().enumerate() {
-        let y = side * g.finger_half[1];
-        let _ = writeln!(x, "      <body name=\"{}\" pos=\"0 {} {}\" gravcomp=\"1\">", FINGER_BODIES[i], num(y), num(g.finger_z));
+        let _ = writeln!(x, "      <body name=\"{}\" gravcomp=\"1\">", FINGER_BODIES[i]);
         let _ = writeln!(x, "        <joint name=\"{}\" type=\"slide\" axis=\"0 {} 0\" range=\"0 {}\"/>", FINGER_JOINTS[i], num(side), num(g.finger_travel));
         let _ = writeln!(
             x,
-            "        <geom name=\"{}\" type=\"box\" size=\"{}\" mass=\"{}\" condim=\"4\" rgba=\"{}\"/>",
+            "        <geom name=\"{}\" type=\"box\" size=\"{}\" pos=\"0 {} {}\" mass=\"{}\" friction=\"{} 0.005 0.0001\" condim=\"4\" rgba=\"{colour}\"/>",
             FINGER_BODIES[i],
             vec3(g.finger_half),
+            num(side * g.finger_half[1]),
+            num(g.finger_z),
             num(g.finger_mass),
-            rgba(g.finger_colour)
+            num(g.friction)
         );
         x.push_str("      </body>\n");
     }
@@ -325,13 +357,10 @@ fn write_keyframe(x: &mut String, scene: &Scene, layout: &Layout, home: &Pose) {
         }
     }
     let list = |v: &[f64]| v.iter().map(|&q| num(q)).collect::<Vec<_>>().join(" ");
-    let q = mat_to_quat(&home.rot);
     let _ = writeln!(
         x,
-        "  <keyframe>\n    <key name=\"{LAYOUT_KEY}\" qpos=\"{}\" mpos=\"{}\" mquat=\"{}\" ctrl=\"{}\"/>\n  </keyframe>",
+        "  <keyframe>\n    <key name=\"{LAYOUT_KEY}\" qpos=\"{}\" ctrl=\"{}\"/>\n  </keyframe>",
         list(&qpos),
-        vec3(home.pos),
-        list(&q),
         list(&[GRIPPER.finger_travel; 2])
     );
 }
@@ -409,7 +438,7 @@ pub fn gripper_prims(pose: &Pose, q: [f64; 2]) -> Vec<VisualPrim> {
     GRIPPER
         .prims_local(q)
         .into_iter()
-        .map(|(_, primitive, local, colour)| VisualPrim { body: GRIPPER_BODY.into(), primitive, pose: super::scene::compose(pose, &local), colour })
+        .map(|(_, primitive, local)| VisualPrim { body: GRIPPER_BODY.into(), primitive, pose: super::scene::compose(pose, &local), colour: GRIPPER.colour })
         .collect()
 }
 

@@ -4,13 +4,19 @@
 //! predicates decide success on either physics.
 //!
 //! Control (interface.rs, LIBERO's `OSC_POSE` at 20 Hz): per control step the goal is the
-//! current end-effector pose moved by `action[0..3] * MAX_DELTA_POS` (world frame) and turned
+//! measured end-effector pose moved by `action[0..3] * MAX_DELTA_POS` (world frame) and turned
 //! by the axis-angle `action[3..6] * MAX_DELTA_ROT` (world frame, `R_goal = R_delta R`), as
-//! robosuite's OSC sets its goal from the measured pose. The mocap target the palm is welded
-//! to travels from the current pose to the goal in equal parts over the [`SUBSTEPS`] physics
-//! steps (linear in position, along the rotation's geodesic), so the palm follows smoothly and
-//! stays compliant when it is blocked (a drawer at its stop). `action[6]` sets both fingers'
-//! position targets ([`GripperSpec::finger_target`](super::mjcf::GripperSpec::finger_target)).
+//! robosuite's OSC sets its goal from the measured pose. A reference travels from the start
+//! to the goal at constant speed over the [`SUBSTEPS`] physics steps (linear in position,
+//! along the rotation's geodesic, like the Rapier palm in `robot.rs`), and the palm, a free
+//! body with gravity compensation, is servoed onto it by a critically damped Cartesian PD with
+//! the reference's velocity fed forward, applied as a force and torque at its centre of mass
+//! and capped at [`GripperSpec::palm_force`](super::mjcf::GripperSpec::palm_force) /
+//! `palm_torque`. So it tracks the Rapier palm's exact kinematic path to within millimetres in
+//! free space and pushes with a bounded force when blocked (a drawer at its stop, the table).
+//! `action[6]` drives robosuite's `PandaGripper.format_action` command: every physics step it
+//! moves by 0.01 towards +1 (closed) or -1 (open) by the action's sign, and both fingers'
+//! position targets follow it ([`GripperSpec::finger_target`](super::mjcf::GripperSpec::finger_target)).
 //!
 //! Read-back: body poses from `xpos`/`xmat`, joint values from `qpos`, contacts from
 //! `data.contact` (pairs of owning scene bodies, like LIBERO's `check_contact`), sites and
@@ -50,7 +56,7 @@ struct Index {
     joints: BTreeMap<String, usize>,
     gripper_body: usize,
     gripper_qpos: usize,
-    mocap: usize,
+    gripper_dof: usize,
     finger_qpos: [usize; 2],
     finger_ctrl: [usize; 2],
     agentview: usize,
@@ -68,6 +74,9 @@ pub struct MujocoEnv {
     index: Index,
     /// Control steps since the last reset.
     steps: u64,
+    /// robosuite's gripper command in [-1, 1] (-1 open) and the sign of the last action.
+    command: f64,
+    direction: f64,
 }
 
 impl MujocoEnv {
@@ -78,7 +87,7 @@ impl MujocoEnv {
         let model = MjModel::from_xml_string(&xml).map_err(|e| MujocoError::Compile { task: label.clone(), message: e.to_string() })?;
         let index = Index::build(scene, &model, &label)?;
         let data = MjData::new(Box::new(model));
-        let mut env = MujocoEnv { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0 };
+        let mut env = MujocoEnv { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0, command: -1.0, direction: 0.0 };
         env.reset(layout);
         Ok(env)
     }
@@ -123,7 +132,8 @@ impl MujocoEnv {
         for &c in &ix.finger_ctrl {
             self.data.ctrl_mut()[c] = GRIPPER.finger_travel;
         }
-        self.set_mocap(&home);
+        self.command = -1.0;
+        self.direction = 0.0;
         self.supports = layout.bodies.iter().map(|(n, b)| (n.clone(), b.support.clone())).collect();
         self.steps = 0;
         self.data.forward();
@@ -133,6 +143,8 @@ impl MujocoEnv {
     pub fn reset_to_keyframe(&mut self) {
         self.data.reset_keyframe(0).expect("the exported model has one keyframe");
         self.steps = 0;
+        self.command = -1.0;
+        self.direction = 0.0;
         self.data.forward();
     }
 
@@ -145,15 +157,18 @@ impl MujocoEnv {
         let start = self.ee_pose();
         let delta_pos = [a[0], a[1], a[2]].map(|v| v * MAX_DELTA_POS);
         let delta_rot = [a[3], a[4], a[5]].map(|v| v * MAX_DELTA_ROT);
-        let target = GRIPPER.finger_target(a[6]);
-        for &c in &self.index.finger_ctrl {
-            self.data.ctrl_mut()[c] = target;
-        }
+        let duration = SUBSTEPS as f64 * mjcf::TIMESTEP;
+        let velocity = Twist { linear: delta_pos.map(|v| v / duration), angular: delta_rot.map(|v| v / duration) };
+        self.direction = if a[6] > 0.0 { 1.0 } else if a[6] < 0.0 { -1.0 } else { 0.0 };
         for k in 1..=SUBSTEPS {
             let t = k as f64 / SUBSTEPS as f64;
-            let pos = [0, 1, 2].map(|i| start.pos[i] + t * delta_pos[i]);
-            let rot = mat_mul(&rotation_vector(delta_rot.map(|v| v * t)), &start.rot);
-            self.set_mocap(&Pose { pos, rot });
+            let reference = Pose { pos: [0, 1, 2].map(|i| start.pos[i] + t * delta_pos[i]), rot: mat_mul(&rotation_vector(delta_rot.map(|v| v * t)), &start.rot) };
+            self.command = (self.command + GRIPPER.command_speed * self.direction).clamp(-1.0, 1.0);
+            let target = GRIPPER.finger_target(self.command);
+            for &c in &self.index.finger_ctrl {
+                self.data.ctrl_mut()[c] = target;
+            }
+            self.servo_palm(&reference, &velocity);
             self.data.step();
         }
         // mj_step leaves xpos/contacts at the state before its last integration: recompute
@@ -163,10 +178,25 @@ impl MujocoEnv {
         Ok(())
     }
 
-    fn set_mocap(&mut self, pose: &Pose) {
-        let m = self.index.mocap;
-        self.data.mocap_pos_mut()[m] = pose.pos;
-        self.data.mocap_quat_mut()[m] = mjcf::mat_to_quat(&pose.rot);
+    /// Sets the palm's applied force and torque: critically damped PD onto `reference` with
+    /// `velocity` fed forward, scaled by the gripper's mass and inertia, capped.
+    fn servo_palm(&mut self, reference: &Pose, velocity: &Twist) {
+        let g = &GRIPPER;
+        let (kp, kd) = (g.palm_omega * g.palm_omega, 2.0 * g.palm_omega);
+        let (qa, va) = (self.index.gripper_qpos, self.index.gripper_dof);
+        let qpos = self.data.qpos();
+        let qvel = self.data.qvel();
+        let pos = [qpos[qa], qpos[qa + 1], qpos[qa + 2]];
+        let rot = mjcf::quat_to_mat([qpos[qa + 3], qpos[qa + 4], qpos[qa + 5], qpos[qa + 6]]);
+        let linear = [qvel[va], qvel[va + 1], qvel[va + 2]];
+        // A free joint's angular velocity is in the body frame.
+        let angular = mat_vec(&rot, [qvel[va + 3], qvel[va + 4], qvel[va + 5]]);
+        let rot_error = axis_angle_of(&mat_mul(&reference.rot, &transpose(&rot)));
+        let (mass, inertia) = gripper_mass_and_inertia();
+        let force = cap([0, 1, 2].map(|i| mass * (kp * (reference.pos[i] - pos[i]) + kd * (velocity.linear[i] - linear[i]))), g.palm_force);
+        let torque = cap([0, 1, 2].map(|i| inertia * (kp * rot_error[i] + kd * (velocity.angular[i] - angular[i]))), g.palm_torque);
+        let body = self.index.gripper_body;
+        self.data.xfrc_applied_mut()[body] = [force[0], force[1], force[2], torque[0], torque[1], torque[2]];
     }
 
     /// The end-effector (gripper frame) pose.
@@ -302,8 +332,7 @@ impl Index {
             }
         }
         let gripper_body = id(MjtObjBase::mjOBJ_BODY, "body", mjcf::GRIPPER_BODY)?;
-        let target = id(MjtObjBase::mjOBJ_BODY, "body", mjcf::GRIPPER_TARGET)?;
-        let mocap = usize::try_from(model.body_mocapid()[target]).map_err(|_| missing("mocap body", mjcf::GRIPPER_TARGET))?;
+        let free = id(MjtObjBase::mjOBJ_JOINT, "joint", mjcf::GRIPPER_FREE_JOINT)?;
         let finger_qpos = [qpos_of(mjcf::FINGER_JOINTS[0])?, qpos_of(mjcf::FINGER_JOINTS[1])?];
         let finger_ctrl = [
             id(MjtObjBase::mjOBJ_ACTUATOR, "actuator", mjcf::FINGER_JOINTS[0])?,
@@ -321,8 +350,8 @@ impl Index {
             free_qpos,
             joints,
             gripper_body,
-            gripper_qpos: qpos_of(mjcf::GRIPPER_FREE_JOINT)?,
-            mocap,
+            gripper_qpos: model.jnt_qposadr()[free] as usize,
+            gripper_dof: model.jnt_dofadr()[free] as usize,
             finger_qpos,
             finger_ctrl,
             agentview: id(MjtObjBase::mjOBJ_CAMERA, "camera", mjcf::AGENTVIEW_CAMERA)?,
@@ -336,6 +365,44 @@ fn write_free(qpos: &mut [f64], adr: usize, pose: &Pose) {
     let q = mjcf::mat_to_quat(&pose.rot);
     qpos[adr..adr + 3].copy_from_slice(&pose.pos);
     qpos[adr + 3..adr + 7].copy_from_slice(&q);
+}
+
+/// A linear and angular velocity (world frame).
+#[derive(Debug, Clone, Copy)]
+struct Twist {
+    linear: Vec3,
+    angular: Vec3,
+}
+
+/// The gripper's mass (palm and fingers) and a scalar moment of inertia about the palm's
+/// centre (the palm box's largest principal moment plus the fingers as point masses at the
+/// open stroke): the servo's gains are accelerations, these turn them into force and torque.
+fn gripper_mass_and_inertia() -> (f64, f64) {
+    let g = &GRIPPER;
+    let full = g.palm_half.map(|h| 2.0 * h);
+    let box_moment = |a: f64, b: f64| g.palm_mass / 12.0 * (a * a + b * b);
+    let palm = box_moment(full[1], full[2]).max(box_moment(full[0], full[2])).max(box_moment(full[0], full[1]));
+    let dz = g.finger_z - g.palm_centre[2];
+    let dy = g.finger_travel + g.finger_half[1];
+    (g.palm_mass + 2.0 * g.finger_mass, palm + 2.0 * g.finger_mass * (dz * dz + dy * dy))
+}
+
+/// `v` scaled down to length at most `limit`.
+fn cap(v: Vec3, limit: f64) -> Vec3 {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if n > limit {
+        v.map(|x| x * limit / n)
+    } else {
+        v
+    }
+}
+
+fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
+    [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
+}
+
+fn transpose(m: &Mat3) -> Mat3 {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
 }
 
 fn mat3(m: &[f64; 9]) -> Mat3 {
