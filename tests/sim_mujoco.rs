@@ -14,10 +14,10 @@
 
 use speci::sim::bddl::Problem;
 use speci::sim::interface::{home_ee_pose, ACTION_DIM, CONTROL_HZ, MAX_DELTA_POS, MAX_DELTA_ROT};
-use speci::sim::mjcf::{gripper_prims, scene_mjcf, GRIPPER, TIMESTEP};
+use speci::sim::mjcf::{self, gripper_prims, scene_mjcf, GRIPPER, TIMESTEP};
 use speci::sim::mujoco_backend::{axis_angle_of, control_steps_per_second, MujocoEnv, SUBSTEPS};
 use speci::sim::predicates::{Pose, Vec3};
-use speci::sim::scene::{Layout, Primitive, Scene, VisualPrim};
+use speci::sim::scene::{compose, Layout, Primitive, Scene, VisualPrim};
 use speci::sim::suites::{LiberoFiles, SuiteId, Task};
 use std::path::PathBuf;
 
@@ -129,7 +129,7 @@ fn every_task_exports_deterministically_and_compiles() {
 
         // The reset and the file's keyframe agree, and both match the layout.
         let by_reset = env.current_layout();
-        env.reset_to_keyframe();
+        env.reset_to_keyframe().unwrap();
         let by_key = env.current_layout();
         for (name, body) in &layout.bodies {
             for got in [&by_reset.bodies[name].pose, &by_key.bodies[name].pose] {
@@ -165,6 +165,37 @@ fn every_task_exports_deterministically_and_compiles() {
             let moved = dist(w.bodies[name].pose.pos, body.pose.pos);
             assert!(moved < 0.01, "{label}: {name} moved {moved:.4} m while settling");
         }
+    }
+}
+
+#[test]
+fn cameras_and_observation_follow_the_interface() {
+    let (scene, layout) = milk_scene();
+    let mut env = MujocoEnv::new(&scene, &layout).unwrap();
+    let (agent, fovy) = mjcf::agentview_camera(scene.task.problem_class);
+    let cam = env.camera(mjcf::AGENTVIEW_CAMERA, 128, 128).unwrap();
+    assert!(same_pose(&cam.pose, &agent, 1e-6) && (cam.fovy_deg - fovy).abs() < 1e-9, "{cam:?}");
+    env.step(&[0.3, -0.2, 0.1, 0.2, 0.1, -0.3, 1.0]).unwrap();
+    let ee = env.ee_pose();
+    let wrist = env.camera(mjcf::EYE_IN_HAND_CAMERA, 64, 64).unwrap();
+    assert!(same_pose(&wrist.pose, &compose(&ee, &GRIPPER.eye_in_hand), 1e-6) && wrist.height == 64);
+    assert!(env.camera("frontview", 8, 8).is_none());
+
+    env.reset(&layout);
+    let obs = env.observe(None, 128);
+    assert_eq!((obs.agentview_rgb.height, obs.eye_in_hand_rgb.width), (0, 0));
+    let home = home_ee_pose(&scene.workspace);
+    assert!(dist([obs.ee_states[0], obs.ee_states[1], obs.ee_states[2]], home.pos) < 1e-9);
+    // Home points straight down: half a turn about x.
+    assert!(dist([obs.ee_states[3], obs.ee_states[4], obs.ee_states[5]], [std::f64::consts::PI, 0.0, 0.0]) < 1e-9, "{:?}", obs.ee_states);
+    assert!((obs.gripper_states[0] - GRIPPER.finger_travel).abs() < 1e-9 && (obs.gripper_states[1] + GRIPPER.finger_travel).abs() < 1e-9);
+    // A small turn either way about z keeps the axis-angle continuous (no sign flip).
+    let mut last = obs.ee_states;
+    for yaw in [0.2, -0.2, -0.2, 0.2] {
+        env.step(&[0.0, 0.0, 0.0, 0.0, 0.0, yaw, -1.0]).unwrap();
+        let now = env.observe(None, 128).ee_states;
+        assert!(dist([now[3], now[4], now[5]], [last[3], last[4], last[5]]) < 0.2, "{last:?} -> {now:?}");
+        last = now;
     }
 }
 
@@ -239,7 +270,7 @@ fn pushed_drawer_slides_along_its_joint_and_stops_at_the_limit() {
     let upper = scene.models["wooden_cabinet_1"].joints().next().unwrap().range[1];
     let mut env = MujocoEnv::new(&scene, &layout).unwrap();
     let cabinet = layout.bodies["wooden_cabinet_1"].pose;
-    let at = |local: Vec3| speci::sim::scene::compose(&cabinet, &Pose::at(local)).pos;
+    let at = |local: Vec3| compose(&cabinet, &Pose::at(local)).pos;
     // Poke the drawer's front wall (outer face at y = -0.0762 + q in the cabinet frame, from
     // z 0.1536 to 0.2136) just below the handle (z 0.1796-0.1916, protruding to y = -0.093 + q)
     // with the closed fingertips, the gripper turned to point along +y so the palm stays
@@ -361,17 +392,46 @@ fn same_layout_and_actions_give_identical_states() {
     assert!(a == b, "two runs differ");
 }
 
+/// This thread's CPU time (s), from Linux's `/proc/thread-self/schedstat` (ns on CPU), so the
+/// rate is per core even while other builds load the machine; `None` elsewhere.
+fn thread_cpu_seconds() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    Some(text.split_whitespace().next()?.parse::<f64>().ok()? * 1e-9)
+}
+
+/// Control steps per wall second and per CPU second of `steps` control steps.
+fn measure(task: &Task, steps: usize) -> (f64, Option<f64>) {
+    let scene = Scene::for_task(task).unwrap();
+    let layout = scene.sample_layout(0).unwrap();
+    let cpu0 = thread_cpu_seconds();
+    let wall = control_steps_per_second(&scene, &layout, steps, 7).unwrap();
+    // The CPU time includes the model's compilation; it is small next to the steps measured.
+    let cpu = cpu0.zip(thread_cpu_seconds()).map(|(a, b)| steps as f64 / (b - a));
+    (wall, cpu)
+}
+
+fn per_cpu(rate: Option<f64>) -> String {
+    rate.map_or("n/a".into(), |r| format!("{r:.0}"))
+}
+
 #[test]
 fn prints_control_steps_per_second_on_a_real_task() {
     let files = LiberoFiles::locate().unwrap();
     let task = files.load_task(SuiteId::Libero10, 0).unwrap();
-    let scene = Scene::for_task(&task).unwrap();
-    let layout = scene.sample_layout(0).unwrap();
-    let rate = control_steps_per_second(&scene, &layout, 100, 7).unwrap();
-    println!(
-        "MuJoCo {}: {rate:.0} control steps/s ({:.0} physics steps/s), one thread, no cameras",
-        task.name,
-        rate * SUBSTEPS as f64
-    );
-    assert!(rate.is_finite() && rate > 0.0);
+    let (wall, cpu) = measure(&task, 100);
+    println!("MuJoCo {}: {wall:.0} control steps/s wall, {} per CPU-second ({SUBSTEPS} physics steps each), no cameras", task.name, per_cpu(cpu));
+    assert!(wall.is_finite() && wall > 0.0);
+}
+
+/// `cargo test --test sim_mujoco -- --ignored --nocapture`: the rate on the first task of
+/// every suite, 1000 control steps each (about 15 s).
+#[test]
+#[ignore = "speed survey, prints numbers only"]
+fn speed_survey_first_task_of_every_suite() {
+    let files = LiberoFiles::locate().unwrap();
+    for suite in SuiteId::ALL {
+        let task = files.load_task(suite, 0).unwrap();
+        let (wall, cpu) = measure(&task, 1000);
+        println!("{suite} task 0 ({}): {wall:.0} control steps/s wall, {} per CPU-second", task.name, per_cpu(cpu));
+    }
 }

@@ -26,7 +26,8 @@
 use super::interface::{home_ee_pose, CameraSpec, FrameRenderer, Image, Observation, ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT};
 use super::mjcf::{self, free_joint_name, is_fixture, MjcfError, GRIPPER};
 use super::predicates::{Mat3, Pose, Vec3, WorldState};
-use super::scene::{joint_key, Layout, PlacedBody, Primitive, Scene, VisualPrim};
+use super::scene::{joint_key, Layout, PlacedBody, Primitive, Scene, SceneError, VisualPrim};
+use super::suites::Task;
 use mujoco_rs::prelude::*;
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -37,6 +38,8 @@ pub const SUBSTEPS: usize = 25;
 pub enum MujocoError {
     #[error(transparent)]
     Mjcf(#[from] MjcfError),
+    #[error(transparent)]
+    Scene(#[from] SceneError),
     #[error("{task}: MuJoCo rejected the exported model: {message}")]
     Compile { task: String, message: String },
     #[error("{task}: the compiled model has no {kind} `{name}` (the export and the backend disagree)")]
@@ -77,6 +80,8 @@ pub struct MujocoEnv {
     /// robosuite's gripper command in [-1, 1] (-1 open) and the sign of the last action.
     command: f64,
     direction: f64,
+    /// The quaternion of the last observation, for a sign-continuous `ee_states`.
+    last_quat: [f64; 4],
 }
 
 impl MujocoEnv {
@@ -87,9 +92,16 @@ impl MujocoEnv {
         let model = MjModel::from_xml_string(&xml).map_err(|e| MujocoError::Compile { task: label.clone(), message: e.to_string() })?;
         let index = Index::build(scene, &model, &label)?;
         let data = MjData::new(Box::new(model));
-        let mut env = MujocoEnv { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0, command: -1.0, direction: 0.0 };
+        let mut env = MujocoEnv { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0, command: -1.0, direction: 0.0, last_quat: [1.0, 0.0, 0.0, 0.0] };
         env.reset(layout);
         Ok(env)
+    }
+
+    /// The environment of `task` at the layout of `seed` (`Env::reset` of `env.rs`).
+    pub fn for_task(task: &Task, seed: u64) -> Result<Self, MujocoError> {
+        let scene = Scene::for_task(task)?;
+        let layout = scene.sample_layout(seed)?;
+        Self::new(&scene, &layout)
     }
 
     pub fn scene(&self) -> &Scene {
@@ -134,18 +146,21 @@ impl MujocoEnv {
         }
         self.command = -1.0;
         self.direction = 0.0;
+        self.last_quat = canonical_quat(mjcf::mat_to_quat(&home.rot));
         self.supports = layout.bodies.iter().map(|(n, b)| (n.clone(), b.support.clone())).collect();
         self.steps = 0;
         self.data.forward();
     }
 
     /// Resets to the keyframe stored in the exported model (the layout it was built with).
-    pub fn reset_to_keyframe(&mut self) {
-        self.data.reset_keyframe(0).expect("the exported model has one keyframe");
+    pub fn reset_to_keyframe(&mut self) -> Result<(), MujocoError> {
+        let missing = || MujocoError::MissingName { task: format!("{} task {}", self.scene.task.suite, self.scene.task.index), kind: "keyframe", name: mjcf::LAYOUT_KEY.into() };
+        self.data.reset_keyframe(0).map_err(|_| missing())?;
         self.steps = 0;
         self.command = -1.0;
         self.direction = 0.0;
         self.data.forward();
+        Ok(())
     }
 
     /// One 20 Hz control step: [`SUBSTEPS`] physics steps toward the action's goal.
@@ -288,19 +303,31 @@ impl MujocoEnv {
         Some(CameraSpec { pose, fovy_deg: self.data.model().cam_fovy()[id], height, width })
     }
 
-    /// LIBERO's observation, both cameras drawn by `renderer` from [`Self::visual_prims`].
-    /// There is no arm: `joint_states` holds the gripper's pose coordinates (position and
-    /// axis-angle, as `ee_states`) and its opening, so every field varies with the state.
-    pub fn observe(&self, renderer: &mut dyn FrameRenderer, size: usize) -> Observation {
-        let prims = self.visual_prims();
-        let mut draw = |name: &str| match self.camera(name, size, size) {
-            Some(cam) => renderer.render(&prims, &cam),
-            None => Image::new(size, size),
+    /// LIBERO's observation. Without a renderer the images are empty (0 x 0), as in the
+    /// Rapier `env.rs`; with one, both cameras are drawn from [`Self::visual_prims`]. There is
+    /// no arm: `joint_states` holds the gripper's pose coordinates (`ee_states`) and its
+    /// opening, so every field follows the state (`env.rs` fills it from its Panda IK).
+    /// `ee_states`' axis-angle is robosuite's `quat2axisangle` of the quaternion whose sign is
+    /// closest to the previous observation's, so it does not flip near a half turn.
+    pub fn observe(&mut self, renderer: Option<&mut dyn FrameRenderer>, size: usize) -> Observation {
+        let (agentview_rgb, eye_in_hand_rgb) = match renderer {
+            None => (Image::new(0, 0), Image::new(0, 0)),
+            Some(r) => {
+                let prims = self.visual_prims();
+                let mut draw = |name: &str| match self.camera(name, size, size) {
+                    Some(cam) => r.render(&prims, &cam),
+                    None => Image::new(size, size),
+                };
+                (draw(mjcf::AGENTVIEW_CAMERA), draw(mjcf::EYE_IN_HAND_CAMERA))
+            }
         };
-        let agentview_rgb = draw(mjcf::AGENTVIEW_CAMERA);
-        let eye_in_hand_rgb = draw(mjcf::EYE_IN_HAND_CAMERA);
         let ee = self.ee_pose();
-        let aa = axis_angle_of(&ee.rot);
+        let mut quat = mjcf::mat_to_quat(&ee.rot);
+        if (0..4).map(|i| quat[i] * self.last_quat[i]).sum::<f64>() < 0.0 {
+            quat = quat.map(|v| -v);
+        }
+        self.last_quat = quat;
+        let aa = axis_angle_of_quat(quat);
         let ee_states = [ee.pos[0], ee.pos[1], ee.pos[2], aa[0], aa[1], aa[2]];
         let q = self.finger_q();
         let mut joint_states = [0.0; 7];
@@ -367,6 +394,17 @@ fn write_free(qpos: &mut [f64], adr: usize, pose: &Pose) {
     qpos[adr + 3..adr + 7].copy_from_slice(&q);
 }
 
+/// A canonical sign for an episode's first quaternion: w > 0, or else the first non-zero
+/// component positive (as `env.rs`).
+fn canonical_quat(q: [f64; 4]) -> [f64; 4] {
+    let first = q.iter().copied().find(|x| x.abs() > 1e-9).unwrap_or(1.0);
+    if first < 0.0 {
+        q.map(|x| -x)
+    } else {
+        q
+    }
+}
+
 /// A linear and angular velocity (world frame).
 #[derive(Debug, Clone, Copy)]
 struct Twist {
@@ -430,9 +468,14 @@ pub fn rotation_vector(v: Vec3) -> Mat3 {
     mjcf::quat_to_mat([half.cos(), v[0] * s, v[1] * s, v[2] * s])
 }
 
-/// The rotation vector (axis-angle, robosuite's `quat2axisangle`) of a rotation matrix.
+/// The rotation vector (axis times angle in [0, pi]) of a rotation matrix.
 pub fn axis_angle_of(m: &Mat3) -> Vec3 {
-    let q = mjcf::mat_to_quat(m);
+    axis_angle_of_quat(mjcf::mat_to_quat(m))
+}
+
+/// robosuite's `quat2axisangle` of a quaternion (w, x, y, z): angle `2 acos(w)` in [0, 2 pi]
+/// about the quaternion's axis.
+pub fn axis_angle_of_quat(q: [f64; 4]) -> Vec3 {
     let w = q[0].clamp(-1.0, 1.0);
     let angle = 2.0 * w.acos();
     let s = (1.0 - w * w).sqrt();
