@@ -4,7 +4,8 @@
 //! predicates decide success on either physics.
 //!
 //! Control (interface.rs, LIBERO's `OSC_POSE` at 20 Hz): per control step the goal is the
-//! measured end-effector pose moved by `action[0..3] * MAX_DELTA_POS` (world frame) and turned
+//! end-effector pose (the servo's reference while the palm tracks it, else the measured pose:
+//! see `goal_base`) moved by `action[0..3] * MAX_DELTA_POS` (world frame) and turned
 //! by the axis-angle `action[3..6] * MAX_DELTA_ROT` (world frame, `R_goal = R_delta R`), as
 //! robosuite's OSC sets its goal from the measured pose. A reference travels from the start
 //! to the goal at constant speed over the [`SUBSTEPS`] physics steps (linear in position,
@@ -33,6 +34,9 @@ use std::collections::{BTreeMap, BTreeSet};
 
 /// Physics steps per control step: (1 / CONTROL_HZ) / TIMESTEP = 25 (checked in the tests).
 pub const SUBSTEPS: usize = 25;
+/// How far (m, rad) the palm may trail its reference and still count as tracking it.
+pub const TRACKING_SLACK_POS: f64 = 0.01;
+pub const TRACKING_SLACK_ROT: f64 = 0.1;
 
 #[derive(Debug, thiserror::Error)]
 pub enum MujocoError {
@@ -82,6 +86,8 @@ pub struct MujocoEnv {
     direction: f64,
     /// The quaternion of the last observation, for a sign-continuous `ee_states`.
     last_quat: [f64; 4],
+    /// The palm servo's current reference pose.
+    reference: Pose,
 }
 
 impl MujocoEnv {
@@ -92,7 +98,7 @@ impl MujocoEnv {
         let model = MjModel::from_xml_string(&xml).map_err(|e| MujocoError::Compile { task: label.clone(), message: e.to_string() })?;
         let index = Index::build(scene, &model, &label)?;
         let data = MjData::new(Box::new(model));
-        let mut env = MujocoEnv { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0, command: -1.0, direction: 0.0, last_quat: [1.0, 0.0, 0.0, 0.0] };
+        let mut env = MujocoEnv { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0, command: -1.0, direction: 0.0, last_quat: [1.0, 0.0, 0.0, 0.0], reference: home_ee_pose(&scene.workspace) };
         env.reset(layout);
         Ok(env)
     }
@@ -147,6 +153,7 @@ impl MujocoEnv {
         self.command = -1.0;
         self.direction = 0.0;
         self.last_quat = canonical_quat(mjcf::mat_to_quat(&home.rot));
+        self.reference = home;
         self.supports = layout.bodies.iter().map(|(n, b)| (n.clone(), b.support.clone())).collect();
         self.steps = 0;
         self.data.forward();
@@ -159,6 +166,7 @@ impl MujocoEnv {
         self.steps = 0;
         self.command = -1.0;
         self.direction = 0.0;
+        self.reference = home_ee_pose(&self.scene.workspace);
         self.data.forward();
         Ok(())
     }
@@ -169,7 +177,7 @@ impl MujocoEnv {
             return Err(MujocoError::Action { got: format!("{action:?}") });
         }
         let a: Vec<f64> = action.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
-        let start = self.ee_pose();
+        let start = self.goal_base();
         let delta_pos = [a[0], a[1], a[2]].map(|v| v * MAX_DELTA_POS);
         let delta_rot = [a[3], a[4], a[5]].map(|v| v * MAX_DELTA_ROT);
         let duration = SUBSTEPS as f64 * mjcf::TIMESTEP;
@@ -185,12 +193,31 @@ impl MujocoEnv {
             }
             self.servo_palm(&reference, &velocity);
             self.data.step();
+            self.reference = reference;
         }
         // mj_step leaves xpos/contacts at the state before its last integration: recompute
         // them so every read-back sees the state the step ended in.
         self.data.forward();
         self.steps += 1;
         Ok(())
+    }
+
+    /// Where this step's goal is measured from: the last reference pose while the palm tracks
+    /// it (within [`TRACKING_SLACK_POS`] / [`TRACKING_SLACK_ROT`]), so the servo's lag does not
+    /// accumulate into a drift from the Rapier palm's exact path; the measured pose once the
+    /// palm is held back (by a drawer at its stop, the table), as robosuite's OSC does, so the
+    /// goal cannot run away from a blocked palm.
+    fn goal_base(&self) -> Pose {
+        let ee = self.ee_pose();
+        let r = &self.reference;
+        let off_pos = (0..3).map(|i| (ee.pos[i] - r.pos[i]).powi(2)).sum::<f64>().sqrt();
+        let off_rot = axis_angle_of(&mat_mul(&r.rot, &transpose(&ee.rot)));
+        let off_rot = (0..3).map(|i| off_rot[i].powi(2)).sum::<f64>().sqrt();
+        if off_pos < TRACKING_SLACK_POS && off_rot < TRACKING_SLACK_ROT {
+            *r
+        } else {
+            ee
+        }
     }
 
     /// Sets the palm's applied force and torque: critically damped PD onto `reference` with

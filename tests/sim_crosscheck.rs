@@ -1,0 +1,240 @@
+//! Rapier against MuJoCo (issue 3 items 9-10): the same scene, layout and scripted actions run
+//! through the default Rapier physics (`physics.rs`, `robot.rs`) and the MuJoCo backend, and
+//! the outcomes compared with stated tolerances:
+//!
+//! - a box dropped from 10 cm: rest heights (each near the analytic table height);
+//! - an open-loop action sequence in free space: end-effector poses (Rapier's palm is
+//!   kinematic and exact, MuJoCo's is servoed, so they differ by the servo's tracking error);
+//! - a drawer pushed shut by the fingertips: both stop at the joint's upper limit;
+//! - a scripted grasp of a box: both lift it.
+//!
+//! Needs both backends: on the `mujoco` branch alone `physics.rs` is not there yet, so the
+//! file is compiled only with `--cfg speci_crosscheck` until the branches are merged (then drop
+//! the `speci_crosscheck` condition and the `allow` below).
+//!
+//! Measured 2026-12-14 against the physics branch's working tree of 05:15 UTC: drop 0.89989 m
+//! (MuJoCo) vs 0.90000 m (Rapier), 0.11 mm apart; free-space TCP difference at most 1.28 mm
+//! and 0.0071 rad over 40 steps; grasp lift 0.1996 vs 0.1998 m; drawer pushed to its stop
+//! 0.0139 vs 0.0117 (limit 0.01), but once the fingertips withdraw Rapier's drawer follows
+//! them out to q = -0.026 (MuJoCo's stays at 0.0100): the Rapier fingers drag the drawer
+//! they pushed, so `pushed_drawer_stops_at_the_limit_in_both` fails on the Rapier side.
+#![allow(unexpected_cfgs)]
+#![cfg(all(feature = "mujoco", speci_crosscheck))]
+
+use speci::sim::bddl::Problem;
+use speci::sim::interface::{home_ee_pose, CONTROL_HZ, MAX_DELTA_POS, MAX_DELTA_ROT};
+use speci::sim::mujoco_backend::{axis_angle_of, MujocoEnv};
+use speci::sim::physics::{PhysicsConfig, SimWorld};
+use speci::sim::predicates::{Mat3, Pose, Vec3, WorldState};
+use speci::sim::robot::{Gripper, GripperConfig};
+use speci::sim::scene::{compose, Layout, Scene};
+use speci::sim::suites::{SuiteId, Task};
+use std::path::PathBuf;
+
+/// What a scripted controller needs from a backend.
+trait Backend {
+    fn ee(&self) -> Pose;
+    fn act(&mut self, action: &[f64; 7]);
+    fn state(&self) -> WorldState;
+}
+
+impl Backend for MujocoEnv {
+    fn ee(&self) -> Pose {
+        self.ee_pose()
+    }
+    fn act(&mut self, action: &[f64; 7]) {
+        self.step(action).unwrap();
+    }
+    fn state(&self) -> WorldState {
+        self.world_state()
+    }
+}
+
+struct Rapier {
+    scene: Scene,
+    world: SimWorld,
+    gripper: Gripper,
+}
+
+impl Rapier {
+    fn new(scene: &Scene, layout: &Layout) -> Self {
+        let mut world = SimWorld::build(scene, layout, PhysicsConfig::default()).unwrap();
+        let gripper = Gripper::new(&mut world, home_ee_pose(&scene.workspace), scene.workspace.offset[2], GripperConfig::default());
+        Rapier { scene: scene.clone(), world, gripper }
+    }
+}
+
+impl Backend for Rapier {
+    fn ee(&self) -> Pose {
+        self.gripper.ee_pose()
+    }
+    fn act(&mut self, action: &[f64; 7]) {
+        self.gripper.control_step(&mut self.world, action);
+    }
+    fn state(&self) -> WorldState {
+        self.world.world_state(&self.scene)
+    }
+}
+
+fn custom_task(regions: &str, fixtures: &str, objects: &str, init: &str, goal: &str) -> Task {
+    let text = format!(
+        "(define (problem LIBERO_Tabletop_Manipulation) (:domain robosuite) (:language test)
+          (:regions {regions}) (:fixtures main_table - table {fixtures}) (:objects {objects})
+          (:init {init}) (:goal (And {goal})))"
+    );
+    let problem = Problem::parse(&text, "test.bddl").unwrap();
+    Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, PathBuf::from("test.bddl")).unwrap()
+}
+
+fn milk_scene() -> (Scene, Layout) {
+    let task = custom_task(
+        "(milk_region (:target main_table) (:ranges ((-0.001 -0.001 0.001 0.001))))",
+        "",
+        "milk_1 - milk",
+        "(On milk_1 main_table_milk_region)",
+        "(On milk_1 main_table_milk_region)",
+    );
+    let scene = Scene::for_task(&task).unwrap();
+    let layout = scene.sample_layout(0).unwrap();
+    (scene, layout)
+}
+
+fn cabinet_scene() -> (Scene, Layout) {
+    let task = custom_task(
+        "(cabinet_region (:target main_table) (:ranges ((0.1 0.05 0.1001 0.0501)))) (top_region (:target wooden_cabinet_1))",
+        "wooden_cabinet_1 - wooden_cabinet",
+        "",
+        "(On wooden_cabinet_1 main_table_cabinet_region) (Open wooden_cabinet_1_top_region)",
+        "(Close wooden_cabinet_1_top_region)",
+    );
+    let scene = Scene::for_task(&task).unwrap();
+    let layout = scene.sample_layout(0).unwrap();
+    (scene, layout)
+}
+
+fn dist(a: Vec3, b: Vec3) -> f64 {
+    (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
+}
+
+fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+fn transpose(m: &Mat3) -> Mat3 {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
+}
+
+/// Angle (rad) between two rotations.
+fn angle_between(a: &Mat3, b: &Mat3) -> f64 {
+    let v = axis_angle_of(&mat_mul(a, &transpose(b)));
+    dist(v, [0.0; 3])
+}
+
+/// Move the TCP towards `target` and its rotation towards `rot`, gripper command `grip`.
+fn drive(b: &mut dyn Backend, target: Vec3, rot: &Mat3, grip: f64, steps: usize) {
+    for _ in 0..steps {
+        let ee = b.ee();
+        let mut a = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, grip];
+        for i in 0..3 {
+            a[i] = ((target[i] - ee.pos[i]) / MAX_DELTA_POS).clamp(-1.0, 1.0);
+        }
+        let v = axis_angle_of(&mat_mul(rot, &transpose(&ee.rot)));
+        for i in 0..3 {
+            a[3 + i] = (v[i] / MAX_DELTA_ROT).clamp(-1.0, 1.0);
+        }
+        b.act(&a);
+    }
+}
+
+/// Rest height of the carton dropped from 10 cm, after 1.5 s.
+fn drop_rest(b: &mut dyn Backend) -> f64 {
+    for _ in 0..(1.5 * CONTROL_HZ) as usize {
+        b.act(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]);
+    }
+    b.state().bodies["milk_1"].pose.pos[2]
+}
+
+#[test]
+fn dropped_box_rests_at_the_same_height() {
+    let (scene, mut layout) = milk_scene();
+    let table = scene.workspace.offset[2];
+    layout.bodies.get_mut("milk_1").unwrap().pose.pos[2] += 0.10;
+    let zm = drop_rest(&mut MujocoEnv::new(&scene, &layout).unwrap());
+    let zr = drop_rest(&mut Rapier::new(&scene, &layout));
+    println!("drop: MuJoCo {zm:.5}, Rapier {zr:.5}, table {table} (difference {:.2} mm)", (zm - zr).abs() * 1e3);
+    // Each backend rests within 1 mm of the table (MuJoCo's soft-contact sinking is
+    // 0.2-0.4 mm, Rapier's contact skin is below a millimetre), so they agree within 2 mm.
+    assert!((zm - table).abs() < 0.001 && (zr - table).abs() < 0.001, "MuJoCo {zm}, Rapier {zr}");
+    assert!((zm - zr).abs() < 0.002);
+}
+
+#[test]
+fn free_space_actions_move_both_grippers_alike() {
+    let (scene, layout) = milk_scene();
+    let mut m = MujocoEnv::new(&scene, &layout).unwrap();
+    let mut r = Rapier::new(&scene, &layout);
+    let mut worst = (0.0_f64, 0.0_f64);
+    for k in 0..40 {
+        let t = k as f64 * 0.25;
+        let a = [0.6 * t.sin(), 0.5 * t.cos(), 0.3 * (0.5 * t).sin(), 0.2 * t.cos(), -0.15 * t.sin(), 0.3 * (0.7 * t).sin(), -1.0];
+        m.act(&a);
+        r.act(&a);
+        let (em, er) = (m.ee(), r.ee());
+        worst = (worst.0.max(dist(em.pos, er.pos)), worst.1.max(angle_between(&em.rot, &er.rot)));
+    }
+    println!("free space: largest TCP difference {:.2} mm, {:.4} rad over 40 steps", worst.0 * 1e3, worst.1);
+    // MuJoCo's palm trails its reference by the servo's tracking error (a few mm at 1 m/s);
+    // Rapier's kinematic palm is exact. While tracking, goals are relative to the reference,
+    // so the lag does not accumulate.
+    assert!(worst.0 < 0.01 && worst.1 < 0.05, "{worst:?}");
+}
+
+#[test]
+fn pushed_drawer_stops_at_the_limit_in_both() {
+    let (scene, layout) = cabinet_scene();
+    let key = "wooden_cabinet_1/top_level";
+    let q0 = layout.joints[key];
+    let upper = scene.models["wooden_cabinet_1"].joints().next().unwrap().range[1];
+    let cabinet = layout.bodies["wooden_cabinet_1"].pose;
+    let at = |local: Vec3| compose(&cabinet, &Pose::at(local)).pos;
+    let home = home_ee_pose(&scene.workspace);
+    let (s, c) = std::f64::consts::FRAC_PI_2.sin_cos();
+    let poke = mat_mul(&[[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]], &home.rot);
+    let approach = at([0.0033, -0.093 + q0 - 0.08, 0.166]);
+    let push = |b: &mut dyn Backend, overdrive: f64| {
+        drive(b, [approach[0], approach[1], approach[2] + 0.2], &home.rot, 1.0, 30);
+        drive(b, [approach[0], approach[1], approach[2] + 0.2], &poke, 1.0, 20);
+        drive(b, approach, &poke, 1.0, 30);
+        drive(b, at([0.0033, -0.0762 + upper + overdrive, 0.166]), &poke, 1.0, 40);
+        let pushed = b.state().joints[key];
+        drive(b, at([0.0033, -0.0762 + upper - 0.05, 0.166]), &poke, 1.0, 20);
+        (pushed, b.state().joints[key])
+    };
+    // Aiming the fingertips exactly at the closed position, and 3 cm past it (a policy
+    // overshooting): either way the released drawer must rest at its stop.
+    for overdrive in [0.0, 0.03] {
+        let (pm, qm) = push(&mut MujocoEnv::new(&scene, &layout).unwrap(), overdrive);
+        let (pr, qr) = push(&mut Rapier::new(&scene, &layout), overdrive);
+        println!("drawer (aim {overdrive} m past the stop): from {q0:.4}; pushed MuJoCo {pm:.5}, Rapier {pr:.5}; released MuJoCo {qm:.5}, Rapier {qr:.5}; limit {upper}");
+        assert!((qm - upper).abs() < 0.0005 && (qr - upper).abs() < 0.0005, "overdrive {overdrive}: MuJoCo {qm}, Rapier {qr}");
+    }
+}
+
+#[test]
+fn scripted_grasp_lifts_the_box_in_both() {
+    let (scene, layout) = milk_scene();
+    let home = home_ee_pose(&scene.workspace);
+    let milk = layout.bodies["milk_1"].pose.pos;
+    let grip = [milk[0], milk[1], milk[2] + 0.091];
+    let lift = |b: &mut dyn Backend| {
+        drive(b, [grip[0], grip[1], grip[2] + 0.12], &home.rot, -1.0, 30);
+        drive(b, grip, &home.rot, -1.0, 30);
+        drive(b, grip, &home.rot, 1.0, 15);
+        drive(b, [grip[0], grip[1], grip[2] + 0.2], &home.rot, 1.0, 40);
+        b.state().bodies["milk_1"].pose.pos[2] - milk[2]
+    };
+    let hm = lift(&mut MujocoEnv::new(&scene, &layout).unwrap());
+    let hr = lift(&mut Rapier::new(&scene, &layout));
+    println!("grasp: lifted MuJoCo {hm:.4} m, Rapier {hr:.4} m");
+    assert!(hm > 0.18 && hr > 0.18 && (hm - hr).abs() < 0.02, "MuJoCo {hm}, Rapier {hr}");
+}
