@@ -482,8 +482,9 @@ mod tests {
             let (pose, _) = agentview_camera(class);
             let ws = Workspace::for_class(class);
             let look = pose.axis(2).map(|v| -v);
-            // Towards -x (the robot side) and down onto the table.
-            assert!(look[0] < -0.3 && look[2] < -0.5 && look[1].abs() < 1e-6, "{class:?}: {look:?}");
+            // Towards -x (the robot side) and down onto the table; LIBERO's quaternions are
+            // symmetric in x and y to about 1e-6 only, hence the small sideways component.
+            assert!(look[0] < -0.3 && look[2] < -0.5 && look[1].abs() < 1e-5, "{class:?}: {look:?}");
             assert!(pose.pos[2] > ws.offset[2] + 0.3, "{class:?}");
         }
     }
