@@ -9,6 +9,9 @@ pub mod bddl;
 pub mod cameras;
 pub mod contact_sheet;
 pub mod interface;
+pub mod mjcf;
+#[cfg(feature = "mujoco")]
+pub mod mujoco_backend;
 pub mod predicates;
 pub mod render;
 pub mod rng;
