@@ -2,12 +2,16 @@
 //! module (architecture.md):
 //!
 //! BDDL file ([`bddl`]) -> task registry ([`suites`]) -> scene description ([`scene`])
-//! -> physics, controller, renderer (later) -> success predicates ([`predicates`]).
+//! -> physics ([`physics`]) -> controller ([`robot`], [`arm`]) -> renderer (later)
+//! -> success predicates ([`predicates`]); [`env`] runs the pipeline as LIBERO's env API.
 //! [`interface`] is the action/observation/camera contract between those stages.
-
+pub mod arm;
 pub mod bddl;
+pub mod env;
 pub mod interface;
+pub mod physics;
 pub mod predicates;
 pub mod rng;
+pub mod robot;
 pub mod scene;
 pub mod suites;
