@@ -13,8 +13,9 @@
 //!   floor (or 0.42 m for the living-room table, LIBERO's offset). Identity orientation.
 //! - Solver: damped least squares, `dq = J^T (J J^T + lambda^2 I)^-1 e`, plus a null-space pull
 //!   `(I - J^+ J) k (q_init - q)` toward LIBERO's `init_qpos`, warm-started from the previous
-//!   step's solution and clamped to the joint limits. Unreachable poses give the closest
-//!   damped solution rather than an error.
+//!   step's solution and clamped to the joint limits and to what Franka's joint velocity
+//!   limits allow in one control step. Unreachable (or too fast) poses give the closest damped
+//!   solution rather than an error; `StepInfo::ik_error` reports the gap.
 
 use super::physics::{inverse, transpose};
 use super::predicates::{Mat3, Pose, Vec3};
@@ -151,6 +152,17 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> [f64; 6] {
     x
 }
 
+/// Franka's joint velocity limits (rad/s): one call of [`PandaIk::solve`] moves each joint
+/// at most this times [`CONTROL_DT`] from the previous solution, as the real arm could in
+/// one control step, so `joint_states` never jumps between redundant branches; a pose the arm
+/// cannot follow that fast is caught up in the next steps.
+pub const JOINT_VELOCITY_LIMITS: [f64; 7] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
+/// Length of one control step (s).
+pub const CONTROL_DT: f64 = 1.0 / super::interface::CONTROL_HZ;
+
+/// Largest joint change of one solver iteration (rad).
+const MAX_STEP: f64 = 0.2;
+
 /// Damped-least-squares IK of a 7-DoF Panda, warm-started from its last solution.
 #[derive(Debug, Clone)]
 pub struct PandaIk {
@@ -165,7 +177,7 @@ pub struct PandaIk {
 
 impl PandaIk {
     pub fn new(base: Pose) -> Self {
-        PandaIk { base, q: INIT_QPOS, damping: 0.05, null_gain: 0.2, max_iterations: 60 }
+        PandaIk { base, q: INIT_QPOS, damping: 0.01, null_gain: 0.1, max_iterations: 50 }
     }
 
     /// Restarts the warm start from [`INIT_QPOS`].
@@ -179,9 +191,21 @@ impl PandaIk {
     }
 
     /// Joint angles whose TCP reaches `ee` (world frame), or comes as close as the damped
-    /// solver gets. Returns the solution and the remaining position error (m).
+    /// solver gets within one control step's joint travel ([`JOINT_VELOCITY_LIMITS`]).
+    /// Returns the solution and the remaining position error (m).
     pub fn solve(&mut self, ee: &Pose) -> ([f64; 7], f64) {
+        self.solve_within(ee, CONTROL_DT)
+    }
+
+    /// Like [`Self::solve`] without the joint-velocity bound: for the first observation of an
+    /// episode, where the arm is placed rather than moved.
+    pub fn place(&mut self, ee: &Pose) -> ([f64; 7], f64) {
+        self.solve_within(ee, f64::INFINITY)
+    }
+
+    fn solve_within(&mut self, ee: &Pose, dt: f64) -> ([f64; 7], f64) {
         let target = compose(&inverse(&self.base), ee);
+        let start = self.q;
         let mut q = self.q;
         let mut err_pos = f64::INFINITY;
         for _ in 0..self.max_iterations {
@@ -194,9 +218,17 @@ impl PandaIk {
                 break;
             }
             let e = [dp[0], dp[1], dp[2], dr[0], dr[1], dr[2]];
-            let dq = self.step(&j, &e, &q);
+            let mut dq = self.step(&j, &e, &q);
+            // Small steps keep the linearisation valid far from the solution.
+            let largest = dq.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            if largest > MAX_STEP {
+                dq = dq.map(|x| x * MAX_STEP / largest);
+            }
             for i in 0..7 {
-                q[i] = (q[i] + dq[i]).clamp(JOINT_LIMITS[i][0], JOINT_LIMITS[i][1]);
+                let reach = JOINT_VELOCITY_LIMITS[i] * dt;
+                let lo = JOINT_LIMITS[i][0].max(start[i] - reach);
+                let hi = JOINT_LIMITS[i][1].min(start[i] + reach);
+                q[i] = (q[i] + dq[i]).clamp(lo, hi);
             }
         }
         self.q = q;

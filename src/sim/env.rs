@@ -181,7 +181,7 @@ impl RapierEnv {
         let size = self.config.image_size;
         let ep = self.episode.as_mut().expect("observe after reset");
         let ee = ep.gripper.ee_pose();
-        let (joint_states, ik_error) = ep.ik.solve(&ee);
+        let (joint_states, ik_error) = if ep.steps == 0 { ep.ik.place(&ee) } else { ep.ik.solve(&ee) };
         let q = continuous_quat(quat_of(&ee.rot), ep.last_quat);
         ep.last_quat = q;
         let aa = axis_angle_of_quat(q);

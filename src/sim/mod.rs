@@ -5,6 +5,7 @@
 //! -> physics ([`physics`]) -> controller ([`robot`], [`arm`]) -> renderer (later)
 //! -> success predicates ([`predicates`]); [`env`] runs the pipeline as LIBERO's env API.
 //! [`interface`] is the action/observation/camera contract between those stages.
+
 pub mod arm;
 pub mod bddl;
 pub mod env;
