@@ -2,18 +2,23 @@
 //! module (architecture.md):
 //!
 //! BDDL file ([`bddl`]) -> task registry ([`suites`]) -> scene description ([`scene`])
-//! -> physics, controller, renderer (later) -> success predicates ([`predicates`]).
+//! -> physics ([`physics`], or MuJoCo: [`mjcf`]) -> controller ([`robot`], [`arm`]) -> renderer ([`render`], [`cameras`])
+//! -> success predicates ([`predicates`]); [`env`] runs the pipeline as LIBERO's env API.
 //! [`interface`] is the action/observation/camera contract between those stages.
 
+pub mod arm;
 pub mod bddl;
 pub mod cameras;
 pub mod contact_sheet;
+pub mod env;
 pub mod interface;
 pub mod mjcf;
 #[cfg(feature = "mujoco")]
 pub mod mujoco_backend;
+pub mod physics;
 pub mod predicates;
 pub mod render;
 pub mod rng;
+pub mod robot;
 pub mod scene;
 pub mod suites;
