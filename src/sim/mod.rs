@@ -11,3 +11,5 @@ pub mod predicates;
 pub mod rng;
 pub mod scene;
 pub mod suites;
+pub mod expert;
+pub mod primitives;

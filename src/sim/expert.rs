@@ -1,0 +1,768 @@
+//! Scripted experts for the 40 tasks (issue 3 item 6): a task plan derived from the BDDL goal
+//! atoms, each step a skill made of the motion primitives of [`super::primitives`], with
+//! seeded noise so that demonstrations vary while the same seed gives the same demonstration.
+//!
+//! Plan ([`plan`]): for each goal atom, in this order:
+//! 1. drawers that an `In` goal needs open and are not (`open the top drawer and put the bowl
+//!    inside`) are opened;
+//! 2. `Turnon`/`Turnoff` turn the stove knob (before pots go on the stove, which hides nothing
+//!    but keeps the hand away from full burners);
+//! 3. `On`/`In` move objects in goal order: pick and place when the object has a grasp (a
+//!    thin side, a bowl's rim stave, a mug's or moka pot's handle), else a push (the plate);
+//! 4. `Open`/`Close` of drawers and the microwave door, after the objects are in.
+//!
+//! Skills become primitives when they start ([`Skill::motions`]), from the world state at that
+//! moment (object poses, joint values), so every skill sees what the previous ones did.
+//! Grasp geometry comes from the stand-in models of `scene.rs` (part sizes, handle and stave
+//! parts, drawer handles and joint axes, the microwave hinge); the release height from the
+//! surface under the object's footprint at the target.
+//!
+//! Noise ([`NoiseConfig`]): per episode a speed factor; per skill small offsets of approach
+//! heights and place points (within the target's slack); per step Gaussian action noise on the
+//! translation. All draws come from one [`SplitMix64`] seeded by the task and the seed.
+
+use super::bddl::{Atom, PredicateKind};
+use super::predicates::{ArticulationModel, BodyState, Pose, Vec3, WorldState};
+use super::primitives::{
+    hand_yaw, mat_vec, step_motion, sub, yaw_for_finger_axis, Motion, MotionState, Observed, PathMotion, PrimitiveKind, StopWhen, Waypoint,
+    CLOSE, OPEN,
+};
+use super::rng::{hash_name, SplitMix64};
+use super::scene::{compose, joint_key, JointKind, JointSpec, Model, Primitive, Scene};
+use super::suites::Task;
+use std::collections::VecDeque;
+use PrimitiveKind::*;
+
+/// Widest thing the fingers can pinch (m): the 8 cm stroke less a margin.
+pub const MAX_PINCH_WIDTH: f64 = 0.074;
+/// Palm bottom above the TCP (m; `robot.rs`: palm box from 4.6 to 10.2 cm behind the TCP).
+const PALM_ABOVE_TCP: f64 = 0.046;
+/// The finger pads reach this far past the TCP (m).
+const PADS_BELOW_TCP: f64 = 0.006;
+/// Lowest TCP height above a surface the hand may grasp at (the pads stop just above it).
+const MIN_GRASP_HEIGHT: f64 = 0.008;
+/// Clearance kept over everything while carrying (m).
+const CARRY_CLEARANCE: f64 = 0.04;
+/// Objects are let go this far above their support (m).
+const RELEASE_DROP: f64 = 0.008;
+
+/// Errors from planning.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ExpertError {
+    #[error("task {task}: goal {atom}: {message}")]
+    Plan { task: String, atom: String, message: String },
+    #[error("task {task}: `{name}` is not in the world state")]
+    Missing { task: String, name: String },
+}
+
+/// Seeded variation of the demonstrations.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct NoiseConfig {
+    /// Per-episode speed factor, uniform in [min_speed, 1] (action units of 5 cm per step).
+    pub min_speed: f64,
+    /// Standard deviation of the Gaussian noise added to the translation action (action units).
+    pub action_std: f64,
+    /// Approach heights vary by up to this much (m).
+    pub approach_jitter: f64,
+    /// Place points vary by this fraction of the target's slack.
+    pub place_jitter: f64,
+}
+
+impl Default for NoiseConfig {
+    fn default() -> Self {
+        NoiseConfig { min_speed: 0.6, action_std: 0.03, approach_jitter: 0.02, place_jitter: 0.3 }
+    }
+}
+
+impl NoiseConfig {
+    /// No variation at all (for tests of the geometry).
+    pub fn none() -> Self {
+        NoiseConfig { min_speed: 1.0, action_std: 0.0, approach_jitter: 0.0, place_jitter: 0.0 }
+    }
+}
+
+/// Where a picked object goes.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub enum PlaceTarget {
+    /// On another body (`On A B`): centred on it.
+    OnBody(String),
+    /// On a region (`On A R`): on the surface inside it.
+    OnRegion(String),
+    /// In a region (`In A R`): inside a container's, drawer's or microwave's region.
+    InRegion(String),
+}
+
+/// One step of a task plan.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub enum Skill {
+    PickPlace { object: String, target: PlaceTarget },
+    /// Push a body too wide to grasp onto a region (`push the plate to the front of the stove`).
+    PushTo { object: String, region: String },
+    /// Pull the drawer carrying `region` fully out, or push it shut.
+    OpenDrawer { region: String },
+    CloseDrawer { region: String },
+    /// Swing the microwave door shut, or open.
+    CloseDoor { body: String },
+    OpenDoor { body: String },
+    /// Turn the stove knob on or off.
+    TurnKnob { body: String, on: bool },
+}
+
+/// The geometry the skills need: the task's scene models and the workspace surface.
+pub struct PlanContext<'a> {
+    pub task: &'a Task,
+    pub scene: &'a Scene,
+}
+
+impl PlanContext<'_> {
+    fn model(&self, body: &str) -> Result<&Model, ExpertError> {
+        self.scene.models.get(body).ok_or_else(|| ExpertError::Missing { task: self.task.name.clone(), name: body.to_owned() })
+    }
+
+    fn fail(&self, atom: &Atom, message: impl Into<String>) -> ExpertError {
+        ExpertError::Plan { task: self.task.name.clone(), atom: atom.to_string(), message: message.into() }
+    }
+
+    /// The body and the model site behind a region name (`wooden_cabinet_1_top_region`).
+    fn site_of(&self, region: &str) -> Option<(&str, &super::scene::SiteSpec)> {
+        let r = self.task.region(region)?;
+        let model = self.scene.models.get(&r.target)?;
+        model.sites.iter().find(|s| s.name == r.name).map(|s| (r.target.as_str(), s))
+    }
+
+    /// The joint moving a region's link (a drawer's slide), if any.
+    fn region_joint(&self, region: &str) -> Option<(String, JointSpec)> {
+        let (body, site) = self.site_of(region)?;
+        let joint = self.scene.models[body].links[site.link].joint.clone()?;
+        Some((joint_key(body, joint.name), joint))
+    }
+}
+
+/// The task plan for the goal of `ctx.task`, seen from `world` (the initial state).
+pub fn plan(ctx: &PlanContext, world: &WorldState) -> Result<Vec<Skill>, ExpertError> {
+    let goal = &ctx.task.goal;
+    let mut opens = Vec::new();
+    let mut knobs = Vec::new();
+    let mut moves = Vec::new();
+    let mut joints = Vec::new();
+    for atom in goal {
+        let arg = |i: usize| atom.args.get(i).cloned().ok_or_else(|| ctx.fail(atom, format!("expected {} arguments", i + 1)));
+        match atom.kind {
+            PredicateKind::On | PredicateKind::In => {
+                let (object, support) = (arg(0)?, arg(1)?);
+                let target = if atom.kind == PredicateKind::In {
+                    PlaceTarget::InRegion(support.clone())
+                } else if world.sites.contains_key(&support) {
+                    PlaceTarget::OnRegion(support.clone())
+                } else if world.bodies.contains_key(&support) {
+                    PlaceTarget::OnBody(support.clone())
+                } else {
+                    return Err(ctx.fail(atom, format!("`{support}` is neither a region nor a body of the world state")));
+                };
+                if let PlaceTarget::InRegion(region) = &target {
+                    if let Some((key, _)) = ctx.region_joint(region) {
+                        let open = world.joints.get(&key).is_some_and(|&q| ArticulationModel::CabinetDrawers.is_open(q));
+                        if !open && !opens.contains(&Skill::OpenDrawer { region: region.clone() }) {
+                            opens.push(Skill::OpenDrawer { region: region.clone() });
+                        }
+                    }
+                }
+                let model = ctx.model(&object)?;
+                let body = world.bodies.get(&object).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: object.clone() })?;
+                if grasp_for(model, body, None).is_some() {
+                    moves.push(Skill::PickPlace { object, target });
+                } else if let PlaceTarget::OnRegion(region) = target {
+                    moves.push(Skill::PushTo { object, region });
+                } else {
+                    return Err(ctx.fail(atom, format!("`{object}` has no grasp and only region targets can be pushed to")));
+                }
+            }
+            PredicateKind::TurnOn | PredicateKind::TurnOff => knobs.push(Skill::TurnKnob { body: arg(0)?, on: atom.kind == PredicateKind::TurnOn }),
+            PredicateKind::Open | PredicateKind::Close => {
+                let name = arg(0)?;
+                let open = atom.kind == PredicateKind::Open;
+                let skill = if world.sites.contains_key(&name) {
+                    if open { Skill::OpenDrawer { region: name } } else { Skill::CloseDrawer { region: name } }
+                } else {
+                    match world.articulations.get(&name).map(|a| a.model) {
+                        Some(ArticulationModel::MicrowaveDoor) => if open { Skill::OpenDoor { body: name } } else { Skill::CloseDoor { body: name } },
+                        _ => return Err(ctx.fail(atom, "expected a drawer region or the microwave")),
+                    }
+                };
+                joints.push(skill);
+            }
+        }
+    }
+    Ok(opens.into_iter().chain(knobs).chain(moves).chain(joints).collect())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Part geometry
+
+/// One part of a scene body at its current pose.
+#[derive(Debug, Clone)]
+struct PartBox {
+    body: String,
+    /// Whether the part can move (an object, or a fixture's articulated link).
+    dynamic: bool,
+    state: BodyState,
+}
+
+fn half_extents(p: &Primitive) -> Vec3 {
+    match *p {
+        Primitive::Box { half } => half,
+        Primitive::Cylinder { radius, half_height } => [radius, radius, half_height],
+    }
+}
+
+fn joint_transform(j: &JointSpec, q: f64) -> Pose {
+    match j.kind {
+        JointKind::Slide => Pose::at(j.axis.map(|a| a * q)),
+        JointKind::Hinge => {
+            let rot = super::primitives::rotation_exp(j.axis.map(|a| a * q));
+            let ra = mat_vec(&rot, j.anchor);
+            Pose { pos: [0, 1, 2].map(|i| j.anchor[i] - ra[i]), rot }
+        }
+    }
+}
+
+/// The world pose of link `link` of `body`.
+fn link_pose(model: &Model, body: &str, link: usize, world: &WorldState) -> Option<Pose> {
+    let base = world.bodies.get(body)?.pose;
+    Some(match &model.links.get(link)?.joint {
+        None => base,
+        Some(j) => compose(&base, &joint_transform(j, world.joints.get(&joint_key(body, j.name)).copied().unwrap_or(0.0))),
+    })
+}
+
+fn part_boxes(ctx: &PlanContext, world: &WorldState) -> Vec<PartBox> {
+    let mut out = Vec::new();
+    for (name, model) in &ctx.scene.models {
+        let is_object = ctx.task.objects.iter().any(|d| &d.name == name);
+        for (i, link) in model.links.iter().enumerate() {
+            let Some(lp) = link_pose(model, name, i, world) else { continue };
+            for part in &link.parts {
+                let pose = compose(&lp, &Pose::with_yaw(part.centre, part.yaw));
+                out.push(PartBox { body: name.clone(), dynamic: is_object || link.joint.is_some(), state: BodyState::centred(pose, half_extents(&part.primitive)) });
+            }
+        }
+    }
+    out
+}
+
+fn top_of(b: &BodyState) -> f64 {
+    let h = b.half_extents();
+    let r = &b.pose.rot;
+    b.world_centre()[2] + (0..3).map(|j| h[j] * r[2][j].abs()).sum::<f64>()
+}
+
+/// Whether a vertical column of half size `half` (x, y) at `xy`, yawed by `yaw`, overlaps the
+/// footprint of `b`.
+fn column_hits(b: &BodyState, xy: [f64; 2], half: [f64; 2], yaw: f64) -> bool {
+    let c = b.world_centre();
+    let column = BodyState::centred(Pose::with_yaw([xy[0], xy[1], c[2]], yaw), [half[0], half[1], 1e3]);
+    super::predicates::boxes_within(&column, b, 0.0)
+}
+
+/// The highest part top under a column, skipping the bodies in `skip`.
+fn highest_under(parts: &[PartBox], xy: [f64; 2], half: [f64; 2], yaw: f64, skip: &[&str], only_dynamic: bool) -> Option<f64> {
+    parts
+        .iter()
+        .filter(|p| !skip.contains(&p.body.as_str()) && (!only_dynamic || p.dynamic))
+        .filter(|p| column_hits(&p.state, xy, half, yaw))
+        .map(|p| top_of(&p.state))
+        .reduce(f64::max)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Grasps
+
+/// Where and how to pinch an object: the TCP position, the horizontal direction the fingers
+/// close along, and the TCP height above the object's bottom.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grasp {
+    pub point: Vec3,
+    pub finger_axis: [f64; 2],
+}
+
+fn horizontal(v: Vec3) -> [f64; 2] {
+    let n = (v[0] * v[0] + v[1] * v[1]).sqrt().max(1e-12);
+    [v[0] / n, v[1] / n]
+}
+
+/// The grasp of `model` at `body`'s pose. `prefer` is a horizontal direction: of several
+/// candidate points (a bowl's staves), the one lying most that way from the centre is taken
+/// (default: toward the robot, world -x).
+pub fn grasp_for(model: &Model, body: &BodyState, prefer: Option<[f64; 2]>) -> Option<Grasp> {
+    let parts = &model.links.first()?.parts;
+    let pose = &body.pose;
+    let height = body.local_max[2] - body.local_min[2];
+    let prefer = prefer.unwrap_or([-1.0, 0.0]);
+    // A bowl: pinch the rim stave facing `prefer` across its thickness (radially).
+    let staves: Vec<_> = parts.iter().filter(|p| p.name.starts_with("stave")).collect();
+    if !staves.is_empty() {
+        let best = staves.iter().max_by(|a, b| {
+            let da = horizontal(mat_vec(&pose.rot, a.centre));
+            let db = horizontal(mat_vec(&pose.rot, b.centre));
+            (da[0] * prefer[0] + da[1] * prefer[1]).total_cmp(&(db[0] * prefer[0] + db[1] * prefer[1]))
+        })?;
+        let at = compose(pose, &Pose::at([best.centre[0], best.centre[1], 0.0])).pos;
+        let z = pose.pos[2] + height - 0.016;
+        return Some(Grasp { point: [at[0], at[1], z], finger_axis: horizontal(mat_vec(&pose.rot, best.centre)) });
+    }
+    let body_part = parts.iter().find(|p| p.name == "body")?;
+    let half = half_extents(&body_part.primitive);
+    // A handle when the body itself is too wide: pinch the handle across its thin side, high
+    // enough that the palm clears the body's top.
+    if 2.0 * half[0].min(half[1]) > MAX_PINCH_WIDTH {
+        let handle = parts.iter().find(|p| p.name == "handle")?;
+        let hh = half_extents(&handle.primitive);
+        if 2.0 * hh[0].min(hh[1]) > MAX_PINCH_WIDTH {
+            return None;
+        }
+        let thin_local = if hh[0] < hh[1] { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+        let at = compose(pose, &Pose::at(handle.centre)).pos;
+        let handle_top = handle.centre[2] + hh[2];
+        let body_top = body_part.centre[2] + half[2];
+        let z = (handle_top - 0.03).max(body_top - PALM_ABOVE_TCP + 0.002);
+        return Some(Grasp { point: [at[0], at[1], pose.pos[2] + z], finger_axis: horizontal(mat_vec(&pose.rot, thin_local)) });
+    }
+    // A solid: across its narrower side, palm just above its top.
+    let thin_local = if half[0] <= half[1] { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let z = (height - PALM_ABOVE_TCP + 0.004).max(MIN_GRASP_HEIGHT.min(height / 2.0));
+    let c = compose(pose, &Pose::at([body_part.centre[0], body_part.centre[1], 0.0])).pos;
+    Some(Grasp { point: [c[0], c[1], pose.pos[2] + z], finger_axis: horizontal(mat_vec(&pose.rot, thin_local)) })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Skills to motions
+
+/// Per-skill draws: speed and jitter.
+struct Draw<'r> {
+    rng: &'r mut SplitMix64,
+    noise: NoiseConfig,
+    speed: f64,
+}
+
+impl Draw<'_> {
+    fn up(&mut self) -> f64 {
+        self.rng.uniform(0.0, self.noise.approach_jitter)
+    }
+
+    /// A symmetric offset within `slack` scaled by the place jitter.
+    fn within(&mut self, slack: f64) -> f64 {
+        let s = (slack * self.noise.place_jitter).max(0.0);
+        self.rng.uniform(-s, s)
+    }
+}
+
+impl Skill {
+    /// The primitive kinds this skill runs, in order (for plans and tests).
+    pub fn kinds(&self, ctx: &PlanContext) -> Vec<PrimitiveKind> {
+        match self {
+            Skill::PickPlace { target, .. } => {
+                if matches!(target, PlaceTarget::InRegion(r) if is_microwave_region(ctx, r)) {
+                    vec![Reach, Descend, Grasp, Lift, Carry, Lower, Carry, Release, Retreat, Retreat]
+                } else {
+                    vec![Reach, Descend, Grasp, Lift, Carry, Lower, Release, Retreat]
+                }
+            }
+            Skill::PushTo { .. } => vec![Reach, Descend, Push, Retreat],
+            Skill::OpenDrawer { .. } => vec![Reach, Descend, Grasp, Pull, Release, Retreat],
+            Skill::CloseDrawer { .. } => vec![Reach, Descend, Push, Retreat],
+            Skill::CloseDoor { .. } | Skill::OpenDoor { .. } => vec![Reach, Descend, Swing, Retreat],
+            Skill::TurnKnob { .. } => vec![Reach, Descend, Grasp, Turn, Release, Retreat],
+        }
+    }
+
+    /// This skill's motions when it starts from `obs`, with the noise draws of `rng`.
+    pub fn plan_motions(&self, ctx: &PlanContext, obs: &Observed, rng: &mut SplitMix64, noise: NoiseConfig, speed: f64) -> Result<Vec<Motion>, ExpertError> {
+        self.motions(ctx, obs, &mut Draw { rng, noise, speed })
+    }
+
+    fn motions(&self, ctx: &PlanContext, obs: &Observed, draw: &mut Draw) -> Result<Vec<Motion>, ExpertError> {
+        match self {
+            Skill::PickPlace { object, target } => pick_place(ctx, obs, draw, object, target),
+            Skill::PushTo { object, region } => push_to(ctx, obs, draw, object, region),
+            Skill::OpenDrawer { region } => drawer(ctx, obs, draw, region, true),
+            Skill::CloseDrawer { region } => drawer(ctx, obs, draw, region, false),
+            Skill::CloseDoor { body } => door(ctx, obs, draw, body, false),
+            Skill::OpenDoor { body } => door(ctx, obs, draw, body, true),
+            Skill::TurnKnob { body, on } => knob(ctx, obs, draw, body, *on),
+        }
+    }
+}
+
+fn is_microwave_region(ctx: &PlanContext, region: &str) -> bool {
+    ctx.site_of(region).is_some_and(|(body, _)| ctx.scene.models[body].articulation == Some(ArticulationModel::MicrowaveDoor))
+}
+
+fn body<'w>(ctx: &PlanContext, world: &'w WorldState, name: &str) -> Result<&'w BodyState, ExpertError> {
+    world.bodies.get(name).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: name.to_owned() })
+}
+
+fn wp(pos: Vec3, yaw: f64) -> Waypoint {
+    Waypoint { pos, yaw }
+}
+
+/// The highest top of anything but `skip` (the carried object), for carrying over it.
+fn scene_top(parts: &[PartBox], skip: &str, surface: f64) -> f64 {
+    parts.iter().filter(|p| p.body != skip).map(|p| top_of(&p.state)).fold(surface, f64::max)
+}
+
+/// The place point for the object's origin (x, y) and the support height under it.
+fn place_point(ctx: &PlanContext, world: &WorldState, parts: &[PartBox], draw: &mut Draw, object: &str, target: &PlaceTarget) -> Result<(Vec3, f64), ExpertError> {
+    let thing = body(ctx, world, object)?;
+    let half = thing.half_extents();
+    let radius = half[0].hypot(half[1]).min(half[0].max(half[1]) * 1.2);
+    let surface = ctx.scene.workspace.offset[2];
+    let (xy, skip_parts): ([f64; 2], Vec<&str>) = match target {
+        PlaceTarget::OnBody(base) => {
+            let b = body(ctx, world, base)?;
+            let j = super::predicates::ON_OBJECT_XY_TOLERANCE * 0.5;
+            ([b.pose.pos[0] + draw.within(j), b.pose.pos[1] + draw.within(j)], vec![object])
+        }
+        PlaceTarget::OnRegion(region) | PlaceTarget::InRegion(region) => {
+            let site = world.sites.get(region).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: region.clone() })?;
+            let mut local = [0.0, 0.0];
+            if let Some((_, j)) = ctx.region_joint(region) {
+                // A drawer: put the object as far out as it fits, clear of the carcass.
+                let out_dir = j.axis.map(|a| -a);
+                let shift = site.half_size[1] - radius - 0.012;
+                local = [out_dir[0] * shift.max(0.0), out_dir[1] * shift.max(0.0)];
+            } else {
+                for i in 0..2 {
+                    let slack = (site.half_size[i] - radius * 0.6).max(0.0);
+                    local[i] = draw.within(slack);
+                }
+                // Two objects into one container: side by side along the region's y.
+                let others_in = ctx.task.goal.iter().filter(|a| a.args.get(1) == Some(region) && a.args[0] != object).count();
+                if others_in > 0 && site.half_size[1] > 2.0 * radius * 0.6 {
+                    let first = ctx.task.goal.iter().position(|a| a.args.first().map(String::as_str) == Some(object)).unwrap_or(0) == 0;
+                    local[1] = if first { -0.35 } else { 0.35 } * site.half_size[1] + draw.within(0.01);
+                }
+            }
+            let p = compose(&site.pose, &Pose::at([local[0], local[1], 0.0])).pos;
+            ([p[0], p[1]], vec![object])
+        }
+    };
+    let support = highest_under(parts, xy, [half[0] * 0.8, half[1] * 0.8], yaw_of(&thing.pose), &skip_parts, false).unwrap_or(surface);
+    Ok(([xy[0], xy[1], support], surface))
+}
+
+fn yaw_of(p: &Pose) -> f64 {
+    p.rot[1][0].atan2(p.rot[0][0])
+}
+
+fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, target: &PlaceTarget) -> Result<Vec<Motion>, ExpertError> {
+    let world = obs.world;
+    let thing = body(ctx, world, object)?;
+    let model = ctx.model(object)?;
+    let parts = part_boxes(ctx, world);
+    let into_drawer = match target {
+        PlaceTarget::InRegion(r) => ctx.region_joint(r).map(|(_, j)| {
+            let site = &world.sites[r];
+            horizontal(mat_vec(&site.pose.rot, j.axis.map(|a| -a)))
+        }),
+        _ => None,
+    };
+    // Bowls in or going into a drawer are held by the stave facing out of the drawer.
+    let from_drawer = world.sites.iter().find(|(name, s)| s.joints.len() == 1 && world.holds(&Atom { kind: PredicateKind::In, args: vec![object.to_owned(), (*name).clone()], pos: Default::default() }).unwrap_or(false)).and_then(|(name, _)| {
+        let (_, j) = ctx.region_joint(name)?;
+        Some(horizontal(mat_vec(&world.sites[name].pose.rot, j.axis.map(|a| -a))))
+    });
+    let grasp = grasp_for(model, thing, into_drawer.or(from_drawer)).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
+    let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
+    let surface = ctx.scene.workspace.offset[2];
+    let (place, _) = place_point(ctx, world, &parts, draw, object, target)?;
+    let grip_height = grasp.point[2] - thing.pose.pos[2];
+    let over = scene_top(&parts, object, surface);
+    let speed = draw.speed;
+    let hover = grasp.point[2] + 0.08 + draw.up();
+    let carry_z = over + CARRY_CLEARANCE + draw.up();
+    let release_z = place[2] + RELEASE_DROP;
+    let mut motions = vec![
+        Motion::to(Reach, wp([grasp.point[0], grasp.point[1], hover.max(obs.ee.pos[2])], yaw), OPEN, speed),
+        Motion::to(Descend, wp(grasp.point, yaw), OPEN, speed * 0.7),
+        Motion::grip(Grasp, CLOSE),
+        Motion::carry(Lift, object, wp([thing.pose.pos[0], thing.pose.pos[1], carry_z], yaw), speed),
+    ];
+    if let PlaceTarget::InRegion(r) = target {
+        if is_microwave_region(ctx, r) {
+            // Into the microwave through its front: line up in front at the release height,
+            // slide in, let go, slide out and rise.
+            let site = &world.sites[r];
+            let front = horizontal(mat_vec(&site.pose.rot, [0.0, -1.0, 0.0]));
+            let out = 0.25;
+            let before = [place[0] + front[0] * out, place[1] + front[1] * out];
+            let hand_z = release_z + grip_height;
+            motions.extend([
+                Motion::carry(Carry, object, wp([before[0], before[1], carry_z], yaw), speed),
+                Motion::carry(Lower, object, wp([before[0], before[1], release_z], yaw), speed * 0.7),
+                Motion::carry(Carry, object, wp([place[0], place[1], release_z], yaw), speed * 0.6),
+                Motion::grip(Release, OPEN),
+            ]);
+            motions.push(Motion::Path(PathMotion {
+                kind: Retreat,
+                path: vec![wp([before[0] + (grasp.point[0] - thing.pose.pos[0]), before[1] + (grasp.point[1] - thing.pose.pos[1]), hand_z], yaw)],
+                object: None,
+                gripper: OPEN,
+                tolerance: 0.01,
+                speed,
+                steps_per_waypoint: 40,
+                stop: None,
+            }));
+            motions.push(Motion::to(Retreat, wp([before[0], before[1], carry_z + grip_height], yaw), OPEN, speed));
+            return Ok(motions);
+        }
+    }
+    // Lower until the object's bottom is just above the support; the palm stays above whatever
+    // movable thing lies under it (a basket's walls).
+    let offset = sub(grasp.point, thing.pose.pos);
+    let hand_xy = [place[0] + offset[0], place[1] + offset[1]];
+    let palm_clear = highest_under(&parts, hand_xy, [0.02, 0.09], yaw, &[object], true).map_or(f64::NEG_INFINITY, |t| t + 0.004 - PALM_ABOVE_TCP - grip_height);
+    let release = release_z.max(palm_clear);
+    motions.extend([
+        Motion::carry(Carry, object, wp([place[0], place[1], carry_z], yaw), speed),
+        Motion::carry(Lower, object, wp([place[0], place[1], release], yaw), speed * 0.6),
+        Motion::grip(Release, OPEN),
+        Motion::to(Retreat, wp([hand_xy[0], hand_xy[1], carry_z.max(release + grip_height + 0.08)], yaw), OPEN, speed),
+    ]);
+    Ok(motions)
+}
+
+fn push_to(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, region: &str) -> Result<Vec<Motion>, ExpertError> {
+    let world = obs.world;
+    let thing = body(ctx, world, object)?;
+    let site = world.sites.get(region).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: region.to_owned() })?;
+    let target = compose(&site.pose, &Pose::at([draw.within(site.half_size[0] * 0.5), draw.within(site.half_size[1] * 0.5), 0.0])).pos;
+    let start = thing.pose.pos;
+    let d = horizontal(sub(target, start));
+    let radius = thing.half_extents()[0].max(thing.half_extents()[1]);
+    let behind = radius + 0.02;
+    let surface = ctx.scene.workspace.offset[2];
+    let z = surface + PADS_BELOW_TCP + 0.006;
+    let yaw = yaw_for_finger_axis([-d[1], d[0]], hand_yaw(&obs.ee.rot));
+    let from = [start[0] - d[0] * behind, start[1] - d[1] * behind];
+    let to = [target[0] - d[0] * (radius + 0.01), target[1] - d[1] * (radius + 0.01)];
+    let speed = draw.speed * 0.6;
+    Ok(vec![
+        Motion::to(Reach, wp([from[0], from[1], z + 0.1 + draw.up()], yaw), CLOSE, draw.speed),
+        Motion::to(Descend, wp([from[0], from[1], z], yaw), CLOSE, draw.speed * 0.7),
+        Motion::Path(PathMotion { kind: Push, path: vec![wp([to[0], to[1], z], yaw)], object: None, gripper: CLOSE, tolerance: 0.004, speed, steps_per_waypoint: 80, stop: None }),
+        Motion::to(Retreat, wp([to[0] - d[0] * 0.03, to[1] - d[1] * 0.03, z + 0.1], yaw), CLOSE, draw.speed),
+    ])
+}
+
+/// A drawer's handle (world position) and the world direction that pulls the drawer out.
+fn drawer_handle(ctx: &PlanContext, world: &WorldState, region: &str) -> Result<(String, Vec3, [f64; 2], f64, String), ExpertError> {
+    let missing = || ExpertError::Missing { task: ctx.task.name.clone(), name: region.to_owned() };
+    let (body_name, site) = ctx.site_of(region).ok_or_else(missing)?;
+    let model = &ctx.scene.models[body_name];
+    let link = &model.links[site.link];
+    let j = link.joint.as_ref().ok_or_else(missing)?;
+    let handle = link.parts.iter().find(|p| p.name == "handle").ok_or_else(missing)?;
+    let lp = link_pose(model, body_name, site.link, world).ok_or_else(missing)?;
+    let at = compose(&lp, &Pose::at(handle.centre)).pos;
+    let base = world.bodies.get(body_name).ok_or_else(missing)?.pose;
+    let out = horizontal(mat_vec(&base.rot, j.axis.map(|a| -a)));
+    let key = joint_key(body_name, j.name);
+    let q = world.joints.get(&key).copied().unwrap_or(0.0);
+    Ok((key, at, out, q, body_name.to_owned()))
+}
+
+fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open: bool) -> Result<Vec<Motion>, ExpertError> {
+    let (key, handle, out, q, _) = drawer_handle(ctx, obs.world, region)?;
+    let yaw = yaw_for_finger_axis(out, hand_yaw(&obs.ee.rot));
+    let speed = draw.speed;
+    let grip = [handle[0], handle[1], handle[2] + 0.006];
+    let along = |p: Vec3, d: f64, dz: f64| [p[0] + out[0] * d, p[1] + out[1] * d, p[2] + dz];
+    if open {
+        // Pull to the joint's limit (-0.16) and a little past, stopping once fully open.
+        let pull = q + 0.17;
+        Ok(vec![
+            Motion::to(Reach, wp(along(grip, 0.0, 0.08 + draw.up()), yaw), OPEN, speed),
+            Motion::to(Descend, wp(grip, yaw), OPEN, speed * 0.6),
+            Motion::grip(Grasp, CLOSE),
+            Motion::Path(PathMotion { kind: Pull, path: vec![wp(along(grip, pull, 0.0), yaw)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, stop: Some(StopWhen::JointBelow(key, -0.155)) }),
+            Motion::grip(Release, OPEN),
+            Motion::to(Retreat, wp(along(grip, pull + 0.03, 0.1), yaw), OPEN, speed),
+        ])
+    } else {
+        // Push the front with the closed fingers from outside until closed (q > 0.003).
+        Ok(vec![
+            Motion::to(Reach, wp(along(grip, 0.08, 0.05 + draw.up()), yaw), CLOSE, speed),
+            Motion::to(Descend, wp(along(grip, 0.03, -0.016), yaw), CLOSE, speed * 0.6),
+            Motion::Path(PathMotion { kind: Push, path: vec![wp(along(grip, q - 0.03, -0.016), yaw)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, stop: Some(StopWhen::JointAbove(key, 0.004)) }),
+            Motion::to(Retreat, wp(along(grip, 0.1, 0.08), yaw), CLOSE, speed),
+        ])
+    }
+}
+
+/// The microwave door: hinge on the front-left edge, handle at the free edge (`scene.rs`).
+fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, open: bool) -> Result<Vec<Motion>, ExpertError> {
+    let world = obs.world;
+    let base = body(ctx, world, name)?.pose;
+    let model = ctx.model(name)?;
+    let missing = || ExpertError::Missing { task: ctx.task.name.clone(), name: format!("{name} door") };
+    let link = model.links.iter().find(|l| l.joint.as_ref().is_some_and(|j| j.kind == JointKind::Hinge)).ok_or_else(missing)?;
+    let j = link.joint.as_ref().ok_or_else(missing)?;
+    let handle = link.parts.iter().find(|p| p.name == "door_handle").ok_or_else(missing)?;
+    let key = joint_key(name, j.name);
+    let q = world.joints.get(&key).copied().unwrap_or(0.0);
+    let hinge = [j.anchor[0], j.anchor[1]];
+    let grip = [handle.centre[0], handle.centre[1]];
+    let r = (grip[0] - hinge[0]).hypot(grip[1] - hinge[1]);
+    let a0 = (grip[1] - hinge[1]).atan2(grip[0] - hinge[0]);
+    let z = handle.centre[2];
+    let to_world = |p: [f64; 2], dz: f64| compose(&base, &Pose::at([p[0], p[1], z + dz])).pos;
+    let yaw = hand_yaw(&obs.ee.rot);
+    let speed = draw.speed;
+    let n = 24;
+    let (path, reach, stop) = if open {
+        // Hook behind the handle's free edge and pull along an arc a little outside it.
+        let rr = r + 0.02;
+        let path: Vec<Waypoint> = (1..=n).map(|k| {
+            let a = a0 + q - 1.7 * k as f64 / n as f64;
+            wp(to_world([hinge[0] + rr * a.cos(), hinge[1] + rr * a.sin()], 0.0), yaw)
+        }).collect();
+        let start = to_world([grip[0] + 0.03, grip[1] - 0.03], 0.0);
+        (path, start, StopWhen::JointBelow(key, -1.45))
+    } else {
+        // From outside the open panel, sweep it shut.
+        let rr = r - 0.03;
+        let point = |a: f64| {
+            let n = [a.sin(), -a.cos()];
+            [hinge[0] + rr * a.cos() + 0.04 * n[0], hinge[1] + rr * a.sin() + 0.04 * n[1]]
+        };
+        let a_start = a0 + q - 0.3;
+        let path: Vec<Waypoint> = (0..=n).map(|k| wp(to_world(point(a_start + (a0 + 0.05 - a_start) * k as f64 / n as f64), 0.0), yaw)).collect();
+        let start = path[0].pos;
+        (path, start, StopWhen::JointAbove(key, -0.004))
+    };
+    let up = 0.12 + draw.up();
+    Ok(vec![
+        Motion::to(Reach, wp([reach[0], reach[1], reach[2] + up], yaw), CLOSE, speed),
+        Motion::to(Descend, wp(reach, yaw), CLOSE, speed * 0.7),
+        Motion::Path(PathMotion { kind: Swing, path, object: None, gripper: CLOSE, tolerance: 0.015, speed: speed * 0.7, steps_per_waypoint: 3, stop: Some(stop) }),
+        Motion::to(Retreat, wp([obs.ee.pos[0], obs.ee.pos[1], reach[2] + up], yaw), CLOSE, speed),
+    ])
+}
+
+fn knob(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, on: bool) -> Result<Vec<Motion>, ExpertError> {
+    let world = obs.world;
+    let model = ctx.model(name)?;
+    let missing = || ExpertError::Missing { task: ctx.task.name.clone(), name: format!("{name} knob") };
+    let (li, link) = model.links.iter().enumerate().find(|(_, l)| l.joint.is_some()).ok_or_else(missing)?;
+    let bar = link.parts.iter().find(|p| p.name == "knob_grip").ok_or_else(missing)?;
+    let lp = link_pose(model, name, li, world).ok_or_else(missing)?;
+    let centre = compose(&lp, &Pose::at(bar.centre)).pos;
+    let bh = half_extents(&bar.primitive);
+    let thin = if bh[0] < bh[1] { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let yaw = yaw_for_finger_axis(horizontal(mat_vec(&lp.rot, thin)), hand_yaw(&obs.ee.rot));
+    let grip = [centre[0], centre[1], centre[2] - 0.004];
+    // Positive q is "on" and a positive world-z twist turns it that way (upright stove).
+    let turn = if on { 1.0 } else { -1.0 } * 1.0;
+    let speed = draw.speed;
+    let steps = 8;
+    let path: Vec<Waypoint> = (1..=steps).map(|k| wp(grip, yaw + turn * k as f64 / steps as f64)).collect();
+    Ok(vec![
+        Motion::to(Reach, wp([grip[0], grip[1], grip[2] + 0.08 + draw.up()], yaw), OPEN, speed),
+        Motion::to(Descend, wp(grip, yaw), OPEN, speed * 0.6),
+        Motion::grip(Grasp, CLOSE),
+        Motion::Path(PathMotion { kind: Turn, path, object: None, gripper: CLOSE, tolerance: 0.01, speed, steps_per_waypoint: 3, stop: None }),
+        Motion::grip(Release, OPEN),
+        Motion::to(Retreat, wp([grip[0], grip[1], grip[2] + 0.1], yaw + turn), OPEN, speed),
+    ])
+}
+
+// ---------------------------------------------------------------------------------------------
+// The expert
+
+/// Settings of an expert.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ExpertConfig {
+    pub noise: NoiseConfig,
+    /// Steps to wait for success after the plan is done before giving up.
+    pub settle_steps: usize,
+}
+
+impl Default for ExpertConfig {
+    fn default() -> Self {
+        ExpertConfig { noise: NoiseConfig::default(), settle_steps: 15 }
+    }
+}
+
+/// A scripted expert for one episode: the plan, the skill in progress and its motions.
+pub struct Expert {
+    task: Task,
+    scene: Scene,
+    config: ExpertConfig,
+    rng: SplitMix64,
+    speed: f64,
+    skills: VecDeque<Skill>,
+    motions: VecDeque<Motion>,
+    state: MotionState,
+    /// The skill and primitive running now (for failure reports).
+    pub current: Option<(Skill, PrimitiveKind)>,
+    idle_steps: usize,
+}
+
+impl Expert {
+    /// Plans `task` from the initial `world` state; `seed` fixes every random draw.
+    pub fn new(task: &Task, scene: &Scene, world: &WorldState, seed: u64, config: ExpertConfig) -> Result<Self, ExpertError> {
+        let mut rng = SplitMix64::new(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ hash_name(&task.name) ^ 0xE4E7);
+        let speed = rng.uniform(config.noise.min_speed, 1.0);
+        let ctx = PlanContext { task, scene };
+        let skills = plan(&ctx, world)?.into();
+        Ok(Expert { task: task.clone(), scene: scene.clone(), config, rng, speed, skills, motions: VecDeque::new(), state: MotionState::default(), current: None, idle_steps: 0 })
+    }
+
+    /// The remaining skills (all of them before the first step).
+    pub fn skills(&self) -> impl Iterator<Item = &Skill> {
+        self.skills.iter()
+    }
+
+    /// The next action, or `None` once the plan is done and the settle time has passed.
+    pub fn act(&mut self, obs: &Observed) -> Result<Option<[f64; 7]>, ExpertError> {
+        loop {
+            if let Some(motion) = self.motions.front() {
+                if let Some(mut action) = step_motion(motion, &mut self.state, obs) {
+                    for a in action.iter_mut().take(3) {
+                        *a += self.config.noise.action_std * gaussian(&mut self.rng);
+                    }
+                    return Ok(Some(action));
+                }
+                self.motions.pop_front();
+                self.state = MotionState::default();
+                if let (Some(next), Some((skill, _))) = (self.motions.front(), self.current.take()) {
+                    self.current = Some((skill, next.kind()));
+                }
+                continue;
+            }
+            let Some(skill) = self.skills.pop_front() else {
+                self.idle_steps += 1;
+                if self.idle_steps > self.config.settle_steps {
+                    return Ok(None);
+                }
+                return Ok(Some([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, OPEN]));
+            };
+            let ctx = PlanContext { task: &self.task, scene: &self.scene };
+            let mut draw = Draw { rng: &mut self.rng, noise: self.config.noise, speed: self.speed };
+            self.motions = skill.motions(&ctx, obs, &mut draw)?.into();
+            self.current = self.motions.front().map(|m| (skill.clone(), m.kind()));
+        }
+    }
+}
+
+/// A standard normal draw (Box-Muller).
+fn gaussian(rng: &mut SplitMix64) -> f64 {
+    let u = rng.next_f64().max(1e-300);
+    let v = rng.next_f64();
+    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+}
+
+/// The end-effector pose of LIBERO's `ee_states` (position, axis-angle).
+pub fn ee_pose_of(ee_states: &[f64; 6]) -> Pose {
+    Pose { pos: [ee_states[0], ee_states[1], ee_states[2]], rot: super::primitives::rotation_exp([ee_states[3], ee_states[4], ee_states[5]]) }
+}

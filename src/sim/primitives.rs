@@ -1,0 +1,356 @@
+//! Motion primitives of the scripted experts (issue 3 item 6): small closed-loop controllers
+//! that turn the observed end-effector pose, finger opening and object poses into LIBERO's 7-D
+//! `OSC_POSE` action ([`super::interface`]).
+//!
+//! A primitive is either a [`PathMotion`] (follow waypoints with the end effector, or with a
+//! held object's origin, at a fixed gripper command) or a [`GripMotion`] (hold still and close
+//! or open the fingers until they stop). The skills of [`super::expert`] (pick and place, push,
+//! drawer pull/push, door swing, knob turn) are sequences of these, in the spirit of the
+//! waypoint experts robosuite and MimicGen script (`mimicgen/datagen/waypoint.py`): every step
+//! re-measures the error, so contacts that nudge the hand or a slipping object are corrected.
+//!
+//! Control law: deadbeat proportional control (the kinematic hand of `robot.rs` moves exactly
+//! by the commanded delta), with the translation norm capped at the motion's `speed` (action
+//! units, 1 = [`MAX_DELTA_POS`] per step) and the rotation capped at [`MAX_DELTA_ROT`].
+
+use super::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
+use super::predicates::{Mat3, Pose, Vec3, WorldState};
+
+/// The hand orientation at yaw 0: pointing straight down, fingers sliding along world y
+/// (`interface::home_ee_pose`).
+pub const HAND_DOWN: Mat3 = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]];
+/// Gripper action values (robosuite: -1 opens, +1 closes).
+pub const OPEN: f64 = -1.0;
+pub const CLOSE: f64 = 1.0;
+/// A finger counts as still when it moved less than this in one control step (m).
+const FINGER_STILL: f64 = 3e-4;
+/// A full stroke takes 8 control steps (`robot.rs`): closing waits at least this long.
+const GRIP_MIN_STEPS: usize = 6;
+
+/// What a primitive is, for plans, logs and tests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum PrimitiveKind {
+    /// Move above the next contact point.
+    Reach,
+    /// Move down (or in) to the contact point.
+    Descend,
+    /// Close the fingers and wait until they stop.
+    Grasp,
+    /// Raise the held object to carrying height.
+    Lift,
+    /// Move the held object over its target.
+    Carry,
+    /// Lower the held object to its release height.
+    Lower,
+    /// Open the fingers and wait until they are open.
+    Release,
+    /// Move the hand away (up or out) from what it touched.
+    Retreat,
+    /// Pull a drawer out by its handle.
+    Pull,
+    /// Push an object or a drawer front with the closed fingers.
+    Push,
+    /// Swing a door along an arc about its hinge.
+    Swing,
+    /// Twist a knob about the vertical axis.
+    Turn,
+}
+
+/// A target pose: a position and the hand's yaw about world z (0 = [`HAND_DOWN`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Waypoint {
+    pub pos: Vec3,
+    pub yaw: f64,
+}
+
+/// When a path motion may stop before its last waypoint is reached.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub enum StopWhen {
+    /// A joint (`<body>/<joint>`) has reached `value` from the side of its start.
+    JointAbove(String, f64),
+    JointBelow(String, f64),
+}
+
+/// Follow `path` with the end effector (or with `object`'s origin while it is held).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PathMotion {
+    pub kind: PrimitiveKind,
+    pub path: Vec<Waypoint>,
+    /// `Some(name)`: the waypoints are for this held object's origin, not the hand.
+    pub object: Option<String>,
+    pub gripper: f64,
+    /// A waypoint is reached within this distance (m).
+    pub tolerance: f64,
+    /// Largest translation per step, in action units (1 = 5 cm).
+    pub speed: f64,
+    /// Steps per waypoint before moving on regardless (contact may block the hand).
+    pub steps_per_waypoint: usize,
+    pub stop: Option<StopWhen>,
+}
+
+/// Hold the pose where the motion starts and open or close the fingers.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GripMotion {
+    pub kind: PrimitiveKind,
+    pub gripper: f64,
+    pub max_steps: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub enum Motion {
+    Path(PathMotion),
+    Grip(GripMotion),
+}
+
+impl Motion {
+    pub fn kind(&self) -> PrimitiveKind {
+        match self {
+            Motion::Path(p) => p.kind,
+            Motion::Grip(g) => g.kind,
+        }
+    }
+
+    /// A straight move of the hand to one waypoint.
+    pub fn to(kind: PrimitiveKind, target: Waypoint, gripper: f64, speed: f64) -> Motion {
+        Motion::Path(PathMotion { kind, path: vec![target], object: None, gripper, tolerance: 0.004, speed, steps_per_waypoint: 60, stop: None })
+    }
+
+    /// A straight move of a held object's origin to one waypoint.
+    pub fn carry(kind: PrimitiveKind, object: &str, target: Waypoint, speed: f64) -> Motion {
+        Motion::Path(PathMotion { kind, path: vec![target], object: Some(object.to_owned()), gripper: CLOSE, tolerance: 0.005, speed, steps_per_waypoint: 60, stop: None })
+    }
+
+    pub fn grip(kind: PrimitiveKind, gripper: f64) -> Motion {
+        Motion::Grip(GripMotion { kind, gripper, max_steps: 16 })
+    }
+}
+
+/// What the controller observes each step.
+#[derive(Debug, Clone, Copy)]
+pub struct Observed<'a> {
+    pub ee: Pose,
+    /// Each finger's opening (m).
+    pub fingers: [f64; 2],
+    pub world: &'a WorldState,
+}
+
+/// The running state of one motion.
+#[derive(Debug, Clone, Default)]
+pub struct MotionState {
+    steps: usize,
+    waypoint: usize,
+    waypoint_steps: usize,
+    hold: Option<Waypoint>,
+    last_fingers: Option<[f64; 2]>,
+    still_steps: usize,
+}
+
+/// One control step of `motion`: the action, or `None` when the motion is complete.
+pub fn step_motion(motion: &Motion, state: &mut MotionState, obs: &Observed) -> Option<[f64; 7]> {
+    state.steps += 1;
+    match motion {
+        Motion::Path(p) => step_path(p, state, obs),
+        Motion::Grip(g) => step_grip(g, state, obs),
+    }
+}
+
+fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<[f64; 7]> {
+    if let Some(stop) = &p.stop {
+        let reached = match stop {
+            StopWhen::JointAbove(key, v) => obs.world.joints.get(key).is_some_and(|q| q >= v),
+            StopWhen::JointBelow(key, v) => obs.world.joints.get(key).is_some_and(|q| q <= v),
+        };
+        if reached {
+            return None;
+        }
+    }
+    loop {
+        let target = *p.path.get(state.waypoint)?;
+        // The point that must reach the waypoint: the hand, or the held object's origin.
+        let offset = match p.object.as_ref().and_then(|o| obs.world.bodies.get(o)) {
+            Some(body) => sub(body.pose.pos, obs.ee.pos),
+            None => [0.0; 3],
+        };
+        let hand_target = sub(target.pos, offset);
+        let error = norm(sub(hand_target, obs.ee.pos));
+        let yaw_error = yaw_distance(hand_yaw(&obs.ee.rot), target.yaw);
+        let timed_out = state.waypoint_steps >= p.steps_per_waypoint;
+        if (error < p.tolerance && yaw_error < 0.03) || timed_out {
+            state.waypoint += 1;
+            state.waypoint_steps = 0;
+            continue;
+        }
+        state.waypoint_steps += 1;
+        return Some(servo(&obs.ee, hand_target, target.yaw, p.speed, p.gripper));
+    }
+}
+
+fn step_grip(g: &GripMotion, state: &mut MotionState, obs: &Observed) -> Option<[f64; 7]> {
+    let hold = *state.hold.get_or_insert(Waypoint { pos: obs.ee.pos, yaw: hand_yaw(&obs.ee.rot) });
+    let moved = state.last_fingers.map_or(f64::INFINITY, |last| (0..2).map(|i| (obs.fingers[i] - last[i]).abs()).fold(0.0, f64::max));
+    state.last_fingers = Some(obs.fingers);
+    state.still_steps = if moved < FINGER_STILL { state.still_steps + 1 } else { 0 };
+    let settled = state.steps > GRIP_MIN_STEPS && state.still_steps >= 2;
+    if settled || state.steps > g.max_steps {
+        return None;
+    }
+    Some(servo(&obs.ee, hold.pos, hold.yaw, 1.0, g.gripper))
+}
+
+/// The deadbeat action toward `pos` and hand yaw `yaw`, translation capped at `speed`.
+pub fn servo(ee: &Pose, pos: Vec3, yaw: f64, speed: f64, gripper: f64) -> [f64; 7] {
+    let mut d = sub(pos, ee.pos).map(|x| x / MAX_DELTA_POS);
+    let n = norm(d);
+    if n > speed {
+        d = d.map(|x| x * speed / n);
+    }
+    let err = mat_mul(&hand_rot(yaw), &transpose(&ee.rot));
+    let mut w = rotation_log(&err).map(|x| x / MAX_DELTA_ROT);
+    let wn = norm(w);
+    if wn > 1.0 {
+        w = w.map(|x| x / wn);
+    }
+    [d[0], d[1], d[2], w[0], w[1], w[2], gripper]
+}
+
+// ---------------------------------------------------------------------------------------------
+// Geometry
+
+pub fn sub(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+pub fn add(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+pub fn norm(a: Vec3) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+
+pub fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
+    [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
+}
+
+pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+pub fn transpose(m: &Mat3) -> Mat3 {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
+}
+
+pub fn rot_z(yaw: f64) -> Mat3 {
+    let (s, c) = yaw.sin_cos();
+    [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+}
+
+/// The hand pointing down, turned by `yaw` about world z.
+pub fn hand_rot(yaw: f64) -> Mat3 {
+    mat_mul(&rot_z(yaw), &HAND_DOWN)
+}
+
+/// The yaw of a (roughly downward) hand: the heading of its finger axis (local y) relative to
+/// [`HAND_DOWN`]'s, whose local y is world -y.
+pub fn hand_yaw(rot: &Mat3) -> f64 {
+    let y = [rot[0][1], rot[1][1]];
+    y[0].atan2(-y[1])
+}
+
+/// The hand yaw that slides the fingers along the horizontal direction `dir` (either sense),
+/// the one of the two closest to `current`.
+pub fn yaw_for_finger_axis(dir: [f64; 2], current: f64) -> f64 {
+    let base = dir[0].atan2(-dir[1]);
+    let mut best = base;
+    for k in -2..=2 {
+        let cand = base + k as f64 * std::f64::consts::PI;
+        if (cand - current).abs() < (best - current).abs() {
+            best = cand;
+        }
+    }
+    best
+}
+
+/// |a - b| for angles, wrapped into [0, pi].
+pub fn yaw_distance(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
+}
+
+/// The rotation vector (axis times angle in [0, pi]) of a rotation matrix.
+pub fn rotation_log(r: &Mat3) -> Vec3 {
+    let cos = ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0);
+    let angle = cos.acos();
+    let vee = [r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]];
+    if angle < 1e-9 {
+        return [0.0; 3];
+    }
+    let s = angle.sin();
+    if s > 1e-6 {
+        return vee.map(|v| v * angle / (2.0 * s));
+    }
+    // Near pi: the axis from the diagonal (largest component first), sign from the vee part.
+    let d = [r[0][0], r[1][1], r[2][2]];
+    let i = (0..3).max_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap_or(0);
+    let mut axis = [0.0; 3];
+    axis[i] = ((d[i] + 1.0) / 2.0).max(0.0).sqrt();
+    for j in 0..3 {
+        if j != i {
+            axis[j] = (r[i][j] + r[j][i]) / (4.0 * axis[i]);
+        }
+    }
+    axis.map(|a| a * angle)
+}
+
+/// Rodrigues' formula: the rotation of a rotation vector.
+pub fn rotation_exp(w: Vec3) -> Mat3 {
+    let angle = norm(w);
+    if angle < 1e-12 {
+        return super::predicates::IDENTITY;
+    }
+    let [x, y, z] = w.map(|v| v / angle);
+    let (s, c) = angle.sin_cos();
+    let t = 1.0 - c;
+    [[t * x * x + c, t * x * y - s * z, t * x * z + s * y], [t * x * y + s * z, t * y * y + c, t * y * z - s * x], [t * x * z - s * y, t * y * z + s * x, t * z * z + c]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_yaw_round_trips_and_finger_axis_is_aligned() {
+        for yaw in [-1.2, -0.3, 0.0, 0.7, 1.5] {
+            let r = hand_rot(yaw);
+            assert!((hand_yaw(&r) - yaw).abs() < 1e-12, "{yaw}");
+            let axis = [r[0][1], r[1][1]];
+            let y = yaw_for_finger_axis(axis, yaw + 0.1);
+            assert!((y - yaw).abs() < 1e-9, "{yaw} -> {y}");
+        }
+        // The opposite sense of the same axis gives a yaw that differs by pi, then the nearest.
+        assert!((yaw_for_finger_axis([0.0, 1.0], 0.0)).abs() < 1e-12);
+        assert!((yaw_for_finger_axis([1.0, 0.0], 0.2) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rotation_log_inverts_exp() {
+        for w in [[0.1, -0.2, 0.3], [0.0, 0.0, 3.0], [1.0, 2.0, -0.5], [0.0, 3.1, 0.0]] {
+            let back = rotation_log(&rotation_exp(w));
+            assert!(norm(sub(back, w)) < 1e-6, "{w:?} -> {back:?}");
+        }
+    }
+
+    #[test]
+    fn servo_caps_speed_and_points_at_the_target() {
+        let ee = Pose { pos: [0.0; 3], rot: HAND_DOWN };
+        let a = servo(&ee, [0.3, 0.0, 0.0], 0.0, 0.5, CLOSE);
+        assert!((a[0] - 0.5).abs() < 1e-12 && a[1] == 0.0 && a[2] == 0.0 && a[6] == CLOSE);
+        assert_eq!(a[3..6], [0.0; 3]);
+        // Close targets are reached in one step (deadbeat): 1 cm = 0.2 action units.
+        let a = servo(&ee, [0.0, 0.01, 0.0], 0.0, 1.0, OPEN);
+        assert!((a[1] - 0.2).abs() < 1e-12);
+        // A yaw target rotates about world z, capped at 1 (0.5 rad per step).
+        let a = servo(&ee, [0.0; 3], 1.0, 1.0, OPEN);
+        assert!(a[3].abs() < 1e-12 && a[4].abs() < 1e-12 && (a[5] - 1.0).abs() < 1e-9, "{a:?}");
+    }
+}

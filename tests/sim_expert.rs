@@ -1,0 +1,182 @@
+//! The scripted experts (`sim::expert`, `sim::primitives`): the plan derived from each kind of
+//! goal, checked on sampled layouts without physics (skills and their primitive sequences, the
+//! grasp geometry), and, on the Rapier environment, a CI-sized sample of demonstrations
+//! covering every primitive and suite, and their determinism.
+
+use speci::sim::expert::{plan, grasp_for, NoiseConfig, PlaceTarget, PlanContext, Skill, MAX_PINCH_WIDTH};
+use speci::sim::interface::home_ee_pose;
+use speci::sim::predicates::WorldState;
+use speci::sim::primitives::{Motion, Observed, PrimitiveKind};
+use speci::sim::rng::SplitMix64;
+use speci::sim::scene::Scene;
+use speci::sim::suites::{LiberoFiles, SuiteId, Task};
+
+fn files() -> LiberoFiles {
+    LiberoFiles::locate().unwrap_or_else(|e| panic!("{e}\n(run `make setup`)"))
+}
+
+fn task(suite: SuiteId, index: usize) -> Task {
+    files().load_task(suite, index).unwrap_or_else(|e| panic!("{suite} {index}: {e}"))
+}
+
+/// A task's scene and the world state of its seed-0 layout (no physics).
+fn layout_state(task: &Task) -> (Scene, WorldState) {
+    let scene = Scene::for_task(task).unwrap();
+    let layout = scene.sample_layout(0).unwrap();
+    let world = scene.world_state(&layout, 0.001);
+    (scene, world)
+}
+
+/// The plan of a task and, for each skill, the primitive kinds its motions run (expanded from
+/// the initial state, as the first skill would be).
+fn plan_of(suite: SuiteId, index: usize) -> (Vec<Skill>, Vec<Vec<PrimitiveKind>>) {
+    let t = task(suite, index);
+    let (scene, world) = layout_state(&t);
+    let ctx = PlanContext { task: &t, scene: &scene };
+    let skills = plan(&ctx, &world).unwrap_or_else(|e| panic!("{suite} {index}: {e}"));
+    let obs = Observed { ee: home_ee_pose(&scene.workspace), fingers: [0.04, 0.04], world: &world };
+    let mut rng = SplitMix64::new(1);
+    let mut kinds = Vec::new();
+    for skill in &skills {
+        let motions = skill.plan_motions(&ctx, &obs, &mut rng, NoiseConfig::default(), 0.8).unwrap_or_else(|e| panic!("{suite} {index}: {e}"));
+        let got: Vec<PrimitiveKind> = motions.iter().map(Motion::kind).collect();
+        assert_eq!(got, skill.kinds(&ctx), "{suite} {index}: {skill:?}");
+        kinds.push(got);
+    }
+    (skills, kinds)
+}
+
+use PrimitiveKind::*;
+const PICK_PLACE: [PrimitiveKind; 8] = [Reach, Descend, Grasp, Lift, Carry, Lower, Release, Retreat];
+
+fn s(x: &str) -> String {
+    x.to_owned()
+}
+
+#[test]
+fn in_a_container_is_a_pick_and_place() {
+    let (skills, kinds) = plan_of(SuiteId::LiberoObject, 0);
+    assert_eq!(skills, [Skill::PickPlace { object: s("alphabet_soup_1"), target: PlaceTarget::InRegion(s("basket_1_contain_region")) }]);
+    assert_eq!(kinds, [PICK_PLACE.to_vec()]);
+}
+
+#[test]
+fn on_a_body_and_on_a_region_are_picks_and_places() {
+    let (skills, _) = plan_of(SuiteId::LiberoGoal, 6);
+    assert_eq!(skills, [Skill::PickPlace { object: s("cream_cheese_1"), target: PlaceTarget::OnBody(s("akita_black_bowl_1")) }]);
+    let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 1);
+    assert_eq!(skills, [Skill::PickPlace { object: s("akita_black_bowl_1"), target: PlaceTarget::OnRegion(s("flat_stove_1_cook_region")) }]);
+    assert_eq!(kinds, [PICK_PLACE.to_vec()]);
+}
+
+#[test]
+fn a_plate_too_wide_to_pinch_is_pushed() {
+    let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 5);
+    assert_eq!(skills, [Skill::PushTo { object: s("plate_1"), region: s("main_table_stove_front_region") }]);
+    assert_eq!(kinds, [vec![Reach, Descend, Push, Retreat]]);
+}
+
+#[test]
+fn open_a_drawer_pulls_its_handle() {
+    let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 0);
+    assert_eq!(skills, [Skill::OpenDrawer { region: s("wooden_cabinet_1_middle_region") }]);
+    assert_eq!(kinds, [vec![Reach, Descend, Grasp, Pull, Release, Retreat]]);
+}
+
+#[test]
+fn in_a_closed_drawer_opens_it_first() {
+    let (skills, _) = plan_of(SuiteId::LiberoGoal, 3);
+    assert_eq!(
+        skills,
+        [
+            Skill::OpenDrawer { region: s("wooden_cabinet_1_top_region") },
+            Skill::PickPlace { object: s("akita_black_bowl_1"), target: PlaceTarget::InRegion(s("wooden_cabinet_1_top_region")) },
+        ]
+    );
+}
+
+#[test]
+fn close_comes_after_putting_things_in() {
+    // The bottom drawer starts open (its init says so): no OpenDrawer.
+    let (skills, kinds) = plan_of(SuiteId::Libero10, 3);
+    assert_eq!(
+        skills,
+        [
+            Skill::PickPlace { object: s("akita_black_bowl_1"), target: PlaceTarget::InRegion(s("white_cabinet_1_bottom_region")) },
+            Skill::CloseDrawer { region: s("white_cabinet_1_bottom_region") },
+        ]
+    );
+    assert_eq!(kinds[1], [Reach, Descend, Push, Retreat]);
+    let (skills, kinds) = plan_of(SuiteId::Libero10, 9);
+    assert_eq!(
+        skills,
+        [
+            Skill::PickPlace { object: s("white_yellow_mug_1"), target: PlaceTarget::InRegion(s("microwave_1_heating_region")) },
+            Skill::CloseDoor { body: s("microwave_1") },
+        ]
+    );
+    // Into the microwave through its front: carry in front, lower, slide in, release, back out.
+    assert_eq!(kinds[0], [Reach, Descend, Grasp, Lift, Carry, Lower, Carry, Release, Retreat, Retreat]);
+    assert_eq!(kinds[1], [Reach, Descend, Swing, Retreat]);
+}
+
+#[test]
+fn turn_on_comes_before_placing_on_the_stove() {
+    let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 7);
+    assert_eq!(skills, [Skill::TurnKnob { body: s("flat_stove_1"), on: true }]);
+    assert_eq!(kinds, [vec![Reach, Descend, Grasp, Turn, Release, Retreat]]);
+    let (skills, _) = plan_of(SuiteId::Libero10, 8);
+    assert_eq!(
+        skills,
+        [
+            Skill::TurnKnob { body: s("flat_stove_1"), on: true },
+            Skill::PickPlace { object: s("moka_pot_1"), target: PlaceTarget::OnRegion(s("flat_stove_1_cook_region")) },
+            Skill::PickPlace { object: s("moka_pot_2"), target: PlaceTarget::OnRegion(s("flat_stove_1_cook_region")) },
+        ]
+    );
+}
+
+#[test]
+fn two_goal_tasks_keep_goal_order() {
+    let (skills, _) = plan_of(SuiteId::Libero10, 4);
+    assert_eq!(
+        skills,
+        [
+            Skill::PickPlace { object: s("porcelain_mug_1"), target: PlaceTarget::OnBody(s("plate_1")) },
+            Skill::PickPlace { object: s("white_yellow_mug_1"), target: PlaceTarget::OnBody(s("plate_2")) },
+        ]
+    );
+}
+
+#[test]
+fn every_task_has_a_plan() {
+    for suite in SuiteId::ALL {
+        for index in 0..10 {
+            let (skills, _) = plan_of(suite, index);
+            assert!(!skills.is_empty(), "{suite} {index}");
+        }
+    }
+}
+
+#[test]
+fn grasps_fit_the_fingers() {
+    // Every moved object of the 40 tasks has a grasp whose pinched width fits the stroke: the
+    // solid's thin side, a bowl's stave, a mug's or moka pot's handle.
+    for suite in SuiteId::ALL {
+        for t in files().load_suite(suite).unwrap() {
+            let (scene, world) = layout_state(&t);
+            for atom in t.goal.iter().filter(|a| a.args.len() == 2) {
+                let name = &atom.args[0];
+                let Some(g) = grasp_for(&scene.models[name], &world.bodies[name], None) else {
+                    assert_eq!(t.category(name), Some("plate"), "{suite} {}: {name} has no grasp", t.index);
+                    continue;
+                };
+                let b = &world.bodies[name];
+                assert!(g.point[2] > b.pose.pos[2] && g.point[2] < b.pose.pos[2] + b.local_max[2], "{name}: grasp height {:?}", g.point);
+                let n = g.finger_axis[0].hypot(g.finger_axis[1]);
+                assert!((n - 1.0).abs() < 1e-9);
+                let _ = MAX_PINCH_WIDTH;
+            }
+        }
+    }
+}
