@@ -40,6 +40,29 @@ enum Command {
         #[arg(long)]
         suite: Option<String>,
     },
+    /// Run the scripted experts on every task over seeds and report their success table.
+    Experts(ExpertsArgs),
+}
+
+#[derive(clap::Args)]
+struct ExpertsArgs {
+    /// A suite (libero_object, libero_goal, libero_spatial, libero_10) or `all`.
+    #[arg(long, default_value = "all")]
+    suite: String,
+    /// Only this task index (0-9) of the suite(s).
+    #[arg(long)]
+    task: Option<usize>,
+    /// Episodes per task (seeds first_seed .. first_seed + seeds).
+    #[arg(long, default_value_t = 50)]
+    seeds: u64,
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Tie grasped objects to the palm (the env's attach-on-grasp switch).
+    #[arg(long)]
+    attach: bool,
+    /// Where experts.csv and experts.md go.
+    #[arg(long, default_value = "reports/experts")]
+    out: PathBuf,
 }
 
 /// reference_spec.md §6.2: c_kk of NBT as the paper defines it or as the authors' code computes it.
@@ -85,6 +108,7 @@ fn main() -> Result<()> {
         }
         Command::Report(args) => report(args)?,
         Command::Tasks { suite } => tasks(suite.as_deref())?,
+        Command::Experts(args) => experts(args)?,
     }
     Ok(())
 }
@@ -132,6 +156,64 @@ fn tasks(suite: Option<&str>) -> Result<()> {
             println!("      goal:    {}", goal.join(" & "));
         }
     }
+    Ok(())
+}
+
+/// `speci experts`: every (task, seed) episode in parallel, then the per-task table.
+fn experts(args: ExpertsArgs) -> Result<()> {
+    use rayon::prelude::*;
+    use speci::sim::env::{EnvConfig, RapierEnv};
+    use speci::sim::expert::{run_episode, table_csv, table_markdown, write_atomic, ExpertConfig, TaskSuccess};
+    use speci::sim::suites::{LiberoFiles, SuiteId};
+    let suites = if args.suite == "all" { SuiteId::ALL.to_vec() } else { vec![args.suite.parse::<SuiteId>()?] };
+    let files = LiberoFiles::locate()?;
+    let mut tasks = Vec::new();
+    for id in suites {
+        let all = files.load_suite(id).with_context(|| format!("loading suite {id} from {}", files.root.display()))?;
+        tasks.extend(all.into_iter().filter(|t| args.task.is_none_or(|i| i == t.index)));
+    }
+    anyhow::ensure!(!tasks.is_empty(), "--task {:?}: no such task (expected 0-9)", args.task);
+    let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
+    let jobs: Vec<(usize, u64)> = (0..tasks.len()).flat_map(|t| seeds.iter().map(move |&s| (t, s))).collect();
+    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes [{elapsed_precise} < {eta_precise}] {msg}")?);
+    let mut config = EnvConfig::default();
+    config.gripper.attach_on_grasp = args.attach;
+    let outcomes: Vec<Result<(usize, u64, speci::sim::expert::Demo)>> = jobs
+        .par_iter()
+        .map(|&(t, seed)| {
+            let mut env = RapierEnv::new(config, None);
+            let task = &tasks[t];
+            let demo = run_episode(&mut env, task, seed, ExpertConfig::default(), |_, _, _| {})
+                .with_context(|| format!("{} task {} seed {seed}", task.suite, task.index))?;
+            bar.inc(1);
+            Ok((t, seed, demo))
+        })
+        .collect();
+    bar.finish();
+    let mut rows: Vec<TaskSuccess> = tasks
+        .iter()
+        .map(|t| TaskSuccess { suite: t.suite.to_string(), index: t.index, task: t.instruction.clone(), episodes: 0, successes: 0, mean_steps: 0.0, failures: vec![] })
+        .collect();
+    for outcome in outcomes {
+        let (t, seed, demo) = outcome?;
+        let row = &mut rows[t];
+        row.episodes += 1;
+        row.successes += demo.success as usize;
+        row.mean_steps += demo.steps as f64;
+        if let Some(why) = demo.failure {
+            row.failures.push(format!("seed {seed}: {why}"));
+        }
+    }
+    for row in &mut rows {
+        row.mean_steps /= row.episodes.max(1) as f64;
+    }
+    let md = table_markdown(&rows, &command_line());
+    print!("{md}");
+    let (csv_path, md_path) = (args.out.join("experts.csv"), args.out.join("experts.md"));
+    write_atomic(&csv_path, &table_csv(&rows)).with_context(|| format!("writing {}", csv_path.display()))?;
+    write_atomic(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
+    println!("{}\n{}", csv_path.display(), md_path.display());
     Ok(())
 }
 

@@ -766,3 +766,119 @@ fn gaussian(rng: &mut SplitMix64) -> f64 {
 pub fn ee_pose_of(ee_states: &[f64; 6]) -> Pose {
     Pose { pos: [ee_states[0], ee_states[1], ee_states[2]], rot: super::primitives::rotation_exp([ee_states[3], ee_states[4], ee_states[5]]) }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Rollouts on the Rapier environment
+
+/// Errors from running an expert in an environment.
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error(transparent)]
+    Env(#[from] super::env::EnvError),
+    #[error(transparent)]
+    Expert(#[from] ExpertError),
+}
+
+/// One expert episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Demo {
+    pub actions: Vec<[f64; 7]>,
+    pub success: bool,
+    /// Control steps taken.
+    pub steps: usize,
+    /// Where an unsuccessful episode ended: the skill and primitive running (or "plan done").
+    pub failure: Option<String>,
+}
+
+/// Runs the expert for `task` and `seed` in `env` until success, the env's horizon, or the
+/// end of the plan; `on_step` sees each observation, the action taken and the step's result
+/// (the dataset writer records from it).
+pub fn run_episode(
+    env: &mut super::env::RapierEnv,
+    task: &Task,
+    seed: u64,
+    config: ExpertConfig,
+    mut on_step: impl FnMut(&super::interface::Observation, &[f64; 7], &super::env::StepResult),
+) -> Result<Demo, RolloutError> {
+    use super::env::Env;
+    let mut obs = env.reset(task, seed)?;
+    let scene = env.episode().ok_or(super::env::EnvError::NotReset)?.scene.clone();
+    let mut expert = Expert::new(task, &scene, &env.world_state()?, seed, config)?;
+    let mut actions = Vec::new();
+    loop {
+        let world = env.world_state()?;
+        let ee = ee_pose_of(&obs.ee_states);
+        let fingers = [obs.gripper_states[0].abs(), obs.gripper_states[1].abs()];
+        let failure = |e: &Expert| e.current.as_ref().map_or_else(|| "plan done".to_owned(), |(s, k)| format!("{s:?} at {k:?}"));
+        let Some(action) = expert.act(&Observed { ee, fingers, world: &world })? else {
+            return Ok(Demo { steps: actions.len(), actions, success: false, failure: Some("plan done, goal not reached".into()) });
+        };
+        let result = env.step(&action)?;
+        on_step(&obs, &action, &result);
+        actions.push(action);
+        if result.done {
+            let failure = (!result.success).then(|| format!("timed out: {}", failure(&expert)));
+            return Ok(Demo { steps: actions.len(), actions, success: result.success, failure });
+        }
+        obs = result.obs;
+    }
+}
+
+/// One row of the expert table: a task's successes over its seeds.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TaskSuccess {
+    pub suite: String,
+    pub index: usize,
+    pub task: String,
+    pub episodes: usize,
+    pub successes: usize,
+    /// Mean episode length (control steps) over all episodes.
+    pub mean_steps: f64,
+    /// `seed: where it ended` for each failed episode.
+    pub failures: Vec<String>,
+}
+
+impl TaskSuccess {
+    pub fn rate(&self) -> f64 {
+        if self.episodes == 0 { 0.0 } else { self.successes as f64 / self.episodes as f64 }
+    }
+}
+
+/// The table as CSV (one row per task, failures `;`-separated).
+pub fn table_csv(rows: &[TaskSuccess]) -> String {
+    let mut out = String::from("suite,index,task,successes,episodes,success_rate,mean_steps,failures\n");
+    for r in rows {
+        let failures = r.failures.join("; ").replace('"', "'");
+        out += &format!("{},{},{},{},{},{:.4},{:.1},\"{}\"\n", r.suite, r.index, r.task, r.successes, r.episodes, r.rate(), r.mean_steps, failures);
+    }
+    out
+}
+
+/// The table as Markdown, with a total line and the command that made it.
+pub fn table_markdown(rows: &[TaskSuccess], command: &str) -> String {
+    let mut out = format!("# Scripted expert success\n\n`{command}`\n\n| suite | # | task | success | mean steps |\n|---|---:|---|---:|---:|\n");
+    for r in rows {
+        out += &format!("| {} | {} | {} | {}/{} | {:.1} |\n", r.suite, r.index, r.task, r.successes, r.episodes, r.mean_steps);
+    }
+    let (s, n): (usize, usize) = rows.iter().fold((0, 0), |(s, n), r| (s + r.successes, n + r.episodes));
+    let below = rows.iter().filter(|r| r.rate() < 0.98).count();
+    out += &format!("\nTotal: {s}/{n} ({:.1}%); tasks below 98%: {below} of {}.\n", 100.0 * s as f64 / n.max(1) as f64, rows.len());
+    let failed: Vec<&TaskSuccess> = rows.iter().filter(|r| !r.failures.is_empty()).collect();
+    if !failed.is_empty() {
+        out += "\n## Failed episodes\n\n";
+        for r in failed {
+            out += &format!("- {} {} ({}): {}\n", r.suite, r.index, r.task, r.failures.join("; "));
+        }
+    }
+    out
+}
+
+/// Writes `text` to `path` atomically (a temporary file in the same folder, then a rename).
+pub fn write_atomic(path: &std::path::Path, text: &str) -> std::io::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}

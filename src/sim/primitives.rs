@@ -141,6 +141,9 @@ pub struct MotionState {
     waypoint: usize,
     waypoint_steps: usize,
     hold: Option<Waypoint>,
+    /// The held object's origin relative to the hand, measured when a carry starts: a fixed
+    /// offset, so a dropped object does not drag the hand after it.
+    carry_offset: Option<Vec3>,
     last_fingers: Option<[f64; 2]>,
     still_steps: usize,
 }
@@ -168,7 +171,7 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
         let target = *p.path.get(state.waypoint)?;
         // The point that must reach the waypoint: the hand, or the held object's origin.
         let offset = match p.object.as_ref().and_then(|o| obs.world.bodies.get(o)) {
-            Some(body) => sub(body.pose.pos, obs.ee.pos),
+            Some(body) => *state.carry_offset.get_or_insert(sub(body.pose.pos, obs.ee.pos)),
             None => [0.0; 3],
         };
         let hand_target = sub(target.pos, offset);
