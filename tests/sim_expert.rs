@@ -3,7 +3,8 @@
 //! grasp geometry), and, on the Rapier environment, a CI-sized sample of demonstrations
 //! covering every primitive and suite, and their determinism.
 
-use speci::sim::expert::{plan, grasp_for, NoiseConfig, PlaceTarget, PlanContext, Skill, MAX_PINCH_WIDTH};
+use speci::sim::env::{EnvConfig, RapierEnv};
+use speci::sim::expert::{grasp_for, plan, run_episode, ExpertConfig, NoiseConfig, PlaceTarget, PlanContext, Skill};
 use speci::sim::interface::home_ee_pose;
 use speci::sim::predicates::WorldState;
 use speci::sim::primitives::{Motion, Observed, PrimitiveKind};
@@ -175,8 +176,65 @@ fn grasps_fit_the_fingers() {
                 assert!(g.point[2] > b.pose.pos[2] && g.point[2] < b.pose.pos[2] + b.local_max[2], "{name}: grasp height {:?}", g.point);
                 let n = g.finger_axis[0].hypot(g.finger_axis[1]);
                 assert!((n - 1.0).abs() < 1e-9);
-                let _ = MAX_PINCH_WIDTH;
             }
         }
     }
+}
+
+/// A CI-sized sample on the Rapier environment: 8 tasks covering every suite and every
+/// primitive (pick/place into a container, onto a body and a region, push, drawer pull and
+/// push, knob turn, handle grasps), one seed each. `speci experts --seeds 50` measures all 40.
+#[test]
+fn experts_solve_a_sample_of_tasks_in_physics() {
+    let sample = [
+        (SuiteId::LiberoObject, 1),
+        (SuiteId::LiberoGoal, 0),
+        (SuiteId::LiberoGoal, 5),
+        (SuiteId::LiberoGoal, 6),
+        (SuiteId::LiberoGoal, 7),
+        (SuiteId::LiberoSpatial, 3),
+        (SuiteId::Libero10, 3),
+        (SuiteId::Libero10, 4),
+    ];
+    let mut env = RapierEnv::new(EnvConfig::default(), None);
+    let mut failed = Vec::new();
+    for (suite, index) in sample {
+        let t = task(suite, index);
+        let demo = run_episode(&mut env, &t, 0, ExpertConfig::default(), |_, _, _| {}).unwrap_or_else(|e| panic!("{suite} {index}: {e}"));
+        println!("{suite} {index}: success {} in {} steps", demo.success, demo.steps);
+        if !demo.success {
+            failed.push(format!("{suite} {index}: {:?}", demo.failure));
+        }
+    }
+    assert!(failed.is_empty(), "failed: {failed:?}");
+}
+
+#[test]
+fn same_seed_same_demo_other_seed_other_demo() {
+    let t = task(SuiteId::LiberoGoal, 8);
+    let mut env = RapierEnv::new(EnvConfig::default(), None);
+    let mut observed = Vec::new();
+    let a = run_episode(&mut env, &t, 3, ExpertConfig::default(), |obs, _, _| observed.push(obs.ee_states)).unwrap();
+    let mut again = Vec::new();
+    let b = run_episode(&mut env, &t, 3, ExpertConfig::default(), |obs, _, _| again.push(obs.ee_states)).unwrap();
+    assert_eq!(a, b, "same seed, same actions and outcome");
+    assert_eq!(observed, again, "same seed, bit-identical observations");
+    let c = run_episode(&mut env, &t, 4, ExpertConfig::default(), |_, _, _| {}).unwrap();
+    assert_ne!(a.actions, c.actions, "another seed varies the demonstration");
+    // Noise varies the demonstration, not the outcome.
+    assert!(a.success && c.success, "{:?} {:?}", a.failure, c.failure);
+}
+
+#[test]
+fn noise_free_demos_repeat_and_stay_in_the_action_box() {
+    // Without noise the controller adds no variation of its own: two runs agree, and every
+    // action lies in [-1, 1] (the speed caps, not the env's clipping, bound them).
+    let t = task(SuiteId::LiberoObject, 0);
+    let config = ExpertConfig { noise: NoiseConfig::none(), ..ExpertConfig::default() };
+    let mut env = RapierEnv::new(EnvConfig::default(), None);
+    let a = run_episode(&mut env, &t, 0, config, |_, _, _| {}).unwrap();
+    let b = run_episode(&mut env, &t, 0, config, |_, _, _| {}).unwrap();
+    assert_eq!(a, b);
+    assert!(a.success, "{:?}", a.failure);
+    assert!(a.actions.iter().all(|x| x.iter().all(|v| v.abs() <= 1.0 + 1e-12)), "actions stay in [-1, 1] without noise");
 }
