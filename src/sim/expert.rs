@@ -294,22 +294,39 @@ fn horizontal(v: Vec3) -> [f64; 2] {
 /// candidate points (a bowl's staves), the one lying most that way from the centre is taken
 /// (default: toward the robot, world -x).
 pub fn grasp_for(model: &Model, body: &BodyState, prefer: Option<[f64; 2]>) -> Option<Grasp> {
+    let prefer = prefer.unwrap_or([-1.0, 0.0]);
+    grasp_candidates(model, body).into_iter().max_by(|a, b| preference(a, body, prefer).total_cmp(&preference(b, body, prefer)))
+}
+
+/// How far a grasp point lies in direction `prefer` from the body's origin.
+fn preference(g: &Grasp, body: &BodyState, prefer: [f64; 2]) -> f64 {
+    (g.point[0] - body.pose.pos[0]) * prefer[0] + (g.point[1] - body.pose.pos[1]) * prefer[1]
+}
+
+/// Every grasp of `model` at `body`'s pose: one per rim stave for a bowl, else one.
+pub fn grasp_candidates(model: &Model, body: &BodyState) -> Vec<Grasp> {
+    let Some(link) = model.links.first() else { return vec![] };
+    let parts = &link.parts;
+    let pose = &body.pose;
+    let height = body.local_max[2] - body.local_min[2];
+    // A bowl: pinch a rim stave across its thickness (radially).
+    let staves: Vec<_> = parts.iter().filter(|p| p.name.starts_with("stave")).collect();
+    if !staves.is_empty() {
+        return staves
+            .iter()
+            .map(|st| {
+                let at = compose(pose, &Pose::at([st.centre[0], st.centre[1], 0.0])).pos;
+                Grasp { point: [at[0], at[1], pose.pos[2] + height - 0.016], finger_axis: horizontal(mat_vec(&pose.rot, st.centre)) }
+            })
+            .collect();
+    }
+    single_grasp(model, body).into_iter().collect()
+}
+
+fn single_grasp(model: &Model, body: &BodyState) -> Option<Grasp> {
     let parts = &model.links.first()?.parts;
     let pose = &body.pose;
     let height = body.local_max[2] - body.local_min[2];
-    let prefer = prefer.unwrap_or([-1.0, 0.0]);
-    // A bowl: pinch the rim stave facing `prefer` across its thickness (radially).
-    let staves: Vec<_> = parts.iter().filter(|p| p.name.starts_with("stave")).collect();
-    if !staves.is_empty() {
-        let best = staves.iter().max_by(|a, b| {
-            let da = horizontal(mat_vec(&pose.rot, a.centre));
-            let db = horizontal(mat_vec(&pose.rot, b.centre));
-            (da[0] * prefer[0] + da[1] * prefer[1]).total_cmp(&(db[0] * prefer[0] + db[1] * prefer[1]))
-        })?;
-        let at = compose(pose, &Pose::at([best.centre[0], best.centre[1], 0.0])).pos;
-        let z = pose.pos[2] + height - 0.016;
-        return Some(Grasp { point: [at[0], at[1], z], finger_axis: horizontal(mat_vec(&pose.rot, best.centre)) });
-    }
     let body_part = parts.iter().find(|p| p.name == "body")?;
     let half = half_extents(&body_part.primitive);
     // A handle when the body itself is too wide: pinch the handle across its thin side, high
@@ -471,7 +488,16 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
         let (_, j) = ctx.region_joint(name)?;
         Some(horizontal(mat_vec(&world.sites[name].pose.rot, j.axis.map(|a| -a))))
     });
-    let grasp = grasp_for(model, thing, into_drawer.or(from_drawer)).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
+    // Of the candidate grasps, the preferred one whose palm column is clear of movable parts
+    // (an opened drawer next to a bowl would be pushed shut by the descending hand).
+    let prefer = into_drawer.or(from_drawer).unwrap_or([-1.0, 0.0]);
+    let mut candidates = grasp_candidates(model, thing);
+    candidates.sort_by(|a, b| preference(b, thing, prefer).total_cmp(&preference(a, thing, prefer)));
+    let clear = |g: &Grasp| {
+        let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
+        highest_under(&parts, [g.point[0], g.point[1]], [0.03, 0.1], yaw, &[object], true).is_none_or(|top| top < g.point[2] + PALM_ABOVE_TCP)
+    };
+    let grasp = candidates.iter().find(|g| clear(g)).or(candidates.first()).copied().ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
     let (place, _) = place_point(ctx, world, &parts, draw, object, target)?;
