@@ -8,9 +8,7 @@
 //! - a drawer pushed shut by the fingertips: both stop at the joint's upper limit;
 //! - a scripted grasp of a box: both lift it.
 //!
-//! Needs both backends: on the `mujoco` branch alone `physics.rs` is not there yet, so the
-//! file is compiled only with `--cfg speci_crosscheck` until the branches are merged (then drop
-//! the `speci_crosscheck` condition and the `allow` below).
+//! Needs both backends (feature `mujoco`, on in `make test`).
 //!
 //! Measured 2026-12-14 against the physics branch's working tree of 05:15 UTC: drop 0.89989 m
 //! (MuJoCo) vs 0.90000 m (Rapier), 0.11 mm apart; free-space TCP difference at most 1.28 mm
@@ -18,8 +16,7 @@
 //! 0.0139 vs 0.0117 (limit 0.01), but once the fingertips withdraw Rapier's drawer follows
 //! them out to q = -0.026 (MuJoCo's stays at 0.0100): the Rapier fingers drag the drawer
 //! they pushed, so `pushed_drawer_stops_at_the_limit_in_both` fails on the Rapier side.
-#![allow(unexpected_cfgs)]
-#![cfg(all(feature = "mujoco", speci_crosscheck))]
+#![cfg(feature = "mujoco")]
 
 use speci::sim::bddl::Problem;
 use speci::sim::interface::{home_ee_pose, CONTROL_HZ, MAX_DELTA_POS, MAX_DELTA_ROT};

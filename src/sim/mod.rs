@@ -22,3 +22,5 @@ pub mod rng;
 pub mod robot;
 pub mod scene;
 pub mod suites;
+pub mod expert;
+pub mod primitives;
