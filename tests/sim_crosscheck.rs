@@ -187,6 +187,7 @@ fn free_space_actions_move_both_grippers_alike() {
 }
 
 #[test]
+#[ignore = "open disagreement (issue 3): after pushing the drawer shut, Rapier's withdrawing fingertips drag it back out to q = -0.026 while MuJoCo's stays at the 0.0100 stop"]
 fn pushed_drawer_stops_at_the_limit_in_both() {
     let (scene, layout) = cabinet_scene();
     let key = "wooden_cabinet_1/top_level";

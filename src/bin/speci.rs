@@ -105,6 +105,25 @@ struct ParityArgs {
 enum BenchCommand {
     /// Forward, train step and batch-1 inference of SPECI, Rust vs PyTorch; writes reports/bench.md.
     Model(BenchModelArgs),
+    /// Simulator control steps/s (first task of every suite; Rapier and MuJoCo; with and
+    /// without both cameras); writes reports/bench_sim.md.
+    Sim(BenchSimArgs),
+}
+
+#[derive(clap::Args)]
+struct BenchSimArgs {
+    /// Timed control steps per measurement.
+    #[arg(long, default_value_t = 300)]
+    steps: usize,
+    /// Camera height and width (pixels).
+    #[arg(long, default_value_t = 128)]
+    size: usize,
+    /// Layout and action seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The report (written atomically).
+    #[arg(long, default_value = "reports/bench_sim.md")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -237,6 +256,7 @@ fn main() -> Result<()> {
         }
         Command::Report(args) => report(args)?,
         Command::Bench(BenchCommand::Model(args)) => bench_model(args)?,
+        Command::Bench(BenchCommand::Sim(args)) => bench_sim(args)?,
         Command::Tasks { suite } => tasks(suite.as_deref())?,
         Command::Dataset { root, names, verify } => dataset(&root, &names, verify)?,
         Command::Embed(args) => embed(args)?,
@@ -548,6 +568,20 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     write_atomic(&csv_path, &table_csv(&rows)).with_context(|| format!("writing {}", csv_path.display()))?;
     write_atomic(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
     println!("{}\n{}", csv_path.display(), md_path.display());
+    Ok(())
+}
+
+/// `speci bench sim`: the simulator speed survey.
+fn bench_sim(args: BenchSimArgs) -> Result<()> {
+    use speci::sim::suites::{LiberoFiles, SuiteId};
+    rayon::ThreadPoolBuilder::new().num_threads(1).build_global().ok();
+    let files = LiberoFiles::locate()?;
+    let tasks = SuiteId::ALL.iter().map(|&s| files.load_task(s, 0)).collect::<Result<Vec<_>, _>>()?;
+    let rows = speci::sim::bench::survey(&tasks, args.seed, args.steps, args.size)?;
+    let md = speci::sim::bench::markdown(&rows, args.size, &command_line());
+    print!("{md}");
+    speci::sim::expert::write_atomic(&args.out, &md).with_context(|| format!("writing {}", args.out.display()))?;
+    println!("{}", args.out.display());
     Ok(())
 }
 

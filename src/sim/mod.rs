@@ -8,6 +8,7 @@
 
 pub mod arm;
 pub mod bddl;
+pub mod bench;
 pub mod cameras;
 pub mod contact_sheet;
 pub mod env;

@@ -1,0 +1,105 @@
+//! `speci bench sim` (issue 3 item 10): control steps per second, one thread, for the first
+//! task of every suite, with and without both cameras, for Rapier and (feature `mujoco`) for
+//! MuJoCo. Every backend gets the same seeded random-walk action (all axes and the gripper
+//! moving, pulled back toward the home pose so the hand stays over the workspace), so the
+//! numbers compare like with like. Scene building and the first reset are not timed.
+
+use super::env::{Env, EnvConfig, RapierEnv};
+use super::interface::{home_ee_pose, Observation, ACTION_DIM};
+use super::render::{RenderOptions, Renderer};
+use super::rng::SplitMix64;
+use super::suites::Task;
+use std::time::Instant;
+
+/// One measurement: backend, cameras on or off, control steps per second of wall time.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SimRate {
+    pub task: String,
+    pub backend: &'static str,
+    pub cameras: bool,
+    pub steps: usize,
+    pub steps_per_s: f64,
+}
+
+/// The next random-walk action given the current end-effector position.
+fn walk(action: &mut [f64; ACTION_DIM], rng: &mut SplitMix64, ee: [f64; 3], home: [f64; 3]) {
+    for a in action.iter_mut() {
+        *a = (0.8 * *a + rng.uniform(-0.5, 0.5)).clamp(-1.0, 1.0);
+    }
+    for i in 0..3 {
+        action[i] = (action[i] + 4.0 * (home[i] - ee[i])).clamp(-1.0, 1.0);
+    }
+}
+
+fn ee_position(obs: &Observation) -> [f64; 3] {
+    [obs.ee_states[0], obs.ee_states[1], obs.ee_states[2]]
+}
+
+/// Rapier: `steps` control steps of `task` (layout `seed`), cameras at `image_size` or none.
+pub fn rapier_rate(task: &Task, seed: u64, steps: usize, cameras: Option<usize>) -> anyhow::Result<SimRate> {
+    let renderer = match cameras {
+        Some(_) => Some(Box::new(Renderer::new(RenderOptions::default())?) as Box<dyn super::interface::FrameRenderer>),
+        None => None,
+    };
+    let config = EnvConfig { image_size: cameras.unwrap_or(0), max_steps: usize::MAX, ..EnvConfig::default() };
+    let mut env = RapierEnv::new(config, renderer);
+    let mut obs = env.reset(task, seed)?;
+    let home = home_ee_pose(&env.episode().expect("reset succeeded").scene.workspace).pos;
+    let mut rng = SplitMix64::new(seed);
+    let mut action = [0.0; ACTION_DIM];
+    let start = Instant::now();
+    for _ in 0..steps {
+        walk(&mut action, &mut rng, ee_position(&obs), home);
+        obs = env.step(&action)?.obs;
+    }
+    let steps_per_s = steps as f64 / start.elapsed().as_secs_f64();
+    Ok(SimRate { task: task.name.clone(), backend: "rapier", cameras: cameras.is_some(), steps, steps_per_s })
+}
+
+/// MuJoCo through mujoco-rs: the same actions, cameras drawn by our renderer from MuJoCo's poses.
+#[cfg(feature = "mujoco")]
+pub fn mujoco_rate(task: &Task, seed: u64, steps: usize, cameras: Option<usize>) -> anyhow::Result<SimRate> {
+    use super::mujoco_backend::MujocoEnv;
+    let mut env = MujocoEnv::for_task(task, seed)?;
+    let mut renderer = Renderer::new(RenderOptions::default())?;
+    let home = home_ee_pose(&super::scene::Scene::for_task(task)?.workspace).pos;
+    let mut rng = SplitMix64::new(seed);
+    let mut action = [0.0; ACTION_DIM];
+    let start = Instant::now();
+    for _ in 0..steps {
+        walk(&mut action, &mut rng, env.ee_pose().pos, home);
+        env.step(&action)?;
+        if let Some(size) = cameras {
+            std::hint::black_box(env.observe(Some(&mut renderer), size));
+        }
+    }
+    let steps_per_s = steps as f64 / start.elapsed().as_secs_f64();
+    Ok(SimRate { task: task.name.clone(), backend: "mujoco", cameras: cameras.is_some(), steps, steps_per_s })
+}
+
+/// Every backend compiled in, with and without cameras, for each task.
+pub fn survey(tasks: &[Task], seed: u64, steps: usize, image_size: usize) -> anyhow::Result<Vec<SimRate>> {
+    let mut rows = Vec::new();
+    for task in tasks {
+        for cameras in [None, Some(image_size)] {
+            rows.push(rapier_rate(task, seed, steps, cameras)?);
+            #[cfg(feature = "mujoco")]
+            rows.push(mujoco_rate(task, seed, steps, cameras)?);
+        }
+    }
+    Ok(rows)
+}
+
+/// The survey as a Markdown table, with the command that produced it.
+pub fn markdown(rows: &[SimRate], image_size: usize, command: &str) -> String {
+    let mut out = format!(
+        "# Simulator speed\n\nMade by `{command}` (src/sim/bench.rs). One thread, wall clock, \
+         control steps (20 Hz, 25 physics steps of 2 ms) per second; cameras = both \
+         {image_size}x{image_size} views drawn by src/sim/render.rs. Target: >= 1,000 per core with cameras.\n\n\
+         | task | backend | cameras | steps | control steps/s |\n|---|---|---|---:|---:|\n"
+    );
+    for r in rows {
+        out += &format!("| {} | {} | {} | {} | {:.0} |\n", r.task, r.backend, if r.cameras { "both" } else { "none" }, r.steps, r.steps_per_s);
+    }
+    out
+}
