@@ -64,6 +64,8 @@ enum Command {
     /// Draw a task's initial layout from both cameras (agentview.png, eye_in_hand.png), or with
     /// --contact-sheet every task's agentview frame in one labelled grid.
     Render(RenderArgs),
+    /// Record scripted-expert demonstrations of a suite as a LeRobot v3.0 dataset.
+    Demo(DemoArgs),
     /// Run the scripted experts on every task over seeds and report their success table.
     Experts(ExpertsArgs),
 }
@@ -108,6 +110,28 @@ enum BenchCommand {
     /// Simulator control steps/s (first task of every suite; Rapier and MuJoCo; with and
     /// without both cameras); writes reports/bench_sim.md.
     Sim(BenchSimArgs),
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    /// The suite (libero_object, libero_goal, libero_spatial, libero_10).
+    #[arg(long)]
+    suite: String,
+    /// Successful demonstrations per task.
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    /// Only this task of the suite.
+    #[arg(long)]
+    task: Option<usize>,
+    /// The first layout seed; failed expert episodes move on to the next seed.
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Camera height and width (pixels).
+    #[arg(long, default_value_t = 128)]
+    size: usize,
+    /// The new dataset's folder (must not exist).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -262,6 +286,7 @@ fn main() -> Result<()> {
         Command::Embed(args) => embed(args)?,
         Command::Parity(args) => parity(args)?,
         Command::Render(args) => render_frames(args)?,
+        Command::Demo(args) => demo(args)?,
         Command::Experts(args) => experts(args)?,
     }
     Ok(())
@@ -568,6 +593,26 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     write_atomic(&csv_path, &table_csv(&rows)).with_context(|| format!("writing {}", csv_path.display()))?;
     write_atomic(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
     println!("{}\n{}", csv_path.display(), md_path.display());
+    Ok(())
+}
+
+/// `speci demo`: expert demonstrations into a new dataset; prints the seeds used.
+fn demo(args: DemoArgs) -> Result<()> {
+    use speci::sim::suites::{LiberoFiles, SuiteId};
+    let suite: SuiteId = args.suite.parse()?;
+    let files = LiberoFiles::locate()?;
+    let tasks = match args.task {
+        Some(i) => vec![files.load_task(suite, i)?],
+        None => files.load_suite(suite)?,
+    };
+    let summary = speci::data::demo::record_demos(&args.out, &tasks, args.episodes, args.first_seed, args.size)?;
+    for (task, seeds) in &summary.recorded {
+        println!("{task}: {} demonstrations, seeds {seeds:?}", seeds.len());
+    }
+    for (task, seed) in &summary.failed {
+        println!("skipped (expert failed): {task} seed {seed}");
+    }
+    println!("{}", summary.root.display());
     Ok(())
 }
 

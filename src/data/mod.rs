@@ -15,6 +15,7 @@
 //! polars DataFrames, so that every column has the exact Arrow type `datasets` expects and
 //! `tasks.parquet` keeps the pandas index metadata lerobot needs for task strings (data_scope.md §2).
 
+pub mod demo;
 pub mod lerobot;
 mod parquet_io;
 mod reader;

@@ -1,0 +1,62 @@
+//! `speci demo` (issue 3 item 7): scripted-expert demonstrations of a suite, recorded as one
+//! LeRobot v3.0 dataset. Each task gets `episodes` successful demonstrations from consecutive
+//! seeds. Failed expert episodes are not recorded (LIBERO's datasets keep only successful
+//! demonstrations); the seeds used and the seeds that failed are returned, so a run can be
+//! repeated exactly.
+
+use super::lerobot::{DatasetSpec, DatasetWriter};
+use super::record::{episode_progress, record_episode};
+use crate::sim::env::{EnvConfig, RapierEnv};
+use crate::sim::expert::{run_episode, ExpertConfig};
+use crate::sim::render::{RenderOptions, Renderer};
+use crate::sim::suites::Task;
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+
+/// Seeds tried per requested demonstration before a task is given up.
+pub const MAX_SEEDS_PER_DEMO: usize = 3;
+
+/// What a recording run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoSummary {
+    pub root: PathBuf,
+    /// Per task (its name): the seeds whose demonstrations were recorded.
+    pub recorded: Vec<(String, Vec<u64>)>,
+    /// (task name, seed) of expert episodes that failed and were skipped.
+    pub failed: Vec<(String, u64)>,
+}
+
+/// Records `episodes` successful expert demonstrations of every task into a new dataset at
+/// `root` (both cameras at `image_size`). The dataset appears only when every task is done.
+pub fn record_demos(root: &Path, tasks: &[Task], episodes: usize, first_seed: u64, image_size: usize) -> anyhow::Result<DemoSummary> {
+    let mut writer = DatasetWriter::create(root, DatasetSpec::libero(image_size))?;
+    let bar = episode_progress((tasks.len() * episodes) as u64);
+    let renderer = Renderer::new(RenderOptions::default())?;
+    let mut env = RapierEnv::new(EnvConfig { image_size, ..EnvConfig::default() }, Some(Box::new(renderer)));
+    let mut summary = DemoSummary { root: root.to_path_buf(), recorded: Vec::new(), failed: Vec::new() };
+    for task in tasks {
+        let mut seeds = Vec::new();
+        let last_seed = first_seed + (MAX_SEEDS_PER_DEMO * episodes) as u64;
+        let mut seed = first_seed;
+        while seeds.len() < episodes {
+            if seed >= last_seed {
+                bail!("{}: only {} of {episodes} expert episodes succeeded with seeds {first_seed}..{last_seed}", task.name, seeds.len());
+            }
+            let mut frames = Vec::new();
+            let demo = run_episode(&mut env, task, seed, ExpertConfig::default(), |obs, action, _| frames.push((obs.clone(), *action)))
+                .with_context(|| format!("{}, seed {seed}", task.name))?;
+            if demo.success {
+                let mut frames = frames.into_iter();
+                record_episode(&mut writer, &task.instruction, || frames.next(), &bar)?;
+                seeds.push(seed);
+            } else {
+                summary.failed.push((task.name.clone(), seed));
+            }
+            seed += 1;
+        }
+        summary.recorded.push((task.name.clone(), seeds));
+    }
+    bar.finish_and_clear();
+    summary.root = writer.finish()?;
+    Ok(summary)
+}
