@@ -17,12 +17,12 @@
 //! and single-threaded per environment.
 
 use super::arm::{base_pose, PandaIk};
-use super::interface::{home_ee_pose, CameraSpec, FrameRenderer, Image, Observation, ACTION_DIM, DEFAULT_IMAGE_SIZE};
-use super::physics::{mat_of_quat, quat_of, PhysicsConfig, PhysicsError, SimWorld};
+use super::interface::{home_ee_pose, FrameRenderer, Image, Observation, ACTION_DIM, DEFAULT_IMAGE_SIZE};
+use super::physics::{quat_of, PhysicsConfig, PhysicsError, SimWorld};
 use super::predicates::{Pose, PredicateError, WorldState};
 use super::robot::{Gripper, GripperConfig};
-use super::scene::{compose, Scene, SceneError, VisualPrim, Workspace};
-use super::suites::{ProblemClass, Task};
+use super::scene::{Scene, SceneError, VisualPrim, Workspace};
+use super::suites::Task;
 use rayon::prelude::*;
 
 /// LIBERO's evaluation horizon (`eval.max_steps` in SPECI's configs).
@@ -120,25 +120,9 @@ pub fn validate_action(action: &[f64]) -> Result<[f64; 7], EnvError> {
     Ok(a)
 }
 
-/// LIBERO's agent-view camera for a problem class (robosuite's default 45 degree fovy).
-pub fn agentview_camera(class: ProblemClass, size: usize) -> CameraSpec {
-    // (pos, quat w x y z) from `set_camera(camera_name="agentview", ...)`.
-    let (pos, quat) = match class {
-        ProblemClass::Floor => ([0.8965773716836134, 0.0, 0.65], [0.6182166934013367, 0.3432307541370392, 0.3432314395904541, 0.6182177066802979]),
-        ProblemClass::LivingRoomTabletop => ([0.6065773716836134, 0.0, 0.96], [0.6182166934013367, 0.3432307541370392, 0.3432314395904541, 0.6182177066802979]),
-        ProblemClass::StudyTabletop => ([0.4586131746834771, 0.0, 1.6103500240372423], [0.6380177736282349, 0.3048497438430786, 0.30484986305236816, 0.6380177736282349]),
-        ProblemClass::Tabletop | ProblemClass::KitchenTabletop => ([0.6586131746834771, 0.0, 1.6103500240372423], [0.6380177736282349, 0.3048497438430786, 0.30484986305236816, 0.6380177736282349]),
-    };
-    let n = quat.iter().map(|x: &f64| x * x).sum::<f64>().sqrt();
-    CameraSpec { pose: Pose { pos, rot: mat_of_quat(quat.map(|x| x / n)) }, fovy_deg: 45.0, height: size, width: size }
-}
-
-/// The wrist camera: 5 cm to the side of the flange, looking along the fingers (camera x along
-/// the finger axis, camera y along the hand's x).
-pub fn eye_in_hand_camera(ee: &Pose, size: usize) -> CameraSpec {
-    let local = Pose { pos: [0.05, 0.0, -0.1034], rot: [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]] };
-    CameraSpec { pose: compose(ee, &local), fovy_deg: 75.0, height: size, width: size }
-}
+// The cameras are the renderer's (`sim::cameras`), so `speci render`, the contact sheet and the
+// observations all see the scene from the same poses.
+pub use super::cameras::{agentview as agentview_camera, eye_in_hand as eye_in_hand_camera};
 
 impl RapierEnv {
     pub fn new(config: EnvConfig, renderer: Option<Box<dyn FrameRenderer>>) -> Self {

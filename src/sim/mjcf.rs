@@ -139,15 +139,8 @@ impl GripperSpec {
 /// convention (looking along local -z, local +y up), and its vertical field of view (robosuite's
 /// default 45 degrees).
 pub fn agentview_camera(class: ProblemClass) -> (Pose, f64) {
-    const TABLE_QUAT: [f64; 4] = [0.6380177736282349, 0.3048497438430786, 0.30484986305236816, 0.6380177736282349];
-    const LOW_QUAT: [f64; 4] = [0.6182166934013367, 0.3432307541370392, 0.3432314395904541, 0.6182177066802979];
-    let (pos, quat) = match class {
-        ProblemClass::Floor => ([0.8965773716836134, 5.216182733499864e-07, 0.65], LOW_QUAT),
-        ProblemClass::Tabletop | ProblemClass::KitchenTabletop => ([0.6586131746834771, 0.0, 1.6103500240372423], TABLE_QUAT),
-        ProblemClass::LivingRoomTabletop => ([0.6065773716836134, 0.0, 0.96], LOW_QUAT),
-        ProblemClass::StudyTabletop => ([0.4586131746834771, 0.0, 1.6103500240372423], TABLE_QUAT),
-    };
-    (Pose { pos, rot: quat_to_mat(quat) }, 45.0)
+    let camera = super::cameras::agentview(class, 1);
+    (camera.pose, camera.fovy_deg)
 }
 
 /// Errors of the export: the layout does not fit the scene.
@@ -400,37 +393,15 @@ fn num(v: f64) -> String {
     }
 }
 
-/// Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method, w >= 0).
+/// Unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0 (MuJoCo's convention for
+/// text output): [`super::physics::quat_of`] with its sign fixed.
 pub fn mat_to_quat(m: &Mat3) -> [f64; 4] {
-    let trace = m[0][0] + m[1][1] + m[2][2];
-    let q = if trace > 0.0 {
-        let s = (trace + 1.0).sqrt() * 2.0;
-        [0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s]
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [(m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s]
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [(m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s]
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [(m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s]
-    };
+    let q = super::physics::quat_of(m);
     let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
-    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    q.map(|v| sign * v / n)
+    q.map(|v| sign * v)
 }
 
-/// Rotation matrix of a quaternion (w, x, y, z); normalises it first.
-pub fn quat_to_mat(q: [f64; 4]) -> Mat3 {
-    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let [w, x, y, z] = q.map(|v| v / n);
-    [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ]
-}
+pub use super::cameras::quat_to_mat;
 
 /// The gripper's primitives as world-posed [`VisualPrim`]s (body `gripper`), for a gripper
 /// frame `pose` and finger joint values `q`.
