@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# The main job. Until the simulator, the Rust model and the lifelong engine exist, this runs the
-# most complete real job there is: it regenerates the golden tensors from the PyTorch reference
-# into a scratch directory and checks them bit-for-bit against golden/ (what every Rust parity
-# test rests on), then prints the resolved configurations of both variants. It prints no results.
+# The main job. Until the lifelong engine exists (no training runs, no paper tables yet), this runs
+# the most complete real jobs there are: it regenerates the golden tensors from the PyTorch
+# reference and checks them bit-for-bit against golden/, runs the live Rust-vs-PyTorch parity
+# table, then the simulator: the contact sheet of all 40 tasks, the scripted-expert success table
+# and the simulator speed survey. Outputs go to results/reproduce/ (git-ignored); nothing is
+# printed that was not computed in this run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV="${VENV:-$PWD/.venv}"
@@ -14,4 +16,15 @@ for v in paper official; do
   echo "reproduce: resolved config, speci / quick / $v:"
   bash scripts/cargo.sh run -q --bin speci -- config --size quick --variant "$v"
 done
-echo "reproduce: not yet available: simulator benchmark, training, paper tables (see README.md status)."
+res="results/reproduce"
+mkdir -p "$res"
+speci() { bash scripts/cargo.sh run -q --bin speci -- "$@"; }
+echo "reproduce: live parity with the reference (speci parity)"
+speci parity --out "$res/parity.md" | tail -n 3
+echo "reproduce: contact sheet of the 40 tasks (speci render --contact-sheet)"
+speci render --contact-sheet --out "$res/contact_sheet.png"
+echo "reproduce: scripted-expert success, 40 tasks x 10 seeds (speci experts)"
+speci experts --seeds 10 --out "$res/experts" | grep -E "^Total|\.(csv|md)$"
+echo "reproduce: simulator speed (speci bench sim)"
+speci bench sim --out "$res/bench_sim.md" | tail -n 1
+echo "reproduce: not yet available: lifelong training runs and the paper's tables (see README.md status)."
