@@ -139,12 +139,15 @@ fn close_comes_after_putting_things_in() {
         skills,
         [
             Skill::PickPlace { object: s("white_yellow_mug_1"), target: PlaceTarget::InRegion(s("microwave_1_heating_region")) },
+            Skill::Insert { object: s("white_yellow_mug_1"), region: s("microwave_1_heating_region") },
             Skill::CloseDoor { body: s("microwave_1") },
         ]
     );
-    // Into the microwave through its front: carry in front, lower, slide in, release, back out.
-    assert_eq!(kinds[0], [Reach, Descend, Grasp, Lift, Carry, Lower, Carry, Release, Retreat, Retreat]);
-    assert_eq!(kinds[1], [Reach, Descend, Swing, Retreat]);
+    // Into the microwave through its front: carry in front of it; then, fitted to how the mug
+    // hangs, lower to the entry height, slide in, lower, release, off the handle, back out.
+    assert_eq!(kinds[0], [Reach, Descend, Grasp, Lift, Carry]);
+    assert_eq!(kinds[1], [Lower, Carry, Lower, Release, Retreat, Retreat]);
+    assert_eq!(kinds[2], [Reach, Descend, Swing, Retreat]);
 }
 
 #[test]

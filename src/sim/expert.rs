@@ -99,6 +99,9 @@ pub enum PlaceTarget {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub enum Skill {
     PickPlace { object: String, target: PlaceTarget },
+    /// Slide the held object into the microwave's region through its front, let go, back out
+    /// (after a `PickPlace` into that region, which ends in front of the opening).
+    Insert { object: String, region: String },
     /// Push a body too wide to grasp onto a region (`push the plate to the front of the stove`).
     PushTo { object: String, region: String },
     /// Pull the drawer carrying `region` fully out, or push it shut.
@@ -177,7 +180,12 @@ pub fn plan(ctx: &PlanContext, world: &WorldState) -> Result<Vec<Skill>, ExpertE
                 let model = ctx.model(&object)?;
                 let body = world.bodies.get(&object).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: object.clone() })?;
                 if grasp_for(model, body, None).is_some() {
+                    let insert = match &target {
+                        PlaceTarget::InRegion(r) if is_microwave_region(ctx, r) => Some(Skill::Insert { object: object.clone(), region: r.clone() }),
+                        _ => None,
+                    };
                     moves.push(Skill::PickPlace { object, target });
+                    moves.extend(insert);
                 } else if let PlaceTarget::OnRegion(region) = target {
                     moves.push(Skill::PushTo { object, region });
                 } else {
@@ -321,6 +329,22 @@ fn top_of(b: &BodyState) -> f64 {
     b.world_centre()[2] + (0..3).map(|j| h[j] * r[2][j].abs()).sum::<f64>()
 }
 
+fn bottom_of(b: &BodyState) -> f64 {
+    let h = b.half_extents();
+    let r = &b.pose.rot;
+    b.world_centre()[2] - (0..3).map(|j| h[j] * r[2][j].abs()).sum::<f64>()
+}
+
+/// The lowest part bottom above `above` over a column (a microwave's roof over its floor).
+fn lowest_over(parts: &[PartBox], xy: [f64; 2], half: [f64; 2], skip: &[&str], above: f64) -> Option<f64> {
+    parts
+        .iter()
+        .filter(|p| !skip.contains(&p.body.as_str()) && column_hits(&p.state, xy, half, 0.0))
+        .map(|p| bottom_of(&p.state))
+        .filter(|&b| b > above)
+        .reduce(f64::min)
+}
+
 /// Whether a vertical column of half size `half` (x, y) at `xy`, yawed by `yaw`, overlaps the
 /// footprint of `b`.
 fn column_hits(b: &BodyState, xy: [f64; 2], half: [f64; 2], yaw: f64) -> bool {
@@ -444,11 +468,12 @@ impl Skill {
         match self {
             Skill::PickPlace { target, .. } => {
                 if matches!(target, PlaceTarget::InRegion(r) if is_microwave_region(ctx, r)) {
-                    vec![Reach, Descend, Grasp, Lift, Carry, Lower, Carry, Release, Retreat, Retreat]
+                    vec![Reach, Descend, Grasp, Lift, Carry]
                 } else {
                     vec![Reach, Descend, Grasp, Lift, Carry, Lower, Release, Retreat]
                 }
             }
+            Skill::Insert { .. } => vec![Lower, Carry, Lower, Release, Retreat, Retreat],
             Skill::PushTo { .. } => vec![Reach, Descend, Push, Retreat],
             Skill::OpenDrawer { .. } => vec![Reach, Descend, Grasp, Pull, Release, Retreat],
             Skill::CloseDrawer { .. } => vec![Reach, Descend, Push, Retreat],
@@ -465,6 +490,7 @@ impl Skill {
     fn motions(&self, ctx: &PlanContext, obs: &Observed, draw: &mut Draw) -> Result<Vec<Motion>, ExpertError> {
         match self {
             Skill::PickPlace { object, target } => pick_place(ctx, obs, draw, object, target),
+            Skill::Insert { object, region } => insert(ctx, obs, draw, object, region),
             Skill::PushTo { object, region } => push_to(ctx, obs, draw, object, region),
             Skill::OpenDrawer { region } => drawer(ctx, obs, draw, region, true),
             Skill::CloseDrawer { region } => drawer(ctx, obs, draw, region, false),
@@ -629,54 +655,15 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     ];
     if let PlaceTarget::InRegion(r) = target {
         if is_microwave_region(ctx, r) {
-            // Into the microwave through its front: line up in front at the release height,
-            // slide in, let go, get the fingers off the handle and around the object, slide out
-            // and rise. A mug is held by its handle, which often faces into the microwave: the
-            // hand then goes in behind the mug, so the mug is put down shallow enough that the
-            // hand has room behind it (LIBERO's `In` only needs the origin inside the region).
-            let site = &world.sites[r];
-            let front = horizontal(mat_vec(&site.pose.rot, [0.0, -1.0, 0.0]));
-            let lateral = [-front[1], front[0]];
-            let dot = |a: [f64; 2], b: [f64; 2]| a[0] * b[0] + a[1] * b[1];
+            // Into the microwave: this skill ends with the object hanging still in front of it,
+            // and [`Skill::Insert`] takes it in from there at a height fitted to how it hangs.
             let hand = [grasp.point[0] - thing.pose.pos[0], grasp.point[1] - thing.pose.pos[1]];
-            let hand_dir = horizontal([hand[0], hand[1], 0.0]);
-            let slide_off = 0.03;
-            let depth_of = |p: [f64; 2]| -dot([p[0] - site.pose.pos[0], p[1] - site.pose.pos[1]], front);
-            let too_deep = depth_of([place[0] + hand[0] + hand_dir[0] * slide_off, place[1] + hand[1] + hand_dir[1] * slide_off]) - (site.half_size[1] - 0.005);
-            let shallower = too_deep.max(0.0).min(depth_of([place[0], place[1]]) + site.half_size[1] - 0.01);
-            let place = [place[0] + front[0] * shallower, place[1] + front[1] * shallower, place[2]];
-            let out = 0.25;
-            let before = [place[0] + front[0] * out, place[1] + front[1] * out];
-            let hand_z = release_z + grip_height;
-            motions.extend([
-                carry(wp([before[0], before[1], carry_z], yaw), speed),
-                Motion::carry(Lower, object, wp([before[0], before[1], release_z], yaw), speed * 0.7),
-                Motion::carry(Carry, object, wp([place[0], place[1], release_z], yaw), speed * 0.6),
-                Motion::grip(Release, OPEN),
-            ]);
-            // Off the handle along its length, then sideways until the open fingers clear the
-            // object's side (toward the microwave's middle when the hand is straight behind or
-            // in front), then out.
-            let off = [hand[0] + hand_dir[0] * slide_off, hand[1] + hand_dir[1] * slide_off];
-            let side = dot(off, lateral);
-            let clear_side = extent_radius(thing) + 0.05;
-            let towards_middle = if dot([site.pose.pos[0] - place[0], site.pose.pos[1] - place[1]], lateral) >= 0.0 { 1.0 } else { -1.0 };
-            let side_after = if side.abs() >= clear_side { side } else if side.abs() > 0.01 { clear_side * side.signum() } else { clear_side * towards_middle };
-            let at = |p: [f64; 2]| wp([p[0], p[1], hand_z], yaw);
-            let p1 = [place[0] + off[0], place[1] + off[1]];
-            let p2 = [p1[0] + lateral[0] * (side_after - side), p1[1] + lateral[1] * (side_after - side)];
-            let p3 = [before[0] + lateral[0] * side_after, before[1] + lateral[1] * side_after];
-            motions.push(Motion::Path(PathMotion {
-                kind: Retreat,
-                path: vec![at(p1), at(p2), at(p3)],
-                object: None,
-                gripper: OPEN,
-                tolerance: 0.01,
-                speed: speed * 0.6,
-                steps_per_waypoint: 40,
-                settle: false, stop: None,
-            }));
-            motions.push(Motion::to(Retreat, wp([before[0], before[1], carry_z + grip_height], yaw), OPEN, speed));
+            let entry = MicrowaveEntry::new(&world.sites[r], place, hand);
+            let to_front = match Motion::carry(Carry, object, wp([entry.before[0], entry.before[1], carry_z], yaw), speed) {
+                Motion::Path(p) => Motion::Path(PathMotion { settle: true, ..p }),
+                grip => grip,
+            };
+            motions.push(to_front);
             return Ok(motions);
         }
     }
@@ -692,6 +679,92 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
         Motion::grip(Release, OPEN),
         Motion::to(Retreat, wp([hand_xy[0], hand_xy[1], carry_z.max(release + grip_height + 0.08)], yaw), OPEN, speed),
     ]);
+    Ok(motions)
+}
+
+/// Where an object goes into the microwave's region and the point in front of the opening it
+/// slides in from. A mug is held by its handle, which often faces into the microwave: the hand
+/// then goes in behind the mug, so the mug is put down shallow enough that the hand has room
+/// behind it (LIBERO's `In` only needs the origin inside the region).
+struct MicrowaveEntry {
+    /// The object's origin when let go (z: the floor under it).
+    place: Vec3,
+    /// In front of the opening, on the line into `place`.
+    before: [f64; 2],
+    /// Across the opening (horizontal unit vector, to the left seen from the front).
+    lateral: [f64; 2],
+}
+
+/// How far the fingers slide along the handle to come off it after the release (m).
+const HANDLE_SLIDE_OFF: f64 = 0.03;
+
+impl MicrowaveEntry {
+    /// `hand`: the hand's horizontal offset from the object's origin.
+    fn new(site: &super::predicates::SiteState, place: Vec3, hand: [f64; 2]) -> MicrowaveEntry {
+        let front = horizontal(mat_vec(&site.pose.rot, [0.0, -1.0, 0.0]));
+        let lateral = [-front[1], front[0]];
+        let hand_dir = horizontal([hand[0], hand[1], 0.0]);
+        let depth_of = |p: [f64; 2]| -dot2([p[0] - site.pose.pos[0], p[1] - site.pose.pos[1]], front);
+        let off = [place[0] + hand[0] + hand_dir[0] * HANDLE_SLIDE_OFF, place[1] + hand[1] + hand_dir[1] * HANDLE_SLIDE_OFF];
+        let too_deep = depth_of(off) - (site.half_size[1] - 0.005);
+        let shallower = too_deep.max(0.0).min(depth_of([place[0], place[1]]) + site.half_size[1] - 0.01);
+        let place = [place[0] + front[0] * shallower, place[1] + front[1] * shallower, place[2]];
+        let out = 0.25;
+        MicrowaveEntry { place, before: [place[0] + front[0] * out, place[1] + front[1] * out], lateral }
+    }
+}
+
+fn dot2(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+/// The held object into the microwave (after [`Skill::PickPlace`] brought it in front): slide it
+/// in at a height its current tilt fits between floor and roof, lower it, let go, get the
+/// fingers off the handle and around the object, slide out and rise. Held by its handle, a mug
+/// droops 10 to 40 degrees: its far bottom edge hangs below its origin and would catch the
+/// floor's front edge, and at the larger droops its top rim would catch the roof.
+fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, region: &str) -> Result<Vec<Motion>, ExpertError> {
+    let world = obs.world;
+    let thing = body(ctx, world, object)?;
+    let site = world.sites.get(region).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: region.to_owned() })?;
+    let parts = part_boxes(ctx, world);
+    let (place, surface) = place_point(ctx, world, &parts, draw, object, &PlaceTarget::InRegion(region.to_owned()))?;
+    let origin = thing.pose.pos;
+    let hand = [obs.ee.pos[0] - origin[0], obs.ee.pos[1] - origin[1]];
+    let grip_height = obs.ee.pos[2] - origin[2];
+    let entry = MicrowaveEntry::new(site, place, hand);
+    let (place, before) = (entry.place, entry.before);
+    let (low, high) = (bottom_of(thing) - origin[2], top_of(thing) - origin[2]);
+    let floor = place[2];
+    let roof = lowest_over(&parts, [place[0], place[1]], [0.02, 0.02], &[object], floor + 0.02).unwrap_or(f64::INFINITY);
+    let (lowest_entry, highest_entry) = (floor + 0.012 - low, roof - 0.006 - high);
+    let entry_z = if lowest_entry <= highest_entry { lowest_entry + (0.004f64).min((highest_entry - lowest_entry) / 2.0) } else { (lowest_entry + highest_entry) / 2.0 };
+    let release_z = floor + RELEASE_DROP - low;
+    let yaw = hand_yaw(&obs.ee.rot);
+    let speed = draw.speed;
+    let mut motions = vec![
+        Motion::carry(Lower, object, wp([before[0], before[1], entry_z], yaw), speed * 0.7),
+        Motion::carry(Carry, object, wp([place[0], place[1], entry_z], yaw), speed * 0.6),
+        Motion::carry(Lower, object, wp([place[0], place[1], release_z], yaw), speed * 0.5),
+        Motion::grip(Release, OPEN),
+    ];
+    // Off the handle along its length, then sideways until the open fingers clear the object's
+    // side (toward the microwave's middle when the hand is straight behind or in front), out.
+    let lateral = entry.lateral;
+    let hand_dir = horizontal([hand[0], hand[1], 0.0]);
+    let off = [hand[0] + hand_dir[0] * HANDLE_SLIDE_OFF, hand[1] + hand_dir[1] * HANDLE_SLIDE_OFF];
+    let side = dot2(off, lateral);
+    let clear_side = extent_radius(thing) + 0.05;
+    let towards_middle = if dot2([site.pose.pos[0] - place[0], site.pose.pos[1] - place[1]], lateral) >= 0.0 { 1.0 } else { -1.0 };
+    let side_after = if side.abs() >= clear_side { side } else if side.abs() > 0.01 { clear_side * side.signum() } else { clear_side * towards_middle };
+    let hand_z = release_z + grip_height;
+    let at = |p: [f64; 2]| wp([p[0], p[1], hand_z], yaw);
+    let p1 = [place[0] + off[0], place[1] + off[1]];
+    let p2 = [p1[0] + lateral[0] * (side_after - side), p1[1] + lateral[1] * (side_after - side)];
+    let p3 = [before[0] + lateral[0] * side_after, before[1] + lateral[1] * side_after];
+    motions.push(Motion::Path(PathMotion { kind: Retreat, path: vec![at(p1), at(p2), at(p3)], object: None, gripper: OPEN, tolerance: 0.01, speed: speed * 0.6, steps_per_waypoint: 40, settle: false, stop: None }));
+    let over = scene_top(&parts, object, surface) + CARRY_CLEARANCE + grip_height;
+    motions.push(Motion::to(Retreat, wp([before[0], before[1], over], yaw), OPEN, speed));
     Ok(motions)
 }
 
@@ -1031,7 +1104,10 @@ pub fn trace_line(task: &Task, world: &WorldState, step: usize, running: &str, e
         let Some(what) = atom.args.first() else { continue };
         if let Some(b) = world.bodies.get(what) {
             let p = b.pose.pos;
-            line += &format!(" | {what} at [{:.3} {:.3} {:.3}]", p[0], p[1], p[2]);
+            // Tilt: the angle between the body's up axis and the vertical (a mug hanging from
+            // its handle droops; a bowl caught on a drawer wall tips).
+            let tilt = b.pose.rot[2][2].clamp(-1.0, 1.0).acos().to_degrees();
+            line += &format!(" | {what} at [{:.3} {:.3} {:.3}] tilt {tilt:.1} deg", p[0], p[1], p[2]);
             if let Some(site) = atom.args.get(1).and_then(|r| world.sites.get(r)) {
                 let l = site.pose.to_local(p);
                 let h = site.half_size;
@@ -1063,6 +1139,7 @@ pub fn trace_episode<E: super::env::Env + ?Sized>(env: &mut E, task: &Task, seed
 fn skill_label(skill: &Skill) -> String {
     match skill {
         Skill::PickPlace { object, .. } => format!("PickPlace {object}"),
+        Skill::Insert { object, .. } => format!("Insert {object}"),
         Skill::PushTo { object, .. } => format!("PushTo {object}"),
         Skill::OpenDrawer { region } => format!("OpenDrawer {region}"),
         Skill::CloseDrawer { region } => format!("CloseDrawer {region}"),

@@ -164,6 +164,13 @@ pub struct MotionState {
     settle_steps: usize,
 }
 
+/// Steps over which a carry reaches its full speed.
+const CARRY_RAMP_STEPS: f64 = 4.0;
+/// Near a waypoint a carry moves this fraction of the remaining distance per step ...
+const CARRY_APPROACH_GAIN: f64 = 0.5;
+/// ... but at least this much (action units: 2.5 mm).
+const CARRY_MIN_SPEED: f64 = 0.05;
+
 /// One control step of `motion`: the action, or `None` when the motion is complete.
 pub fn step_motion(motion: &Motion, state: &mut MotionState, obs: &Observed) -> Option<[f64; 7]> {
     state.steps += 1;
@@ -216,7 +223,14 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
             continue;
         }
         state.waypoint_steps += 1;
-        return Some(servo(&obs.ee, hand_target, target.yaw, p.speed, p.gripper));
+        // A held object speeds up over a few steps and slows into each waypoint: friction grasps
+        // slip under the deadbeat servo's jumps (a mug held by its handle drooped 10 to 60
+        // degrees, and 11 of 20 then failed to go into the microwave; 0 of 20 with the ramp).
+        let speed = match p.object {
+            Some(_) => p.speed.min(p.speed * state.steps as f64 / CARRY_RAMP_STEPS).min((error / MAX_DELTA_POS * CARRY_APPROACH_GAIN).max(CARRY_MIN_SPEED)),
+            None => p.speed,
+        };
+        return Some(servo(&obs.ee, hand_target, target.yaw, speed, p.gripper));
     }
 }
 
@@ -373,6 +387,32 @@ mod tests {
             let back = rotation_log(&rotation_exp(w));
             assert!(norm(sub(back, w)) < 1e-6, "{w:?} -> {back:?}");
         }
+    }
+
+    #[test]
+    fn carries_ramp_up_and_slow_into_the_waypoint() {
+        // The hand at the origin holds a box 5 cm below it; the carry goes 30 cm along x.
+        let mut world = WorldState::default();
+        world.bodies.insert("box".into(), super::super::predicates::BodyState::centred(Pose::at([0.0, 0.0, -0.05]), [0.02; 3]));
+        let carry = Motion::carry(PrimitiveKind::Carry, "box", Waypoint { pos: [0.3, 0.0, -0.05], yaw: 0.0 }, 1.0);
+        let mut state = MotionState::default();
+        let mut ee = Pose { pos: [0.0; 3], rot: HAND_DOWN };
+        let mut speeds = vec![];
+        for _ in 0..4 {
+            let obs = Observed { ee, fingers: [0.0; 2], world: &world };
+            let a = step_motion(&carry, &mut state, &obs).unwrap();
+            speeds.push(a[0]);
+            ee.pos[0] += a[0] * MAX_DELTA_POS;
+        }
+        assert_eq!(speeds, [0.25, 0.5, 0.75, 1.0], "speeds up over CARRY_RAMP_STEPS");
+        // 2 cm short of the waypoint it moves half of what is left (0.2 action units per 1 cm).
+        ee.pos[0] = 0.28;
+        let a = step_motion(&carry, &mut state, &Observed { ee, fingers: [0.0; 2], world: &world }).unwrap();
+        assert!((a[0] - 0.2).abs() < 1e-9, "{a:?}");
+        // A hand move (no object) keeps the deadbeat servo.
+        let reach = Motion::to(PrimitiveKind::Reach, Waypoint { pos: [0.3, 0.0, 0.0], yaw: 0.0 }, OPEN, 1.0);
+        let a = step_motion(&reach, &mut MotionState::default(), &Observed { ee: Pose { pos: [0.0; 3], rot: HAND_DOWN }, fingers: [0.0; 2], world: &world }).unwrap();
+        assert_eq!(a[0], 1.0);
     }
 
     #[test]
