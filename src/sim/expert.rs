@@ -223,7 +223,7 @@ fn staging_spot(ctx: &PlanContext, world: &WorldState, key: &str, open_q: f64, o
     let mut opened = world.clone();
     opened.joints.insert(key.to_owned(), open_q);
     let parts = part_boxes(ctx, &opened);
-    let graspable = |b: &BodyState| grasp_candidates(model, b).iter().any(|g| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3]));
+    let graspable = |b: &BodyState| grasp_candidates(model, b).iter().any(|g| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true));
     if graspable(thing) {
         return None;
     }
@@ -258,14 +258,19 @@ fn palm_clear(parts: &[PartBox], object: &str, g: &Grasp) -> bool {
 
 /// Whether both open fingers of grasp `g`, moved by `shift`, land on nothing but `object`: a
 /// bowl's outer finger on a drawer's front wall closes the drawer as it pinches, or shoves it
-/// while the bowl is lowered in.
-fn fingers_clear(parts: &[PartBox], object: &str, g: &Grasp, shift: Vec3) -> bool {
+/// while the bowl is lowered in. With `sweep` (where the fingers close) the whole stroke must
+/// be free too: a finger landing beyond a drawer wall presses the wall as it closes and stalls
+/// before it reaches the bowl. Where the fingers only open (a release), a wall in the stroke
+/// merely stops one finger.
+fn fingers_clear(parts: &[PartBox], object: &str, g: &Grasp, shift: Vec3, sweep: bool) -> bool {
     let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
     let pad_bottom = g.point[2] + shift[2] - PADS_BELOW_TCP;
+    // The pad's half size across and along the finger axis, and the outer reach of the open pad.
+    let (across, thick, open_reach) = (0.01, 0.006, 0.04 + 0.006);
+    let (centre, half_along) = if sweep { ((open_reach + thick) / 2.0, (open_reach + thick) / 2.0) } else { (open_reach, thick) };
     [1.0, -1.0].iter().all(|side| {
-        let reach = side * (0.04 + 0.006);
-        let at = [g.point[0] + shift[0] + g.finger_axis[0] * reach, g.point[1] + shift[1] + g.finger_axis[1] * reach];
-        highest_under(parts, at, [0.01, 0.006], yaw, &[object], false).is_none_or(|top| top < pad_bottom)
+        let at = [g.point[0] + shift[0] + g.finger_axis[0] * side * centre, g.point[1] + shift[1] + g.finger_axis[1] * side * centre];
+        highest_under(parts, at, [across, half_along], yaw, &[object], false).is_none_or(|top| top < pad_bottom)
     })
 }
 
@@ -617,7 +622,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // The open fingers must not land on anything else either, where the object is picked
     // and where it is put down.
     let to_place = [place[0] - thing.pose.pos[0], place[1] - thing.pose.pos[1], place[2] + RELEASE_DROP - thing.pose.pos[2]];
-    let clear = |g: &Grasp| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3]) && fingers_clear(&parts, object, g, to_place);
+    let clear = |g: &Grasp| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true) && fingers_clear(&parts, object, g, to_place, false);
     let grasp = candidates.iter().find(|g| clear(g)).or(candidates.first()).copied().ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
@@ -1213,3 +1218,4 @@ pub fn write_atomic(path: &std::path::Path, text: &str) -> std::io::Result<()> {
     std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, path)
 }
+
