@@ -270,3 +270,39 @@ fn noise_free_demos_repeat_and_stay_in_the_action_box() {
     assert!(a.success, "{:?}", a.failure);
     assert!(a.actions.iter().all(|x| x.iter().all(|v| v.abs() <= 1.0 + 1e-12)), "actions stay in [-1, 1] without noise");
 }
+
+/// Drives an expert against a world that never changes (no physics) until it gives up; the
+/// number of plans it made again.
+fn replans_on_a_frozen_world(t: &Task, world: &WorldState, scene: &Scene, max_replans: usize) -> (usize, Vec<Skill>) {
+    use speci::sim::expert::Expert;
+    let config = ExpertConfig { max_replans, ..ExpertConfig::default() };
+    let mut expert = Expert::new(t, scene, world, 0, config).unwrap();
+    let first: Vec<Skill> = expert.skills().cloned().collect();
+    let obs = Observed { ee: home_ee_pose(&scene.workspace), fingers: [0.04, 0.04], world };
+    let mut steps = 0;
+    while expert.act(&obs).unwrap().is_some() {
+        steps += 1;
+        assert!(steps < 100_000, "the expert never gives up");
+    }
+    (expert.replans(), first)
+}
+
+#[test]
+fn an_unmet_goal_is_planned_again_up_to_the_limit() {
+    // Open the middle drawer: on a frozen world the pull never opens it, so after each plan
+    // the atom is still unmet and the expert plans again, `max_replans` times, then stops.
+    let t = task(SuiteId::LiberoGoal, 0);
+    let (scene, world) = layout_state(&t);
+    for max in [0, 1, 2] {
+        let (replans, first) = replans_on_a_frozen_world(&t, &world, &scene, max);
+        assert_eq!(first, [Skill::OpenDrawer { region: s("wooden_cabinet_1_middle_region") }]);
+        assert_eq!(replans, max);
+    }
+    // Only the unmet atoms are planned again: with the drawer already open there is nothing
+    // to do, and no plan is made again (here the goal holds from the start).
+    let mut open = world.clone();
+    let key = open.joints.keys().find(|k| k.ends_with("middle_level")).unwrap().clone();
+    open.joints.insert(key, -0.16);
+    let (replans, _) = replans_on_a_frozen_world(&t, &open, &scene, 2);
+    assert_eq!(replans, 0);
+}

@@ -204,6 +204,10 @@ struct ExpertsArgs {
     /// Tie grasped objects to the palm (the env's attach-on-grasp switch; Rapier only).
     #[arg(long)]
     attach: bool,
+    /// Times an expert may plan again for the goal atoms still unmet once its plan is done
+    /// (0: first plans only; the table's `replanned` column counts the successes that needed it).
+    #[arg(long, default_value_t = speci::sim::expert::ExpertConfig::default().max_replans)]
+    max_replans: usize,
     /// The physics the experts run in (mujoco needs the `mujoco` feature, on in scripts/cargo.sh).
     #[arg(long, value_enum, default_value_t = SimBackend::Rapier)]
     backend: SimBackend,
@@ -575,12 +579,13 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     let mut config = EnvConfig::default();
     config.gripper.attach_on_grasp = args.attach;
     anyhow::ensure!(!(args.attach && args.backend == SimBackend::Mujoco), "--attach: the attach-on-grasp rule exists only in the Rapier backend");
+    let expert_config = speci::sim::expert::ExpertConfig { max_replans: args.max_replans, ..Default::default() };
     if args.trace {
         anyhow::ensure!(tasks.len() == 1, "--trace: expected one task (--suite S --task N), got {}", tasks.len());
         for &seed in &seeds {
             println!("== {} task {} seed {seed}: {}", tasks[0].suite, tasks[0].index, tasks[0].instruction);
-            let demo = expert_episode(args.backend, config, &tasks[0], seed, true)?;
-            println!("== {} after {} steps{}", if demo.success { "success" } else { "failure" }, demo.steps, demo.failure.map(|f| format!(": {f}")).unwrap_or_default());
+            let demo = expert_episode(args.backend, config, expert_config, &tasks[0], seed, true)?;
+            println!("== {} after {} steps, {} replans{}", if demo.success { "success" } else { "failure" }, demo.steps, demo.replans, demo.failure.map(|f| format!(": {f}")).unwrap_or_default());
         }
         return Ok(());
     }
@@ -591,7 +596,7 @@ fn experts(args: ExpertsArgs) -> Result<()> {
         .par_iter()
         .map(|&(t, seed)| {
             let task = &tasks[t];
-            let demo = expert_episode(args.backend, config, task, seed, false).with_context(|| format!("{} task {} seed {seed}", task.suite, task.index))?;
+            let demo = expert_episode(args.backend, config, expert_config, task, seed, false).with_context(|| format!("{} task {} seed {seed}", task.suite, task.index))?;
             bar.inc(1);
             Ok((t, seed, demo))
         })
@@ -599,13 +604,14 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     bar.finish();
     let mut rows: Vec<TaskSuccess> = tasks
         .iter()
-        .map(|t| TaskSuccess { suite: t.suite.to_string(), index: t.index, task: t.instruction.clone(), episodes: 0, successes: 0, mean_steps: 0.0, failures: vec![] })
+        .map(|t| TaskSuccess { suite: t.suite.to_string(), index: t.index, task: t.instruction.clone(), episodes: 0, successes: 0, replanned: 0, mean_steps: 0.0, failures: vec![] })
         .collect();
     for outcome in outcomes {
         let (t, seed, demo) = outcome?;
         let row = &mut rows[t];
         row.episodes += 1;
         row.successes += demo.success as usize;
+        row.replanned += (demo.success && demo.replans > 0) as usize;
         row.mean_steps += demo.steps as f64;
         if let Some(why) = demo.failure {
             row.failures.push(format!("seed {seed}: {why}"));
@@ -626,13 +632,13 @@ fn experts(args: ExpertsArgs) -> Result<()> {
 
 /// One scripted-expert episode of `task` at `seed` in `backend`, without cameras; with
 /// `trace`, the episode's trace goes to stdout.
-fn expert_episode(backend: SimBackend, config: speci::sim::env::EnvConfig, task: &speci::sim::suites::Task, seed: u64, trace: bool) -> Result<speci::sim::expert::Demo> {
-    use speci::sim::expert::{run_episode, trace_episode, ExpertConfig};
+fn expert_episode(backend: SimBackend, config: speci::sim::env::EnvConfig, expert: speci::sim::expert::ExpertConfig, task: &speci::sim::suites::Task, seed: u64, trace: bool) -> Result<speci::sim::expert::Demo> {
+    use speci::sim::expert::{run_episode, trace_episode};
     let run = |env: &mut dyn speci::sim::env::Env| {
         if trace {
-            trace_episode(env, task, seed, ExpertConfig::default(), &mut std::io::stdout().lock())
+            trace_episode(env, task, seed, expert, &mut std::io::stdout().lock())
         } else {
-            run_episode(env, task, seed, ExpertConfig::default(), |_, _, _| {})
+            run_episode(env, task, seed, expert, |_, _, _| {})
         }
     };
     match backend {

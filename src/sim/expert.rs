@@ -146,7 +146,12 @@ impl PlanContext<'_> {
 
 /// The task plan for the goal of `ctx.task`, seen from `world` (the initial state).
 pub fn plan(ctx: &PlanContext, world: &WorldState) -> Result<Vec<Skill>, ExpertError> {
-    let goal = &ctx.task.goal;
+    plan_atoms(ctx, world, &ctx.task.goal)
+}
+
+/// The plan for the atoms `goal` of `ctx.task`'s goal (all of them, or the ones still unmet
+/// when planning again), seen from `world`.
+pub fn plan_atoms(ctx: &PlanContext, world: &WorldState, goal: &[Atom]) -> Result<Vec<Skill>, ExpertError> {
     let mut stages = Vec::new();
     let mut opens = Vec::new();
     let mut knobs = Vec::new();
@@ -927,11 +932,14 @@ pub struct ExpertConfig {
     pub noise: NoiseConfig,
     /// Steps to wait for success after the plan is done before giving up.
     pub settle_steps: usize,
+    /// Times a plan may be made again, from the state then, for the goal atoms that still do
+    /// not hold (a drawer pull whose pinch slipped off the handle is tried once more).
+    pub max_replans: usize,
 }
 
 impl Default for ExpertConfig {
     fn default() -> Self {
-        ExpertConfig { noise: NoiseConfig::default(), settle_steps: 15 }
+        ExpertConfig { noise: NoiseConfig::default(), settle_steps: 15, max_replans: 2 }
     }
 }
 
@@ -948,6 +956,8 @@ pub struct Expert {
     /// The skill and primitive running now (for failure reports).
     pub current: Option<(Skill, PrimitiveKind)>,
     idle_steps: usize,
+    /// Plans made again so far.
+    replans: usize,
 }
 
 impl Expert {
@@ -957,12 +967,17 @@ impl Expert {
         let speed = rng.uniform(config.noise.min_speed, 1.0);
         let ctx = PlanContext { task, scene };
         let skills = plan(&ctx, world)?.into();
-        Ok(Expert { task: task.clone(), scene: scene.clone(), config, rng, speed, skills, motions: VecDeque::new(), state: MotionState::default(), current: None, idle_steps: 0 })
+        Ok(Expert { task: task.clone(), scene: scene.clone(), config, rng, speed, skills, motions: VecDeque::new(), state: MotionState::default(), current: None, idle_steps: 0, replans: 0 })
     }
 
     /// The remaining skills (all of them before the first step).
     pub fn skills(&self) -> impl Iterator<Item = &Skill> {
         self.skills.iter()
+    }
+
+    /// Plans made again so far (for the goal atoms still unmet once a plan was done).
+    pub fn replans(&self) -> usize {
+        self.replans
     }
 
     /// The skill and primitive running now (`None` before the first step and once the plan is done).
@@ -990,6 +1005,9 @@ impl Expert {
             let Some(skill) = self.skills.pop_front() else {
                 self.idle_steps += 1;
                 if self.idle_steps > self.config.settle_steps {
+                    if self.replan(obs.world) {
+                        continue;
+                    }
                     return Ok(None);
                 }
                 return Ok(Some([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, OPEN]));
@@ -999,6 +1017,30 @@ impl Expert {
             self.motions = skill.motions(&ctx, obs, &mut draw)?.into();
             self.current = self.motions.front().map(|m| (skill.clone(), m.kind()));
         }
+    }
+}
+
+impl Expert {
+    /// Plans again, from `world`, for the goal atoms that do not hold, if replans are left and
+    /// some atom is unmet. A plan that cannot be made (an object knocked over has no grasp)
+    /// ends the episode like a finished plan.
+    fn replan(&mut self, world: &WorldState) -> bool {
+        if self.replans >= self.config.max_replans {
+            return false;
+        }
+        let unmet: Vec<Atom> = self.task.goal.iter().filter(|a| !world.holds(a).unwrap_or(false)).cloned().collect();
+        if unmet.is_empty() {
+            return false;
+        }
+        let ctx = PlanContext { task: &self.task, scene: &self.scene };
+        let Ok(skills) = plan_atoms(&ctx, world, &unmet) else { return false };
+        if skills.is_empty() {
+            return false;
+        }
+        self.replans += 1;
+        self.idle_steps = 0;
+        self.skills = skills.into();
+        true
     }
 }
 
@@ -1035,6 +1077,8 @@ pub struct Demo {
     pub steps: usize,
     /// Where an unsuccessful episode ended: the skill and primitive running (or "plan done").
     pub failure: Option<String>,
+    /// Plans made again for unmet goal atoms (0: the first plan did it).
+    pub replans: usize,
 }
 
 /// Runs the expert for `task` and `seed` in `env` (either backend) until success, the env's
@@ -1078,7 +1122,7 @@ fn rollout<E: super::env::Env + ?Sized>(
             }
         }
         let Some(action) = action else {
-            return Ok(Demo { steps: actions.len(), actions, success: false, failure: Some(format!("plan done, goal not reached: {}", unmet_atoms(task, &world))) });
+            return Ok(Demo { steps: actions.len(), actions, success: false, failure: Some(format!("plan done, goal not reached: {}", unmet_atoms(task, &world))), replans: expert.replans() });
         };
         let result = env.step(&action)?;
         on_step(&obs, &action, &result);
@@ -1092,7 +1136,7 @@ fn rollout<E: super::env::Env + ?Sized>(
                 let running = expert.current().map_or_else(|| "plan done".to_owned(), |(s, k)| format!("{s:?} at {k:?}"));
                 format!("timed out: {running}")
             });
-            return Ok(Demo { steps: actions.len(), actions, success: result.success, failure });
+            return Ok(Demo { steps: actions.len(), actions, success: result.success, failure, replans: expert.replans() });
         }
         obs = result.obs;
     }
@@ -1168,6 +1212,8 @@ pub struct TaskSuccess {
     pub task: String,
     pub episodes: usize,
     pub successes: usize,
+    /// Successful episodes that needed a plan made again (a second try at a skill).
+    pub replanned: usize,
     /// Mean episode length (control steps) over all episodes.
     pub mean_steps: f64,
     /// `seed: where it ended` for each failed episode.
@@ -1182,23 +1228,24 @@ impl TaskSuccess {
 
 /// The table as CSV (one row per task, failures `;`-separated).
 pub fn table_csv(rows: &[TaskSuccess]) -> String {
-    let mut out = String::from("suite,index,task,successes,episodes,success_rate,mean_steps,failures\n");
+    let mut out = String::from("suite,index,task,successes,episodes,success_rate,replanned,mean_steps,failures\n");
     for r in rows {
         let failures = r.failures.join("; ").replace('"', "'");
-        out += &format!("{},{},{},{},{},{:.4},{:.1},\"{}\"\n", r.suite, r.index, r.task, r.successes, r.episodes, r.rate(), r.mean_steps, failures);
+        out += &format!("{},{},{},{},{},{:.4},{},{:.1},\"{}\"\n", r.suite, r.index, r.task, r.successes, r.episodes, r.rate(), r.replanned, r.mean_steps, failures);
     }
     out
 }
 
 /// The table as Markdown, with a total line and the command that made it.
 pub fn table_markdown(rows: &[TaskSuccess], command: &str) -> String {
-    let mut out = format!("# Scripted expert success\n\n`{command}`\n\n| suite | # | task | success | mean steps |\n|---|---:|---|---:|---:|\n");
+    let mut out = format!("# Scripted expert success\n\n`{command}`\n\nSuccess counts every episode that reached the goal; \"replanned\" counts those of them that got there only after a plan was made again for the goal atoms still unmet (a second try).\n\n| suite | # | task | success | replanned | mean steps |\n|---|---:|---|---:|---:|---:|\n");
     for r in rows {
-        out += &format!("| {} | {} | {} | {}/{} | {:.1} |\n", r.suite, r.index, r.task, r.successes, r.episodes, r.mean_steps);
+        out += &format!("| {} | {} | {} | {}/{} | {} | {:.1} |\n", r.suite, r.index, r.task, r.successes, r.episodes, r.replanned, r.mean_steps);
     }
     let (s, n): (usize, usize) = rows.iter().fold((0, 0), |(s, n), r| (s + r.successes, n + r.episodes));
+    let replanned: usize = rows.iter().map(|r| r.replanned).sum();
     let below = rows.iter().filter(|r| r.rate() < 0.98).count();
-    out += &format!("\nTotal: {s}/{n} ({:.1}%); tasks below 98%: {below} of {}.\n", 100.0 * s as f64 / n.max(1) as f64, rows.len());
+    out += &format!("\nTotal: {s}/{n} ({:.1}%), {replanned} of them replanned; tasks below 98%: {below} of {}.\n", 100.0 * s as f64 / n.max(1) as f64, rows.len());
     let failed: Vec<&TaskSuccess> = rows.iter().filter(|r| !r.failures.is_empty()).collect();
     if !failed.is_empty() {
         out += "\n## Failed episodes\n\n";
