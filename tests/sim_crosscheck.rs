@@ -189,7 +189,7 @@ fn free_space_actions_move_both_grippers_alike() {
 }
 
 #[test]
-#[ignore = "open disagreement (issue 3): Rapier's kinematic palm pushes with unbounded force, so its fingertips pass through the 4 mm drawer front held at its stop and hook it on the way back (q = -0.026; MuJoCo's force-limited palm leaves it at the 0.0100 stop). `robot::PalmModel::Servoed` (MuJoCo's servo) gives 0.00916, 0.84 mm short of the stop, and is not yet the default"]
+#[ignore = "open disagreement (issue 3): Rapier's kinematic palm pushes with unbounded force, so its fingertips pass through the 4 mm drawer front held at its stop and hook it on the way back (q = -0.026; MuJoCo's force-limited palm leaves it at the 0.0100 stop). `robot::PalmModel::Servoed` (MuJoCo's servo) gives 0.00916, 0.84 mm short of the stop, and is not yet the default. Tried in session 5, not kept: a 12 mm drawer front (against the pads passing the 4 mm plate's mid-plane in one substep) leaves 0.72 mm with the servoed palm and does nothing with the kinematic one; stalling the kinematic palm once contacts push back with > 40 N passes when aiming at the stop but hooks the drawer (q = -0.033) when aiming 3 cm past it"]
 fn pushed_drawer_stops_at_the_limit_in_both() {
     let (scene, layout) = cabinet_scene();
     let key = "wooden_cabinet_1/top_level";

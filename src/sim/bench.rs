@@ -11,7 +11,9 @@ use super::rng::SplitMix64;
 use super::suites::Task;
 use std::time::Instant;
 
-/// One measurement: backend, cameras on or off, control steps per second of wall time.
+/// One measurement: backend, cameras on or off, control steps per second of wall time and
+/// per second of this thread's CPU time (what a core gives, free of the time a shared machine
+/// takes away; `None` where the platform has no thread clock).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct SimRate {
     pub task: String,
@@ -19,6 +21,31 @@ pub struct SimRate {
     pub cameras: bool,
     pub steps: usize,
     pub steps_per_s: f64,
+    pub steps_per_cpu_s: Option<f64>,
+}
+
+/// This thread's CPU time (s), from Linux's per-thread clock.
+#[cfg(target_os = "linux")]
+fn thread_cpu_seconds() -> Option<f64> {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut t = Timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: glibc's clock_gettime writes one timespec (64-bit fields on 64-bit Linux) to a
+    // valid pointer and touches nothing else.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    (rc == 0 && cfg!(target_pointer_width = "64")).then(|| t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
+}
+
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_seconds() -> Option<f64> {
+    None
 }
 
 /// The next random-walk action given the current end-effector position.
@@ -41,13 +68,14 @@ fn timed_walk<E: Env>(env: &mut E, mut obs: Observation, task: &Task, seed: u64,
     let home = home_ee_pose(&env.scene()?.workspace).pos;
     let mut rng = SplitMix64::new(seed);
     let mut action = [0.0; ACTION_DIM];
-    let start = Instant::now();
+    let (start, cpu_start) = (Instant::now(), thread_cpu_seconds());
     for _ in 0..steps {
         walk(&mut action, &mut rng, ee_position(&obs), home);
         obs = env.step(&action)?.obs;
     }
     let steps_per_s = steps as f64 / start.elapsed().as_secs_f64();
-    Ok(SimRate { task: task.name.clone(), backend, cameras, steps, steps_per_s })
+    let steps_per_cpu_s = cpu_start.zip(thread_cpu_seconds()).map(|(a, b)| steps as f64 / (b - a).max(1e-9));
+    Ok(SimRate { task: task.name.clone(), backend, cameras, steps, steps_per_s, steps_per_cpu_s })
 }
 
 /// The renderer and settings for `cameras` (image size) or none.
@@ -94,13 +122,16 @@ pub fn survey(tasks: &[Task], seed: u64, steps: usize, image_size: usize) -> any
 /// The survey as a Markdown table, with the command that produced it.
 pub fn markdown(rows: &[SimRate], image_size: usize, command: &str) -> String {
     let mut out = format!(
-        "# Simulator speed\n\nMade by `{command}` (src/sim/bench.rs). One thread, wall clock, \
-         control steps (20 Hz, 25 physics steps of 2 ms) per second; cameras = both \
-         {image_size}x{image_size} views drawn by src/sim/render.rs. Target: >= 1,000 per core with cameras.\n\n\
-         | task | backend | cameras | steps | control steps/s |\n|---|---|---|---:|---:|\n"
+        "# Simulator speed\n\nMade by `{command}` (src/sim/bench.rs). One thread; \
+         control steps (20 Hz, 25 physics steps of 2 ms) per second of wall time and per second of \
+         the thread's CPU time (per core: on a shared machine the wall clock also counts time the \
+         host took away); cameras = both {image_size}x{image_size} views drawn by \
+         src/sim/render.rs. Target: >= 1,000 per core with cameras.\n\n\
+         | task | backend | cameras | steps | control steps/s (wall) | per CPU-s |\n|---|---|---|---:|---:|---:|\n"
     );
     for r in rows {
-        out += &format!("| {} | {} | {} | {} | {:.0} |\n", r.task, r.backend, if r.cameras { "both" } else { "none" }, r.steps, r.steps_per_s);
+        let cpu = r.steps_per_cpu_s.map_or_else(|| "n/a".to_owned(), |c| format!("{c:.0}"));
+        out += &format!("| {} | {} | {} | {} | {:.0} | {cpu} |\n", r.task, r.backend, if r.cameras { "both" } else { "none" }, r.steps, r.steps_per_s);
     }
     out
 }

@@ -451,7 +451,7 @@ impl SimWorld {
     /// The predicates' view of the current state: [`Scene::world_state`] of the measured
     /// layout, with Rapier's contacts.
     pub fn world_state(&self, scene: &Scene) -> WorldState {
-        let mut state = scene.world_state(&self.layout(), -1.0);
+        let mut state = scene.world_state_without_contacts(&self.layout());
         state.contacts = self.contacts();
         state
     }

@@ -360,6 +360,24 @@ fn cross(a: Vec3, b: Vec3) -> Vec3 {
 /// the 3 + 3 face normals and 9 edge cross products separates them by more than `tolerance`
 /// (a negative tolerance asks whether they interpenetrate by more than `-tolerance`).
 pub fn boxes_within(a: &BodyState, b: &BodyState, tolerance: f64) -> bool {
+    // Most pairs of a scene are far apart: passing a's three face axes needs
+    // |d| <= |ha| + |hb|_1 + sqrt(3) tol (and symmetrically), so a centre distance beyond that
+    // fails the test below anyway and is rejected here without it (same answers).
+    let d = sub(b.world_centre(), a.world_centre());
+    let (ha, hb) = (a.half_extents(), b.half_extents());
+    let (na, nb) = (dot(ha, ha).sqrt(), dot(hb, hb).sqrt());
+    let (la, lb) = (ha.iter().sum::<f64>(), hb.iter().sum::<f64>());
+    let reach = (na + lb).min(la + nb) + 3f64.sqrt() * tolerance.max(0.0);
+    if dot(d, d) > reach * reach {
+        return false;
+    }
+    separating_axes_within(a, b, tolerance)
+}
+
+/// The separating-axis test itself (15 axes), without the distance cull of [`boxes_within`].
+fn separating_axes_within(a: &BodyState, b: &BodyState, tolerance: f64) -> bool {
+    let d = sub(b.world_centre(), a.world_centre());
+    let (ha, hb) = (a.half_extents(), b.half_extents());
     let axes_a = [0, 1, 2].map(|j| a.pose.axis(j));
     let axes_b = [0, 1, 2].map(|j| b.pose.axis(j));
     let mut candidates: Vec<Vec3> = axes_a.iter().chain(&axes_b).copied().collect();
@@ -373,8 +391,6 @@ pub fn boxes_within(a: &BodyState, b: &BodyState, tolerance: f64) -> bool {
             }
         }
     }
-    let d = sub(b.world_centre(), a.world_centre());
-    let (ha, hb) = (a.half_extents(), b.half_extents());
     candidates.iter().all(|l| {
         let ra: f64 = (0..3).map(|j| ha[j] * dot(axes_a[j], *l).abs()).sum();
         let rb: f64 = (0..3).map(|j| hb[j] * dot(axes_b[j], *l).abs()).sum();
@@ -385,6 +401,25 @@ pub fn boxes_within(a: &BodyState, b: &BodyState, tolerance: f64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(3000))]
+        #[test]
+        fn the_distance_cull_never_changes_the_box_test(
+            wa in proptest::array::uniform3(-3.2f64..3.2), wb in proptest::array::uniform3(-3.2f64..3.2),
+            ha in proptest::array::uniform3(0.001f64..0.2), hb in proptest::array::uniform3(0.001f64..0.2),
+            direction in proptest::array::uniform3(-1.0f64..1.0), scale in 0.3f64..1.3, tolerance in -0.01f64..0.15,
+        ) {
+            // Centres around the cull's boundary: the spheres' reach times 0.3 to 1.3.
+            let rot = |w: Vec3| crate::sim::primitives::rotation_exp(w);
+            let norm = |v: Vec3| dot(v, v).sqrt();
+            let reach = norm(ha) + norm(hb) + tolerance.max(0.0);
+            let d = direction.map(|x| x / norm(direction).max(1e-9) * reach * scale);
+            let a = BodyState::centred(Pose { pos: [0.0; 3], rot: rot(wa) }, ha);
+            let b = BodyState::centred(Pose { pos: d, rot: rot(wb) }, hb);
+            proptest::prop_assert_eq!(boxes_within(&a, &b, tolerance), separating_axes_within(&a, &b, tolerance));
+        }
+    }
     use crate::sim::bddl::Pos;
 
     fn atom(kind: PredicateKind, args: &[&str]) -> Atom {

@@ -810,6 +810,14 @@ impl Scene {
     /// and model sites moved by their joints), joints and articulations. Contacts are inferred
     /// from the part boxes within `contact_tolerance`.
     pub fn world_state(&self, layout: &Layout, contact_tolerance: f64) -> WorldState {
+        let mut w = self.world_state_without_contacts(layout);
+        w.contacts = self.contacts(layout, contact_tolerance);
+        w
+    }
+
+    /// [`Scene::world_state`] without the contacts, for a physics backend that has its own
+    /// (the box-overlap test of every pair of parts was a fifth of a Rapier control step).
+    pub fn world_state_without_contacts(&self, layout: &Layout) -> WorldState {
         let mut w = WorldState { joints: layout.joints.clone(), ..WorldState::default() };
         for body in layout.bodies.values() {
             let model = &self.models[&body.name];
@@ -833,7 +841,6 @@ impl Scene {
                 w.sites.insert(region.full_name(), self.workspace.zone(rect));
             }
         }
-        w.contacts = self.contacts(layout, contact_tolerance);
         w
     }
 
