@@ -6,7 +6,7 @@ use speci::sim::suites::{LiberoFiles, SuiteId};
 #[test]
 fn survey_measures_each_backend_with_and_without_cameras() {
     let task = LiberoFiles::locate().unwrap().load_task(SuiteId::LiberoGoal, 0).unwrap();
-    let rows = survey(std::slice::from_ref(&task), 0, 5, 32).unwrap();
+    let rows = survey(std::slice::from_ref(&task), 0, 5, 32, 2).unwrap();
     let backends: &[&str] = if cfg!(feature = "mujoco") { &["rapier", "mujoco"] } else { &["rapier"] };
     assert_eq!(rows.len(), 2 * backends.len());
     for b in backends {

@@ -148,6 +148,9 @@ struct BenchSimArgs {
     /// Layout and action seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Measurements of each configuration (taken in turn); the report keeps the best.
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
     /// The report (written atomically).
     #[arg(long, default_value = "reports/bench_sim.md")]
     out: PathBuf,
@@ -676,7 +679,7 @@ fn bench_sim(args: BenchSimArgs) -> Result<()> {
     rayon::ThreadPoolBuilder::new().num_threads(1).build_global().ok();
     let files = LiberoFiles::locate()?;
     let tasks = SuiteId::ALL.iter().map(|&s| files.load_task(s, 0)).collect::<Result<Vec<_>, _>>()?;
-    let rows = speci::sim::bench::survey(&tasks, args.seed, args.steps, args.size)?;
+    let rows = speci::sim::bench::survey(&tasks, args.seed, args.steps, args.size, args.repeats)?;
     let md = speci::sim::bench::markdown(&rows, args.size, &command_line());
     print!("{md}");
     speci::sim::expert::write_atomic(&args.out, &md).with_context(|| format!("writing {}", args.out.display()))?;

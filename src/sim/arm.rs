@@ -162,6 +162,8 @@ pub const CONTROL_DT: f64 = 1.0 / super::interface::CONTROL_HZ;
 
 /// Largest joint change of one solver iteration (rad).
 const MAX_STEP: f64 = 0.2;
+/// The solver stops once an iteration moves no joint by more than this (rad).
+const STALLED_STEP: f64 = 1e-10;
 
 /// Damped-least-squares IK of a 7-DoF Panda, warm-started from its last solution.
 #[derive(Debug, Clone)]
@@ -224,11 +226,19 @@ impl PandaIk {
             if largest > MAX_STEP {
                 dq = dq.map(|x| x * MAX_STEP / largest);
             }
+            let mut moved = 0.0f64;
             for i in 0..7 {
                 let reach = JOINT_VELOCITY_LIMITS[i] * dt;
                 let lo = JOINT_LIMITS[i][0].max(start[i] - reach);
                 let hi = JOINT_LIMITS[i][1].min(start[i] + reach);
-                q[i] = (q[i] + dq[i]).clamp(lo, hi);
+                let next = (q[i] + dq[i]).clamp(lo, hi);
+                moved = moved.max((next - q[i]).abs());
+                q[i] = next;
+            }
+            // Stuck at the joint-velocity bounds (a target farther than one step's travel) or
+            // at the damped solution: the remaining iterations would not move it.
+            if moved < STALLED_STEP {
+                break;
             }
         }
         self.q = q;

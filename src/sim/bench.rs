@@ -106,23 +106,36 @@ pub fn mujoco_rate(task: &Task, seed: u64, steps: usize, cameras: Option<usize>)
     timed_walk(&mut env, obs, task, seed, steps, "mujoco", cameras.is_some())
 }
 
-/// Every backend compiled in, with and without cameras, for each task.
-pub fn survey(tasks: &[Task], seed: u64, steps: usize, image_size: usize) -> anyhow::Result<Vec<SimRate>> {
-    let mut rows = Vec::new();
-    for task in tasks {
-        for cameras in [None, Some(image_size)] {
-            rows.push(rapier_rate(task, seed, steps, cameras)?);
-            #[cfg(feature = "mujoco")]
-            rows.push(mujoco_rate(task, seed, steps, cameras)?);
+/// Every backend compiled in, with and without cameras, for each task; each measured
+/// `repeats` times in turn (all configurations once, then again), keeping each one's best
+/// rate: on a shared machine the slower runs measure the neighbours, not the simulator.
+pub fn survey(tasks: &[Task], seed: u64, steps: usize, image_size: usize, repeats: usize) -> anyhow::Result<Vec<SimRate>> {
+    let mut best: Vec<SimRate> = Vec::new();
+    for round in 0..repeats.max(1) {
+        let mut i = 0;
+        for task in tasks {
+            for cameras in [None, Some(image_size)] {
+                let mut measured = vec![rapier_rate(task, seed, steps, cameras)?];
+                #[cfg(feature = "mujoco")]
+                measured.push(mujoco_rate(task, seed, steps, cameras)?);
+                for m in measured {
+                    if round == 0 {
+                        best.push(m);
+                    } else if m.steps_per_s > best[i].steps_per_s {
+                        best[i] = m;
+                    }
+                    i += 1;
+                }
+            }
         }
     }
-    Ok(rows)
+    Ok(best)
 }
 
 /// The survey as a Markdown table, with the command that produced it.
 pub fn markdown(rows: &[SimRate], image_size: usize, command: &str) -> String {
     let mut out = format!(
-        "# Simulator speed\n\nMade by `{command}` (src/sim/bench.rs). One thread; \
+        "# Simulator speed\n\nMade by `{command}` (src/sim/bench.rs). One thread, the best of the repeats; \
          control steps (20 Hz, 25 physics steps of 2 ms) per second of wall time and per second of \
          the thread's CPU time (per core: on a shared machine the wall clock also counts time the \
          host took away); cameras = both {image_size}x{image_size} views drawn by \
