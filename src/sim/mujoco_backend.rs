@@ -565,13 +565,7 @@ fn mat3(m: &[f64; 9]) -> Mat3 {
 }
 
 fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut out = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            out[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    out
+    super::primitives::mat_mul(a, b)
 }
 
 /// The rotation by the rotation vector `v` (axis times angle, radians).

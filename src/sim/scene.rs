@@ -162,21 +162,21 @@ fn axis_angle(axis: Vec3, angle: f64) -> Mat3 {
     [[t * x * x + c, t * x * y - s * z, t * x * z + s * y], [t * x * y + s * z, t * y * y + c, t * y * z - s * x], [t * x * z - s * y, t * y * z + s * x, t * z * z + c]]
 }
 
+#[inline]
 fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
     [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
 }
 
+/// The product written out: this crate builds at opt-level 1, where an iterator sum per entry
+/// cost a fifth of the arm's inverse kinematics (the same sums, in the same order).
+#[inline]
 fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut out = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            out[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    out
+    let row = |i: usize| [0, 1, 2].map(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]);
+    [row(0), row(1), row(2)]
 }
 
 /// `outer` composed with `inner` (inner expressed in outer's frame).
+#[inline]
 pub fn compose(outer: &Pose, inner: &Pose) -> Pose {
     let p = mat_vec(&outer.rot, inner.pos);
     Pose { pos: [0, 1, 2].map(|i| outer.pos[i] + p[i]), rot: mat_mul(&outer.rot, &inner.rot) }
