@@ -149,3 +149,12 @@ fn a_perturbed_reference_is_caught() {
         assert_eq!(failed, vec![key], "nudging `{key}`");
     }
 }
+
+/// Regression: this draw put one trunk activation 4e-7 from a ReLU's kink, on one side of 0 in
+/// PyTorch and the other in Rust, so every gradient upstream differed by ~3e-2. The reference now
+/// redraws inputs within `live.KINK_MARGIN` of a kink (the gradient there is rounding).
+#[test]
+fn resnet_inputs_near_a_relu_kink_are_redrawn() {
+    let sz = json!({"embed_size": 32, "head_output_size": 16, "mlp_hidden_size": 128, "seq_len": 2, "top_c": 3});
+    live("resnet_encoder", json!({"kind": "resnet_encoder", "seed": 312315, "batch": 3, "size": sz})).unwrap();
+}

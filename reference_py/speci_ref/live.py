@@ -18,6 +18,7 @@ machine.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 from pathlib import Path
 from typing import Any, Callable
@@ -56,13 +57,38 @@ def _gen(args: dict, offset: int = 0) -> torch.Generator:
 # modules
 # ---------------------------------------------------------------------------------------------
 
+# Inputs closer than this to a ReLU's kink (the forward tolerance at unit scale) are redrawn: there
+# the gradient is a matter of rounding. Seed 312315 put one trunk activation at 4e-7, on one side
+# of 0 in PyTorch and the other in Rust, and every gradient upstream of it differed by ~3e-2.
+KINK_MARGIN = 1e-5
+
+
+def relu_margin(module: torch.nn.Module, forward: Callable[[torch.nn.Module], Any]) -> float:
+    """The smallest |input| of any ``nn.ReLU`` in ``module`` during ``forward`` (run on a copy, so
+    BatchNorm running statistics are untouched)."""
+    probe = copy.deepcopy(module)
+    margins: list[float] = []
+    hooks = [m.register_forward_hook(lambda _m, inputs, _out: margins.append(float(inputs[0].abs().min())))
+             for m in probe.modules() if isinstance(m, torch.nn.ReLU)]
+    with torch.no_grad():
+        forward(probe)
+    for h in hooks:
+        h.remove()
+    return min(margins, default=float("inf"))
+
+
 def resnet_encoder(args: dict, tensors: dict) -> Case:
     cfg = config(args)
     s, g = cfg.size, _gen(args)
     torch.manual_seed(args["seed"])
     enc = ResnetEncoder(s.image_size, s.resnet_width, s.text_dim, s.embed_size).train()
-    x = torch.rand(args["batch"], 3, s.image_size, s.image_size, generator=g)
-    return module_case("resnet_encoder", "ResNet trunk + FiLM", enc, {"x": x, "lang": rand(args["batch"], s.text_dim, g=g)},
+    # Draws until no ReLU input lies within KINK_MARGIN of 0 (the first draw almost always).
+    for _ in range(16):
+        x = torch.rand(args["batch"], 3, s.image_size, s.image_size, generator=g)
+        lang = rand(args["batch"], s.text_dim, g=g)
+        if relu_margin(enc, lambda m: m(x, lang)) > KINK_MARGIN:
+            break
+    return module_case("resnet_encoder", "ResNet trunk + FiLM", enc, {"x": x, "lang": lang},
                        lambda m, x, lang: {"y": m(x, lang)}, cfg, args["seed"])
 
 
