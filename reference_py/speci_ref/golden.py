@@ -17,6 +17,7 @@ byte for byte with an existing golden folder.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import filecmp
 import json
@@ -240,11 +241,42 @@ def expanded_policy(cfg: ResolvedConfig, seed: int, tasks: int):
     return policy.train()
 
 
+# Inputs closer than this to a ReLU's kink (the forward tolerance at unit scale) are redrawn in
+# the live cases: there the gradient is a matter of rounding. Live seed 312315 put one trunk
+# activation at 4e-7, on one side of 0 in PyTorch and the other in Rust, and every gradient
+# upstream of it differed by ~3e-2.
+KINK_MARGIN = 1e-5
+
+
+def relu_margin(module: torch.nn.Module, forward: Callable[[torch.nn.Module], object]) -> float:
+    """The smallest |input| of any ``nn.ReLU`` in ``module`` during ``forward``, run on a copy
+    with the global RNG restored afterwards (BatchNorm statistics and dropout draws untouched)."""
+    probe = copy.deepcopy(module)
+    rng = torch.get_rng_state()
+    margins: list[float] = []
+    hooks = [m.register_forward_hook(lambda _m, inputs, _out: margins.append(float(inputs[0].abs().min())))
+             for m in probe.modules() if isinstance(m, torch.nn.ReLU)]
+    with torch.no_grad():
+        forward(probe)
+    for h in hooks:
+        h.remove()
+    torch.set_rng_state(rng)
+    return min(margins, default=float("inf"))
+
+
+def _batch_inputs(batch: dict) -> dict:
+    """A `make_batch` batch as the policy's input dict (float images, no gradient leaves)."""
+    obs = {cam: u8.float() / 255.0 for cam, u8 in batch["obs_u8"].items()}
+    obs.update(joint_states=batch["joint_states"], gripper_states=batch["gripper_states"])
+    return {"obs": obs, "task_emb": batch["task_emb"], "actions": batch["actions"]}
+
+
 def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int, batch_size: int = 2,
-               init_state: dict[str, torch.Tensor] | None = None) -> Case:
+               init_state: dict[str, torch.Tensor] | None = None, avoid_kinks: bool = False) -> Case:
     """The whole policy after `tasks` codebook expansions: loss, hooked outputs, grads, then 3 act() steps.
 
     `init_state` (live parity: a state dict Rust built) replaces the seeded parameters, strictly.
+    `avoid_kinks` (live parity) redraws a batch that puts a ReLU input within KINK_MARGIN of 0.
     """
     policy = expanded_policy(cfg, seed, tasks)
     if init_state is not None:
@@ -255,6 +287,12 @@ def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int, batch_size
     case.put("param.", policy.state_dict())
     g = torch.Generator().manual_seed(seed + 11)
     batch = make_batch(cfg, batch_size, g)
+    if avoid_kinks:
+        # The golden cases keep their first draw, so golden/ stays bit-identical.
+        for _ in range(16):
+            if relu_margin(policy, lambda m: m.head_params(_batch_inputs(batch), train=True)) > KINK_MARGIN:
+                break
+            batch = make_batch(cfg, batch_size, g)
     # Gradients are taken wrt the low-dimensional inputs; the images' path is covered by the conv weights.
     leaves = {k: batch[k].clone().requires_grad_() for k in ("joint_states", "gripper_states", "task_emb")}
     hooked: dict[str, torch.Tensor] = {}

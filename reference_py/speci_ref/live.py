@@ -18,7 +18,6 @@ machine.
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 from pathlib import Path
 from typing import Any, Callable
@@ -27,7 +26,7 @@ import torch
 
 from . import attention, codebook, gmm, temporal
 from .config import ResolvedConfig, resolve
-from .golden import (Case, _Holder, deterministic, expanded_policy, model_case, module_case, rand,
+from .golden import (KINK_MARGIN, Case, _Holder, deterministic, expanded_policy, model_case, module_case, rand, relu_margin,
                      training_case)
 from .mode_approx import ModeApprox, reconstruct_delta
 from .perception import ResnetEncoder, SpatialSoftmax
@@ -56,26 +55,6 @@ def _gen(args: dict, offset: int = 0) -> torch.Generator:
 # ---------------------------------------------------------------------------------------------
 # modules
 # ---------------------------------------------------------------------------------------------
-
-# Inputs closer than this to a ReLU's kink (the forward tolerance at unit scale) are redrawn: there
-# the gradient is a matter of rounding. Seed 312315 put one trunk activation at 4e-7, on one side
-# of 0 in PyTorch and the other in Rust, and every gradient upstream of it differed by ~3e-2.
-KINK_MARGIN = 1e-5
-
-
-def relu_margin(module: torch.nn.Module, forward: Callable[[torch.nn.Module], Any]) -> float:
-    """The smallest |input| of any ``nn.ReLU`` in ``module`` during ``forward`` (run on a copy, so
-    BatchNorm running statistics are untouched)."""
-    probe = copy.deepcopy(module)
-    margins: list[float] = []
-    hooks = [m.register_forward_hook(lambda _m, inputs, _out: margins.append(float(inputs[0].abs().min())))
-             for m in probe.modules() if isinstance(m, torch.nn.ReLU)]
-    with torch.no_grad():
-        forward(probe)
-    for h in hooks:
-        h.remove()
-    return min(margins, default=float("inf"))
-
 
 def resnet_encoder(args: dict, tensors: dict) -> Case:
     cfg = config(args)
@@ -236,7 +215,7 @@ def gmm_head(args: dict, tensors: dict) -> Case:
 
 def model(args: dict, tensors: dict) -> Case:
     cfg = config(args)
-    return model_case(cfg.policy, cfg, args.get("tasks", 0), args["seed"], args["batch"], _params(tensors))
+    return model_case(cfg.policy, cfg, args.get("tasks", 0), args["seed"], args["batch"], _params(tensors), avoid_kinks=True)
 
 
 def train(args: dict, tensors: dict) -> Case:
