@@ -298,9 +298,7 @@ def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int, batch_size
     hooked: dict[str, torch.Tensor] = {}
     handles = [m.register_forward_hook(lambda mod, i, o, n=n: hooked.__setitem__(n, _first(o)))
                for n, m in policy.named_modules() if n in HOOKED]
-    obs = {cam: u8.float() / 255.0 for cam, u8 in batch["obs_u8"].items()}
-    obs.update(joint_states=leaves["joint_states"], gripper_states=leaves["gripper_states"])
-    b = {"obs": obs, "task_emb": leaves["task_emb"], "actions": batch["actions"]}
+    b = _batch_inputs({**batch, **leaves})
     (means, stds, logits), aux = policy.head_params(b, train=True)
     nll = gmm.gmm_nll(means, stds, logits, b["actions"])
     loss = nll + aux

@@ -333,16 +333,18 @@ fn part_boxes(ctx: &PlanContext, world: &WorldState) -> Vec<PartBox> {
     out
 }
 
-fn top_of(b: &BodyState) -> f64 {
+/// Half of a (possibly tilted) part's vertical extent.
+fn vertical_half(b: &BodyState) -> f64 {
     let h = b.half_extents();
-    let r = &b.pose.rot;
-    b.world_centre()[2] + (0..3).map(|j| h[j] * r[2][j].abs()).sum::<f64>()
+    (0..3).map(|j| h[j] * b.pose.rot[2][j].abs()).sum()
+}
+
+fn top_of(b: &BodyState) -> f64 {
+    b.world_centre()[2] + vertical_half(b)
 }
 
 fn bottom_of(b: &BodyState) -> f64 {
-    let h = b.half_extents();
-    let r = &b.pose.rot;
-    b.world_centre()[2] - (0..3).map(|j| h[j] * r[2][j].abs()).sum::<f64>()
+    b.world_centre()[2] - vertical_half(b)
 }
 
 /// The lowest part bottom above `above` over a column (a microwave's roof over its floor).
@@ -641,8 +643,8 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // those carries wait for it to hang still before lowering.
     let extent = thing.half_extents();
     let tall = thing.local_max[2] - thing.local_min[2] > 4.0 * extent[0].max(extent[1]);
-    let carry = |target: Waypoint, speed: f64| match Motion::carry(Carry, object, target, speed) {
-        Motion::Path(p) => Motion::Path(PathMotion { settle: tall, ..p }),
+    let carry = |target: Waypoint, speed: f64, settle: bool| match Motion::carry(Carry, object, target, speed) {
+        Motion::Path(p) => Motion::Path(PathMotion { settle, ..p }),
         grip => grip,
     };
     // Out of a drawer: the back of the drawer stays under the carcass even fully open, so the
@@ -669,11 +671,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
             // and [`Skill::Insert`] takes it in from there at a height fitted to how it hangs.
             let hand = [grasp.point[0] - thing.pose.pos[0], grasp.point[1] - thing.pose.pos[1]];
             let entry = MicrowaveEntry::new(&world.sites[r], place, hand);
-            let to_front = match Motion::carry(Carry, object, wp([entry.before[0], entry.before[1], carry_z], yaw), speed) {
-                Motion::Path(p) => Motion::Path(PathMotion { settle: true, ..p }),
-                grip => grip,
-            };
-            motions.push(to_front);
+            motions.push(carry(wp([entry.before[0], entry.before[1], carry_z], yaw), speed, true));
             return Ok(motions);
         }
     }
@@ -684,7 +682,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     let palm_clear = highest_under(&parts, hand_xy, [0.02, 0.09], yaw, &[object], true).map_or(f64::NEG_INFINITY, |t| t + 0.004 - PALM_ABOVE_TCP - grip_height);
     let release = release_z.max(palm_clear);
     motions.extend([
-        carry(wp([place[0], place[1], carry_z], yaw), speed),
+        carry(wp([place[0], place[1], carry_z], yaw), speed, tall),
         Motion::carry(Lower, object, wp([place[0], place[1], release], yaw), speed * 0.6),
         Motion::grip(Release, OPEN),
         Motion::to(Retreat, wp([hand_xy[0], hand_xy[1], carry_z.max(release + grip_height + 0.08)], yaw), OPEN, speed),
@@ -703,6 +701,8 @@ struct MicrowaveEntry {
     before: [f64; 2],
     /// Across the opening (horizontal unit vector, to the left seen from the front).
     lateral: [f64; 2],
+    /// The hand's horizontal offset from the object's origin once slid off the handle.
+    off_handle: [f64; 2],
 }
 
 /// How far the fingers slide along the handle to come off it after the release (m).
@@ -714,13 +714,13 @@ impl MicrowaveEntry {
         let front = horizontal(mat_vec(&site.pose.rot, [0.0, -1.0, 0.0]));
         let lateral = [-front[1], front[0]];
         let hand_dir = horizontal([hand[0], hand[1], 0.0]);
+        let off_handle = [hand[0] + hand_dir[0] * HANDLE_SLIDE_OFF, hand[1] + hand_dir[1] * HANDLE_SLIDE_OFF];
         let depth_of = |p: [f64; 2]| -dot2([p[0] - site.pose.pos[0], p[1] - site.pose.pos[1]], front);
-        let off = [place[0] + hand[0] + hand_dir[0] * HANDLE_SLIDE_OFF, place[1] + hand[1] + hand_dir[1] * HANDLE_SLIDE_OFF];
-        let too_deep = depth_of(off) - (site.half_size[1] - 0.005);
+        let too_deep = depth_of([place[0] + off_handle[0], place[1] + off_handle[1]]) - (site.half_size[1] - 0.005);
         let shallower = too_deep.max(0.0).min(depth_of([place[0], place[1]]) + site.half_size[1] - 0.01);
         let place = [place[0] + front[0] * shallower, place[1] + front[1] * shallower, place[2]];
         let out = 0.25;
-        MicrowaveEntry { place, before: [place[0] + front[0] * out, place[1] + front[1] * out], lateral }
+        MicrowaveEntry { place, before: [place[0] + front[0] * out, place[1] + front[1] * out], lateral, off_handle }
     }
 }
 
@@ -760,9 +760,7 @@ fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, regi
     ];
     // Off the handle along its length, then sideways until the open fingers clear the object's
     // side (toward the microwave's middle when the hand is straight behind or in front), out.
-    let lateral = entry.lateral;
-    let hand_dir = horizontal([hand[0], hand[1], 0.0]);
-    let off = [hand[0] + hand_dir[0] * HANDLE_SLIDE_OFF, hand[1] + hand_dir[1] * HANDLE_SLIDE_OFF];
+    let (lateral, off) = (entry.lateral, entry.off_handle);
     let side = dot2(off, lateral);
     let clear_side = extent_radius(thing) + 0.05;
     let towards_middle = if dot2([site.pose.pos[0] - place[0], site.pose.pos[1] - place[1]], lateral) >= 0.0 { 1.0 } else { -1.0 };
@@ -985,6 +983,28 @@ impl Expert {
         self.current.as_ref().map(|(s, k)| (s, *k))
     }
 
+    /// Plans again, from `world`, for the goal atoms that do not hold, if replans are left and
+    /// some atom is unmet. A plan that cannot be made (an object knocked over has no grasp)
+    /// ends the episode like a finished plan.
+    fn replan(&mut self, world: &WorldState) -> bool {
+        if self.replans >= self.config.max_replans {
+            return false;
+        }
+        let unmet: Vec<Atom> = unmet_goal(&self.task, world).cloned().collect();
+        if unmet.is_empty() {
+            return false;
+        }
+        let ctx = PlanContext { task: &self.task, scene: &self.scene };
+        let Ok(skills) = plan_atoms(&ctx, world, &unmet) else { return false };
+        if skills.is_empty() {
+            return false;
+        }
+        self.replans += 1;
+        self.idle_steps = 0;
+        self.skills = skills.into();
+        true
+    }
+
     /// The next action, or `None` once the plan is done and the settle time has passed.
     pub fn act(&mut self, obs: &Observed) -> Result<Option<[f64; 7]>, ExpertError> {
         loop {
@@ -1017,30 +1037,6 @@ impl Expert {
             self.motions = skill.motions(&ctx, obs, &mut draw)?.into();
             self.current = self.motions.front().map(|m| (skill.clone(), m.kind()));
         }
-    }
-}
-
-impl Expert {
-    /// Plans again, from `world`, for the goal atoms that do not hold, if replans are left and
-    /// some atom is unmet. A plan that cannot be made (an object knocked over has no grasp)
-    /// ends the episode like a finished plan.
-    fn replan(&mut self, world: &WorldState) -> bool {
-        if self.replans >= self.config.max_replans {
-            return false;
-        }
-        let unmet: Vec<Atom> = self.task.goal.iter().filter(|a| !world.holds(a).unwrap_or(false)).cloned().collect();
-        if unmet.is_empty() {
-            return false;
-        }
-        let ctx = PlanContext { task: &self.task, scene: &self.scene };
-        let Ok(skills) = plan_atoms(&ctx, world, &unmet) else { return false };
-        if skills.is_empty() {
-            return false;
-        }
-        self.replans += 1;
-        self.idle_steps = 0;
-        self.skills = skills.into();
-        true
     }
 }
 
@@ -1198,9 +1194,14 @@ fn skill_label(skill: &Skill) -> String {
     }
 }
 
+/// The goal atoms of `task` that do not hold in `world`.
+fn unmet_goal<'t>(task: &'t Task, world: &'t WorldState) -> impl Iterator<Item = &'t Atom> {
+    task.goal.iter().filter(|a| !world.holds(a).unwrap_or(false))
+}
+
 /// The goal atoms that do not hold in `world`, for failure reports (`(In bowl drawer_region)`).
 fn unmet_atoms(task: &Task, world: &WorldState) -> String {
-    let unmet: Vec<String> = task.goal.iter().filter(|a| !world.holds(a).unwrap_or(false)).map(Atom::to_string).collect();
+    let unmet: Vec<String> = unmet_goal(task, world).map(Atom::to_string).collect();
     if unmet.is_empty() { "every atom holds at the last step".to_owned() } else { unmet.join(" ") }
 }
 
@@ -1265,4 +1266,3 @@ pub fn write_atomic(path: &std::path::Path, text: &str) -> std::io::Result<()> {
     std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, path)
 }
-

@@ -39,6 +39,7 @@ use super::env::{goal_holds, render_cameras, step_result, validate_action, Env, 
 use super::interface::{home_ee_pose, CameraSpec, FrameRenderer, Observation, ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT};
 use super::mjcf::{self, free_joint_name, is_fixture, MjcfError, GRIPPER};
 use super::predicates::{Mat3, Pose, Vec3, WorldState};
+use super::primitives::mat_mul;
 use super::scene::{joint_key, Layout, PlacedBody, Primitive, Scene, SceneError, VisualPrim};
 use super::suites::Task;
 use mujoco_rs::prelude::*;
@@ -564,9 +565,7 @@ fn mat3(m: &[f64; 9]) -> Mat3 {
     [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]]
 }
 
-fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    super::primitives::mat_mul(a, b)
-}
+
 
 /// The rotation by the rotation vector `v` (axis times angle, radians).
 pub fn rotation_vector(v: Vec3) -> Mat3 {

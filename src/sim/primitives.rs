@@ -281,7 +281,8 @@ pub fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
     [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
 }
 
-/// Written out (opt-level 1: see `scene.rs`'s `mat_mul`).
+/// The product written out: this crate builds at opt-level 1, where an iterator sum per entry
+/// cost a fifth of the arm's inverse kinematics (the same sums, in the same order).
 #[inline]
 pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
     let row = |i: usize| [0, 1, 2].map(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]);

@@ -34,7 +34,7 @@
 use super::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
 use super::physics::{axis_angle_mat, from_rapier, inverse, mat_vec, to_rapier, SimWorld, GRIPPER_GROUP, SUBSTEPS_PER_CONTROL};
 use super::predicates::{Pose, Vec3};
-use super::primitives::rotation_log;
+use super::primitives::{mat_mul, rotation_log};
 use super::scene::{compose, Primitive};
 use rapier3d::math::Vector;
 use rapier3d::prelude::*;
@@ -422,9 +422,7 @@ fn rotation_angle(r: &super::predicates::Mat3) -> f64 {
     ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
 }
 
-fn mat_mul(a: &super::predicates::Mat3, b: &super::predicates::Mat3) -> super::predicates::Mat3 {
-    compose(&Pose { pos: [0.0; 3], rot: *a }, &Pose { pos: [0.0; 3], rot: *b }).rot
-}
+
 
 /// The rotation of a rotation vector (axis times angle).
 pub fn rotation_exp(omega: Vec3) -> super::predicates::Mat3 {

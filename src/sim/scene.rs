@@ -23,6 +23,7 @@
 
 use super::bddl::{Atom, PredicateKind};
 use super::predicates::{boxes_within, Articulation, ArticulationModel, BodyState, Mat3, Pose, SiteState, Vec3, WorldState};
+use super::primitives::mat_mul;
 use super::rng::{hash_name, SplitMix64};
 use super::suites::{ProblemClass, Task};
 use std::collections::BTreeMap;
@@ -165,14 +166,6 @@ fn axis_angle(axis: Vec3, angle: f64) -> Mat3 {
 #[inline]
 fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
     [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
-}
-
-/// The product written out: this crate builds at opt-level 1, where an iterator sum per entry
-/// cost a fifth of the arm's inverse kinematics (the same sums, in the same order).
-#[inline]
-fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let row = |i: usize| [0, 1, 2].map(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]);
-    [row(0), row(1), row(2)]
 }
 
 /// `outer` composed with `inner` (inner expressed in outer's frame).
