@@ -5,7 +5,9 @@
 //! - a box dropped from 10 cm: rest heights (each near the analytic table height);
 //! - an open-loop action sequence in free space: end-effector poses (Rapier's palm is
 //!   kinematic and exact, MuJoCo's is servoed, so they differ by the servo's tracking error);
-//! - a drawer pushed shut by the fingertips: both stop at the joint's upper limit;
+//! - a drawer pushed shut by the fingertips: both stop at the joint's upper limit when Rapier
+//!   runs the same force-limited palm as MuJoCo (its default kinematic palm does not: the
+//!   ignored test);
 //! - a scripted grasp of a box: both lift it;
 //! - the scripted expert (`sim::expert`, through the `Env` of each backend) on a sample of
 //!   tasks at seed 0 (`EXPERT_SAMPLE`): both reach the goal.
@@ -18,6 +20,8 @@
 //! 0.0139 vs 0.0117 (limit 0.01), but once the fingertips withdraw Rapier's drawer follows
 //! them out to q = -0.026 (MuJoCo's stays at 0.0100): the Rapier fingers drag the drawer
 //! they pushed, so `pushed_drawer_stops_at_the_limit_in_both` fails on the Rapier side.
+//! 2026-12-17: with Rapier's servoed palm and 4 extra solver iterations on the drawer's
+//! island, released at 0.00982 (aim at the stop) and 0.00988 (3 cm past it).
 #![cfg(feature = "mujoco")]
 
 use speci::sim::bddl::Problem;
@@ -25,7 +29,7 @@ use speci::sim::interface::{home_ee_pose, CONTROL_HZ, MAX_DELTA_POS, MAX_DELTA_R
 use speci::sim::mujoco_backend::{axis_angle_of, MujocoEnv};
 use speci::sim::physics::{PhysicsConfig, SimWorld};
 use speci::sim::predicates::{Mat3, Pose, Vec3, WorldState};
-use speci::sim::robot::{Gripper, GripperConfig};
+use speci::sim::robot::{Gripper, GripperConfig, PalmModel};
 use speci::sim::scene::{compose, Layout, Scene};
 use speci::sim::suites::{SuiteId, Task};
 use std::path::PathBuf;
@@ -57,8 +61,12 @@ struct Rapier {
 
 impl Rapier {
     fn new(scene: &Scene, layout: &Layout) -> Self {
-        let mut world = SimWorld::build(scene, layout, PhysicsConfig::default()).unwrap();
-        let gripper = Gripper::new(&mut world, home_ee_pose(&scene.workspace), scene.workspace.offset[2], GripperConfig::default());
+        Self::with(scene, layout, PhysicsConfig::default(), GripperConfig::default())
+    }
+
+    fn with(scene: &Scene, layout: &Layout, physics: PhysicsConfig, gripper: GripperConfig) -> Self {
+        let mut world = SimWorld::build(scene, layout, physics).unwrap();
+        let gripper = Gripper::new(&mut world, home_ee_pose(&scene.workspace), scene.workspace.offset[2], gripper);
         Rapier { scene: scene.clone(), world, gripper }
     }
 }
@@ -188,10 +196,10 @@ fn free_space_actions_move_both_grippers_alike() {
     assert!(worst.0 < 0.01 && worst.1 < 0.05, "{worst:?}");
 }
 
-#[test]
-#[ignore = "open disagreement (issue 3): Rapier's kinematic palm pushes with unbounded force, so its fingertips pass through the 4 mm drawer front held at its stop and hook it on the way back (q = -0.026; MuJoCo's force-limited palm leaves it at the 0.0100 stop). `robot::PalmModel::Servoed` (MuJoCo's servo) gives 0.00916, 0.84 mm short of the stop, and is not yet the default. Tried in session 5, not kept: a 12 mm drawer front (against the pads passing the 4 mm plate's mid-plane in one substep) leaves 0.72 mm with the servoed palm and does nothing with the kinematic one; stalling the kinematic palm once contacts push back with > 40 N passes when aiming at the stop but hooks the drawer (q = -0.033) when aiming 3 cm past it"]
-fn pushed_drawer_stops_at_the_limit_in_both() {
-    let (scene, layout) = cabinet_scene();
+/// Pushes the top drawer shut with the closed fingertips, aiming the TCP `overdrive` past the
+/// closed front (the pads reach 6 mm past the TCP), then withdraws 5 cm; the drawer's joint
+/// value after the push and after the withdrawal.
+fn push_drawer(b: &mut dyn Backend, scene: &Scene, layout: &Layout, overdrive: f64) -> (f64, f64) {
     let key = "wooden_cabinet_1/top_level";
     let q0 = layout.joints[key];
     let upper = scene.models["wooden_cabinet_1"].joints().next().unwrap().range[1];
@@ -201,23 +209,44 @@ fn pushed_drawer_stops_at_the_limit_in_both() {
     let (s, c) = std::f64::consts::FRAC_PI_2.sin_cos();
     let poke = mat_mul(&[[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]], &home.rot);
     let approach = at([0.0033, -0.093 + q0 - 0.08, 0.166]);
-    let push = |b: &mut dyn Backend, overdrive: f64| {
-        drive(b, [approach[0], approach[1], approach[2] + 0.2], &home.rot, 1.0, 30);
-        drive(b, [approach[0], approach[1], approach[2] + 0.2], &poke, 1.0, 20);
-        drive(b, approach, &poke, 1.0, 30);
-        drive(b, at([0.0033, -0.0762 + upper + overdrive, 0.166]), &poke, 1.0, 40);
-        let pushed = b.state().joints[key];
-        drive(b, at([0.0033, -0.0762 + upper - 0.05, 0.166]), &poke, 1.0, 20);
-        (pushed, b.state().joints[key])
-    };
-    // Aiming the fingertips exactly at the closed position, and 3 cm past it (a policy
-    // overshooting): either way the released drawer must rest at its stop.
+    drive(b, [approach[0], approach[1], approach[2] + 0.2], &home.rot, 1.0, 30);
+    drive(b, [approach[0], approach[1], approach[2] + 0.2], &poke, 1.0, 20);
+    drive(b, approach, &poke, 1.0, 30);
+    drive(b, at([0.0033, -0.0762 + upper + overdrive, 0.166]), &poke, 1.0, 40);
+    let pushed = b.state().joints[key];
+    drive(b, at([0.0033, -0.0762 + upper - 0.05, 0.166]), &poke, 1.0, 20);
+    (pushed, b.state().joints[key])
+}
+
+/// Aiming exactly at the closed position and 3 cm past it (a policy overshooting), MuJoCo's
+/// and `rapier`'s released drawers must both rest within 0.5 mm of the stop.
+fn drawer_rests_at_the_stop(rapier: impl Fn(&Scene, &Layout) -> Rapier) {
+    let (scene, layout) = cabinet_scene();
+    let upper = scene.models["wooden_cabinet_1"].joints().next().unwrap().range[1];
     for overdrive in [0.0, 0.03] {
-        let (pm, qm) = push(&mut MujocoEnv::new(&scene, &layout).unwrap(), overdrive);
-        let (pr, qr) = push(&mut Rapier::new(&scene, &layout), overdrive);
-        println!("drawer (aim {overdrive} m past the stop): from {q0:.4}; pushed MuJoCo {pm:.5}, Rapier {pr:.5}; released MuJoCo {qm:.5}, Rapier {qr:.5}; limit {upper}");
+        let (pm, qm) = push_drawer(&mut MujocoEnv::new(&scene, &layout).unwrap(), &scene, &layout, overdrive);
+        let (pr, qr) = push_drawer(&mut rapier(&scene, &layout), &scene, &layout, overdrive);
+        println!("drawer (aim {overdrive} m past the stop): pushed MuJoCo {pm:.5}, Rapier {pr:.5}; released MuJoCo {qm:.5}, Rapier {qr:.5}; limit {upper}");
         assert!((qm - upper).abs() < 0.0005 && (qr - upper).abs() < 0.0005, "overdrive {overdrive}: MuJoCo {qm}, Rapier {qr}");
     }
+}
+
+/// The default Rapier configuration: kinematic palm, 4 solver iterations.
+#[test]
+#[ignore = "open disagreement (issue 3): Rapier's default kinematic palm pushes with unbounded force, so its fingertips pass through the 4 mm drawer front held at its stop and hook it on the way back (released at q = -0.026; MuJoCo's force-limited palm leaves it at the 0.0100 stop). With the force-limited configuration both agree (`pushed_drawer_stops_at_the_limit_with_a_force_limited_palm`), but that palm is not the default: with it the experts fail 6 of 40 tasks (`speci experts --palm servoed`), the same 6 as in MuJoCo"]
+fn pushed_drawer_stops_at_the_limit_in_both() {
+    drawer_rests_at_the_stop(Rapier::new);
+}
+
+/// The same physics on both sides: Rapier's servoed palm is the MuJoCo backend's force- and
+/// torque-limited servo, and 4 extra solver iterations on the drawer's island let the contact
+/// and the stop converge (measured 2026-12-17: released at 0.00982 and 0.00988; with the
+/// default 4 iterations 0.00916, the drawer leaving the stop with its chatter's velocity).
+#[test]
+fn pushed_drawer_stops_at_the_limit_with_a_force_limited_palm() {
+    let physics = PhysicsConfig { articulation_extra_iterations: 4, ..PhysicsConfig::default() };
+    let gripper = GripperConfig { palm: PalmModel::Servoed, ..GripperConfig::default() };
+    drawer_rests_at_the_stop(|scene, layout| Rapier::with(scene, layout, physics, gripper));
 }
 
 #[test]

@@ -207,6 +207,14 @@ struct ExpertsArgs {
     /// Tie grasped objects to the palm (the env's attach-on-grasp switch; Rapier only).
     #[arg(long)]
     attach: bool,
+    /// How the Rapier palm follows the actions: `kinematic` (exact, unbounded force) or
+    /// `servoed` (force-limited; the MuJoCo backend's palm always is). See `sim::robot::PalmModel`.
+    #[arg(long, value_enum, default_value_t = PalmChoice::Kinematic)]
+    palm: PalmChoice,
+    /// Solver iterations added for the islands holding a drawer, door or knob (Rapier only;
+    /// `sim::physics::PhysicsConfig::articulation_extra_iterations`).
+    #[arg(long, default_value_t = speci::sim::physics::PhysicsConfig::default().articulation_extra_iterations)]
+    articulation_extra_iterations: usize,
     /// Times an expert may plan again for the goal atoms still unmet once its plan is done
     /// (0: first plans only; the table's `replanned` column counts the successes that needed it).
     #[arg(long, default_value_t = speci::sim::expert::ExpertConfig::default().max_replans)]
@@ -223,6 +231,22 @@ struct ExpertsArgs {
     /// for --backend mujoco, so one backend's table never overwrites the other's).
     #[arg(long)]
     out: Option<PathBuf>,
+}
+
+/// `sim::robot::PalmModel` on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum PalmChoice {
+    Kinematic,
+    Servoed,
+}
+
+impl From<PalmChoice> for speci::sim::robot::PalmModel {
+    fn from(p: PalmChoice) -> Self {
+        match p {
+            PalmChoice::Kinematic => speci::sim::robot::PalmModel::Kinematic,
+            PalmChoice::Servoed => speci::sim::robot::PalmModel::Servoed,
+        }
+    }
 }
 
 /// Which simulator runs an environment.
@@ -581,6 +605,8 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
     let mut config = EnvConfig::default();
     config.gripper.attach_on_grasp = args.attach;
+    config.gripper.palm = args.palm.into();
+    config.physics.articulation_extra_iterations = args.articulation_extra_iterations;
     anyhow::ensure!(!(args.attach && args.backend == SimBackend::Mujoco), "--attach: the attach-on-grasp rule exists only in the Rapier backend");
     let expert_config = speci::sim::expert::ExpertConfig { max_replans: args.max_replans, ..Default::default() };
     if args.trace {

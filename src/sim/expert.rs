@@ -1143,6 +1143,12 @@ fn rollout<E: super::env::Env + ?Sized>(
 /// one) and the joints the goal reads (`speci experts --trace`).
 pub fn trace_line(task: &Task, world: &WorldState, step: usize, running: &str, ee: &Pose) -> String {
     let mut line = format!("step {step:4} {running:<40} ee [{:.3} {:.3} {:.3}]", ee.pos[0], ee.pos[1], ee.pos[2]);
+    // What the hand touches: a blocked servoed palm shows here as contacts that should not be.
+    let gripper = super::robot::GRIPPER_BODY;
+    let touched: Vec<&str> = world.contacts.iter().filter_map(|(a, b)| if a == gripper { Some(b.as_str()) } else if b == gripper { Some(a.as_str()) } else { None }).collect();
+    if !touched.is_empty() {
+        line += &format!(" touching {}", touched.join(", "));
+    }
     for atom in &task.goal {
         let holds = world.holds(atom).unwrap_or(false);
         line += &format!("\n    {} {atom}", if holds { "ok " } else { "not" });

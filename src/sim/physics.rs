@@ -65,6 +65,15 @@ pub struct PhysicsConfig {
     pub contact_frequency: f64,
     /// Rapier's exact per-point Coulomb friction instead of its simplified patch model.
     pub coulomb_friction: bool,
+    /// Solver iterations added to Rapier's 4 for the islands that hold an articulated link
+    /// (a drawer, door or knob: Rapier's per-body `additional_solver_iterations`). A hand
+    /// pressing a drawer against its stop couples a soft contact to the stiff limit, which 4
+    /// iterations do not converge: the drawer chatters at the stop and leaves it with the
+    /// chatter's velocity when the hand withdraws (the servoed palm's drawer ends 0.84 mm back
+    /// out, `tests/sim_crosscheck.rs`; with 4 more, 0.12-0.18 mm). 0 by default: with the
+    /// kinematic palm the better-converged contacts stop giving way where the drawer experts
+    /// rely on it, and libero_10 3 drops from 49/50 to 46/50 (`speci experts --seeds 50`).
+    pub articulation_extra_iterations: usize,
 }
 
 impl Default for PhysicsConfig {
@@ -81,6 +90,7 @@ impl Default for PhysicsConfig {
             contact_distance: 0.002,
             contact_frequency: 120.0,
             coulomb_friction: false,
+            articulation_extra_iterations: 0,
         }
     }
 }
@@ -290,7 +300,8 @@ impl SimWorld {
                 None => (RigidBodyBuilder::dynamic(), pose),
                 Some(j) => {
                     let q = layout.joints.get(&joint_key(name, j.name)).copied().unwrap_or(0.0);
-                    (RigidBodyBuilder::dynamic(), super::scene::compose(&pose, &joint_transform(j, q)))
+                    let builder = RigidBodyBuilder::dynamic().additional_solver_iterations(self.config.articulation_extra_iterations);
+                    (builder, super::scene::compose(&pose, &joint_transform(j, q)))
                 }
             };
             let handle = self.physics.insert_body(builder.pose(to_rapier(&world_pose)));
