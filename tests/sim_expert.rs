@@ -77,11 +77,13 @@ fn a_plate_too_wide_to_pinch_is_pushed() {
     assert_eq!(kinds, [vec![Reach, Descend, Push, Retreat]]);
 }
 
+/// The middle drawer's handle is pinched top and bottom by the horizontal hand (closed, opened
+/// part way, brought in from the front, closed on the handle), then pulled.
 #[test]
 fn open_a_drawer_pulls_its_handle() {
     let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 0);
     assert_eq!(skills, [Skill::OpenDrawer { region: s("wooden_cabinet_1_middle_region") }]);
-    assert_eq!(kinds, [vec![Reach, Descend, Grasp, Pull, Release, Retreat]]);
+    assert_eq!(kinds, [vec![Grasp, Preshape, Reach, Descend, Grasp, Pull, Release, Retreat]]);
 }
 
 /// `open the top drawer and put the bowl inside`: the drawer is opened first; where the opened

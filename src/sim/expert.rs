@@ -23,7 +23,7 @@
 
 use super::bddl::{Atom, PredicateKind};
 use super::predicates::{ArticulationModel, BodyState, Pose, Vec3, WorldState};
-use super::primitives::{
+use super::primitives::{hand_pointing, FINGER_OPENING_PER_STEP, HOLD, 
     hand_yaw, mat_vec, step_motion, sub, yaw_for_finger_axis, Motion, MotionState, Observed, PathMotion, PrimitiveKind, StopWhen, Waypoint,
     CLOSE, OPEN,
 };
@@ -134,6 +134,14 @@ impl PlanContext<'_> {
         let r = self.task.region(region)?;
         let model = self.scene.models.get(&r.target)?;
         model.sites.iter().find(|s| s.name == r.name).map(|s| (r.target.as_str(), s))
+    }
+
+    /// Whether a drawer's handle is too low to pinch with the hand horizontal: its palm
+    /// reaches 9 cm below the TCP, and fixtures stand on the workspace surface.
+    fn drawer_handle_is_low(&self, region: &str) -> bool {
+        let Some((body, site)) = self.site_of(region) else { return false };
+        let handle = self.scene.models[body].links[site.link].parts.iter().find(|p| p.name == "handle");
+        handle.is_some_and(|h| h.centre[2] < 0.095)
     }
 
     /// The joint moving a region's link (a drawer's slide), if any.
@@ -255,10 +263,19 @@ fn staging_spot(ctx: &PlanContext, world: &WorldState, key: &str, open_q: f64, o
     None
 }
 
-/// Whether the palm column over grasp `g` is clear of every movable part but `object`'s.
+/// Whether the palm column over grasp `g` is clear of every part but `object`'s: fixtures
+/// included, as a force-limited hand stalls on a wine rack beside a bowl.
 fn palm_clear(parts: &[PartBox], object: &str, g: &Grasp) -> bool {
     let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
-    highest_under(parts, [g.point[0], g.point[1]], [0.03, 0.1], yaw, &[object], true).is_none_or(|top| top < g.point[2] + PALM_ABOVE_TCP)
+    highest_under(parts, [g.point[0], g.point[1]], [0.03, 0.1], yaw, &[object], false).is_none_or(|top| top < g.point[2] + PALM_ABOVE_TCP)
+}
+
+/// Whether the palm box (5 mm margin) of a hand with its TCP at `tcp` and yaw `yaw`, pointing
+/// down, overlaps any part but those of `skip`.
+fn palm_hits(parts: &[PartBox], tcp: Vec3, yaw: f64, skip: &[&str]) -> bool {
+    let half = [0.025, 0.095, 0.033];
+    let palm = BodyState::centred(Pose::with_yaw([tcp[0], tcp[1], tcp[2] + PALM_ABOVE_TCP + 0.028], yaw), half);
+    parts.iter().any(|p| !skip.contains(&p.body.as_str()) && super::predicates::boxes_within(&palm, &p.state, 0.0))
 }
 
 /// Whether both open fingers of grasp `g`, moved by `shift`, land on nothing but `object`: a
@@ -424,6 +441,21 @@ pub fn grasp_candidates(model: &Model, body: &BodyState) -> Vec<Grasp> {
     single_grasp(model, body).into_iter().collect()
 }
 
+/// `g` moved along a one-part box's long side, half and all the way to where the pads stay
+/// 5 mm inside its ends: the 18 cm palm, lying along the finger axis, then clears a neighbour
+/// standing off one end (a tomato sauce can beside the cream cheese). Boxes only: a cylinder
+/// pinched off its axis is held by a narrower chord.
+fn shifted_grasps(model: &Model, g: &Grasp) -> Vec<Grasp> {
+    let Some([part]) = model.links.first().map(|l| l.parts.as_slice()) else { return vec![] };
+    let Primitive::Box { half } = part.primitive else { return vec![] };
+    let reach = half[0].max(half[1]) - 0.015;
+    if part.name != "body" || reach < 0.01 {
+        return vec![];
+    }
+    let along = [-g.finger_axis[1], g.finger_axis[0]];
+    [-0.5, 0.5, -1.0, 1.0].map(|f| Grasp { point: [g.point[0] + along[0] * f * reach, g.point[1] + along[1] * f * reach, g.point[2]], ..*g }).to_vec()
+}
+
 fn single_grasp(model: &Model, body: &BodyState) -> Option<Grasp> {
     let parts = &model.links.first()?.parts;
     let pose = &body.pose;
@@ -487,7 +519,8 @@ impl Skill {
             }
             Skill::Insert { .. } => vec![Lower, Carry, Lower, Release, Retreat, Retreat],
             Skill::PushTo { .. } => vec![Reach, Descend, Push, Retreat],
-            Skill::OpenDrawer { .. } => vec![Reach, Descend, Grasp, Pull, Release, Retreat],
+            Skill::OpenDrawer { region } if ctx.drawer_handle_is_low(region) => vec![Reach, Descend, Grasp, Pull, Release, Retreat],
+            Skill::OpenDrawer { .. } => vec![Grasp, Preshape, Reach, Descend, Grasp, Pull, Release, Retreat],
             Skill::CloseDrawer { .. } => vec![Reach, Descend, Push, Retreat],
             Skill::CloseDoor { .. } | Skill::OpenDoor { .. } => vec![Reach, Descend, Swing, Retreat],
             Skill::TurnKnob { .. } => vec![Reach, Descend, Grasp, Turn, Release, Retreat],
@@ -522,7 +555,7 @@ fn body<'w>(ctx: &PlanContext, world: &'w WorldState, name: &str) -> Result<&'w 
 }
 
 fn wp(pos: Vec3, yaw: f64) -> Waypoint {
-    Waypoint { pos, yaw }
+    Waypoint::down(pos, yaw)
 }
 
 /// The highest top of anything but `skip` (the carried object), for carrying over it.
@@ -549,7 +582,7 @@ fn place_point(ctx: &PlanContext, world: &WorldState, parts: &[PartBox], draw: &
             if let Some((_, j)) = ctx.region_joint(region) {
                 // A drawer: put the object as far out as it fits, clear of the carcass.
                 let out_dir = j.axis.map(|a| -a);
-                let shift = site.half_size[1] - radius - 0.012;
+                let shift = (site.half_size[1] - radius - 0.012).max(drawer_clearance_shift(parts, site, thing, object));
                 local = [out_dir[0] * shift.max(0.0), out_dir[1] * shift.max(0.0)];
             } else {
                 for i in 0..2 {
@@ -591,6 +624,44 @@ fn place_point(ctx: &PlanContext, world: &WorldState, parts: &[PartBox], draw: &
     Ok(([xy[0], xy[1], support], surface))
 }
 
+/// How far out of an open drawer's region centre (m, along the pull) an object must go down so
+/// that its back clears what hangs over the drawer (the drawer above, its handle), 6 mm to
+/// spare; at most as far as the drawer's front wall leaves it room (4 mm), and never past the
+/// region's edge. A 10.7 cm bowl lowered at the centre of the open bottom drawer caught the
+/// middle drawer's handle and landed on its side.
+fn drawer_clearance_shift(parts: &[PartBox], site: &super::predicates::SiteState, thing: &BodyState, object: &str) -> f64 {
+    let out = mat_vec(&site.pose.rot, [0.0, -1.0, 0.0]);
+    let across = mat_vec(&site.pose.rot, [1.0, 0.0, 0.0]);
+    let centre = site.pose.pos;
+    let region_top = centre[2] + site.half_size[2];
+    let rel = |p: Vec3, dir: Vec3| (0..3).map(|i| (p[i] - centre[i]) * dir[i]).sum::<f64>();
+    // A part's centre and half extent along a horizontal direction, relative to the region.
+    let span = |b: &BodyState, dir: Vec3| {
+        let h = b.half_extents();
+        let reach: f64 = (0..3).map(|j| h[j] * (0..3).map(|i| b.pose.rot[i][j] * dir[i]).sum::<f64>().abs()).sum();
+        (rel(b.world_centre(), dir), reach)
+    };
+    let (_, own) = span(thing, out);
+    let (_, own_across) = span(thing, across);
+    let beside = |b: &BodyState| {
+        let (c, r) = span(b, across);
+        (c.abs() - r) < site.half_size[0].max(own_across)
+    };
+    let nearby = parts.iter().filter(|p| p.body != object && beside(&p.state));
+    let mut needed = f64::NEG_INFINITY;
+    let mut room = site.half_size[1] - 0.005;
+    for p in nearby {
+        let (c, r) = span(&p.state, out);
+        if bottom_of(&p.state) > region_top - 0.002 {
+            needed = needed.max(c + r + own + 0.006);
+        } else if top_of(&p.state) > centre[2] && c > 0.0 && c - r > 0.02 {
+            // A wall out in front of the centre, standing across the drawer: the front wall.
+            room = room.min(c - r - own - 0.004);
+        }
+    }
+    if needed == f64::NEG_INFINITY { 0.0 } else { needed.min(room) }
+}
+
 /// The horizontal radius an object needs (its footprint's half diagonal, at most 1.2 times
 /// its longer half side: round things are not boxes).
 fn extent_radius(thing: &BodyState) -> f64 {
@@ -630,7 +701,8 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // and where it is put down.
     let to_place = [place[0] - thing.pose.pos[0], place[1] - thing.pose.pos[1], place[2] + RELEASE_DROP - thing.pose.pos[2]];
     let clear = |g: &Grasp| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true) && fingers_clear(&parts, object, g, to_place, false);
-    let grasp = candidates.iter().find(|g| clear(g)).or(candidates.first()).copied().ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
+    let shifted = || candidates.iter().flat_map(|g| shifted_grasps(model, g)).find(|g| clear(g));
+    let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
     let grip_height = grasp.point[2] - thing.pose.pos[2];
@@ -787,9 +859,16 @@ fn push_to(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, reg
     let behind = radius + 0.02;
     let surface = ctx.scene.workspace.offset[2];
     let z = surface + PADS_BELOW_TCP + 0.006;
-    let yaw = yaw_for_finger_axis([-d[1], d[0]], hand_yaw(&obs.ee.rot));
     let from = [start[0] - d[0] * behind, start[1] - d[1] * behind];
     let to = [target[0] - d[0] * (radius + 0.01), target[1] - d[1] * (radius + 0.01)];
+    // The 18 cm palm lies along the finger axis, across the push; when that puts it into
+    // something standing behind the object (a cabinet's drawer handle: a force-limited hand
+    // stalls on it) the hand turns, up to along the push, where the palm passes over the object.
+    let parts = part_boxes(ctx, world);
+    let across = yaw_for_finger_axis([-d[1], d[0]], hand_yaw(&obs.ee.rot));
+    let palm_clear = |yaw: f64| [from, to].iter().all(|xy| !palm_hits(&parts, [xy[0], xy[1], z], yaw, &[object]));
+    let turns = [0.0, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.0, -4.0, 6.0].map(|k| k * std::f64::consts::PI / 12.0);
+    let yaw = turns.iter().map(|t| across + t).find(|&y| palm_clear(y)).unwrap_or(across);
     let speed = draw.speed * 0.6;
     Ok(vec![
         Motion::to(Reach, wp([from[0], from[1], z + 0.1 + draw.up()], yaw), CLOSE, draw.speed),
@@ -798,6 +877,9 @@ fn push_to(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, reg
         Motion::to(Retreat, wp([to[0] - d[0] * 0.03, to[1] - d[1] * 0.03, z + 0.1], yaw), CLOSE, draw.speed),
     ])
 }
+
+/// How far each finger opens (m) before pinching a drawer handle from the front.
+const DRAWER_PINCH_OPENING: f64 = 0.015;
 
 /// A drawer's handle (world position) and the world direction that pulls the drawer out.
 fn drawer_handle(ctx: &PlanContext, world: &WorldState, region: &str) -> Result<(String, Vec3, [f64; 2], f64, String), ExpertError> {
@@ -822,8 +904,10 @@ fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open
     let speed = draw.speed;
     let grip = [handle[0], handle[1], handle[2] + 0.006];
     let along = |p: Vec3, d: f64, dz: f64| [p[0] + out[0] * d, p[1] + out[1] * d, p[2] + dz];
-    if open {
-        // Pull to the joint's limit (-0.16) and a little past, stopping once fully open.
+    if open && ctx.drawer_handle_is_low(region) {
+        // From above (a bottom drawer's handle; the inner finger then goes into the drawer
+        // front's gap, which works only as long as the contacts give way). Pull to the joint's
+        // limit (-0.16) and a little past, stopping once fully open.
         let pull = q + 0.17;
         Ok(vec![
             Motion::to(Reach, wp(along(grip, 0.0, 0.08 + draw.up()), yaw), OPEN, speed),
@@ -833,13 +917,40 @@ fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open
             Motion::grip(Release, OPEN),
             Motion::to(Retreat, wp(along(grip, pull + 0.03, 0.1), yaw), OPEN, speed),
         ])
-    } else {
-        // Push the front with the closed fingers from outside until closed (q > 0.003).
+    } else if open {
+        // The hand horizontal, pointing into the cabinet, pinches the handle top and bottom:
+        // from above, the inner finger would have to pass through the drawer above (or the
+        // carcass top, which overhangs the top drawer's handle by 1.6 cm). The fingers open
+        // 1.5 cm each, so the upper one stays under that overhang (2.6 cm above the handle)
+        // while the pads close on the 1.2 cm handle. The pad tips stop 3 mm short of the front.
+        let pinch = hand_pointing([-out[0], -out[1]], true);
+        let pitched = |pos: Vec3| Waypoint::oriented(pos, pinch);
+        let grip = along(handle, 0.003, 0.0);
+        let pull = q + 0.17;
+        let preshape = (DRAWER_PINCH_OPENING / FINGER_OPENING_PER_STEP).round() as usize;
         Ok(vec![
-            Motion::to(Reach, wp(along(grip, 0.08, 0.05 + draw.up()), yaw), CLOSE, speed),
-            Motion::to(Descend, wp(along(grip, 0.03, -0.016), yaw), CLOSE, speed * 0.6),
-            Motion::Path(PathMotion { kind: Push, path: vec![wp(along(grip, q - 0.03, -0.016), yaw)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointAbove(key, 0.004)) }),
-            Motion::to(Retreat, wp(along(grip, 0.1, 0.08), yaw), CLOSE, speed),
+            Motion::grip(Grasp, CLOSE),
+            Motion::preshape(preshape),
+            Motion::to(Reach, pitched(along(grip, 0.14, 0.06 + draw.up())), HOLD, speed),
+            Motion::Path(PathMotion { kind: Descend, path: vec![pitched(along(grip, 0.08, 0.0)), pitched(grip)], object: None, gripper: HOLD, tolerance: 0.003, speed: speed * 0.5, steps_per_waypoint: 40, settle: false, stop: None }),
+            Motion::grip(Grasp, CLOSE),
+            Motion::Path(PathMotion { kind: Pull, path: vec![pitched(along(grip, pull, 0.0))], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointBelow(key, -0.155)) }),
+            Motion::grip(Release, OPEN),
+            Motion::Path(PathMotion { kind: Retreat, path: vec![pitched(along(grip, pull + 0.08, 0.0)), wp(along(grip, pull + 0.1, 0.12), yaw)], object: None, gripper: OPEN, tolerance: 0.006, speed, steps_per_waypoint: 40, settle: false, stop: None }),
+        ])
+    } else {
+        // Push the handle with the closed fingertips, the hand horizontal and its fingers
+        // level, until closed (q > 0.004). Pointing down, the hand's palm (5.6 cm tall, 4.6 cm
+        // above the fingertips) would run into the drawer above before this one is shut;
+        // pointing in, it stays 4.6 cm out in front, 2 cm above and below the handle.
+        let push = Waypoint::oriented;
+        let rot = hand_pointing([-out[0], -out[1]], false);
+        let tcp = along(handle, 0.008 + 0.006, 0.0);
+        Ok(vec![
+            Motion::to(Reach, push(along(tcp, 0.12, 0.04 + draw.up()), rot), CLOSE, speed),
+            Motion::to(Descend, push(along(tcp, 0.02, 0.0), rot), CLOSE, speed * 0.6),
+            Motion::Path(PathMotion { kind: Push, path: vec![push(along(tcp, q - 0.03, 0.0), rot)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointAbove(key, 0.004)) }),
+            Motion::Path(PathMotion { kind: Retreat, path: vec![push(along(tcp, 0.1, 0.0), rot), wp(along(tcp, 0.12, 0.1), yaw)], object: None, gripper: CLOSE, tolerance: 0.006, speed, steps_per_waypoint: 40, settle: false, stop: None }),
         ])
     }
 }

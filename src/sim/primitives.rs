@@ -30,6 +30,11 @@ const SETTLED_OFFSET: f64 = 0.0015;
 pub const MAX_SETTLE_STEPS: usize = 10;
 /// A full stroke takes 8 control steps (`robot.rs`): closing waits at least this long.
 const GRIP_MIN_STEPS: usize = 6;
+/// How far one control step of opening moves each finger (m): robosuite's command changes by
+/// 0.01 per physics step, 25 per control step, over a command range of 2 for the 4 cm stroke.
+pub const FINGER_OPENING_PER_STEP: f64 = 0.04 * 0.25 / 2.0;
+/// Hold the gripper command where it is.
+pub const HOLD: f64 = 0.0;
 
 /// What a primitive is, for plans, logs and tests.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
@@ -38,6 +43,8 @@ pub enum PrimitiveKind {
     Reach,
     /// Move down (or in) to the contact point.
     Descend,
+    /// Set the fingers to a partial opening (fixed steps of the gripper's opening speed).
+    Preshape,
     /// Close the fingers and wait until they stop.
     Grasp,
     /// Raise the held object to carrying height.
@@ -60,12 +67,44 @@ pub enum PrimitiveKind {
     Turn,
 }
 
-/// A target pose: a position and the hand's yaw about world z (0 = [`HAND_DOWN`]).
+/// A target pose: a position and the hand's yaw about world z (0 = [`HAND_DOWN`]), or, for a
+/// hand that does not point down (pinching a drawer handle from the front), a full rotation.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Waypoint {
     pub pos: Vec3,
     pub yaw: f64,
+    /// `Some`: the hand's rotation, and `yaw` is ignored.
+    pub rot: Option<Mat3>,
 }
+
+impl Waypoint {
+    /// The hand pointing down at `yaw`.
+    pub fn down(pos: Vec3, yaw: f64) -> Self {
+        Waypoint { pos, yaw, rot: None }
+    }
+
+    /// The hand at `pos` with rotation `rot`.
+    pub fn oriented(pos: Vec3, rot: Mat3) -> Self {
+        Waypoint { pos, yaw: 0.0, rot: Some(rot) }
+    }
+
+    /// The hand's pose at `ee`, as a waypoint: pointing down at its yaw, as before oriented
+    /// waypoints existed, unless it leans more than [`PITCHED`] from down.
+    pub fn holding(ee: &Pose) -> Self {
+        if hand_pitch(&ee.rot) < PITCHED {
+            Waypoint::down(ee.pos, hand_yaw(&ee.rot))
+        } else {
+            Waypoint::oriented(ee.pos, ee.rot)
+        }
+    }
+
+    fn rot(&self) -> Mat3 {
+        self.rot.unwrap_or_else(|| hand_rot(self.yaw))
+    }
+}
+
+/// Below this lean (rad) a hand counts as pointing down.
+pub const PITCHED: f64 = 0.2;
 
 /// When a path motion may stop before its last waypoint is reached.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -135,6 +174,12 @@ impl Motion {
     pub fn grip(kind: PrimitiveKind, gripper: f64) -> Motion {
         Motion::Grip(GripMotion { kind, gripper, max_steps: 16 })
     }
+
+    /// Opens closed fingers for exactly `steps` control steps: each opens each finger by
+    /// [`FINGER_OPENING_PER_STEP`] (the paths after it hold that opening with gripper 0).
+    pub fn preshape(steps: usize) -> Motion {
+        Motion::Grip(GripMotion { kind: PrimitiveKind::Preshape, gripper: OPEN, max_steps: steps })
+    }
 }
 
 /// What the controller observes each step.
@@ -199,9 +244,11 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
         };
         let hand_target = sub(target.pos, offset);
         let error = norm(sub(hand_target, obs.ee.pos));
-        let yaw_error = yaw_distance(hand_yaw(&obs.ee.rot), target.yaw);
+        // Pointing down only the yaw counts (as before pitched waypoints existed); pitched,
+        // the whole rotation.
+        let rot_error = if target.rot.is_none() { yaw_distance(hand_yaw(&obs.ee.rot), target.yaw) } else { norm(rotation_log(&mat_mul(&target.rot(), &transpose(&obs.ee.rot)))) };
         let timed_out = state.waypoint_steps >= p.steps_per_waypoint;
-        let reached = error < p.tolerance && yaw_error < 0.03;
+        let reached = error < p.tolerance && rot_error < 0.03;
         // A settling carry ends only once the held object hangs still: stopping over the
         // target swings a tall object held near its top (a wine bottle's origin 1.5 cm out),
         // and the next motion measures its offset afresh.
@@ -212,8 +259,8 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
                 state.last_offset = Some(now);
                 if reached && swinging && state.settle_steps < MAX_SETTLE_STEPS {
                     state.settle_steps += 1;
-                    let hold = *state.hold.get_or_insert(Waypoint { pos: obs.ee.pos, yaw: target.yaw });
-                    return Some(servo(&obs.ee, hold.pos, hold.yaw, p.speed, p.gripper));
+                    let hold = *state.hold.get_or_insert(Waypoint { pos: obs.ee.pos, ..target });
+                    return Some(servo_to(&obs.ee, &hold, p.speed, p.gripper));
                 }
             }
         }
@@ -230,30 +277,35 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
             Some(_) => p.speed.min(p.speed * state.steps as f64 / CARRY_RAMP_STEPS).min((error / MAX_DELTA_POS * CARRY_APPROACH_GAIN).max(CARRY_MIN_SPEED)),
             None => p.speed,
         };
-        return Some(servo(&obs.ee, hand_target, target.yaw, speed, p.gripper));
+        return Some(servo_to(&obs.ee, &Waypoint { pos: hand_target, ..target }, speed, p.gripper));
     }
 }
 
 fn step_grip(g: &GripMotion, state: &mut MotionState, obs: &Observed) -> Option<[f64; 7]> {
-    let hold = *state.hold.get_or_insert(Waypoint { pos: obs.ee.pos, yaw: hand_yaw(&obs.ee.rot) });
+    let hold = *state.hold.get_or_insert(Waypoint::holding(&obs.ee));
     let moved = state.last_fingers.map_or(f64::INFINITY, |last| (0..2).map(|i| (obs.fingers[i] - last[i]).abs()).fold(0.0, f64::max));
     state.last_fingers = Some(obs.fingers);
     state.still_steps = if moved < FINGER_STILL { state.still_steps + 1 } else { 0 };
-    let settled = state.steps > GRIP_MIN_STEPS && state.still_steps >= 2;
+    let settled = g.kind != PrimitiveKind::Preshape && state.steps > GRIP_MIN_STEPS && state.still_steps >= 2;
     if settled || state.steps > g.max_steps {
         return None;
     }
-    Some(servo(&obs.ee, hold.pos, hold.yaw, 1.0, g.gripper))
+    Some(servo_to(&obs.ee, &hold, 1.0, g.gripper))
 }
 
 /// The deadbeat action toward `pos` and hand yaw `yaw`, translation capped at `speed`.
 pub fn servo(ee: &Pose, pos: Vec3, yaw: f64, speed: f64, gripper: f64) -> [f64; 7] {
-    let mut d = sub(pos, ee.pos).map(|x| x / MAX_DELTA_POS);
+    servo_to(ee, &Waypoint::down(pos, yaw), speed, gripper)
+}
+
+/// The deadbeat action toward waypoint `to`, translation capped at `speed`.
+pub fn servo_to(ee: &Pose, to: &Waypoint, speed: f64, gripper: f64) -> [f64; 7] {
+    let mut d = sub(to.pos, ee.pos).map(|x| x / MAX_DELTA_POS);
     let n = norm(d);
     if n > speed {
         d = d.map(|x| x * speed / n);
     }
-    let err = mat_mul(&hand_rot(yaw), &transpose(&ee.rot));
+    let err = mat_mul(&to.rot(), &transpose(&ee.rot));
     let mut w = rotation_log(&err).map(|x| x / MAX_DELTA_ROT);
     let wn = norm(w);
     if wn > 1.0 {
@@ -301,6 +353,21 @@ pub fn rot_z(yaw: f64) -> Mat3 {
 /// The hand pointing down, turned by `yaw` about world z.
 pub fn hand_rot(yaw: f64) -> Mat3 {
     mat_mul(&rot_z(yaw), &HAND_DOWN)
+}
+
+/// The hand pointing horizontally along `dir` (unit, horizontal), its fingers sliding
+/// vertically (`fingers_vertical`) or horizontally across `dir`.
+pub fn hand_pointing(dir: [f64; 2], fingers_vertical: bool) -> Mat3 {
+    let z = [dir[0], dir[1], 0.0];
+    let y = if fingers_vertical { [0.0, 0.0, -1.0] } else { [dir[1], -dir[0], 0.0] };
+    // x = y cross z: a right-handed frame (columns are the TCP axes in the world).
+    let x = [y[1] * z[2] - y[2] * z[1], y[2] * z[0] - y[0] * z[2], y[0] * z[1] - y[1] * z[0]];
+    [0, 1, 2].map(|i| [x[i], y[i], z[i]])
+}
+
+/// How far (rad) a hand leans from pointing straight down.
+pub fn hand_pitch(rot: &Mat3) -> f64 {
+    (-rot[2][2]).clamp(-1.0, 1.0).acos()
 }
 
 /// The yaw of a (roughly downward) hand: the heading of its finger axis (local y) relative to
@@ -372,6 +439,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_hand_pointing_sideways_is_a_rotation_and_is_held_as_it_is() {
+        for a in [-2.5_f64, -0.4, 0.0, 1.1, 3.0] {
+            let dir = [a.cos(), a.sin()];
+            for vertical in [true, false] {
+                let r = hand_pointing(dir, vertical);
+                let rt = mat_mul(&r, &transpose(&r));
+                let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0]) + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+                assert!((0..3).all(|i| (0..3).all(|j| (rt[i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12)) && (det - 1.0).abs() < 1e-12);
+                assert!((r[0][2] - dir[0]).abs() < 1e-12 && (r[1][2] - dir[1]).abs() < 1e-12, "points along dir");
+                assert_eq!(r[2][1].abs() == 1.0, vertical, "finger axis");
+                let w = Waypoint::holding(&Pose { pos: [0.1, 0.2, 0.3], rot: r });
+                assert_eq!(w.rot, Some(r));
+            }
+        }
+        // Barely leaning from down: held as pointing down at its yaw.
+        let tilt = [[1.0, 0.0, 0.0], [0.0, 0.1_f64.cos(), -0.1_f64.sin()], [0.0, 0.1_f64.sin(), 0.1_f64.cos()]];
+        let rot = mat_mul(&tilt, &hand_rot(0.7));
+        let w = Waypoint::holding(&Pose { pos: [0.0; 3], rot });
+        assert!(w.rot.is_none() && w.yaw == hand_yaw(&rot) && (w.yaw - 0.7).abs() < 0.01, "{w:?}");
+    }
+
+    #[test]
     fn hand_yaw_round_trips_and_finger_axis_is_aligned() {
         for yaw in [-1.2, -0.3, 0.0, 0.7, 1.5] {
             let r = hand_rot(yaw);
@@ -394,11 +483,30 @@ mod tests {
     }
 
     #[test]
+    fn a_preshape_opens_for_exactly_its_steps_and_holds_a_leaning_hand() {
+        let world = WorldState::default();
+        let pointing = hand_pointing([0.0, 1.0], true);
+        let ee = Pose { pos: [0.1, 0.0, 0.2], rot: pointing };
+        let mut state = MotionState::default();
+        let motion = Motion::preshape(3);
+        let mut actions = vec![];
+        // The fingers do not move: a grasp would end after 2 still steps, a preshape does not.
+        while let Some(a) = step_motion(&motion, &mut state, &Observed { ee, fingers: [0.01; 2], world: &world }) {
+            actions.push(a);
+        }
+        assert_eq!(actions.len(), 3);
+        for a in actions {
+            assert_eq!(a[6], OPEN);
+            assert!(a[..6].iter().all(|x| x.abs() < 1e-12), "holds the leaning hand where it is: {a:?}");
+        }
+    }
+
+    #[test]
     fn carries_ramp_up_and_slow_into_the_waypoint() {
         // The hand at the origin holds a box 5 cm below it; the carry goes 30 cm along x.
         let mut world = WorldState::default();
         world.bodies.insert("box".into(), super::super::predicates::BodyState::centred(Pose::at([0.0, 0.0, -0.05]), [0.02; 3]));
-        let carry = Motion::carry(PrimitiveKind::Carry, "box", Waypoint { pos: [0.3, 0.0, -0.05], yaw: 0.0 }, 1.0);
+        let carry = Motion::carry(PrimitiveKind::Carry, "box", Waypoint::down([0.3, 0.0, -0.05], 0.0), 1.0);
         let mut state = MotionState::default();
         let mut ee = Pose { pos: [0.0; 3], rot: HAND_DOWN };
         let mut speeds = vec![];
@@ -414,7 +522,7 @@ mod tests {
         let a = step_motion(&carry, &mut state, &Observed { ee, fingers: [0.0; 2], world: &world }).unwrap();
         assert!((a[0] - 0.2).abs() < 1e-9, "{a:?}");
         // A hand move (no object) keeps the deadbeat servo.
-        let reach = Motion::to(PrimitiveKind::Reach, Waypoint { pos: [0.3, 0.0, 0.0], yaw: 0.0 }, OPEN, 1.0);
+        let reach = Motion::to(PrimitiveKind::Reach, Waypoint::down([0.3, 0.0, 0.0], 0.0), OPEN, 1.0);
         let a = step_motion(&reach, &mut MotionState::default(), &Observed { ee: Pose { pos: [0.0; 3], rot: HAND_DOWN }, fingers: [0.0; 2], world: &world }).unwrap();
         assert_eq!(a[0], 1.0);
     }
