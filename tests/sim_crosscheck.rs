@@ -268,12 +268,13 @@ fn scripted_grasp_lifts_the_box_in_both() {
     assert!(hm > 0.18 && hr > 0.18 && (hm - hr).abs() < 0.02, "MuJoCo {hm}, Rapier {hr}");
 }
 
-/// Eight tasks from the four suites, each with a Rapier expert at >= 98% over 50 seeds
+/// Nine tasks from the four suites, each with a Rapier expert at >= 98% over 50 seeds
 /// (reports/experts), covering the skills between them: pick and place into the basket
 /// (object 0, 5), on the stove (goal 1) and onto a plate (spatial 0), a plate push (goal 5), a
-/// knob turn (goal 7; libero_10 2, which then puts the moka pot on the stove) and a mug by its
-/// handle (libero_10 6).
-const EXPERT_SAMPLE: [(SuiteId, usize); 8] = [
+/// knob turn (goal 7; libero_10 2, which then puts the moka pot on the stove), a mug by its
+/// handle (libero_10 6) and a bowl into an open bottom drawer that is then pushed shut with
+/// the fingertips (libero_10 3).
+const EXPERT_SAMPLE: [(SuiteId, usize); 9] = [
     (SuiteId::LiberoObject, 0),
     (SuiteId::LiberoObject, 5),
     (SuiteId::LiberoGoal, 1),
@@ -282,6 +283,7 @@ const EXPERT_SAMPLE: [(SuiteId, usize); 8] = [
     (SuiteId::LiberoSpatial, 0),
     (SuiteId::Libero10, 2),
     (SuiteId::Libero10, 6),
+    (SuiteId::Libero10, 3),
 ];
 
 #[test]

@@ -878,6 +878,11 @@ fn push_to(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, reg
     ])
 }
 
+/// Speed of a pull by the handle, as a fraction of the skill's: LIBERO's drawer damping (50 N
+/// s/m, the MuJoCo backend's) resists 12 N at half speed, which slips the pads' pinch of the
+/// 1.2 cm handle; at 0.3 (7.5 N) it holds.
+const DRAWER_PULL_SPEED: f64 = 0.3;
+
 /// How far each finger opens (m) before pinching a drawer handle from the front.
 const DRAWER_PINCH_OPENING: f64 = 0.015;
 
@@ -934,7 +939,7 @@ fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open
             Motion::to(Reach, pitched(along(grip, 0.14, 0.06 + draw.up())), HOLD, speed),
             Motion::Path(PathMotion { kind: Descend, path: vec![pitched(along(grip, 0.08, 0.0)), pitched(grip)], object: None, gripper: HOLD, tolerance: 0.003, speed: speed * 0.5, steps_per_waypoint: 40, settle: false, stop: None }),
             Motion::grip(Grasp, CLOSE),
-            Motion::Path(PathMotion { kind: Pull, path: vec![pitched(along(grip, pull, 0.0))], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointBelow(key, -0.155)) }),
+            Motion::Path(PathMotion { kind: Pull, path: vec![pitched(along(grip, pull, 0.0))], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * DRAWER_PULL_SPEED, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointBelow(key, -0.155)) }),
             Motion::grip(Release, OPEN),
             Motion::Path(PathMotion { kind: Retreat, path: vec![pitched(along(grip, pull + 0.08, 0.0)), wp(along(grip, pull + 0.1, 0.12), yaw)], object: None, gripper: OPEN, tolerance: 0.006, speed, steps_per_waypoint: 40, settle: false, stop: None }),
         ])

@@ -13,15 +13,15 @@
 //!   - `Servoed`, a gravity-compensated dynamic body under a critically damped, force- and
 //!     torque-limited Cartesian PD (the MuJoCo backend's servo, standing in for OSC torques on
 //!     a Panda), stalls when blocked and pushes with at most [`GripperConfig::palm_force`]. It
-//!     is not the default yet, because the experts rely on the kinematic palm passing through
-//!     things: `speci experts --seeds 10 --palm servoed` gives 345/400 (2026-12-17), 9 tasks
-//!     below 98%, the same drawer and microwave tasks that fail in MuJoCo
-//!     (`reports/experts_mujoco`). Causes found with `--trace` (which lists what the hand
-//!     touches): the top-down pinch of the middle and bottom drawer handles puts the inner
-//!     finger into the drawer above (libero_goal 0, libero_10 3); the plate push starts with
-//!     the hand on the wooden cabinet (libero_goal 5); the cream cheese lies between two
-//!     cartons, so the 18 cm palm lands on one (libero_10 1, libero_object 1); a 14 cm bowl
-//!     does not fit the 13 cm of an open bottom drawer left in front of the drawer above.
+//!     is not the default yet, because some experts still rely on the kinematic palm passing
+//!     through things: `speci experts --seeds 10 --palm servoed --articulation-extra-iterations
+//!     4` gives 383/400 (2026-12-17; 345/400 before the drawer, push and grasp fixes of that
+//!     day), below 98% on libero_10 9 (0/10: held by its handle, the mug's palm rides above
+//!     the microwave's roof, and the door sweep stalls), libero_10 1 (6/10: the cream cheese
+//!     lies between two cartons, so the 18 cm palm lands on one) and, at 9/10, libero_object
+//!     1, libero_spatial 4 and 5. MuJoCo's palm is the same servo, and its table
+//!     (`reports/experts_mujoco`) fails on the same tasks. `--trace` lists what the hand
+//!     touches.
 //!
 //!   Goals are raised so that no part of the gripper goes below the workspace surface.
 //! - Fingers: two dynamic bodies on prismatic impulse joints to the palm, each pulled toward
