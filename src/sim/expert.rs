@@ -190,6 +190,13 @@ pub fn plan_atoms(ctx: &PlanContext, world: &WorldState, goal: &[Atom]) -> Resul
                         }
                     }
                 }
+                // Out of a drawer opened only part way, where the hand cannot reach the object
+                // past the carcass: the drawer is pulled fully open first.
+                if let Some(region) = blocked_in_drawer(ctx, world, &object) {
+                    if !opens.contains(&Skill::OpenDrawer { region: region.clone() }) {
+                        opens.push(Skill::OpenDrawer { region });
+                    }
+                }
                 let model = ctx.model(&object)?;
                 let body = world.bodies.get(&object).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: object.clone() })?;
                 if grasp_for(model, body, None).is_some() {
@@ -223,6 +230,25 @@ pub fn plan_atoms(ctx: &PlanContext, world: &WorldState, goal: &[Atom]) -> Resul
     }
     Ok(stages.into_iter().chain(opens).chain(knobs).chain(moves).chain(joints).collect())
 }
+
+/// The drawer region holding `object` when that drawer is not fully open (joint above
+/// [`FULLY_OPEN`]) and every grasp of the object is blocked (the carcass over the drawer's
+/// back under the palm).
+fn blocked_in_drawer(ctx: &PlanContext, world: &WorldState, object: &str) -> Option<String> {
+    let model = ctx.model(object).ok()?;
+    let thing = world.bodies.get(object)?;
+    let (region, _) = world.sites.iter().find(|(name, s)| s.joints.len() == 1 && world.holds(&Atom { kind: PredicateKind::In, args: vec![object.to_owned(), (*name).clone()], pos: Default::default() }).unwrap_or(false))?;
+    let (key, _) = ctx.region_joint(region)?;
+    if world.joints.get(&key).is_none_or(|&q| q <= FULLY_OPEN) {
+        return None;
+    }
+    let parts = part_boxes(ctx, world);
+    let graspable = grasp_candidates(model, thing).iter().any(|g| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true));
+    (!graspable).then(|| region.clone())
+}
+
+/// A drawer pulled out at least this far (m) counts as fully open (the pull stops here).
+const FULLY_OPEN: f64 = -0.155;
 
 /// Where to put `object` down before the drawer joint `key` is opened (to `open_q`, the
 /// joint's pulled-out limit), when the opened drawer would block every grasp of it (the hand
@@ -724,7 +750,9 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     let mut lift = vec![wp([thing.pose.pos[0], thing.pose.pos[1], carry_z], yaw)];
     if let (Some((_, site)), Some(out)) = (source_drawer, from_drawer) {
         let radius = extent_radius(thing);
-        let shift = site.half_size[1] - radius - 0.012;
+        // Far enough out that it rises clear of what overhangs the drawer (the carcass top
+        // over the top drawer caught a bowl's rim and tipped it out of the fingers).
+        let shift = (site.half_size[1] - radius - 0.012).max(drawer_clearance_shift(&parts, site, thing, object));
         let ahead = (site.pose.pos[0] + out[0] * shift - thing.pose.pos[0]) * out[0] + (site.pose.pos[1] + out[1] * shift - thing.pose.pos[1]) * out[1];
         if ahead > 0.005 {
             let front = [thing.pose.pos[0] + out[0] * ahead, thing.pose.pos[1] + out[1] * ahead];
@@ -918,7 +946,7 @@ fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open
             Motion::to(Reach, wp(along(grip, 0.0, 0.08 + draw.up()), yaw), OPEN, speed),
             Motion::to(Descend, wp(grip, yaw), OPEN, speed * 0.6),
             Motion::grip(Grasp, CLOSE),
-            Motion::Path(PathMotion { kind: Pull, path: vec![wp(along(grip, pull, 0.0), yaw)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointBelow(key, -0.155)) }),
+            Motion::Path(PathMotion { kind: Pull, path: vec![wp(along(grip, pull, 0.0), yaw)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointBelow(key, FULLY_OPEN)) }),
             Motion::grip(Release, OPEN),
             Motion::to(Retreat, wp(along(grip, pull + 0.03, 0.1), yaw), OPEN, speed),
         ])
@@ -939,7 +967,7 @@ fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open
             Motion::to(Reach, pitched(along(grip, 0.14, 0.06 + draw.up())), HOLD, speed),
             Motion::Path(PathMotion { kind: Descend, path: vec![pitched(along(grip, 0.08, 0.0)), pitched(grip)], object: None, gripper: HOLD, tolerance: 0.003, speed: speed * 0.5, steps_per_waypoint: 40, settle: false, stop: None }),
             Motion::grip(Grasp, CLOSE),
-            Motion::Path(PathMotion { kind: Pull, path: vec![pitched(along(grip, pull, 0.0))], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * DRAWER_PULL_SPEED, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointBelow(key, -0.155)) }),
+            Motion::Path(PathMotion { kind: Pull, path: vec![pitched(along(grip, pull, 0.0))], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * DRAWER_PULL_SPEED, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointBelow(key, FULLY_OPEN)) }),
             Motion::grip(Release, OPEN),
             Motion::Path(PathMotion { kind: Retreat, path: vec![pitched(along(grip, pull + 0.08, 0.0)), wp(along(grip, pull + 0.1, 0.12), yaw)], object: None, gripper: OPEN, tolerance: 0.006, speed, steps_per_waypoint: 40, settle: false, stop: None }),
         ])

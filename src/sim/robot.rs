@@ -15,13 +15,13 @@
 //!     a Panda), stalls when blocked and pushes with at most [`GripperConfig::palm_force`]. It
 //!     is not the default yet, because some experts still rely on the kinematic palm passing
 //!     through things: `speci experts --seeds 10 --palm servoed --articulation-extra-iterations
-//!     4` gives 383/400 (2026-12-17; 345/400 before the drawer, push and grasp fixes of that
+//!     4` gives 384/400 (2026-12-17; 345/400 before the drawer, push and grasp fixes of that
 //!     day), below 98% on libero_10 9 (0/10: held by its handle, the mug's palm rides above
 //!     the microwave's roof, and the door sweep stalls), libero_10 1 (6/10: the cream cheese
 //!     lies between two cartons, so the 18 cm palm lands on one) and, at 9/10, libero_object
-//!     1, libero_spatial 4 and 5. MuJoCo's palm is the same servo, and its table
-//!     (`reports/experts_mujoco`) fails on the same tasks. `--trace` lists what the hand
-//!     touches.
+//!     1 and libero_spatial 5. MuJoCo's palm is the same servo, and its table
+//!     (`reports/experts_mujoco`, 193/200) fails on libero_10 9 and 1. `--trace` lists what
+//!     the hand touches.
 //!
 //!   Goals are raised so that no part of the gripper goes below the workspace surface.
 //! - Fingers: two dynamic bodies on prismatic impulse joints to the palm, each pulled toward
