@@ -1282,17 +1282,23 @@ fn rollout<E: super::env::Env + ?Sized>(
     }
 }
 
+/// " touching a, b" for the bodies in contact with `body`, or nothing.
+fn touching(world: &WorldState, body: &str) -> String {
+    let others: Vec<&str> = world.contacts.iter().filter_map(|(a, b)| if a == body { Some(b.as_str()) } else if b == body { Some(a.as_str()) } else { None }).collect();
+    if others.is_empty() {
+        String::new()
+    } else {
+        format!(" touching {}", others.join(", "))
+    }
+}
+
 /// One line of an episode trace: the step, the running skill and primitive, the hand, each goal
 /// atom (holds or not), the goal bodies' positions (in a goal region's frame where the atom names
 /// one) and the joints the goal reads (`speci experts --trace`).
 pub fn trace_line(task: &Task, world: &WorldState, step: usize, running: &str, ee: &Pose) -> String {
     let mut line = format!("step {step:4} {running:<40} ee [{:.3} {:.3} {:.3}]", ee.pos[0], ee.pos[1], ee.pos[2]);
     // What the hand touches: a blocked servoed palm shows here as contacts that should not be.
-    let gripper = super::robot::GRIPPER_BODY;
-    let touched: Vec<&str> = world.contacts.iter().filter_map(|(a, b)| if a == gripper { Some(b.as_str()) } else if b == gripper { Some(a.as_str()) } else { None }).collect();
-    if !touched.is_empty() {
-        line += &format!(" touching {}", touched.join(", "));
-    }
+    line += &touching(world, super::robot::GRIPPER_BODY);
     for atom in &task.goal {
         let holds = world.holds(atom).unwrap_or(false);
         line += &format!("\n    {} {atom}", if holds { "ok " } else { "not" });
@@ -1303,6 +1309,7 @@ pub fn trace_line(task: &Task, world: &WorldState, step: usize, running: &str, e
             // its handle droops; a bowl caught on a drawer wall tips).
             let tilt = b.pose.rot[2][2].clamp(-1.0, 1.0).acos().to_degrees();
             line += &format!(" | {what} at [{:.3} {:.3} {:.3}] tilt {tilt:.1} deg", p[0], p[1], p[2]);
+            line += &touching(world, what);
             if let Some(site) = atom.args.get(1).and_then(|r| world.sites.get(r)) {
                 let l = site.pose.to_local(p);
                 let h = site.half_size;
