@@ -471,6 +471,22 @@ pub fn grasp_candidates(model: &Model, body: &BodyState) -> Vec<Grasp> {
 /// 5 mm inside its ends: the 18 cm palm, lying along the finger axis, then clears a neighbour
 /// standing off one end (a tomato sauce can beside the cream cheese). Boxes only: a cylinder
 /// pinched off its axis is held by a narrower chord.
+/// `g` turned about the vertical in steps of pi/8, for an upright cylinder without a handle,
+/// which can be pinched across its body at any yaw: the palm, 18 cm along the finger axis,
+/// then misses a taller neighbour (a ketchup bottle beside the alphabet soup).
+fn turned_grasps(model: &Model, body: &BodyState, g: &Grasp) -> Vec<Grasp> {
+    let Some(link) = model.links.first() else { return vec![] };
+    let cylinder = link.parts.iter().any(|p| p.name == "body" && matches!(p.primitive, Primitive::Cylinder { .. }));
+    if !cylinder || link.parts.iter().any(|p| p.name == "handle") || body.pose.rot[2][2] < 0.99 {
+        return vec![];
+    }
+    let a0 = g.finger_axis[1].atan2(g.finger_axis[0]);
+    (1..8).map(|k| {
+        let a = a0 + k as f64 * std::f64::consts::PI / 8.0;
+        Grasp { finger_axis: [a.cos(), a.sin()], ..*g }
+    }).collect()
+}
+
 fn shifted_grasps(model: &Model, g: &Grasp) -> Vec<Grasp> {
     let Some([part]) = model.links.first().map(|l| l.parts.as_slice()) else { return vec![] };
     let Primitive::Box { half } = part.primitive else { return vec![] };
@@ -728,7 +744,17 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     let to_place = [place[0] - thing.pose.pos[0], place[1] - thing.pose.pos[1], place[2] + RELEASE_DROP - thing.pose.pos[2]];
     let clear = |g: &Grasp| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true) && fingers_clear(&parts, object, g, to_place, false);
     let shifted = || candidates.iter().flat_map(|g| shifted_grasps(model, g)).find(|g| clear(g));
-    let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
+    // Turned, only where the palm would land on a neighbour at the pick, and only to a yaw at
+    // which the palm lets the object down to its release height at the place (over a basket's
+    // walls or an object already in it, it is let go from too high and bounces out).
+    let lowers_fully = |g: &Grasp| {
+        let hand_xy = [place[0] + g.point[0] - thing.pose.pos[0], place[1] + g.point[1] - thing.pose.pos[1]];
+        let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
+        let grip_height = g.point[2] - thing.pose.pos[2];
+        highest_under(&parts, hand_xy, [0.02, 0.09], yaw, &[object], true).is_none_or(|t| t + 0.004 - PALM_ABOVE_TCP - grip_height <= place[2] + RELEASE_DROP)
+    };
+    let turned = || candidates.first().filter(|g| !palm_clear(&parts, object, g)).and_then(|g| turned_grasps(model, thing, g).into_iter().find(|g| clear(g) && lowers_fully(g)));
+    let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or_else(turned).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
     let grip_height = grasp.point[2] - thing.pose.pos[2];
