@@ -1449,3 +1449,57 @@ pub fn write_atomic(path: &std::path::Path, text: &str) -> std::io::Result<()> {
     std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, path)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::bddl::Problem;
+    use crate::sim::suites::{SuiteId, Task};
+
+    /// A can, a box and a mug on an empty table, and their poses.
+    fn three_objects() -> (Scene, WorldState) {
+        let text = "(define (problem LIBERO_Tabletop_Manipulation) (:domain robosuite) (:language test)
+          (:regions (a (:target main_table) (:ranges ((-0.2 -0.2 -0.19 -0.19)))) (b (:target main_table) (:ranges ((0.0 0.0 0.01 0.01))))
+                    (c (:target main_table) (:ranges ((0.2 0.2 0.21 0.21)))))
+          (:fixtures main_table - table) (:objects alphabet_soup_1 - alphabet_soup cream_cheese_1 - cream_cheese white_yellow_mug_1 - white_yellow_mug)
+          (:init (On alphabet_soup_1 main_table_a) (On cream_cheese_1 main_table_b) (On white_yellow_mug_1 main_table_c))
+          (:goal (And (On alphabet_soup_1 main_table_a))))";
+        let problem = Problem::parse(text, "test.bddl").unwrap();
+        let task = Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, std::path::PathBuf::from("test.bddl")).unwrap();
+        let scene = Scene::for_task(&task).unwrap();
+        let world = scene.world_state(&scene.sample_layout(0).unwrap(), 0.001);
+        (scene, world)
+    }
+
+    #[test]
+    fn only_an_upright_can_is_turned_and_only_a_box_is_shifted() {
+        let (scene, world) = three_objects();
+        let grasps = |name: &str| {
+            let (model, body) = (&scene.models[name], &world.bodies[name]);
+            let first = single_grasp(model, body).unwrap();
+            (first, turned_grasps(model, body, &first), shifted_grasps(model, &first))
+        };
+        let (can, turned, shifted) = grasps("alphabet_soup_1");
+        assert_eq!(turned.len(), 7);
+        assert!(shifted.is_empty());
+        let a0 = can.finger_axis[1].atan2(can.finger_axis[0]);
+        for (k, g) in turned.iter().enumerate() {
+            assert_eq!(g.point, can.point);
+            let a = g.finger_axis[1].atan2(g.finger_axis[0]);
+            assert!(crate::sim::primitives::yaw_distance(a, a0 + (k + 1) as f64 * std::f64::consts::PI / 8.0) < 1e-12, "{k}: {a} from {a0}");
+        }
+        let (cheese, turned, shifted) = grasps("cream_cheese_1");
+        assert!(turned.is_empty());
+        assert_eq!(shifted.len(), 4);
+        let centre = world.bodies["cream_cheese_1"].pose.pos;
+        for g in &shifted {
+            assert_eq!((g.finger_axis, g.point[2]), (cheese.finger_axis, cheese.point[2]));
+            let d = [g.point[0] - centre[0], g.point[1] - centre[1]];
+            // Along the long side (across the finger axis), the pads 5 mm inside its ends.
+            assert!((d[0] * g.finger_axis[0] + d[1] * g.finger_axis[1]).abs() < 1e-9);
+            assert!(d[0].hypot(d[1]) <= 0.081 / 2.0 - 0.015 + 1e-9, "{d:?}");
+        }
+        let (_, turned, shifted) = grasps("white_yellow_mug_1");
+        assert!(turned.is_empty() && shifted.is_empty(), "a mug is held by its handle");
+    }
+}
