@@ -70,9 +70,12 @@ pub struct PhysicsConfig {
     /// pressing a drawer against its stop couples a soft contact to the stiff limit, which 4
     /// iterations do not converge: the drawer chatters at the stop and leaves it with the
     /// chatter's velocity when the hand withdraws (the servoed palm's drawer ends 0.84 mm back
-    /// out, `tests/sim_crosscheck.rs`; with 4 more, 0.12-0.18 mm). 0 by default: with the
-    /// kinematic palm the better-converged contacts stop giving way where the drawer experts
-    /// rely on it, and libero_10 3 drops from 49/50 to 46/50 (`speci experts --seeds 50`).
+    /// out, `tests/sim_crosscheck.rs`; with 4 more, 0.12-0.18 mm). 0 by default, for now: it
+    /// matters with the servoed palm, which is not the default, and its cost in control steps
+    /// per second is not yet measured. With the kinematic palm, 4 cost libero_10 3 three of 50
+    /// episodes while the drawer experts pinched handles from above (the better-converged
+    /// contacts stopped giving way); with today's pinch from the front, `speci experts --seeds
+    /// 50 --articulation-extra-iterations 4` gives 1999/2000, every task >= 98%.
     pub articulation_extra_iterations: usize,
 }
 
