@@ -71,8 +71,10 @@ pub struct PhysicsConfig {
     /// iterations do not converge: the drawer chatters at the stop and leaves it with the
     /// chatter's velocity when the hand withdraws (the servoed palm's drawer ends 0.84 mm back
     /// out, `tests/sim_crosscheck.rs`; with 4 more, 0.12-0.18 mm). 0 by default, for now: it
-    /// matters with the servoed palm, which is not the default, and its cost in control steps
-    /// per second is not yet measured. With the kinematic palm, 4 cost libero_10 3 three of 50
+    /// matters with the servoed palm, which is not the default. Its cost is within this VM's
+    /// noise: `speci bench sim`, libero_goal 0 (a cabinet) without cameras, 1,868 and 1,894
+    /// control steps/s with 4 against 1,782, 1,937 and 1,963 with 0, taken in turn on
+    /// 2026-12-17. With the kinematic palm, 4 cost libero_10 3 three of 50
     /// episodes while the drawer experts pinched handles from above (the better-converged
     /// contacts stopped giving way); with today's pinch from the front, `speci experts --seeds
     /// 50 --articulation-extra-iterations 4` gives 1999/2000, every task >= 98%.
