@@ -23,9 +23,9 @@
 
 use super::bddl::{Atom, PredicateKind};
 use super::predicates::{ArticulationModel, BodyState, Pose, Vec3, WorldState};
-use super::primitives::{hand_pointing, FINGER_OPENING_PER_STEP, HOLD, 
-    hand_yaw, mat_vec, step_motion, sub, yaw_for_finger_axis, Motion, MotionState, Observed, PathMotion, PrimitiveKind, StopWhen, Waypoint,
-    CLOSE, OPEN,
+use super::primitives::{
+    hand_pointing, hand_yaw, mat_vec, step_motion, sub, yaw_for_finger_axis, Motion, MotionState, Observed, PathMotion, PrimitiveKind, StopWhen, Waypoint,
+    CLOSE, FINGER_OPENING_PER_STEP, HOLD, OPEN,
 };
 use super::rng::{hash_name, SplitMix64};
 use super::scene::{compose, joint_key, JointKind, JointSpec, Model, Primitive, Scene};
@@ -237,14 +237,22 @@ pub fn plan_atoms(ctx: &PlanContext, world: &WorldState, goal: &[Atom]) -> Resul
 fn blocked_in_drawer(ctx: &PlanContext, world: &WorldState, object: &str) -> Option<String> {
     let model = ctx.model(object).ok()?;
     let thing = world.bodies.get(object)?;
-    let (region, _) = world.sites.iter().find(|(name, s)| s.joints.len() == 1 && world.holds(&Atom { kind: PredicateKind::In, args: vec![object.to_owned(), (*name).clone()], pos: Default::default() }).unwrap_or(false))?;
+    let (region, _) = drawer_holding(world, object)?;
     let (key, _) = ctx.region_joint(region)?;
     if world.joints.get(&key).is_none_or(|&q| q <= FULLY_OPEN) {
         return None;
     }
-    let parts = part_boxes(ctx, world);
-    let graspable = grasp_candidates(model, thing).iter().any(|g| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true));
-    (!graspable).then(|| region.clone())
+    (!some_grasp_clear(&part_boxes(ctx, world), model, thing, object)).then(|| region.clone())
+}
+
+/// The drawer region (a region moved by one joint) that `object` is In, if any.
+fn drawer_holding<'w>(world: &'w WorldState, object: &str) -> Option<(&'w String, &'w super::predicates::SiteState)> {
+    world.sites.iter().find(|(name, s)| s.joints.len() == 1 && world.holds(&Atom { kind: PredicateKind::In, args: vec![object.to_owned(), (*name).clone()], pos: Default::default() }).unwrap_or(false))
+}
+
+/// Whether some grasp of `body` has its palm column and its closing fingers' stroke clear.
+fn some_grasp_clear(parts: &[PartBox], model: &Model, body: &BodyState, object: &str) -> bool {
+    grasp_candidates(model, body).iter().any(|g| palm_clear(parts, object, g) && fingers_clear(parts, object, g, [0.0; 3], true))
 }
 
 /// A drawer pulled out at least this far (m) counts as fully open (the pull stops here).
@@ -262,7 +270,7 @@ fn staging_spot(ctx: &PlanContext, world: &WorldState, key: &str, open_q: f64, o
     let mut opened = world.clone();
     opened.joints.insert(key.to_owned(), open_q);
     let parts = part_boxes(ctx, &opened);
-    let graspable = |b: &BodyState| grasp_candidates(model, b).iter().any(|g| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true));
+    let graspable = |b: &BodyState| some_grasp_clear(&parts, model, b, object);
     if graspable(thing) {
         return None;
     }
@@ -294,6 +302,13 @@ fn staging_spot(ctx: &PlanContext, world: &WorldState, key: &str, open_q: f64, o
 fn palm_clear(parts: &[PartBox], object: &str, g: &Grasp) -> bool {
     let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
     highest_under(parts, [g.point[0], g.point[1]], [0.03, 0.1], yaw, &[object], false).is_none_or(|top| top < g.point[2] + PALM_ABOVE_TCP)
+}
+
+/// The lowest height (of the held object's origin) at which the palm of a hand at `hand_xy`
+/// and `yaw`, holding `object` `grip_height` above its origin, stays 4 mm above whatever
+/// movable thing lies under it (a basket's walls); minus infinity over nothing.
+fn lowest_release_under_palm(parts: &[PartBox], object: &str, hand_xy: [f64; 2], yaw: f64, grip_height: f64) -> f64 {
+    highest_under(parts, hand_xy, [0.02, 0.09], yaw, &[object], true).map_or(f64::NEG_INFINITY, |t| t + 0.004 - PALM_ABOVE_TCP - grip_height)
 }
 
 /// Whether the palm box (5 mm margin) of a hand with its TCP at `tcp` and yaw `yaw`, pointing
@@ -467,10 +482,6 @@ pub fn grasp_candidates(model: &Model, body: &BodyState) -> Vec<Grasp> {
     single_grasp(model, body).into_iter().collect()
 }
 
-/// `g` moved along a one-part box's long side, half and all the way to where the pads stay
-/// 5 mm inside its ends: the 18 cm palm, lying along the finger axis, then clears a neighbour
-/// standing off one end (a tomato sauce can beside the cream cheese). Boxes only: a cylinder
-/// pinched off its axis is held by a narrower chord.
 /// `g` turned about the vertical in steps of pi/8, for an upright cylinder without a handle,
 /// which can be pinched across its body at any yaw: the palm, 18 cm along the finger axis,
 /// then misses a taller neighbour (a ketchup bottle beside the alphabet soup).
@@ -487,6 +498,10 @@ fn turned_grasps(model: &Model, body: &BodyState, g: &Grasp) -> Vec<Grasp> {
     }).collect()
 }
 
+/// `g` moved along a one-part box's long side, half and all the way to where the pads stay
+/// 5 mm inside its ends: the 18 cm palm, lying along the finger axis, then clears a neighbour
+/// standing off one end (a tomato sauce can beside the cream cheese). Boxes only: a cylinder
+/// pinched off its axis is held by a narrower chord.
 fn shifted_grasps(model: &Model, g: &Grasp) -> Vec<Grasp> {
     let Some([part]) = model.links.first().map(|l| l.parts.as_slice()) else { return vec![] };
     let Primitive::Box { half } = part.primitive else { return vec![] };
@@ -728,7 +743,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
         _ => None,
     };
     // Bowls in or going into a drawer are held by the stave facing out of the drawer.
-    let source_drawer = world.sites.iter().find(|(name, s)| s.joints.len() == 1 && world.holds(&Atom { kind: PredicateKind::In, args: vec![object.to_owned(), (*name).clone()], pos: Default::default() }).unwrap_or(false));
+    let source_drawer = drawer_holding(world, object);
     let from_drawer = source_drawer.and_then(|(name, _)| {
         let (_, j) = ctx.region_joint(name)?;
         Some(horizontal(mat_vec(&world.sites[name].pose.rot, j.axis.map(|a| -a))))
@@ -749,9 +764,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // walls or an object already in it, it is let go from too high and bounces out).
     let lowers_fully = |g: &Grasp| {
         let hand_xy = [place[0] + g.point[0] - thing.pose.pos[0], place[1] + g.point[1] - thing.pose.pos[1]];
-        let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
-        let grip_height = g.point[2] - thing.pose.pos[2];
-        highest_under(&parts, hand_xy, [0.02, 0.09], yaw, &[object], true).is_none_or(|t| t + 0.004 - PALM_ABOVE_TCP - grip_height <= place[2] + RELEASE_DROP)
+        lowest_release_under_palm(&parts, object, hand_xy, yaw_for_finger_axis(g.finger_axis, 0.0), g.point[2] - thing.pose.pos[2]) <= place[2] + RELEASE_DROP
     };
     let turned = || candidates.first().filter(|g| !palm_clear(&parts, object, g)).and_then(|g| turned_grasps(model, thing, g).into_iter().find(|g| clear(g) && lowers_fully(g)));
     let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or_else(turned).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
@@ -805,8 +818,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // movable thing lies under it (a basket's walls).
     let offset = sub(grasp.point, thing.pose.pos);
     let hand_xy = [place[0] + offset[0], place[1] + offset[1]];
-    let palm_clear = highest_under(&parts, hand_xy, [0.02, 0.09], yaw, &[object], true).map_or(f64::NEG_INFINITY, |t| t + 0.004 - PALM_ABOVE_TCP - grip_height);
-    let release = release_z.max(palm_clear);
+    let release = release_z.max(lowest_release_under_palm(&parts, object, hand_xy, yaw, grip_height));
     motions.extend([
         carry(wp([place[0], place[1], carry_z], yaw), speed, tall),
         Motion::carry(Lower, object, wp([place[0], place[1], release], yaw), speed * 0.6),
@@ -1002,14 +1014,14 @@ fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open
         // level, until closed (q > 0.004). Pointing down, the hand's palm (5.6 cm tall, 4.6 cm
         // above the fingertips) would run into the drawer above before this one is shut;
         // pointing in, it stays 4.6 cm out in front, 2 cm above and below the handle.
-        let push = Waypoint::oriented;
-        let rot = hand_pointing([-out[0], -out[1]], false);
+        let level = hand_pointing([-out[0], -out[1]], false);
+        let push = |pos: Vec3| Waypoint::oriented(pos, level);
         let tcp = along(handle, 0.008 + 0.006, 0.0);
         Ok(vec![
-            Motion::to(Reach, push(along(tcp, 0.12, 0.04 + draw.up()), rot), CLOSE, speed),
-            Motion::to(Descend, push(along(tcp, 0.02, 0.0), rot), CLOSE, speed * 0.6),
-            Motion::Path(PathMotion { kind: Push, path: vec![push(along(tcp, q - 0.03, 0.0), rot)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointAbove(key, 0.004)) }),
-            Motion::Path(PathMotion { kind: Retreat, path: vec![push(along(tcp, 0.1, 0.0), rot), wp(along(tcp, 0.12, 0.1), yaw)], object: None, gripper: CLOSE, tolerance: 0.006, speed, steps_per_waypoint: 40, settle: false, stop: None }),
+            Motion::to(Reach, push(along(tcp, 0.12, 0.04 + draw.up())), CLOSE, speed),
+            Motion::to(Descend, push(along(tcp, 0.02, 0.0)), CLOSE, speed * 0.6),
+            Motion::Path(PathMotion { kind: Push, path: vec![push(along(tcp, q - 0.03, 0.0))], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.5, steps_per_waypoint: 60, settle: false, stop: Some(StopWhen::JointAbove(key, 0.004)) }),
+            Motion::Path(PathMotion { kind: Retreat, path: vec![push(along(tcp, 0.1, 0.0)), wp(along(tcp, 0.12, 0.1), yaw)], object: None, gripper: CLOSE, tolerance: 0.006, speed, steps_per_waypoint: 40, settle: false, stop: None }),
         ])
     }
 }

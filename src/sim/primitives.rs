@@ -140,6 +140,9 @@ pub struct GripMotion {
     pub kind: PrimitiveKind,
     pub gripper: f64,
     pub max_steps: usize,
+    /// End once the fingers have stopped (a grasp, a release); otherwise run all `max_steps`
+    /// (a preshape to a partial opening).
+    pub until_still: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -172,13 +175,13 @@ impl Motion {
     }
 
     pub fn grip(kind: PrimitiveKind, gripper: f64) -> Motion {
-        Motion::Grip(GripMotion { kind, gripper, max_steps: 16 })
+        Motion::Grip(GripMotion { kind, gripper, max_steps: 16, until_still: true })
     }
 
     /// Opens closed fingers for exactly `steps` control steps: each opens each finger by
     /// [`FINGER_OPENING_PER_STEP`] (the paths after it hold that opening with gripper 0).
     pub fn preshape(steps: usize) -> Motion {
-        Motion::Grip(GripMotion { kind: PrimitiveKind::Preshape, gripper: OPEN, max_steps: steps })
+        Motion::Grip(GripMotion { kind: PrimitiveKind::Preshape, gripper: OPEN, max_steps: steps, until_still: false })
     }
 }
 
@@ -244,7 +247,7 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
         };
         let hand_target = sub(target.pos, offset);
         let error = norm(sub(hand_target, obs.ee.pos));
-        // Pointing down only the yaw counts (as before pitched waypoints existed); pitched,
+        // Pointing down only the yaw counts (as before oriented waypoints existed); oriented,
         // the whole rotation.
         let rot_error = if target.rot.is_none() { yaw_distance(hand_yaw(&obs.ee.rot), target.yaw) } else { norm(rotation_log(&mat_mul(&target.rot(), &transpose(&obs.ee.rot)))) };
         let timed_out = state.waypoint_steps >= p.steps_per_waypoint;
@@ -286,7 +289,7 @@ fn step_grip(g: &GripMotion, state: &mut MotionState, obs: &Observed) -> Option<
     let moved = state.last_fingers.map_or(f64::INFINITY, |last| (0..2).map(|i| (obs.fingers[i] - last[i]).abs()).fold(0.0, f64::max));
     state.last_fingers = Some(obs.fingers);
     state.still_steps = if moved < FINGER_STILL { state.still_steps + 1 } else { 0 };
-    let settled = g.kind != PrimitiveKind::Preshape && state.steps > GRIP_MIN_STEPS && state.still_steps >= 2;
+    let settled = g.until_still && state.steps > GRIP_MIN_STEPS && state.still_steps >= 2;
     if settled || state.steps > g.max_steps {
         return None;
     }
