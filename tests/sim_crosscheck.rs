@@ -233,7 +233,7 @@ fn drawer_rests_at_the_stop(rapier: impl Fn(&Scene, &Layout) -> Rapier) {
 
 /// The default Rapier configuration: kinematic palm, 4 solver iterations.
 #[test]
-#[ignore = "open disagreement (issue 3): Rapier's default kinematic palm pushes with unbounded force, so its fingertips pass through the 4 mm drawer front held at its stop and hook it on the way back (released at q = -0.026; MuJoCo's force-limited palm leaves it at the 0.0100 stop). With the force-limited configuration both agree (`pushed_drawer_stops_at_the_limit_with_a_force_limited_palm`), but that palm is not the default: with it 4 of 40 tasks stay below 98% (`speci experts --seeds 50 --palm servoed --articulation-extra-iterations 4`: 1915/2000; the microwave, a crowded box twice, a plate against the cabinet; see `sim::robot`)"]
+#[ignore = "open disagreement (issue 3): Rapier's default kinematic palm pushes with unbounded force, so its fingertips pass through the 4 mm drawer front held at its stop and hook it on the way back (released at q = -0.026; MuJoCo's force-limited palm leaves it at the 0.0100 stop). With the force-limited configuration both agree (`pushed_drawer_stops_at_the_limit_with_a_force_limited_palm`), but that palm is not the default: with it 2 of 40 tasks stay below 98% (`speci experts --seeds 50 --palm servoed --articulation-extra-iterations 4`: 1942/2000; the mug into the microwave 0/50, a plate against the cabinet 46/50; see `sim::robot`)"]
 fn pushed_drawer_stops_at_the_limit_in_both() {
     drawer_rests_at_the_stop(Rapier::new);
 }

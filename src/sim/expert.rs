@@ -204,6 +204,7 @@ pub fn plan_atoms(ctx: &PlanContext, world: &WorldState, goal: &[Atom]) -> Resul
                         PlaceTarget::InRegion(r) if is_microwave_region(ctx, r) => Some(Skill::Insert { object: object.clone(), region: r.clone() }),
                         _ => None,
                     };
+                    moves.extend(clearing_move(ctx, world, &object));
                     moves.push(Skill::PickPlace { object, target });
                     moves.extend(insert);
                 } else if let PlaceTarget::OnRegion(region) = target {
@@ -252,7 +253,12 @@ fn drawer_holding<'w>(world: &'w WorldState, object: &str) -> Option<(&'w String
 
 /// Whether some grasp of `body` has its palm column and its closing fingers' stroke clear.
 fn some_grasp_clear(parts: &[PartBox], model: &Model, body: &BodyState, object: &str) -> bool {
-    grasp_candidates(model, body).iter().any(|g| palm_clear(parts, object, g) && fingers_clear(parts, object, g, [0.0; 3], true))
+    grasp_candidates(model, body).iter().any(|g| grasp_clear(parts, object, g))
+}
+
+/// Whether grasp `g` of `object` has its palm column and its closing fingers' stroke clear.
+fn grasp_clear(parts: &[PartBox], object: &str, g: &Grasp) -> bool {
+    palm_clear(parts, object, g) && fingers_clear(parts, object, g, [0.0; 3], true)
 }
 
 /// A drawer pulled out at least this far (m) counts as fully open (the pull stops here).
@@ -274,6 +280,13 @@ fn staging_spot(ctx: &PlanContext, world: &WorldState, key: &str, open_q: f64, o
     if graspable(thing) {
         return None;
     }
+    free_spot(ctx, &parts, thing, object, |moved| graspable(moved))
+}
+
+/// The nearest free table spot for `object` (now `thing`), 10 to 25 cm away, toward the robot
+/// (world -x) first, at least 12 cm inside the table's edges, nothing within 2 cm of its
+/// footprint in `parts`, where `helps` accepts the object moved there.
+fn free_spot(ctx: &PlanContext, parts: &[PartBox], thing: &BodyState, object: &str, helps: impl Fn(&BodyState) -> bool) -> Option<[f64; 2]> {
     let ws = &ctx.scene.workspace;
     let half = thing.half_extents();
     let mut directions: Vec<f64> = (0..16).map(|k| k as f64 * std::f64::consts::TAU / 16.0).collect();
@@ -283,18 +296,83 @@ fn staging_spot(ctx: &PlanContext, world: &WorldState, key: &str, open_q: f64, o
         for &a in &directions {
             let xy = [thing.pose.pos[0] + r * a.cos(), thing.pose.pos[1] + r * a.sin()];
             let inside = (0..2).all(|i| (xy[i] - ws.offset[i]).abs() < ws.size[i] / 2.0 - 0.12);
-            if !inside || highest_under(&parts, xy, [half[0] + 0.02, half[1] + 0.02], yaw_of(&thing.pose), &[object], false).is_some() {
+            if !inside || highest_under(parts, xy, [half[0] + 0.02, half[1] + 0.02], yaw_of(&thing.pose), &[object], false).is_some() {
                 continue;
             }
             let mut moved = thing.clone();
             moved.pose.pos[0] = xy[0];
             moved.pose.pos[1] = xy[1];
-            if graspable(&moved) {
+            if helps(&moved) {
                 return Some(xy);
             }
         }
     }
     None
+}
+
+/// Every grasp [`pick_place`] may take of `body`: the candidates, then the shifted and the
+/// turned ones.
+fn all_grasps(model: &Model, body: &BodyState) -> Vec<Grasp> {
+    let candidates = grasp_candidates(model, body);
+    let more: Vec<Grasp> = candidates.iter().flat_map(|g| shifted_grasps(model, g).into_iter().chain(turned_grasps(model, body, g))).collect();
+    candidates.into_iter().chain(more).collect()
+}
+
+/// When every grasp of `object` has its palm on a movable neighbour (the 18 cm palm, along the
+/// finger axis across a 1.8 cm cream cheese box, lands on a milk carton standing beside its
+/// long side: a force-limited hand stalls on the carton, a kinematic one shoves it), a pick
+/// and place of that neighbour to the nearest free table spot from which it leaves some
+/// grasp of `object` clear, and where it is graspable itself; outside every goal region.
+fn clearing_move(ctx: &PlanContext, world: &WorldState, object: &str) -> Option<Skill> {
+    let model = ctx.model(object).ok()?;
+    let thing = world.bodies.get(object)?;
+    let parts = part_boxes(ctx, world);
+    let any_clear = |parts: &[PartBox], name: &str, m: &Model, b: &BodyState| all_grasps(m, b).iter().any(|g| grasp_clear(parts, name, g));
+    if any_clear(&parts, object, model, thing) {
+        return None;
+    }
+    let g = grasp_candidates(model, thing).into_iter().next()?;
+    let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
+    let blocker = parts
+        .iter()
+        .filter(|p| p.body != object && p.dynamic && world.bodies.contains_key(&p.body) && ctx.scene.task.fixtures.iter().all(|f| f.name != p.body))
+        .filter(|p| column_hits(&p.state, [g.point[0], g.point[1]], [0.03, 0.1], yaw) && top_of(&p.state) >= g.point[2] + PALM_ABOVE_TCP)
+        .max_by(|a, b| top_of(&a.state).total_cmp(&top_of(&b.state)))?
+        .body
+        .clone();
+    let (blocker_model, blocker_state) = (ctx.model(&blocker).ok()?, world.bodies.get(&blocker)?);
+    if !some_grasp_clear(&parts, blocker_model, blocker_state, &blocker) {
+        return None;
+    }
+    let movers: Vec<(&str, &Model, &BodyState)> = ctx.task.goal.iter().filter_map(|a| a.args.first()).filter(|n| n.as_str() != object && **n != blocker).filter_map(|n| Some((n.as_str(), ctx.model(n).ok()?, world.bodies.get(n)?))).collect();
+    let before = &parts;
+    let goal_sites: Vec<&super::predicates::SiteState> = ctx.task.goal.iter().filter_map(|a| a.args.get(1).and_then(|r| world.sites.get(r))).collect();
+    let helps = |moved: &BodyState| {
+        let in_goal_site = goal_sites.iter().any(|s| {
+            let local = mat_vec(&super::primitives::transpose(&s.pose.rot), sub(moved.pose.pos, s.pose.pos));
+            local[0].abs() < s.half_size[0] + 0.03 && local[1].abs() < s.half_size[1] + 0.03
+        });
+        // With 2 cm of slack each way for where it ends up (it is let go from the hand).
+        let clears_from = |dx: f64, dy: f64| {
+            let mut after = world.clone();
+            let mut there = moved.clone();
+            there.pose.pos[0] += dx;
+            there.pose.pos[1] += dy;
+            after.bodies.insert(blocker.clone(), there);
+            let parts = part_boxes(ctx, &after);
+            // Nor may it come under the hand at any grasp of another object the goal moves where
+            // it is not now (that object may be blocked at its other grasps by something the
+            // hand only grazes: a basket's wall beside the butter).
+            let only_blocker = |ps: &[PartBox]| ps.iter().filter(|p| p.body == blocker).cloned().collect::<Vec<_>>();
+            let (alone_before, alone_after) = (only_blocker(before), only_blocker(&parts));
+            let others_stay_graspable = movers.iter().all(|(name, m, b)| all_grasps(m, b).iter().all(|g| !grasp_clear(&alone_before, name, g) || grasp_clear(&alone_after, name, g)));
+            any_clear(&parts, object, model, thing) && others_stay_graspable
+        };
+        let slack = [(0.0, 0.0), (0.02, 0.0), (-0.02, 0.0), (0.0, 0.02), (0.0, -0.02)];
+        !in_goal_site && some_grasp_clear(&part_boxes(ctx, world), blocker_model, moved, &blocker) && slack.iter().all(|&(dx, dy)| clears_from(dx, dy))
+    };
+    let spot = free_spot(ctx, &parts, blocker_state, &blocker, helps)?;
+    Some(Skill::PickPlace { object: blocker, target: PlaceTarget::Point(spot) })
 }
 
 /// Whether the palm column over grasp `g` is clear of every part but `object`'s: fixtures
@@ -757,7 +835,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // The open fingers must not land on anything else either, where the object is picked
     // and where it is put down.
     let to_place = [place[0] - thing.pose.pos[0], place[1] - thing.pose.pos[1], place[2] + RELEASE_DROP - thing.pose.pos[2]];
-    let clear = |g: &Grasp| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true) && fingers_clear(&parts, object, g, to_place, false);
+    let clear = |g: &Grasp| grasp_clear(&parts, object, g) && fingers_clear(&parts, object, g, to_place, false);
     let shifted = || candidates.iter().flat_map(|g| shifted_grasps(model, g)).find(|g| clear(g));
     // Turned, only where the palm would land on a neighbour at the pick, and only to a yaw at
     // which the palm lets the object down to its release height at the place (over a basket's
@@ -767,7 +845,10 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
         lowest_release_under_palm(&parts, object, hand_xy, yaw_for_finger_axis(g.finger_axis, 0.0), g.point[2] - thing.pose.pos[2]) <= place[2] + RELEASE_DROP
     };
     let turned = || candidates.first().filter(|g| !palm_clear(&parts, object, g)).and_then(|g| turned_grasps(model, thing, g).into_iter().find(|g| clear(g) && lowers_fully(g)));
-    let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or_else(turned).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
+    // Failing those, a grasp whose palm and fingers are clear at the pick (a finger may land on
+    // a basket's wall at the release, which then only stops it opening fully).
+    let clear_at_pick = || candidates.iter().copied().chain(candidates.iter().flat_map(|g| shifted_grasps(model, g))).find(|g| grasp_clear(&parts, object, g));
+    let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or_else(turned).or_else(clear_at_pick).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
     let grip_height = grasp.point[2] - thing.pose.pos[2];
@@ -1513,5 +1594,46 @@ mod tests {
         }
         let (_, turned, shifted) = grasps("white_yellow_mug_1");
         assert!(turned.is_empty() && shifted.is_empty(), "a mug is held by its handle");
+    }
+
+    /// A cream cheese box and a milk carton on an empty table; the goal moves the cheese.
+    fn cheese_and_carton() -> (Task, Scene, WorldState) {
+        let text = "(define (problem LIBERO_Tabletop_Manipulation) (:domain robosuite) (:language test)
+          (:regions (a (:target main_table) (:ranges ((-0.2 -0.2 -0.19 -0.19)))) (b (:target main_table) (:ranges ((0.0 0.0 0.01 0.01)))))
+          (:fixtures main_table - table) (:objects cream_cheese_1 - cream_cheese milk_1 - milk)
+          (:init (On cream_cheese_1 main_table_b) (On milk_1 main_table_a))
+          (:goal (And (On cream_cheese_1 main_table_a))))";
+        let problem = Problem::parse(text, "test.bddl").unwrap();
+        let task = Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, std::path::PathBuf::from("test.bddl")).unwrap();
+        let scene = Scene::for_task(&task).unwrap();
+        let world = scene.world_state(&scene.sample_layout(0).unwrap(), 0.001);
+        (task, scene, world)
+    }
+
+    #[test]
+    fn a_carton_under_the_palm_is_moved_out_of_the_way_first() {
+        let (task, scene, mut world) = cheese_and_carton();
+        let ctx = PlanContext { task: &task, scene: &scene };
+        assert_eq!(clearing_move(&ctx, &world, "cream_cheese_1"), None, "the carton stands 28 cm away");
+        // The carton beside the box's long side, 1 cm off it: under the 18 cm palm, which lies
+        // along the finger axis (across the box's 4.3 cm side).
+        let cheese = world.bodies["cream_cheese_1"].clone();
+        let g = single_grasp(&scene.models["cream_cheese_1"], &cheese).unwrap();
+        let gap = 0.043 / 2.0 + 0.053 / 2.0 + 0.01;
+        let milk = world.bodies.get_mut("milk_1").unwrap();
+        milk.pose.pos[0] = cheese.pose.pos[0] + g.finger_axis[0] * gap;
+        milk.pose.pos[1] = cheese.pose.pos[1] + g.finger_axis[1] * gap;
+        assert!(!palm_clear(&part_boxes(&ctx, &world), "cream_cheese_1", &g));
+        let Some(Skill::PickPlace { object, target: PlaceTarget::Point(spot) }) = clearing_move(&ctx, &world, "cream_cheese_1") else { panic!("expected a pick and place of the carton") };
+        assert_eq!(object, "milk_1");
+        let mut after = world.clone();
+        after.bodies.get_mut("milk_1").unwrap().pose.pos[..2].copy_from_slice(&spot);
+        let parts = part_boxes(&ctx, &after);
+        assert!(all_grasps(&scene.models["cream_cheese_1"], &cheese).iter().any(|g| grasp_clear(&parts, "cream_cheese_1", g)));
+        assert!(some_grasp_clear(&parts, &scene.models["milk_1"], &after.bodies["milk_1"], "milk_1"));
+        // And the plan puts that move before the cheese's own.
+        let plan = plan(&ctx, &world).unwrap();
+        assert_eq!(plan.len(), 2);
+        assert!(matches!(&plan[0], Skill::PickPlace { object, .. } if object == "milk_1"));
     }
 }

@@ -15,19 +15,24 @@
 //!     a Panda), stalls when blocked and pushes with at most [`GripperConfig::palm_force`]. It
 //!     is not the default yet, because some experts still rely on the kinematic palm passing
 //!     through things: `speci experts --seeds 50 --palm servoed --articulation-extra-iterations
-//!     4` gives 1915/2000 (2026-12-17; at 10 seeds 345/400 before the drawer, push and grasp
-//!     fixes of that day, 384/400 after), below 98% on libero_10 9 (0/50: held by its handle
-//!     from above the rim, the mug and the palm over it are 16.3 cm tall, the oven's inside
-//!     15.6, and the door sweep then stalls on the mug left in the doorway; pinching the
-//!     handle low beside the body, the palm 3 mm clear of it, gets 8/10 in, but holds only
-//!     1.1 cm of the handle, and the kinematic palm's jerks then slip the mug: 45/50, so it is
-//!     not in), libero_10 1 (29/50) and libero_object 1 (44/50), where the cream cheese box
-//!     lies next to a taller carton and the 18 cm palm lands on it (a can there is turned to a
-//!     free yaw: libero_10 0 45/50 -> 49/50; a box cannot be, it is too wide across), and
-//!     libero_goal 5 (46/50: the plate lies so close to the cabinet that no hand yaw keeps the
-//!     palm off a drawer handle on the way down). MuJoCo's palm is the same servo, and its
-//!     table (`reports/experts_mujoco`, 193/200) fails on libero_10 9 and 1. `--trace` lists
-//!     what the hand and each goal body touch.
+//!     4` gives 1942/2000 (2026-12-17; 1915 before a crowded object's neighbour was moved out of
+//!     the way first, `expert::clearing_move`: libero_10 1 29/50 -> 50/50, libero_object 1
+//!     44/50 -> 50/50), below 98% on libero_10 9 (0/50: held by its handle from above the rim,
+//!     the mug and the palm over it are 16.3 cm tall, the oven's inside 15.6, and the door
+//!     sweep then stalls on the mug left in the doorway) and libero_goal 5 (46/50: the plate
+//!     lies so close to the cabinet that no hand yaw keeps the palm off a drawer handle on the
+//!     way down). Tried for the mug and not kept: pinching the handle low beside the body (the
+//!     palm 3 mm clear of it: 8/10 in, but it holds 1.1 cm of the handle and the kinematic
+//!     palm's jerks slip the mug, 45/50); turning the mug so its handle faces out, the hand
+//!     staying outside the opening, then pushing it in with level fingertips (servoed 4-6/10,
+//!     kinematic 8/10). What defeats both is the droop: a pinch across the handle's thin side
+//!     resists the mug's 0.29 N m about the finger axis only by Rapier's twist friction
+//!     (about 20 N x 1.7 cm per pad), and the mug droops 15-30 degrees on the lift and up to
+//!     50-80 with each further turn, carry and lower; 8 extra solver iterations on the fingers
+//!     halve that, Coulomb friction does not help. Past about 45 degrees its bottom swings out
+//!     under the hand, so it cannot go in with the hand outside. MuJoCo's palm is the same
+//!     servo, and its table (`reports/experts_mujoco`, 195/200) fails only on libero_10 9.
+//!     `--trace` lists what the hand and each goal body touch.
 //!
 //!   Goals are raised so that no part of the gripper goes below the workspace surface.
 //! - Fingers: two dynamic bodies on prismatic impulse joints to the palm, each pulled toward
