@@ -327,8 +327,9 @@ fn clearing_move(ctx: &PlanContext, world: &WorldState, object: &str) -> Option<
     let model = ctx.model(object).ok()?;
     let thing = world.bodies.get(object)?;
     let parts = part_boxes(ctx, world);
-    let any_clear = |parts: &[PartBox], name: &str, m: &Model, b: &BodyState| all_grasps(m, b).iter().any(|g| grasp_clear(parts, name, g));
-    if any_clear(&parts, object, model, thing) {
+    let own_grasps = all_grasps(model, thing);
+    let any_clear = |parts: &[PartBox]| own_grasps.iter().any(|g| grasp_clear(parts, object, g));
+    if any_clear(&parts) {
         return None;
     }
     let g = grasp_candidates(model, thing).into_iter().next()?;
@@ -344,12 +345,14 @@ fn clearing_move(ctx: &PlanContext, world: &WorldState, object: &str) -> Option<
     if !some_grasp_clear(&parts, blocker_model, blocker_state, &blocker) {
         return None;
     }
-    let movers: Vec<(&str, &Model, &BodyState)> = ctx.task.goal.iter().filter_map(|a| a.args.first()).filter(|n| n.as_str() != object && **n != blocker).filter_map(|n| Some((n.as_str(), ctx.model(n).ok()?, world.bodies.get(n)?))).collect();
-    let before = &parts;
+    // The other objects the goal moves, each with every grasp it may be taken by.
+    let movers: Vec<(&str, Vec<Grasp>)> = ctx.task.goal.iter().filter_map(|a| a.args.first()).filter(|n| n.as_str() != object && **n != blocker).filter_map(|n| Some((n.as_str(), all_grasps(ctx.model(n).ok()?, world.bodies.get(n)?)))).collect();
+    let only_blocker = |ps: &[PartBox]| ps.iter().filter(|p| p.body == blocker).cloned().collect::<Vec<_>>();
+    let alone_before = only_blocker(&parts);
     let goal_sites: Vec<&super::predicates::SiteState> = ctx.task.goal.iter().filter_map(|a| a.args.get(1).and_then(|r| world.sites.get(r))).collect();
     let helps = |moved: &BodyState| {
         let in_goal_site = goal_sites.iter().any(|s| {
-            let local = mat_vec(&super::primitives::transpose(&s.pose.rot), sub(moved.pose.pos, s.pose.pos));
+            let local = s.pose.to_local(moved.pose.pos);
             local[0].abs() < s.half_size[0] + 0.03 && local[1].abs() < s.half_size[1] + 0.03
         });
         // With 2 cm of slack each way for where it ends up (it is let go from the hand).
@@ -363,13 +366,12 @@ fn clearing_move(ctx: &PlanContext, world: &WorldState, object: &str) -> Option<
             // Nor may it come under the hand at any grasp of another object the goal moves where
             // it is not now (that object may be blocked at its other grasps by something the
             // hand only grazes: a basket's wall beside the butter).
-            let only_blocker = |ps: &[PartBox]| ps.iter().filter(|p| p.body == blocker).cloned().collect::<Vec<_>>();
-            let (alone_before, alone_after) = (only_blocker(before), only_blocker(&parts));
-            let others_stay_graspable = movers.iter().all(|(name, m, b)| all_grasps(m, b).iter().all(|g| !grasp_clear(&alone_before, name, g) || grasp_clear(&alone_after, name, g)));
-            any_clear(&parts, object, model, thing) && others_stay_graspable
+            let alone_after = only_blocker(&parts);
+            let others_stay_graspable = movers.iter().all(|(name, grasps)| grasps.iter().all(|g| !grasp_clear(&alone_before, name, g) || grasp_clear(&alone_after, name, g)));
+            any_clear(&parts) && others_stay_graspable
         };
         let slack = [(0.0, 0.0), (0.02, 0.0), (-0.02, 0.0), (0.0, 0.02), (0.0, -0.02)];
-        !in_goal_site && some_grasp_clear(&part_boxes(ctx, world), blocker_model, moved, &blocker) && slack.iter().all(|&(dx, dy)| clears_from(dx, dy))
+        !in_goal_site && some_grasp_clear(&parts, blocker_model, moved, &blocker) && slack.iter().all(|&(dx, dy)| clears_from(dx, dy))
     };
     let spot = free_spot(ctx, &parts, blocker_state, &blocker, helps)?;
     Some(Skill::PickPlace { object: blocker, target: PlaceTarget::Point(spot) })

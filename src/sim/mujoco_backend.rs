@@ -565,8 +565,6 @@ fn mat3(m: &[f64; 9]) -> Mat3 {
     [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]]
 }
 
-
-
 /// The rotation by the rotation vector `v` (axis times angle, radians).
 pub fn rotation_vector(v: Vec3) -> Mat3 {
     let angle = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
