@@ -73,7 +73,7 @@ fn on_a_body_and_on_a_region_are_picks_and_places() {
 #[test]
 fn a_plate_too_wide_to_pinch_is_pushed() {
     let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 5);
-    assert_eq!(skills, [Skill::PushTo { object: s("plate_1"), region: s("main_table_stove_front_region") }]);
+    assert_eq!(skills, [Skill::PushTo { object: s("plate_1"), target: PlaceTarget::OnRegion(s("main_table_stove_front_region")) }]);
     assert_eq!(kinds, [vec![Reach, Descend, Push, Retreat]]);
 }
 

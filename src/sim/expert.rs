@@ -102,8 +102,9 @@ pub enum Skill {
     /// Slide the held object into the microwave's region through its front, let go, back out
     /// (after a `PickPlace` into that region, which ends in front of the opening).
     Insert { object: String, region: String },
-    /// Push a body too wide to grasp onto a region (`push the plate to the front of the stove`).
-    PushTo { object: String, region: String },
+    /// Push a body too wide to grasp onto a region (`push the plate to the front of the stove`),
+    /// or to a point on the way there ([`PlaceTarget::OnRegion`] or [`PlaceTarget::Point`]).
+    PushTo { object: String, target: PlaceTarget },
     /// Pull the drawer carrying `region` fully out, or push it shut.
     OpenDrawer { region: String },
     CloseDrawer { region: String },
@@ -208,7 +209,10 @@ pub fn plan_atoms(ctx: &PlanContext, world: &WorldState, goal: &[Atom]) -> Resul
                     moves.push(Skill::PickPlace { object, target });
                     moves.extend(insert);
                 } else if let PlaceTarget::OnRegion(region) = target {
-                    moves.push(Skill::PushTo { object, region });
+                    for via in push_detour(ctx, world, &object, &region)? {
+                        moves.push(Skill::PushTo { object: object.clone(), target: PlaceTarget::Point(via) });
+                    }
+                    moves.push(Skill::PushTo { object, target: PlaceTarget::OnRegion(region) });
                 } else {
                     return Err(ctx.fail(atom, format!("`{object}` has no grasp and only region targets can be pushed to")));
                 }
@@ -673,7 +677,7 @@ impl Skill {
         match self {
             Skill::PickPlace { object, target } => pick_place(ctx, obs, draw, object, target),
             Skill::Insert { object, region } => insert(ctx, obs, draw, object, region),
-            Skill::PushTo { object, region } => push_to(ctx, obs, draw, object, region),
+            Skill::PushTo { object, target } => push_to(ctx, obs, draw, object, target),
             Skill::OpenDrawer { region } => drawer(ctx, obs, draw, region, true),
             Skill::CloseDrawer { region } => drawer(ctx, obs, draw, region, false),
             Skill::CloseDoor { body } => door(ctx, obs, draw, body, false),
@@ -997,27 +1001,101 @@ fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, regi
     Ok(motions)
 }
 
-fn push_to(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, region: &str) -> Result<Vec<Motion>, ExpertError> {
-    let world = obs.world;
+/// Where a push of a body of `radius` from `start` to `target` (its centre's) puts the TCP:
+/// down behind it, and at the end of the stroke, just short of the target; and the push's
+/// horizontal direction.
+struct PushStroke {
+    from: [f64; 2],
+    to: [f64; 2],
+    direction: [f64; 2],
+}
+
+impl PushStroke {
+    fn new(start: [f64; 2], target: [f64; 2], radius: f64) -> PushStroke {
+        let d = horizontal([target[0] - start[0], target[1] - start[1], 0.0]);
+        let (behind, short) = (radius + 0.02, radius + 0.01);
+        PushStroke { from: [start[0] - d[0] * behind, start[1] - d[1] * behind], to: [target[0] - d[0] * short, target[1] - d[1] * short], direction: d }
+    }
+
+    /// The hand's yaw for this stroke at TCP height `z`, nearest `current`: the 18 cm palm
+    /// lies along the finger axis, across the push; when that puts it into something standing
+    /// behind the object (a cabinet's drawer handle: a force-limited hand stalls on it) the
+    /// hand turns, up to along the push, where the palm passes over the object. `None` when
+    /// no yaw clears both ends.
+    fn clear_yaw(&self, parts: &[PartBox], object: &str, z: f64, current: f64) -> Option<f64> {
+        let d = self.direction;
+        let across = yaw_for_finger_axis([-d[1], d[0]], current);
+        let clear = |yaw: f64| [self.from, self.to].iter().all(|xy| !palm_hits(parts, [xy[0], xy[1], z], yaw, &[object]));
+        PUSH_TURNS.iter().map(|k| across + k * std::f64::consts::PI / 12.0).find(|&y| clear(y))
+    }
+}
+
+/// The hand's turns from across a push tried, in twelfths of a half turn.
+const PUSH_TURNS: [f64; 10] = [0.0, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.0, -4.0, 6.0];
+
+/// The TCP height of a push: the closed fingertips just above the surface.
+fn push_height(ctx: &PlanContext) -> f64 {
+    ctx.scene.workspace.offset[2] + PADS_BELOW_TCP + 0.006
+}
+
+fn push_radius(thing: &BodyState) -> f64 {
+    let h = thing.half_extents();
+    h[0].max(h[1])
+}
+
+/// The points to push `object` to first when no hand yaw clears the straight push onto
+/// `region` (a plate 6 cm in front of the cabinet: behind it the palm lands on a drawer handle
+/// at every yaw; a force-limited hand stalls there): the point 5 to 14 cm away with the
+/// shortest two-leg path whose both strokes have a clear yaw (the second also with the body
+/// 1.5 cm off the point), whose footprint is free and inside the table; then the second leg's
+/// midpoint. Empty when the straight push is clear, or when no such point exists.
+fn push_detour(ctx: &PlanContext, world: &WorldState, object: &str, region: &str) -> Result<Vec<[f64; 2]>, ExpertError> {
     let thing = body(ctx, world, object)?;
     let site = world.sites.get(region).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: region.to_owned() })?;
-    let target = compose(&site.pose, &Pose::at([draw.within(site.half_size[0] * 0.5), draw.within(site.half_size[1] * 0.5), 0.0])).pos;
-    let start = thing.pose.pos;
-    let d = horizontal(sub(target, start));
-    let radius = thing.half_extents()[0].max(thing.half_extents()[1]);
-    let behind = radius + 0.02;
-    let surface = ctx.scene.workspace.offset[2];
-    let z = surface + PADS_BELOW_TCP + 0.006;
-    let from = [start[0] - d[0] * behind, start[1] - d[1] * behind];
-    let to = [target[0] - d[0] * (radius + 0.01), target[1] - d[1] * (radius + 0.01)];
-    // The 18 cm palm lies along the finger axis, across the push; when that puts it into
-    // something standing behind the object (a cabinet's drawer handle: a force-limited hand
-    // stalls on it) the hand turns, up to along the push, where the palm passes over the object.
     let parts = part_boxes(ctx, world);
-    let across = yaw_for_finger_axis([-d[1], d[0]], hand_yaw(&obs.ee.rot));
-    let palm_clear = |yaw: f64| [from, to].iter().all(|xy| !palm_hits(&parts, [xy[0], xy[1], z], yaw, &[object]));
-    let turns = [0.0, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.0, -4.0, 6.0].map(|k| k * std::f64::consts::PI / 12.0);
-    let yaw = turns.iter().map(|t| across + t).find(|&y| palm_clear(y)).unwrap_or(across);
+    let (start, target, radius, z) = ([thing.pose.pos[0], thing.pose.pos[1]], [site.pose.pos[0], site.pose.pos[1]], push_radius(thing), push_height(ctx));
+    let clear = |a: [f64; 2], b: [f64; 2]| PushStroke::new(a, b, radius).clear_yaw(&parts, object, z, 0.0).is_some();
+    if clear(start, target) {
+        return Ok(Vec::new());
+    }
+    let ws = &ctx.scene.workspace;
+    let length = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    let slack = [[0.0, 0.0], [0.015, 0.0], [-0.015, 0.0], [0.0, 0.015], [0.0, -0.015]];
+    let mut best: Option<([f64; 2], f64)> = None;
+    for r in [0.05, 0.08, 0.11, 0.14] {
+        for k in 0..16 {
+            let a = k as f64 * std::f64::consts::TAU / 16.0;
+            let via = [start[0] + r * a.cos(), start[1] + r * a.sin()];
+            let inside = (0..2).all(|i| (via[i] - ws.offset[i]).abs() < ws.size[i] / 2.0 - radius - 0.05);
+            let free = highest_under(&parts, via, [radius + 0.01, radius + 0.01], 0.0, &[object], false).is_none();
+            let total = r + length(via, target);
+            if inside && free && best.is_none_or(|(_, t)| total < t) && clear(start, via) && slack.iter().all(|o| clear([via[0] + o[0], via[1] + o[1]], target)) {
+                best = Some((via, total));
+            }
+        }
+    }
+    // The long second leg in two strokes, re-aimed halfway: a disc pushed by the fingertips
+    // drifts off the stroke's line.
+    Ok(best.map(|(via, _)| vec![via, [(via[0] + target[0]) / 2.0, (via[1] + target[1]) / 2.0]]).unwrap_or_default())
+}
+
+fn push_to(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, target: &PlaceTarget) -> Result<Vec<Motion>, ExpertError> {
+    let world = obs.world;
+    let thing = body(ctx, world, object)?;
+    let target = match target {
+        PlaceTarget::OnRegion(region) => {
+            let site = world.sites.get(region).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: region.to_owned() })?;
+            compose(&site.pose, &Pose::at([draw.within(site.half_size[0] * 0.5), draw.within(site.half_size[1] * 0.5), 0.0])).pos
+        }
+        PlaceTarget::Point(xy) => [xy[0], xy[1], 0.0],
+        other => return Err(ExpertError::Plan { task: ctx.task.name.clone(), atom: format!("PushTo {object}"), message: format!("a push goes to a region or a point, not {other:?}") }),
+    };
+    let stroke = PushStroke::new([thing.pose.pos[0], thing.pose.pos[1]], [target[0], target[1]], push_radius(thing));
+    let z = push_height(ctx);
+    let parts = part_boxes(ctx, world);
+    let current = hand_yaw(&obs.ee.rot);
+    let yaw = stroke.clear_yaw(&parts, object, z, current).unwrap_or_else(|| yaw_for_finger_axis([-stroke.direction[1], stroke.direction[0]], current));
+    let (from, to, d) = (stroke.from, stroke.to, stroke.direction);
     let speed = draw.speed * 0.6;
     Ok(vec![
         Motion::to(Reach, wp([from[0], from[1], z + 0.1 + draw.up()], yaw), CLOSE, draw.speed),
@@ -1549,7 +1627,7 @@ pub fn write_atomic(path: &std::path::Path, text: &str) -> std::io::Result<()> {
 mod tests {
     use super::*;
     use crate::sim::bddl::Problem;
-    use crate::sim::suites::{SuiteId, Task};
+    use crate::sim::suites::{LiberoFiles, SuiteId, Task};
 
     /// A can, a box and a mug on an empty table, and their poses.
     fn three_objects() -> (Scene, WorldState) {
@@ -1596,6 +1674,42 @@ mod tests {
         }
         let (_, turned, shifted) = grasps("white_yellow_mug_1");
         assert!(turned.is_empty() && shifted.is_empty(), "a mug is held by its handle");
+    }
+
+    /// `push the plate to the front of the stove` with the plate 6 cm in front of the cabinet
+    /// (seed 14's layout): no hand yaw clears the straight push (its start puts the palm on a
+    /// drawer handle), so the plan pushes it away from the cabinet first, then on to the
+    /// region in two strokes, each with a clear yaw.
+    #[test]
+    fn a_plate_against_the_cabinet_is_pushed_away_from_it_first() {
+        let task = LiberoFiles::locate().unwrap().load_task(SuiteId::LiberoGoal, 5).unwrap();
+        let scene = Scene::for_task(&task).unwrap();
+        let ctx = PlanContext { task: &task, scene: &scene };
+        let world_of = |seed: u64| scene.world_state(&scene.sample_layout(seed).unwrap(), 0.001);
+        let region = "main_table_stove_front_region";
+        let target = PlaceTarget::OnRegion(region.to_owned());
+        assert_eq!(plan(&ctx, &world_of(0)).unwrap(), [Skill::PushTo { object: "plate_1".into(), target: target.clone() }], "seed 0: the straight push is clear");
+        let world = world_of(14);
+        let (plate, site) = (&world.bodies["plate_1"], &world.sites[region]);
+        let parts = part_boxes(&ctx, &world);
+        let (radius, z) = (push_radius(plate), push_height(&ctx));
+        let xy = |p: Vec3| [p[0], p[1]];
+        assert_eq!(PushStroke::new(xy(plate.pose.pos), xy(site.pose.pos), radius).clear_yaw(&parts, "plate_1", z, 0.0), None);
+        let skills = plan(&ctx, &world).unwrap();
+        let points: Vec<[f64; 2]> = skills.iter().filter_map(|k| match k {
+            Skill::PushTo { target: PlaceTarget::Point(p), .. } => Some(*p),
+            _ => None,
+        }).collect();
+        assert_eq!(points.len(), 2, "{skills:?}");
+        assert_eq!(skills.last(), Some(&Skill::PushTo { object: "plate_1".into(), target }));
+        let legs = [xy(plate.pose.pos), points[0], points[1], xy(site.pose.pos)];
+        for leg in legs.windows(2) {
+            assert!(PushStroke::new(leg[0], leg[1], radius).clear_yaw(&parts, "plate_1", z, 0.0).is_some(), "{leg:?}");
+        }
+        // Away from the cabinet.
+        let cabinet = xy(world.bodies["wooden_cabinet_1"].pose.pos);
+        let distance = |p: [f64; 2]| (p[0] - cabinet[0]).hypot(p[1] - cabinet[1]);
+        assert!(distance(points[0]) > distance(legs[0]) + 0.03, "{legs:?}, cabinet at {cabinet:?}");
     }
 
     /// A cream cheese box and a milk carton on an empty table; the goal moves the cheese.
