@@ -3,11 +3,10 @@
 //! the outcomes compared with stated tolerances:
 //!
 //! - a box dropped from 10 cm: rest heights (each near the analytic table height);
-//! - an open-loop action sequence in free space: end-effector poses (Rapier's palm is
-//!   kinematic and exact, MuJoCo's is servoed, so they differ by the servo's tracking error);
-//! - a drawer pushed shut by the fingertips: both stop at the joint's upper limit when Rapier
-//!   runs the same force-limited palm as MuJoCo (its default kinematic palm does not: the
-//!   ignored test);
+//! - an open-loop action sequence in free space: end-effector poses (both palms are the same
+//!   force-limited servo);
+//! - a drawer pushed shut by the fingertips: both stop at the joint's upper limit (Rapier's
+//!   kinematic palm, the default until 2026-12-17, does not: it drags the drawer back out);
 //! - a scripted grasp of a box: both lift it;
 //! - the scripted expert (`sim::expert`, through the `Env` of each backend) on a sample of
 //!   tasks at seed 0 (`EXPERT_SAMPLE`): both reach the goal.
@@ -19,9 +18,9 @@
 //! and 0.0071 rad over 40 steps; grasp lift 0.1996 vs 0.1998 m; drawer pushed to its stop
 //! 0.0139 vs 0.0117 (limit 0.01), but once the fingertips withdraw Rapier's drawer follows
 //! them out to q = -0.026 (MuJoCo's stays at 0.0100): the Rapier fingers drag the drawer
-//! they pushed, so `pushed_drawer_stops_at_the_limit_in_both` fails on the Rapier side.
-//! 2026-12-17: with Rapier's servoed palm and 4 extra solver iterations on the drawer's
-//! island, released at 0.00982 (aim at the stop) and 0.00988 (3 cm past it).
+//! they pushed (with the kinematic palm, then the default). 2026-12-17: with Rapier's servoed
+//! palm and 4 extra solver iterations on the drawer's island, now the default, released at
+//! 0.00982 (aim at the stop) and 0.00988 (3 cm past it).
 #![cfg(feature = "mujoco")]
 
 use speci::sim::bddl::Problem;
@@ -29,7 +28,7 @@ use speci::sim::interface::{home_ee_pose, CONTROL_HZ, MAX_DELTA_POS, MAX_DELTA_R
 use speci::sim::mujoco_backend::{axis_angle_of, MujocoEnv};
 use speci::sim::physics::{PhysicsConfig, SimWorld};
 use speci::sim::predicates::{Mat3, Pose, Vec3, WorldState};
-use speci::sim::robot::{Gripper, GripperConfig, PalmModel};
+use speci::sim::robot::{Gripper, GripperConfig};
 use speci::sim::scene::{compose, Layout, Scene};
 use speci::sim::suites::{SuiteId, Task};
 use std::path::PathBuf;
@@ -190,9 +189,11 @@ fn free_space_actions_move_both_grippers_alike() {
         worst = (worst.0.max(dist(em.pos, er.pos)), worst.1.max(angle_between(&em.rot, &er.rot)));
     }
     println!("free space: largest TCP difference {:.2} mm, {:.4} rad over 40 steps", worst.0 * 1e3, worst.1);
-    // MuJoCo's palm trails its reference by the servo's tracking error (a few mm at 1 m/s);
-    // Rapier's kinematic palm is exact. While tracking, goals are relative to the reference,
-    // so the lag does not accumulate.
+    // Each palm trails its reference by its servo's tracking error (a few mm at 1 m/s): the
+    // same PD gains and limits, but Rapier applies them as forces between solver steps and
+    // MuJoCo as an actuator inside its integrator (measured 2026-12-17: 5.04 mm, 0.0015 rad;
+    // with Rapier's exact kinematic palm 1.28 mm, 0.0071 rad). While tracking, goals are
+    // relative to the reference, so the lag does not accumulate.
     assert!(worst.0 < 0.01 && worst.1 < 0.05, "{worst:?}");
 }
 
@@ -231,22 +232,14 @@ fn drawer_rests_at_the_stop(rapier: impl Fn(&Scene, &Layout) -> Rapier) {
     }
 }
 
-/// The default Rapier configuration: kinematic palm, 4 solver iterations.
+/// The default Rapier configuration, the same physics on both sides: Rapier's servoed palm is
+/// the MuJoCo backend's force- and torque-limited servo, and 4 extra solver iterations on the
+/// drawer's island let the contact and the stop converge (measured 2026-12-17: released at
+/// 0.00982 and 0.00988; with Rapier's plain 4 iterations 0.00916, the drawer leaving the stop
+/// with its chatter's velocity).
 #[test]
-#[ignore = "open disagreement (issue 3): Rapier's default kinematic palm pushes with unbounded force, so its fingertips pass through the 4 mm drawer front held at its stop and hook it on the way back (released at q = -0.026; MuJoCo's force-limited palm leaves it at the 0.0100 stop). With the force-limited configuration both agree (`pushed_drawer_stops_at_the_limit_with_a_force_limited_palm`), but that palm is not the default: with it 2 of 40 tasks stay below 98% (`speci experts --seeds 50 --palm servoed --articulation-extra-iterations 4`: 1942/2000; the mug into the microwave 0/50, a plate against the cabinet 46/50; see `sim::robot`)"]
 fn pushed_drawer_stops_at_the_limit_in_both() {
     drawer_rests_at_the_stop(Rapier::new);
-}
-
-/// The same physics on both sides: Rapier's servoed palm is the MuJoCo backend's force- and
-/// torque-limited servo, and 4 extra solver iterations on the drawer's island let the contact
-/// and the stop converge (measured 2026-12-17: released at 0.00982 and 0.00988; with the
-/// default 4 iterations 0.00916, the drawer leaving the stop with its chatter's velocity).
-#[test]
-fn pushed_drawer_stops_at_the_limit_with_a_force_limited_palm() {
-    let physics = PhysicsConfig { articulation_extra_iterations: 4, ..PhysicsConfig::default() };
-    let gripper = GripperConfig { palm: PalmModel::Servoed, ..GripperConfig::default() };
-    drawer_rests_at_the_stop(|scene, layout| Rapier::with(scene, layout, physics, gripper));
 }
 
 #[test]

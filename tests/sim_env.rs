@@ -76,7 +76,9 @@ fn bad_actions_are_errors() {
     // Out-of-range entries are clipped, like robosuite's controller input.
     let big = env.step(&[100.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]).unwrap();
     let home = home_ee_pose(&env.episode().unwrap().scene.workspace);
-    assert!((big.obs.ee_states[0] - home.pos[0] - 0.05).abs() < 1e-9, "{:?}", big.obs.ee_states);
+    // One full step (5 cm), not 100; the servoed palm trails its reference by its tracking
+    // error (1.1 mm after this step, measured 2026-12-17; exact with the kinematic palm).
+    assert!((big.obs.ee_states[0] - home.pos[0] - 0.05).abs() < 0.002, "{:?}", big.obs.ee_states);
 }
 
 #[test]

@@ -145,10 +145,12 @@ fn close_comes_after_putting_things_in() {
             Skill::CloseDoor { body: s("microwave_1") },
         ]
     );
-    // Into the microwave through its front: carry in front of it; then, fitted to how the mug
-    // hangs, lower to the entry height, slide in, lower, release, off the handle, back out.
-    assert_eq!(kinds[0], [Reach, Descend, Grasp, Lift, Carry]);
-    assert_eq!(kinds[1], [Lower, Carry, Lower, Release, Retreat, Retreat]);
+    // Into the microwave through its front: turned about the hand until the handle faces out
+    // of the opening, carried in front of it; then, fitted to how the mug hangs, lowered to
+    // the entry height, slid in ahead of the hand, lowered and let go; the hand backs off the
+    // handle and, level and pointing in, pushes the mug to the region's middle.
+    assert_eq!(kinds[0], [Reach, Descend, Grasp, Lift, Turn, Carry]);
+    assert_eq!(kinds[1], [Lower, Carry, Lower, Release, Retreat, Reach, Descend, Push, Retreat]);
     assert_eq!(kinds[2], [Reach, Descend, Swing, Retreat]);
 }
 

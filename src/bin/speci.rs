@@ -207,9 +207,9 @@ struct ExpertsArgs {
     /// Tie grasped objects to the palm (the env's attach-on-grasp switch; Rapier only).
     #[arg(long)]
     attach: bool,
-    /// How the Rapier palm follows the actions: `kinematic` (exact, unbounded force) or
-    /// `servoed` (force-limited; the MuJoCo backend's palm always is). See `sim::robot::PalmModel`.
-    #[arg(long, value_enum, default_value_t = PalmChoice::Kinematic)]
+    /// How the Rapier palm follows the actions: `servoed` (force-limited, as the MuJoCo
+    /// backend's palm always is) or `kinematic` (exact, unbounded force). See `sim::robot::PalmModel`.
+    #[arg(long, value_enum, default_value_t = PalmChoice::from(speci::sim::robot::GripperConfig::default().palm))]
     palm: PalmChoice,
     /// Solver iterations added for the islands holding a drawer, door or knob (Rapier only;
     /// `sim::physics::PhysicsConfig::articulation_extra_iterations`).
@@ -238,6 +238,15 @@ struct ExpertsArgs {
 enum PalmChoice {
     Kinematic,
     Servoed,
+}
+
+impl From<speci::sim::robot::PalmModel> for PalmChoice {
+    fn from(p: speci::sim::robot::PalmModel) -> Self {
+        match p {
+            speci::sim::robot::PalmModel::Kinematic => PalmChoice::Kinematic,
+            speci::sim::robot::PalmModel::Servoed => PalmChoice::Servoed,
+        }
+    }
 }
 
 impl From<PalmChoice> for speci::sim::robot::PalmModel {

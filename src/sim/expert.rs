@@ -24,7 +24,7 @@
 use super::bddl::{Atom, PredicateKind};
 use super::predicates::{ArticulationModel, BodyState, Pose, Vec3, WorldState};
 use super::primitives::{
-    hand_pointing, hand_yaw, mat_vec, step_motion, sub, yaw_for_finger_axis, Motion, MotionState, Observed, PathMotion, PrimitiveKind, StopWhen, Waypoint,
+    add, hand_pointing, hand_yaw, mat_vec, norm, step_motion, sub, yaw_for_finger_axis, Motion, MotionState, Observed, PathMotion, PrimitiveKind, StopWhen, Waypoint,
     CLOSE, FINGER_OPENING_PER_STEP, HOLD, OPEN,
 };
 use super::rng::{hash_name, SplitMix64};
@@ -597,12 +597,24 @@ fn shifted_grasps(model: &Model, g: &Grasp) -> Vec<Grasp> {
     [-0.5, 0.5, -1.0, 1.0].map(|f| Grasp { point: [g.point[0] + along[0] * f * reach, g.point[1] + along[1] * f * reach, g.point[2]], ..*g }).to_vec()
 }
 
+/// The centre and half extents (link frame) of an object's body: its `body` part, or the
+/// bounds of a mug's floor and wall staves.
+fn body_extent(parts: &[super::scene::Part]) -> Option<(Vec3, Vec3)> {
+    if let Some(p) = parts.iter().find(|p| p.name == "body") {
+        return Some((p.centre, half_extents(&p.primitive)));
+    }
+    let cup: Vec<_> = parts.iter().filter(|p| p.name == "floor" || super::scene::MUG_WALLS.contains(&p.name)).collect();
+    let lo = |i: usize| cup.iter().map(|p| p.centre[i] - super::scene::part_aabb_half(p)[i]).reduce(f64::min);
+    let hi = |i: usize| cup.iter().map(|p| p.centre[i] + super::scene::part_aabb_half(p)[i]).reduce(f64::max);
+    let (lo, hi) = ([lo(0)?, lo(1)?, lo(2)?], [hi(0)?, hi(1)?, hi(2)?]);
+    Some(([0, 1, 2].map(|i| (lo[i] + hi[i]) / 2.0), [0, 1, 2].map(|i| (hi[i] - lo[i]) / 2.0)))
+}
+
 fn single_grasp(model: &Model, body: &BodyState) -> Option<Grasp> {
     let parts = &model.links.first()?.parts;
     let pose = &body.pose;
     let height = body.local_max[2] - body.local_min[2];
-    let body_part = parts.iter().find(|p| p.name == "body")?;
-    let half = half_extents(&body_part.primitive);
+    let (body_centre, half) = body_extent(parts)?;
     // A handle when the body itself is too wide: pinch the handle across its thin side, high
     // enough that the palm clears the body's top.
     if 2.0 * half[0].min(half[1]) > MAX_PINCH_WIDTH {
@@ -614,14 +626,14 @@ fn single_grasp(model: &Model, body: &BodyState) -> Option<Grasp> {
         let thin_local = if hh[0] < hh[1] { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
         let at = compose(pose, &Pose::at(handle.centre)).pos;
         let handle_top = handle.centre[2] + hh[2];
-        let body_top = body_part.centre[2] + half[2];
+        let body_top = body_centre[2] + half[2];
         let z = (handle_top - 0.03).max(body_top - PALM_ABOVE_TCP + 0.002);
         return Some(Grasp { point: [at[0], at[1], pose.pos[2] + z], finger_axis: horizontal(mat_vec(&pose.rot, thin_local)) });
     }
     // A solid: across its narrower side, palm just above its top.
     let thin_local = if half[0] <= half[1] { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
     let z = (height - PALM_ABOVE_TCP + 0.004).max(MIN_GRASP_HEIGHT.min(height / 2.0));
-    let c = compose(pose, &Pose::at([body_part.centre[0], body_part.centre[1], 0.0])).pos;
+    let c = compose(pose, &Pose::at([body_centre[0], body_centre[1], 0.0])).pos;
     Some(Grasp { point: [c[0], c[1], pose.pos[2] + z], finger_axis: horizontal(mat_vec(&pose.rot, thin_local)) })
 }
 
@@ -653,12 +665,12 @@ impl Skill {
         match self {
             Skill::PickPlace { target, .. } => {
                 if matches!(target, PlaceTarget::InRegion(r) if is_microwave_region(ctx, r)) {
-                    vec![Reach, Descend, Grasp, Lift, Carry]
+                    vec![Reach, Descend, Grasp, Lift, Turn, Carry]
                 } else {
                     vec![Reach, Descend, Grasp, Lift, Carry, Lower, Release, Retreat]
                 }
             }
-            Skill::Insert { .. } => vec![Lower, Carry, Lower, Release, Retreat, Retreat],
+            Skill::Insert { .. } => vec![Lower, Carry, Lower, Release, Retreat, Reach, Descend, Push, Retreat],
             Skill::PushTo { .. } => vec![Reach, Descend, Push, Retreat],
             Skill::OpenDrawer { region } if ctx.drawer_handle_is_low(region) => vec![Reach, Descend, Grasp, Pull, Release, Retreat],
             Skill::OpenDrawer { .. } => vec![Grasp, Preshape, Reach, Descend, Grasp, Pull, Release, Retreat],
@@ -841,7 +853,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // The open fingers must not land on anything else either, where the object is picked
     // and where it is put down.
     let to_place = [place[0] - thing.pose.pos[0], place[1] - thing.pose.pos[1], place[2] + RELEASE_DROP - thing.pose.pos[2]];
-    let clear = |g: &Grasp| grasp_clear(&parts, object, g) && fingers_clear(&parts, object, g, to_place, false);
+    let clear = |g: &Grasp| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true) && fingers_clear(&parts, object, g, to_place, false);
     let shifted = || candidates.iter().flat_map(|g| shifted_grasps(model, g)).find(|g| clear(g));
     // Turned, only where the palm would land on a neighbour at the pick, and only to a yaw at
     // which the palm lets the object down to its release height at the place (over a basket's
@@ -853,7 +865,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     let turned = || candidates.first().filter(|g| !palm_clear(&parts, object, g)).and_then(|g| turned_grasps(model, thing, g).into_iter().find(|g| clear(g) && lowers_fully(g)));
     // Failing those, a grasp whose palm and fingers are clear at the pick (a finger may land on
     // a basket's wall at the release, which then only stops it opening fully).
-    let clear_at_pick = || candidates.iter().copied().chain(candidates.iter().flat_map(|g| shifted_grasps(model, g))).find(|g| grasp_clear(&parts, object, g));
+    let clear_at_pick = || candidates.iter().copied().chain(candidates.iter().flat_map(|g| shifted_grasps(model, g))).find(|g| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true));
     let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or_else(turned).or_else(clear_at_pick).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
@@ -861,7 +873,25 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     let over = scene_top(&parts, object, surface);
     let speed = draw.speed;
     let hover = grasp.point[2] + 0.08 + draw.up();
-    let carry_z = over + CARRY_CLEARANCE + draw.up();
+    let mut carry_z = over + CARRY_CLEARANCE + draw.up();
+    // Into the microwave, carried only as high as what lies between here and the front of the
+    // opening needs (its roof is not in the way): it goes in low, and every lift and lower
+    // risks tipping an object held off-centre (a mug by its handle).
+    let into_microwave = matches!(target, PlaceTarget::InRegion(r) if is_microwave_region(ctx, r));
+    if let (true, PlaceTarget::InRegion(r)) = (into_microwave, target) {
+        let before = microwave_before(&world.sites[r], place);
+        // The column the object turns through about the hand, and its footprint along the way.
+        let hand_xy = [grasp.point[0], grasp.point[1]];
+        let turn_reach = extent_radius(thing) + norm(sub([hand_xy[0], hand_xy[1], 0.0], [thing.pose.pos[0], thing.pose.pos[1], 0.0]));
+        let turning = highest_under(&parts, hand_xy, [turn_reach, turn_reach], 0.0, &[object], false).unwrap_or(surface);
+        let footprint = extent_radius(thing) + 0.02;
+        let top = (0..=10).map(|k| {
+            let t = k as f64 / 10.0;
+            let xy = [thing.pose.pos[0] + (before[0] - thing.pose.pos[0]) * t, thing.pose.pos[1] + (before[1] - thing.pose.pos[1]) * t];
+            highest_under(&parts, xy, [footprint, footprint], 0.0, &[object], false).unwrap_or(surface)
+        }).fold(turning, f64::max);
+        carry_z = carry_z.min(top + 2.0 * CARRY_CLEARANCE + draw.up());
+    }
     let release_z = place[2] + RELEASE_DROP;
     // A tall object pinched near its top (a bottle, a carton) swings when a carry stops:
     // those carries wait for it to hang still before lowering.
@@ -889,15 +919,26 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
         Motion::to(Reach, wp([grasp.point[0], grasp.point[1], hover.max(obs.ee.pos[2])], yaw), OPEN, speed),
         Motion::to(Descend, wp(grasp.point, yaw), OPEN, speed * 0.7),
         Motion::grip(Grasp, CLOSE),
-        Motion::carry_path(Lift, object, lift, speed),
+        Motion::carry_path(Lift, object, lift.clone(), speed),
     ];
     if let PlaceTarget::InRegion(r) = target {
         if is_microwave_region(ctx, r) {
             // Into the microwave: this skill ends with the object hanging still in front of it,
             // and [`Skill::Insert`] takes it in from there at a height fitted to how it hangs.
+            // Held off-centre (a mug by its handle), it is first turned about the hand until
+            // the hand is on the side facing out of the opening: the object then goes in ahead
+            // of the hand, which never has to fit under the roof (a mug hanging from its
+            // handle and the palm over it are 16.3 cm tall, the inside 15.6).
+            let site = &world.sites[r];
+            let front = microwave_front(site);
             let hand = [grasp.point[0] - thing.pose.pos[0], grasp.point[1] - thing.pose.pos[1]];
-            let entry = MicrowaveEntry::new(&world.sites[r], place, hand);
-            motions.push(carry(wp([entry.before[0], entry.before[1], carry_z], yaw), speed, true));
+            let turn = if hand[0].hypot(hand[1]) > 0.02 { wrap_angle(front[1].atan2(front[0]) - hand[1].atan2(hand[0])) } else { 0.0 };
+            let lifted = lift.last().map_or(grasp.point, |w| add(w.pos, sub(grasp.point, thing.pose.pos)));
+            let n = ((turn.abs() / HELD_TURN_PER_STEP).ceil() as usize).max(1);
+            let path = (1..=n).map(|k| wp(lifted, yaw + turn * k as f64 / n as f64)).collect();
+            motions.push(Motion::Path(PathMotion { kind: Turn, path, object: None, gripper: CLOSE, tolerance: 0.01, speed, steps_per_waypoint: 8, settle: false, stop: None }));
+            let before = microwave_before(site, place);
+            motions.push(carry(wp([before[0], before[1], carry_z], yaw + turn), speed, true));
             return Ok(motions);
         }
     }
@@ -915,90 +956,118 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     Ok(motions)
 }
 
-/// Where an object goes into the microwave's region and the point in front of the opening it
-/// slides in from. A mug is held by its handle, which often faces into the microwave: the hand
-/// then goes in behind the mug, so the mug is put down shallow enough that the hand has room
-/// behind it (LIBERO's `In` only needs the origin inside the region).
-struct MicrowaveEntry {
-    /// The object's origin when let go (z: the floor under it).
-    place: Vec3,
-    /// In front of the opening, on the line into `place`.
-    before: [f64; 2],
-    /// Across the opening (horizontal unit vector, to the left seen from the front).
-    lateral: [f64; 2],
-    /// The hand's horizontal offset from the object's origin once slid off the handle.
-    off_handle: [f64; 2],
+/// How far in front of the region's centre line the held object hangs before it goes in (m).
+const MICROWAVE_ENTRY_OUT: f64 = 0.25;
+/// Largest turn of the hand per step while it turns a held object about the vertical (rad):
+/// a mug swings around its handle, 12 cm out.
+const HELD_TURN_PER_STEP: f64 = std::f64::consts::PI / 64.0;
+
+/// The horizontal direction out of the microwave's opening (its site's local -y).
+fn microwave_front(site: &super::predicates::SiteState) -> [f64; 2] {
+    horizontal(mat_vec(&site.pose.rot, [0.0, -1.0, 0.0]))
 }
 
-/// How far the fingers slide along the handle to come off it after the release (m).
-const HANDLE_SLIDE_OFF: f64 = 0.03;
+/// In front of the opening on the line into `place`, where a held object waits to go in.
+fn microwave_before(site: &super::predicates::SiteState, place: Vec3) -> [f64; 2] {
+    let front = microwave_front(site);
+    [place[0] + front[0] * MICROWAVE_ENTRY_OUT, place[1] + front[1] * MICROWAVE_ENTRY_OUT]
+}
 
-impl MicrowaveEntry {
-    /// `hand`: the hand's horizontal offset from the object's origin.
-    fn new(site: &super::predicates::SiteState, place: Vec3, hand: [f64; 2]) -> MicrowaveEntry {
-        let front = horizontal(mat_vec(&site.pose.rot, [0.0, -1.0, 0.0]));
-        let lateral = [-front[1], front[0]];
-        let hand_dir = horizontal([hand[0], hand[1], 0.0]);
-        let off_handle = [hand[0] + hand_dir[0] * HANDLE_SLIDE_OFF, hand[1] + hand_dir[1] * HANDLE_SLIDE_OFF];
-        let depth_of = |p: [f64; 2]| -dot2([p[0] - site.pose.pos[0], p[1] - site.pose.pos[1]], front);
-        let too_deep = depth_of([place[0] + off_handle[0], place[1] + off_handle[1]]) - (site.half_size[1] - 0.005);
-        let shallower = too_deep.max(0.0).min(depth_of([place[0], place[1]]) + site.half_size[1] - 0.01);
-        let place = [place[0] + front[0] * shallower, place[1] + front[1] * shallower, place[2]];
-        let out = 0.25;
-        MicrowaveEntry { place, before: [place[0] + front[0] * out, place[1] + front[1] * out], lateral, off_handle }
-    }
+/// `a` wrapped into (-pi, pi].
+fn wrap_angle(a: f64) -> f64 {
+    let t = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
+    if t == 0.0 { std::f64::consts::PI } else { t - std::f64::consts::PI }
 }
 
 fn dot2(a: [f64; 2], b: [f64; 2]) -> f64 {
     a[0] * b[0] + a[1] * b[1]
 }
 
-/// The held object into the microwave (after [`Skill::PickPlace`] brought it in front): slide it
-/// in at a height its current tilt fits between floor and roof, lower it, let go, get the
-/// fingers off the handle and around the object, slide out and rise. Held by its handle, a mug
-/// droops 10 to 40 degrees: its far bottom edge hangs below its origin and would catch the
-/// floor's front edge, and at the larger droops its top rim would catch the roof.
+/// How far the held object reaches from its origin toward the hand, horizontally (m): for a mug
+/// held by its handle, the handle's outer end.
+fn reach_toward(thing: &BodyState, model: &Model, dir: [f64; 2]) -> f64 {
+    let Some(link) = model.links.first() else { return extent_radius(thing) };
+    let local = mat_vec(&super::primitives::transpose(&thing.pose.rot), [dir[0], dir[1], 0.0]);
+    let along = horizontal(local);
+    link.parts.iter().map(|p| {
+        let h = half_extents(&p.primitive);
+        let c = p.centre[0] * along[0] + p.centre[1] * along[1];
+        let (ca, sa) = (p.yaw.cos(), p.yaw.sin());
+        let u = [ca * along[0] + sa * along[1], -sa * along[0] + ca * along[1]];
+        c + h[0] * u[0].abs() + h[1] * u[1].abs()
+    }).fold(0.0, f64::max)
+}
+
+/// The held object into the microwave (after [`Skill::PickPlace`] brought it in front, the hand
+/// on its outer side): slide it in at a height its current tilt fits between floor and roof, as
+/// deep as the palm stays out from under the roof, lower it and let go; then the hand, turned
+/// level and pointing in (4 cm tall), pushes it with closed fingertips to the region's middle,
+/// its outer end (a mug's handle) clear inside the door. The entry height allows for the tilt
+/// the object hangs at (the hollow mug within a degree; the solid one drooped 10 to 80, its far
+/// bottom edge then catching the floor's front edge, or its rim the roof).
 fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, region: &str) -> Result<Vec<Motion>, ExpertError> {
     let world = obs.world;
     let thing = body(ctx, world, object)?;
+    let model = ctx.model(object)?;
     let site = world.sites.get(region).ok_or_else(|| ExpertError::Missing { task: ctx.task.name.clone(), name: region.to_owned() })?;
     let parts = part_boxes(ctx, world);
     let (place, surface) = place_point(ctx, world, &parts, draw, object, &PlaceTarget::InRegion(region.to_owned()))?;
     let origin = thing.pose.pos;
     let hand = [obs.ee.pos[0] - origin[0], obs.ee.pos[1] - origin[1]];
     let grip_height = obs.ee.pos[2] - origin[2];
-    let entry = MicrowaveEntry::new(site, place, hand);
-    let (place, before) = (entry.place, entry.before);
+    let front = microwave_front(site);
+    let into = [-front[0], -front[1]];
     let (low, high) = (bottom_of(thing) - origin[2], top_of(thing) - origin[2]);
     let floor = place[2];
-    let roof = lowest_over(&parts, [place[0], place[1]], [0.02, 0.02], &[object], floor + 0.02).unwrap_or(f64::INFINITY);
+    let release_z = floor + RELEASE_DROP - low;
+    let hand_z = release_z + grip_height;
+    let yaw = hand_yaw(&obs.ee.rot);
+    // The origin's line into the region, through the place point; depth 0 at the region's centre.
+    let centre_line = |depth: f64| {
+        let d = dot2([place[0] - site.pose.pos[0], place[1] - site.pose.pos[1]], into);
+        [place[0] + into[0] * (depth - d), place[1] + into[1] * (depth - d)]
+    };
+    let hand_at = |depth: f64| {
+        let o = centre_line(depth);
+        [o[0] + hand[0], o[1] + hand[1], hand_z]
+    };
+    let mut depth = site.half_size[1];
+    while depth > -site.half_size[1] - 0.2 && palm_hits(&parts, hand_at(depth), yaw, &[object]) {
+        depth -= 0.005;
+    }
+    let drop = centre_line(depth);
+    let roof = lowest_over(&parts, drop, [0.02, 0.02], &[object], floor + 0.02).unwrap_or(f64::INFINITY);
     let (lowest_entry, highest_entry) = (floor + 0.012 - low, roof - 0.006 - high);
     let entry_z = if lowest_entry <= highest_entry { lowest_entry + (0.004f64).min((highest_entry - lowest_entry) / 2.0) } else { (lowest_entry + highest_entry) / 2.0 };
-    let release_z = floor + RELEASE_DROP - low;
-    let yaw = hand_yaw(&obs.ee.rot);
+    let before = centre_line(depth - MICROWAVE_ENTRY_OUT);
     let speed = draw.speed;
-    let mut motions = vec![
-        Motion::carry(Lower, object, wp([before[0], before[1], entry_z], yaw), speed * 0.7),
-        Motion::carry(Carry, object, wp([place[0], place[1], entry_z], yaw), speed * 0.6),
-        Motion::carry(Lower, object, wp([place[0], place[1], release_z], yaw), speed * 0.5),
+    let released = hand_at(depth);
+    let out_by = |p: Vec3, d: f64, z: f64| [p[0] + front[0] * d, p[1] + front[1] * d, z];
+    // The push: level fingertips at half the object's height, on the released hand's line,
+    // until the object's origin is near the region's middle and its outer end at most 1 cm out
+    // of the region's front face (2.6 cm inside the closed door).
+    let height = thing.local_max[2] - thing.local_min[2];
+    let push_z = floor + height / 2.0;
+    let reach = reach_toward(thing, model, [hand[0], hand[1]]);
+    let target_depth = draw.within(site.half_size[1] * 0.2).max(reach - site.half_size[1] - 0.01);
+    let tip_depth = target_depth - reach - PADS_BELOW_TCP;
+    let tip = |depth: f64, dz: f64| {
+        let o = centre_line(depth);
+        Waypoint::oriented([o[0] + hand[0] - into[0] * dot2(hand, into), o[1] + hand[1] - into[1] * dot2(hand, into), push_z + dz], hand_pointing(into, false))
+    };
+    let hand_depth = depth + dot2(hand, into);
+    Ok(vec![
+        Motion::carry(Lower, object, wp([before[0], before[1], entry_z], yaw), speed * 0.3),
+        Motion::carry(Carry, object, wp([drop[0], drop[1], entry_z], yaw), speed * 0.6),
+        Motion::carry(Lower, object, wp([drop[0], drop[1], release_z], yaw), speed * 0.5),
         Motion::grip(Release, OPEN),
-    ];
-    // Off the handle along its length, then sideways until the open fingers clear the object's
-    // side (toward the microwave's middle when the hand is straight behind or in front), out.
-    let (lateral, off) = (entry.lateral, entry.off_handle);
-    let side = dot2(off, lateral);
-    let clear_side = extent_radius(thing) + 0.05;
-    let towards_middle = if dot2([site.pose.pos[0] - place[0], site.pose.pos[1] - place[1]], lateral) >= 0.0 { 1.0 } else { -1.0 };
-    let side_after = if side.abs() >= clear_side { side } else if side.abs() > 0.01 { clear_side * side.signum() } else { clear_side * towards_middle };
-    let hand_z = release_z + grip_height;
-    let at = |p: [f64; 2]| wp([p[0], p[1], hand_z], yaw);
-    let p1 = [place[0] + off[0], place[1] + off[1]];
-    let p2 = [p1[0] + lateral[0] * (side_after - side), p1[1] + lateral[1] * (side_after - side)];
-    let p3 = [before[0] + lateral[0] * side_after, before[1] + lateral[1] * side_after];
-    motions.push(Motion::Path(PathMotion { kind: Retreat, path: vec![at(p1), at(p2), at(p3)], object: None, gripper: OPEN, tolerance: 0.01, speed: speed * 0.6, steps_per_waypoint: 40, settle: false, stop: None }));
-    let over = scene_top(&parts, object, surface) + CARRY_CLEARANCE + grip_height;
-    motions.push(Motion::to(Retreat, wp([before[0], before[1], over], yaw), OPEN, speed));
-    Ok(motions)
+        // Straight out off the handle's end, then level and in behind the object.
+        Motion::to(Retreat, wp(out_by(released, 0.04, hand_z), yaw), OPEN, speed * 0.6),
+        Motion::to(Reach, tip(hand_depth - 0.14, 0.04 + draw.up()), CLOSE, speed),
+        Motion::to(Descend, tip(hand_depth - 0.05, 0.0), CLOSE, speed * 0.6),
+        Motion::Path(PathMotion { kind: Push, path: vec![tip(tip_depth, 0.0)], object: None, gripper: CLOSE, tolerance: 0.004, speed: speed * 0.4, steps_per_waypoint: 80, settle: false, stop: None }),
+        Motion::Path(PathMotion { kind: Retreat, path: vec![tip(tip_depth - 0.12, 0.0), wp(out_by(released, 0.14, scene_top(&parts, object, surface) + CARRY_CLEARANCE), yaw)], object: None, gripper: CLOSE, tolerance: 0.006, speed, steps_per_waypoint: 40, settle: false, stop: None }),
+    ])
 }
 
 /// Where a push of a body of `radius` from `start` to `target` (its centre's) puts the TCP:
@@ -1204,7 +1273,11 @@ fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, open: bo
     let a0 = (grip[1] - hinge[1]).atan2(grip[0] - hinge[0]);
     let z = handle.centre[2];
     let to_world = |p: [f64; 2], dz: f64| compose(&base, &Pose::at([p[0], p[1], z + dz])).pos;
-    let yaw = hand_yaw(&obs.ee.rot);
+    let current = hand_yaw(&obs.ee.rot);
+    // Shutting it, the 18 cm palm lies along the closed door's normal (the finger axis): the
+    // sweep, 4 cm outside the panel, pushes it with the palm's end whatever yaw the hand
+    // came with (across, the palm's 2.5 cm half width would not reach the panel).
+    let yaw = if open { current } else { yaw_for_finger_axis(horizontal(mat_vec(&base.rot, [0.0, -1.0, 0.0])), current) };
     let speed = draw.speed;
     let n = 24;
     let (path, reach, stop) = if open {
@@ -1229,11 +1302,22 @@ fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, open: bo
         (path, start, StopWhen::JointAbove(key, -0.004))
     };
     let up = 0.12 + draw.up();
+    let back = wp([obs.ee.pos[0], obs.ee.pos[1], reach[2] + up], yaw);
+    // Having shut it, first straight out from the door's face: sliding along it, a kinematic
+    // palm drags the door 2 degrees back open by friction.
+    let retreat = if open {
+        Motion::to(Retreat, back, CLOSE, speed)
+    } else {
+        let front = horizontal(mat_vec(&base.rot, [0.0, -1.0, 0.0]));
+        let end = path.last().map_or(reach, |w| w.pos);
+        let off = wp([end[0] + front[0] * 0.06, end[1] + front[1] * 0.06, end[2]], yaw);
+        Motion::Path(PathMotion { kind: Retreat, path: vec![off, back], object: None, gripper: CLOSE, tolerance: 0.01, speed, steps_per_waypoint: 40, settle: false, stop: None })
+    };
     Ok(vec![
         Motion::to(Reach, wp([reach[0], reach[1], reach[2] + up], yaw), CLOSE, speed),
         Motion::to(Descend, wp(reach, yaw), CLOSE, speed * 0.7),
         Motion::Path(PathMotion { kind: Swing, path, object: None, gripper: CLOSE, tolerance: 0.015, speed: speed * 0.7, steps_per_waypoint: 3, settle: false, stop: Some(stop) }),
-        Motion::to(Retreat, wp([obs.ee.pos[0], obs.ee.pos[1], reach[2] + up], yaw), CLOSE, speed),
+        retreat,
     ])
 }
 

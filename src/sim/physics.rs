@@ -70,14 +70,10 @@ pub struct PhysicsConfig {
     /// pressing a drawer against its stop couples a soft contact to the stiff limit, which 4
     /// iterations do not converge: the drawer chatters at the stop and leaves it with the
     /// chatter's velocity when the hand withdraws (the servoed palm's drawer ends 0.84 mm back
-    /// out, `tests/sim_crosscheck.rs`; with 4 more, 0.12-0.18 mm). 0 by default, for now: it
-    /// matters with the servoed palm, which is not the default. Its cost is within this VM's
-    /// noise: `speci bench sim`, libero_goal 0 (a cabinet) without cameras, 1,868 and 1,894
-    /// control steps/s with 4 against 1,782, 1,937 and 1,963 with 0, taken in turn on
-    /// 2026-12-17. With the kinematic palm, 4 cost libero_10 3 three of 50
-    /// episodes while the drawer experts pinched handles from above (the better-converged
-    /// contacts stopped giving way); with today's pinch from the front, `speci experts --seeds
-    /// 50 --articulation-extra-iterations 4` gives 1999/2000, every task >= 98%.
+    /// out, `tests/sim_crosscheck.rs`; with 4 more, 0.12-0.18 mm). 4 by default, with the
+    /// default servoed palm. Its cost is within this VM's noise: `speci bench sim`,
+    /// libero_goal 0 (a cabinet) without cameras, 1,868 and 1,894 control steps/s with 4
+    /// against 1,782, 1,937 and 1,963 with 0, taken in turn on 2026-12-17 (kinematic palm).
     pub articulation_extra_iterations: usize,
 }
 
@@ -95,7 +91,7 @@ impl Default for PhysicsConfig {
             contact_distance: 0.002,
             contact_frequency: 120.0,
             coulomb_friction: false,
-            articulation_extra_iterations: 0,
+            articulation_extra_iterations: 4,
         }
     }
 }

@@ -7,32 +7,27 @@
 //!   pose (translation in the world frame, rotation as a world-frame axis-angle pre-multiplied,
 //!   as `OSC_POSE` with `control_delta`), and a reference moves there in a straight line over
 //!   the control step's physics substeps. Two palm models follow it ([`PalmModel`]):
-//!   - `Kinematic` (the default) sits exactly on the reference and pushes with unbounded force:
-//!     it drives the fingertips through a drawer front held at its stop, which then hook and
-//!     drag the drawer back out as they withdraw (the ignored test in `tests/sim_crosscheck.rs`);
-//!   - `Servoed`, a gravity-compensated dynamic body under a critically damped, force- and
-//!     torque-limited Cartesian PD (the MuJoCo backend's servo, standing in for OSC torques on
-//!     a Panda), stalls when blocked and pushes with at most [`GripperConfig::palm_force`]. It
-//!     is not the default yet, because some experts still rely on the kinematic palm passing
-//!     through things: `speci experts --seeds 50 --palm servoed --articulation-extra-iterations
-//!     4` gives 1942/2000 (2026-12-17; 1915 before a crowded object's neighbour was moved out of
-//!     the way first, `expert::clearing_move`: libero_10 1 29/50 -> 50/50, libero_object 1
-//!     44/50 -> 50/50), below 98% on libero_10 9 (0/50: held by its handle from above the rim,
-//!     the mug and the palm over it are 16.3 cm tall, the oven's inside 15.6, and the door
-//!     sweep then stalls on the mug left in the doorway) and libero_goal 5 (46/50: the plate
-//!     lies so close to the cabinet that no hand yaw keeps the palm off a drawer handle on the
-//!     way down). Tried for the mug and not kept: pinching the handle low beside the body (the
-//!     palm 3 mm clear of it: 8/10 in, but it holds 1.1 cm of the handle and the kinematic
-//!     palm's jerks slip the mug, 45/50); turning the mug so its handle faces out, the hand
-//!     staying outside the opening, then pushing it in with level fingertips (servoed 4-6/10,
-//!     kinematic 8/10). What defeats both is the droop: a pinch across the handle's thin side
-//!     resists the mug's 0.29 N m about the finger axis only by Rapier's twist friction
-//!     (about 20 N x 1.7 cm per pad), and the mug droops 15-30 degrees on the lift and up to
-//!     50-80 with each further turn, carry and lower; 8 extra solver iterations on the fingers
-//!     halve that, Coulomb friction does not help. Past about 45 degrees its bottom swings out
-//!     under the hand, so it cannot go in with the hand outside. MuJoCo's palm is the same
-//!     servo, and its table (`reports/experts_mujoco`, 195/200) fails only on libero_10 9.
-//!     `--trace` lists what the hand and each goal body touch.
+//!   - `Servoed` (the default since 2026-12-17), a gravity-compensated dynamic body under a
+//!     critically damped, force- and torque-limited Cartesian PD (the MuJoCo backend's servo,
+//!     standing in for OSC torques on a Panda), stalls when blocked and pushes with at most
+//!     [`GripperConfig::palm_force`]. With it (and 4 extra solver iterations on articulated
+//!     islands, `PhysicsConfig::articulation_extra_iterations`) a drawer pushed shut stays at
+//!     its stop as in MuJoCo (`tests/sim_crosscheck.rs`), and `speci experts --seeds 50`
+//!     gives 1996/2000, every task >= 98%. What it took: a crowded object's neighbour moved
+//!     out of the way first (`expert::clearing_move`), a plate against the cabinet pushed away
+//!     from it first (`expert::push_detour`), and for the mug into the microwave (libero_10
+//!     9, 0/50 before) hollow mugs: a solid 0.45 kg mug drooped 15-80 degrees in the handle
+//!     pinch (a pinch across the handle's thin side resists the weight's torque about the
+//!     finger axis only by Rapier's twist friction, about 20 N x 1.7 cm per pad), so it could
+//!     not go in handle-out with the hand outside the 15.6 cm opening; the 0.13 kg hollow mug
+//!     hangs within a degree. Its grasps creep a little more than the kinematic palm's (Rapier
+//!     does not converge the closed palm-finger-object loop in 4 substeps; numbers in
+//!     `tests/sim_physics.rs`). `--trace` lists what the hand and each goal body touch;
+//!   - `Kinematic` sits exactly on the reference and pushes with unbounded force: it drives
+//!     the fingertips through a drawer front held at its stop, which then hook and drag the
+//!     drawer back out as they withdraw (to q = -0.026 against the stop's 0.01). The experts
+//!     solve every task with it too (`--palm kinematic --articulation-extra-iterations 0`:
+//!     2000/2000).
 //!
 //!   Goals are raised so that no part of the gripper goes below the workspace surface.
 //! - Fingers: two dynamic bodies on prismatic impulse joints to the palm, each pulled toward
@@ -78,7 +73,7 @@ pub enum PalmModel {
     /// A kinematic body on the exact straight-line path: it pushes with unbounded force, so
     /// whatever blocks it (a drawer at its stop) is penetrated.
     Kinematic,
-    /// A dynamic body with gravity compensation servoed onto that path by a critically
+    /// The default. A dynamic body with gravity compensation servoed onto that path by a critically
     /// damped Cartesian PD, force- and torque-limited: robosuite's OSC on a Panda, and the
     /// MuJoCo backend's palm (`mujoco_backend.rs`, `mjcf::GRIPPER`), so a blocked hand
     /// stalls and pushes with a bounded force.
@@ -113,7 +108,7 @@ impl Default for GripperConfig {
         GripperConfig {
             finger_force: 20.0, finger_stiffness: 2000.0, finger_damping: 60.0, finger_mass: 0.2, finger_friction: 1.0,
             attach_on_grasp: false,
-            palm: PalmModel::Kinematic,
+            palm: PalmModel::Servoed,
             palm_mass: 0.5,
             palm_omega: 100.0,
             palm_force: 40.0,

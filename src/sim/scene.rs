@@ -183,7 +183,7 @@ fn part(name: &'static str, primitive: Primitive, centre: Vec3, colour: Rgb) -> 
 }
 
 /// Half extents of a part's axis-aligned bounds in its link frame (its yaw included).
-fn part_aabb_half(p: &Part) -> Vec3 {
+pub fn part_aabb_half(p: &Part) -> Vec3 {
     let h = p.primitive.half_extents();
     let (s, c) = p.yaw.sin_cos();
     [h[0] * c.abs() + h[1] * s.abs(), h[0] * s.abs() + h[1] * c.abs(), h[2]]
@@ -243,11 +243,31 @@ fn bowl(radius: f64, height: f64, colour: Rgb) -> Vec<Part> {
     parts
 }
 
+/// A mug: hollow like LIBERO's meshes (a floor and eight wall staves, 6 mm thick, so a mug of
+/// 10 cm weighs about 0.13 kg at the scene's density, not the 0.45 kg of a solid cylinder),
+/// with a handle on its +x side. Solid, its weight twisted it out of the handle pinch (see
+/// `sim::robot`).
 fn mug(radius: f64, height: f64, colour: Rgb) -> Vec<Part> {
-    let mut parts = solid_cylinder(radius, height, colour);
-    parts.push(boxed("handle", [radius + 0.012, 0.0, height / 2.0], [0.012, 0.006, height * 0.3], colour));
+    let wall = 0.006;
+    let apothem = radius * (std::f64::consts::PI / 8.0).cos();
+    let side_half = radius * (std::f64::consts::PI / 8.0).sin();
+    let wall_half = (height - wall) / 2.0;
+    let mut parts = vec![part("floor", Primitive::Cylinder { radius: apothem, half_height: wall / 2.0 }, [0.0, 0.0, wall / 2.0], colour)];
+    for (k, name) in MUG_WALLS.into_iter().enumerate() {
+        let a = k as f64 * std::f64::consts::FRAC_PI_4;
+        let r = apothem - wall / 2.0;
+        let mut stave = boxed(name, [r * a.cos(), r * a.sin(), wall + wall_half], [wall / 2.0, side_half, wall_half], colour);
+        stave.yaw = a;
+        parts.push(stave);
+    }
+    // From the wall's flat outer face out to 2.4 cm past the radius.
+    let (inner, outer) = (apothem, radius + 0.024);
+    parts.push(boxed("handle", [(inner + outer) / 2.0, 0.0, height / 2.0], [(outer - inner) / 2.0, 0.006, height * 0.3], colour));
     parts
 }
+
+/// The part names of a mug's wall staves (`mug`).
+pub const MUG_WALLS: [&str; 8] = ["wall_0", "wall_1", "wall_2", "wall_3", "wall_4", "wall_5", "wall_6", "wall_7"];
 
 /// Colours, one per category (RGB 0-255), chosen far apart so a policy can tell them apart.
 fn colour_of(category: &str) -> Option<Rgb> {
