@@ -226,21 +226,32 @@ fn bowl(radius: f64, height: f64, colour: Rgb) -> Vec<Part> {
     let wall = 0.006;
     let (foot_r, foot_h) = (0.4 * radius, 0.4 * height);
     let apothem = radius * (std::f64::consts::PI / 8.0).cos();
-    let side_half = radius * (std::f64::consts::PI / 8.0).sin();
-    let wall_half = (height - foot_h) / 2.0;
     let mut parts = vec![
         part("foot", Primitive::Cylinder { radius: foot_r, half_height: foot_h / 2.0 }, [0.0, 0.0, foot_h / 2.0], colour),
         part("floor", Primitive::Cylinder { radius: apothem - wall, half_height: wall / 2.0 }, [0.0, 0.0, foot_h + wall / 2.0], colour),
     ];
     const STAVES: [&str; 8] = ["stave_0", "stave_1", "stave_2", "stave_3", "stave_4", "stave_5", "stave_6", "stave_7"];
-    for (k, name) in STAVES.into_iter().enumerate() {
-        let a = k as f64 * std::f64::consts::FRAC_PI_4;
-        let r = apothem - wall / 2.0;
-        let mut stave = boxed(name, [r * a.cos(), r * a.sin(), foot_h + wall_half], [wall / 2.0, side_half, wall_half], colour);
-        stave.yaw = a;
-        parts.push(stave);
-    }
+    parts.extend(octagon_wall(STAVES, radius, wall, foot_h, height, colour));
     parts
+}
+
+/// Eight boxes `wall` thick (named `names`, counter-clockwise from +x) forming the octagonal
+/// wall of circumradius `radius` from height `z0` to `top`.
+fn octagon_wall(names: [&'static str; 8], radius: f64, wall: f64, z0: f64, top: f64, colour: Rgb) -> Vec<Part> {
+    let apothem = radius * (std::f64::consts::PI / 8.0).cos();
+    let side_half = radius * (std::f64::consts::PI / 8.0).sin();
+    let wall_half = (top - z0) / 2.0;
+    let r = apothem - wall / 2.0;
+    names
+        .into_iter()
+        .enumerate()
+        .map(|(k, name)| {
+            let a = k as f64 * std::f64::consts::FRAC_PI_4;
+            let mut stave = boxed(name, [r * a.cos(), r * a.sin(), z0 + wall_half], [wall / 2.0, side_half, wall_half], colour);
+            stave.yaw = a;
+            stave
+        })
+        .collect()
 }
 
 /// A mug: hollow like LIBERO's meshes (a floor and eight wall staves, 6 mm thick, so a mug of
@@ -250,16 +261,8 @@ fn bowl(radius: f64, height: f64, colour: Rgb) -> Vec<Part> {
 fn mug(radius: f64, height: f64, colour: Rgb) -> Vec<Part> {
     let wall = 0.006;
     let apothem = radius * (std::f64::consts::PI / 8.0).cos();
-    let side_half = radius * (std::f64::consts::PI / 8.0).sin();
-    let wall_half = (height - wall) / 2.0;
     let mut parts = vec![part("floor", Primitive::Cylinder { radius: apothem, half_height: wall / 2.0 }, [0.0, 0.0, wall / 2.0], colour)];
-    for (k, name) in MUG_WALLS.into_iter().enumerate() {
-        let a = k as f64 * std::f64::consts::FRAC_PI_4;
-        let r = apothem - wall / 2.0;
-        let mut stave = boxed(name, [r * a.cos(), r * a.sin(), wall + wall_half], [wall / 2.0, side_half, wall_half], colour);
-        stave.yaw = a;
-        parts.push(stave);
-    }
+    parts.extend(octagon_wall(MUG_WALLS, radius, wall, wall, height, colour));
     // From the wall's flat outer face out to 2.4 cm past the radius.
     let (inner, outer) = (apothem, radius + 0.024);
     parts.push(boxed("handle", [(inner + outer) / 2.0, 0.0, height / 2.0], [(outer - inner) / 2.0, 0.006, height * 0.3], colour));
