@@ -13,8 +13,10 @@ fn max_abs_diff(a: &Tensor<4>, b: &Tensor<4>) -> (f32, f32) {
     (a.iter().zip(&b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())), scale)
 }
 
-/// (N, C_in, H, W, C_out, kernel, stride, padding)
-const SHAPES: [(usize, usize, usize, usize, usize, usize, usize, usize); 7] = [
+/// (N, C_in, H, W, C_out, kernel, stride, padding). The last one spans three of the kernels'
+/// chunks of images (its im2col rows are 288 x 9216 floats per image, over the 2M-float chunk
+/// size in `model::layers::conv`), so every chunk after the first is checked too.
+const SHAPES: [(usize, usize, usize, usize, usize, usize, usize, usize); 8] = [
     (2, 3, 9, 11, 4, 3, 1, 1),
     (3, 3, 16, 16, 5, 7, 2, 3),
     (2, 4, 8, 8, 6, 3, 2, 1),
@@ -22,6 +24,7 @@ const SHAPES: [(usize, usize, usize, usize, usize, usize, usize, usize); 7] = [
     (1, 2, 5, 5, 3, 3, 1, 0),
     (2, 5, 6, 4, 2, 1, 1, 0),
     (2, 2, 6, 7, 3, 3, 2, 2),
+    (3, 32, 96, 96, 4, 3, 1, 1),
 ];
 
 #[test]

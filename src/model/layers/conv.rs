@@ -132,27 +132,38 @@ fn forward(x: &FlexTensor, w: &FlexTensor, options: &ConvOptions<2>) -> FlexTens
     im2col_forward(x, w, &geometry(x, w, options))
 }
 
-/// y (N, C_out, Ho, Wo) = W (C_out, C_in·kh·kw) · colsᵀ per chunk of images.
+/// y (N, C_out, Ho, Wo) from yᵀ (nb·L, C_out) = cols (nb·L, C_in·kh·kw) · Wᵀ per chunk of
+/// images: with the few output channels as the GEMM's columns, burn-flex's gemm runs up to
+/// 1.7x faster than W · colsᵀ (`examples/gemm_shapes.rs`; the quick size's forward 15% faster
+/// in `speci bench model --no-torch`, runs taken in turn).
 fn im2col_forward(x: &FlexTensor, w: &FlexTensor, g: &Geometry) -> FlexTensor {
     let xv = f32_values(x);
     let w2 = Flex::float_reshape(w.to_contiguous(), [g.c_out, g.ckk()].into());
+    let w2_t = Flex::float_transpose(w2.clone());
     let (l, chunk) = (g.positions(), g.chunk(CHUNK_FLOATS));
     let mut y = vec![0.0f32; g.n * g.c_out * l];
     for n0 in (0..g.n).step_by(chunk) {
         let nb = chunk.min(g.n - n0);
         let cols_t = flex(im2col_t(&xv, g, n0, nb), [g.ckk(), nb * l]);
-        let part = Flex::float_matmul(w2.clone(), cols_t); // (C_out, nb·L)
-        let part = f32_values(&part);
         let dst = &mut y[n0 * g.c_out * l..(n0 + nb) * g.c_out * l];
+        let part = Flex::float_matmul(Flex::float_transpose(cols_t), w2_t.clone()); // (nb·L, C_out)
+        let part = f32_values(&part);
+        // Back to (image, channel, position): each output row gathers one channel's column.
         dst.par_chunks_mut(l).enumerate().for_each(|(idx, out)| {
             let (b, co) = (idx / g.c_out, idx % g.c_out);
-            out.copy_from_slice(&part[(co * nb + b) * l..][..l]);
+            let rows = &part[b * l * g.c_out..(b + 1) * l * g.c_out];
+            for (p, o) in out.iter_mut().enumerate() {
+                *o = rows[p * g.c_out + co];
+            }
         });
     }
     FlexTensor::from_data(TensorData::new(y, [g.n, g.c_out, g.ho, g.wo]))
 }
 
-/// dW (C_out, C_in·kh·kw) = Σ_chunks dYᵀ (C_out, nb·L) · cols (nb·L, C_in·kh·kw).
+/// dWᵀ (C_in·kh·kw, C_out) = Σ_chunks cols (C_in·kh·kw, nb·L) · dY (nb·L, C_out), then dW.
+/// With the long image axis as the inner dimension and the few output channels as columns,
+/// burn-flex's gemm runs 1.3-2x faster than dY · colsᵀ (`examples/gemm_shapes.rs`, quick
+/// size shapes, one thread; matrixmultiply is slower in both layouts).
 fn weight_grad(x: &FlexTensor, grad_t: &FlexTensor, g: &Geometry) -> FlexTensor {
     let xv = f32_values(x);
     let (l, chunk) = (g.positions(), g.chunk(CHUNK_FLOATS));
@@ -161,27 +172,39 @@ fn weight_grad(x: &FlexTensor, grad_t: &FlexTensor, g: &Geometry) -> FlexTensor 
         let nb = chunk.min(g.n - n0);
         let cols_t = flex(im2col_t(&xv, g, n0, nb), [g.ckk(), nb * l]);
         let dy = grad_t.narrow(1, n0 * l, nb * l);
-        let part = Flex::float_matmul(dy, Flex::float_transpose(cols_t));
+        let part = Flex::float_matmul(cols_t, Flex::float_transpose(dy));
         acc = Some(match acc {
             Some(a) => Flex::float_add(a, part),
             None => part,
         });
     }
-    let dw = acc.expect("a convolution has at least one image");
-    Flex::float_reshape(dw.to_contiguous(), [g.c_out, g.c_in, g.kh, g.kw].into())
+    let dw_t = acc.expect("a convolution has at least one image");
+    Flex::float_reshape(Flex::float_transpose(dw_t).to_contiguous(), [g.c_out, g.c_in, g.kh, g.kw].into())
 }
 
-/// dx (N, C_in, H, W) = col2im(Wᵀ · dY) per chunk of images.
+/// dx (N, C_in, H, W) = col2im(Wᵀ · dY) per chunk of images. The GEMM (inner dimension: the
+/// few output channels) is matrixmultiply's: 2-5x burn-flex's gemm in every layout there (at
+/// the quick size's shapes, one thread: 48-65 against 10-33 GFLOP/s, `examples/gemm_shapes.rs`;
+/// PyTorch's `mm`, 30-70).
 fn input_grad(w: &FlexTensor, grad_t: &FlexTensor, g: &Geometry) -> FlexTensor {
-    let w_t = Flex::float_transpose(Flex::float_reshape(w.to_contiguous(), [g.c_out, g.ckk()].into()));
+    let wv = f32_values(w); // (C_out, C_in·kh·kw), row-major
+    let dyv = f32_values(grad_t); // (C_out, N·L), row-major
     let (l, chunk) = (g.positions(), g.chunk(CHUNK_FLOATS));
-    let plane = g.h * g.w;
+    let (plane, ckk, row) = (g.h * g.w, g.ckk(), g.n * l);
     let mut dx = vec![0.0f32; g.n * g.c_in * plane];
+    let mut dcols_t = Vec::new();
     for n0 in (0..g.n).step_by(chunk) {
         let nb = chunk.min(g.n - n0);
-        let dy = grad_t.narrow(1, n0 * l, nb * l);
-        let dcols_t = Flex::float_matmul(w_t.clone(), dy); // (C_in·kh·kw, nb·L)
-        col2im(&f32_values(&dcols_t), g, nb, &mut dx[n0 * g.c_in * plane..(n0 + nb) * g.c_in * plane]);
+        let cols = nb * l;
+        dcols_t.clear();
+        dcols_t.resize(ckk * cols, 0.0f32);
+        // SAFETY: A = Wᵀ (ckk x C_out) reads wv[co * ckk + r]; B = dY's columns n0·L.. of the
+        // chunk (C_out x cols) reads dyv[co * row + n0 * l + c]; C (ckk x cols) is dcols_t,
+        // all in bounds by the lengths above.
+        unsafe {
+            matrixmultiply::sgemm(ckk, g.c_out, cols, 1.0, wv.as_ptr(), 1, ckk as isize, dyv.as_ptr().add(n0 * l), row as isize, 1, 0.0, dcols_t.as_mut_ptr(), cols as isize, 1);
+        }
+        col2im(&dcols_t, g, nb, &mut dx[n0 * g.c_in * plane..(n0 + nb) * g.c_in * plane]);
     }
     FlexTensor::from_data(TensorData::new(dx, [g.n, g.c_in, g.h, g.w]))
 }
