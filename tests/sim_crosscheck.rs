@@ -13,13 +13,13 @@
 //!
 //! Needs both backends (feature `mujoco`, on in `make test`).
 //!
-//! Measured 2026-12-14 against the physics branch's working tree of 05:15 UTC: drop 0.89989 m
-//! (MuJoCo) vs 0.90000 m (Rapier), 0.11 mm apart; free-space TCP difference at most 1.28 mm
-//! and 0.0071 rad over 40 steps; grasp lift 0.1996 vs 0.1998 m; drawer pushed to its stop
-//! 0.0139 vs 0.0117 (limit 0.01), but once the fingertips withdraw Rapier's drawer follows
-//! them out to q = -0.026 (MuJoCo's stays at 0.0100): the Rapier fingers drag the drawer
-//! they pushed (with the kinematic palm, then the default). 2026-12-17: with Rapier's servoed
-//! palm and 4 extra solver iterations on the drawer's island, now the default, released at
+//! Measured 2026-12-14 with Rapier's kinematic palm, then the default, against the physics
+//! branch's working tree of 05:15 UTC: drop 0.89989 m (MuJoCo) vs 0.90000 m (Rapier), 0.11 mm
+//! apart; free-space TCP difference at most 1.28 mm and 0.0071 rad over 40 steps; grasp lift
+//! 0.1996 vs 0.1998 m; drawer pushed to its stop 0.0139 vs 0.0117 (limit 0.01), but once the
+//! fingertips withdrew, Rapier's drawer followed them out to q = -0.026 (MuJoCo's stayed at
+//! 0.0100). 2026-12-17, with today's default servoed palm and 4 extra solver iterations on the
+//! drawer's island: free-space TCP difference 5.04 mm and 0.0015 rad; the drawer released at
 //! 0.00982 (aim at the stop) and 0.00988 (3 cm past it).
 #![cfg(feature = "mujoco")]
 

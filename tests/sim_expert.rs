@@ -228,8 +228,8 @@ fn experts_solve_a_sample_of_tasks_in_physics() {
         (SuiteId::LiberoSpatial, 3),
         (SuiteId::Libero10, 3),
         (SuiteId::Libero10, 4),
-        // The mug into the microwave (held by its handle, put down shallow enough for the hand,
-        // fingers off the handle and around the mug on the way out) and the door swung shut.
+        // The mug into the microwave (held by its handle, turned handle-out, slid in ahead of
+        // the hand, pushed to the middle by the level fingertips) and the door swung shut.
         (SuiteId::Libero10, 9),
     ];
     let mut env = RapierEnv::new(EnvConfig::default(), None);

@@ -5,7 +5,7 @@
 
 use speci::sim::bddl::PredicateKind;
 use speci::sim::env::{Env, EnvConfig, RapierEnv};
-use speci::sim::interface::MAX_DELTA_POS;
+use speci::sim::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
 use speci::sim::physics::{PhysicsConfig, SimWorld};
 use speci::sim::predicates::{Pose, Vec3};
 use speci::sim::primitives::{mat_mul, rotation_exp, rotation_log, transpose};
@@ -64,7 +64,7 @@ impl Rig {
     /// Turns the hand by the world-frame rotation vector `omega`, closing the loop on the
     /// measured orientation (each action's rotation is relative to the current pose, so what
     /// the torque-limited servoed palm lags behind in one step is asked for again in the next;
-    /// at most 0.5 rad per step), for at most 20 steps.
+    /// at most `MAX_DELTA_ROT` per step), for at most 20 steps.
     fn turn(&mut self, omega: Vec3, grip: f64) {
         let target = mat_mul(&rotation_exp(omega), &self.gripper.ee_pose().rot);
         for _ in 0..20 {
@@ -72,7 +72,7 @@ impl Rig {
             if norm(error) < 1e-3 {
                 break;
             }
-            let a = error.map(|w| (w / 0.5).clamp(-1.0, 1.0));
+            let a = error.map(|w| w / norm(error).max(MAX_DELTA_ROT));
             self.gripper.control_step(&mut self.world, &[0.0, 0.0, 0.0, a[0], a[1], a[2], grip]);
         }
     }

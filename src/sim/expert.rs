@@ -99,8 +99,9 @@ pub enum PlaceTarget {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub enum Skill {
     PickPlace { object: String, target: PlaceTarget },
-    /// Slide the held object into the microwave's region through its front, let go, back out
-    /// (after a `PickPlace` into that region, which ends in front of the opening).
+    /// Slide the held object into the microwave's region through its front, ahead of the hand,
+    /// let go, back off, then push it to the region's middle with the level fingertips (after
+    /// a `PickPlace` into that region, which ends in front of the opening).
     Insert { object: String, region: String },
     /// Push a body too wide to grasp onto a region (`push the plate to the front of the stove`),
     /// or to a point on the way there ([`PlaceTarget::OnRegion`] or [`PlaceTarget::Point`]).
@@ -603,6 +604,9 @@ fn body_extent(parts: &[super::scene::Part]) -> Option<(Vec3, Vec3)> {
     if let Some(p) = parts.iter().find(|p| p.name == "body") {
         return Some((p.centre, half_extents(&p.primitive)));
     }
+    if !parts.iter().any(|p| super::scene::MUG_WALLS.contains(&p.name)) {
+        return None;
+    }
     let cup: Vec<_> = parts.iter().filter(|p| p.name == "floor" || super::scene::MUG_WALLS.contains(&p.name)).collect();
     let lo = |i: usize| cup.iter().map(|p| p.centre[i] - super::scene::part_aabb_half(p)[i]).reduce(f64::min);
     let hi = |i: usize| cup.iter().map(|p| p.centre[i] + super::scene::part_aabb_half(p)[i]).reduce(f64::max);
@@ -853,7 +857,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     // The open fingers must not land on anything else either, where the object is picked
     // and where it is put down.
     let to_place = [place[0] - thing.pose.pos[0], place[1] - thing.pose.pos[1], place[2] + RELEASE_DROP - thing.pose.pos[2]];
-    let clear = |g: &Grasp| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true) && fingers_clear(&parts, object, g, to_place, false);
+    let clear = |g: &Grasp| grasp_clear(&parts, object, g) && fingers_clear(&parts, object, g, to_place, false);
     let shifted = || candidates.iter().flat_map(|g| shifted_grasps(model, g)).find(|g| clear(g));
     // Turned, only where the palm would land on a neighbour at the pick, and only to a yaw at
     // which the palm lets the object down to its release height at the place (over a basket's
@@ -865,7 +869,7 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     let turned = || candidates.first().filter(|g| !palm_clear(&parts, object, g)).and_then(|g| turned_grasps(model, thing, g).into_iter().find(|g| clear(g) && lowers_fully(g)));
     // Failing those, a grasp whose palm and fingers are clear at the pick (a finger may land on
     // a basket's wall at the release, which then only stops it opening fully).
-    let clear_at_pick = || candidates.iter().copied().chain(candidates.iter().flat_map(|g| shifted_grasps(model, g))).find(|g| palm_clear(&parts, object, g) && fingers_clear(&parts, object, g, [0.0; 3], true));
+    let clear_at_pick = || candidates.iter().copied().chain(candidates.iter().flat_map(|g| shifted_grasps(model, g))).find(|g| grasp_clear(&parts, object, g));
     let grasp = candidates.iter().find(|g| clear(g)).copied().or_else(shifted).or_else(turned).or_else(clear_at_pick).or(candidates.first().copied()).ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
@@ -956,7 +960,8 @@ fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, 
     Ok(motions)
 }
 
-/// How far in front of the region's centre line the held object hangs before it goes in (m).
+/// How far out of the opening, from where it is let go, the held object hangs before it goes
+/// in (m).
 const MICROWAVE_ENTRY_OUT: f64 = 0.25;
 /// Largest turn of the hand per step while it turns a held object about the vertical (rad):
 /// a mug swings around its handle, 12 cm out.
@@ -1003,7 +1008,7 @@ fn reach_toward(thing: &BodyState, model: &Model, dir: [f64; 2]) -> f64 {
 /// deep as the palm stays out from under the roof, lower it and let go; then the hand, turned
 /// level and pointing in (4 cm tall), pushes it with closed fingertips to the region's middle,
 /// its outer end (a mug's handle) clear inside the door. The entry height allows for the tilt
-/// the object hangs at (the hollow mug within a degree; the solid one drooped 10 to 80, its far
+/// the object hangs at (the hollow mug within a degree; the solid one drooped 15 to 80, its far
 /// bottom edge then catching the floor's front edge, or its rim the roof).
 fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, region: &str) -> Result<Vec<Motion>, ExpertError> {
     let world = obs.world;
@@ -1022,24 +1027,25 @@ fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, regi
     let release_z = floor + RELEASE_DROP - low;
     let hand_z = release_z + grip_height;
     let yaw = hand_yaw(&obs.ee.rot);
-    // The origin's line into the region, through the place point; depth 0 at the region's centre.
-    let centre_line = |depth: f64| {
+    // The origin's line into the region, through the place point; depth 0 level with the
+    // region's centre.
+    let entry_line = |depth: f64| {
         let d = dot2([place[0] - site.pose.pos[0], place[1] - site.pose.pos[1]], into);
         [place[0] + into[0] * (depth - d), place[1] + into[1] * (depth - d)]
     };
     let hand_at = |depth: f64| {
-        let o = centre_line(depth);
+        let o = entry_line(depth);
         [o[0] + hand[0], o[1] + hand[1], hand_z]
     };
     let mut depth = site.half_size[1];
     while depth > -site.half_size[1] - 0.2 && palm_hits(&parts, hand_at(depth), yaw, &[object]) {
         depth -= 0.005;
     }
-    let drop = centre_line(depth);
+    let drop = entry_line(depth);
     let roof = lowest_over(&parts, drop, [0.02, 0.02], &[object], floor + 0.02).unwrap_or(f64::INFINITY);
     let (lowest_entry, highest_entry) = (floor + 0.012 - low, roof - 0.006 - high);
     let entry_z = if lowest_entry <= highest_entry { lowest_entry + (0.004f64).min((highest_entry - lowest_entry) / 2.0) } else { (lowest_entry + highest_entry) / 2.0 };
-    let before = centre_line(depth - MICROWAVE_ENTRY_OUT);
+    let before = entry_line(depth - MICROWAVE_ENTRY_OUT);
     let speed = draw.speed;
     let released = hand_at(depth);
     let out_by = |p: Vec3, d: f64, z: f64| [p[0] + front[0] * d, p[1] + front[1] * d, z];
@@ -1052,7 +1058,7 @@ fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, regi
     let target_depth = draw.within(site.half_size[1] * 0.2).max(reach - site.half_size[1] - 0.01);
     let tip_depth = target_depth - reach - PADS_BELOW_TCP;
     let tip = |depth: f64, dz: f64| {
-        let o = centre_line(depth);
+        let o = entry_line(depth);
         Waypoint::oriented([o[0] + hand[0] - into[0] * dot2(hand, into), o[1] + hand[1] - into[1] * dot2(hand, into), push_z + dz], hand_pointing(into, false))
     };
     let hand_depth = depth + dot2(hand, into);
@@ -1303,8 +1309,9 @@ fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, open: bo
     };
     let up = 0.12 + draw.up();
     let back = wp([obs.ee.pos[0], obs.ee.pos[1], reach[2] + up], yaw);
-    // Having shut it, first straight out from the door's face: sliding along it, a kinematic
-    // palm drags the door 2 degrees back open by friction.
+    // Having shut it, first straight out from the door's face: sliding along it, the palm
+    // dragged the door 2 degrees back open by friction (measured with the kinematic palm; the
+    // move costs the servoed one nothing).
     let retreat = if open {
         Motion::to(Retreat, back, CLOSE, speed)
     } else {

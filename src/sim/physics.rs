@@ -73,7 +73,8 @@ pub struct PhysicsConfig {
     /// out, `tests/sim_crosscheck.rs`; with 4 more, 0.12-0.18 mm). 4 by default, with the
     /// default servoed palm. Its cost is within this VM's noise: `speci bench sim`,
     /// libero_goal 0 (a cabinet) without cameras, 1,868 and 1,894 control steps/s with 4
-    /// against 1,782, 1,937 and 1,963 with 0, taken in turn on 2026-12-17 (kinematic palm).
+    /// against 1,782, 1,937 and 1,963 with 0, taken in turn on 2026-12-17 (kinematic palm;
+    /// with 4, the servoed palm gave 1,634 there against the kinematic one's 1,883).
     pub articulation_extra_iterations: usize,
 }
 
