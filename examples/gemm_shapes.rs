@@ -48,6 +48,31 @@ fn main() {
             Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
         };
         time("dx   matrixmultiply Wᵀ·dY", mm, fl);
+        let colsv = cols.clone().into_data().try_into_vec::<f32>().unwrap();
+        let out2 = std::cell::RefCell::new(vec![0.0f32; nbl * cout]);
+        let fwd_mm = || {
+            let mut out = out2.borrow_mut();
+            // SAFETY: A = colsᵀ (nbl x ckk) over colsv, B = Wᵀ (ckk x cout) over wv, C = out (nbl x cout).
+            unsafe { matrixmultiply::sgemm(nbl, ckk, cout, 1.0, colsv.as_ptr(), 1, nbl as isize, wv.as_ptr(), 1, ckk as isize, 0.0, out.as_mut_ptr(), cout as isize, 1) };
+            Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
+        };
+        time("fwd  matrixmultiply colsᵀ·Wᵀ", fwd_mm, fl);
+        let out3 = std::cell::RefCell::new(vec![0.0f32; ckk * cout]);
+        let dw_mm = || {
+            let mut out = out3.borrow_mut();
+            // SAFETY: A = cols (ckk x nbl) over colsv, B = dYᵀ (nbl x cout) over dyv, C = out (ckk x cout).
+            unsafe { matrixmultiply::sgemm(ckk, nbl, cout, 1.0, colsv.as_ptr(), nbl as isize, 1, dyv.as_ptr(), 1, nbl as isize, 0.0, out.as_mut_ptr(), cout as isize, 1) };
+            Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
+        };
+        time("dw   matrixmultiply cols·dYᵀ", dw_mm, fl);
+        let out4 = std::cell::RefCell::new(vec![0.0f32; cout * nbl]);
+        let fwd_mm2 = || {
+            let mut out = out4.borrow_mut();
+            // SAFETY: A = W (cout x ckk) over wv, B = cols (ckk x nbl) over colsv, C = out (cout x nbl).
+            unsafe { matrixmultiply::sgemm(cout, ckk, nbl, 1.0, wv.as_ptr(), ckk as isize, 1, colsv.as_ptr(), nbl as isize, 1, 0.0, out.as_mut_ptr(), nbl as isize, 1) };
+            Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
+        };
+        time("fwd  matrixmultiply W·cols", fwd_mm2, fl);
         let wtc = t([ckk, cout]);
         time("dx'  Wᵀcontig(ckk,co)·dY", || wtc.clone().matmul(dy.clone()), fl);
         let dyt = t([nbl, cout]);

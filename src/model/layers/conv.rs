@@ -120,6 +120,30 @@ pub(super) fn f32_values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     }
 }
 
+/// C (m x n) = A (m x k) · B (k x n), row-major, with B's and C's row strides `ldb`, `ldc`
+/// (B and C may be column windows of wider matrices), on matrixmultiply, its columns split
+/// over the rayon pool (matrixmultiply itself runs on one thread).
+fn sgemm_rows(m: usize, k: usize, n: usize, a: (&[f32], isize, isize), b: &[f32], ldb: usize, c: &mut [f32], ldc: usize) {
+    let (a, rsa, csa) = a;
+    let (m_rows, k_rows) = (m.saturating_sub(1), k.saturating_sub(1));
+    assert!(n == 0 || (b.len() > k_rows * ldb + n - 1 && c.len() > m_rows * ldc + n - 1), "sgemm_rows: operands too short");
+    assert!(a.len() > m_rows * rsa.unsigned_abs() + k_rows * csa.unsigned_abs() || m == 0 || k == 0, "sgemm_rows: A too short");
+    let blocks = rayon::current_num_threads().clamp(1, n.max(1).div_ceil(256));
+    let width = n.div_ceil(blocks);
+    let (a_ptr, b_ptr, c_ptr) = (a.as_ptr() as usize, b.as_ptr() as usize, c.as_mut_ptr() as usize);
+    (0..blocks).into_par_iter().for_each(|blk| {
+        let (j0, j1) = (blk * width, ((blk + 1) * width).min(n));
+        if j0 >= j1 {
+            return;
+        }
+        // SAFETY: the asserts above keep every access in bounds; each block writes only the
+        // columns j0..j1 of C, so blocks never touch the same element.
+        unsafe {
+            matrixmultiply::sgemm(m, k, j1 - j0, 1.0, a_ptr as *const f32, rsa, csa, (b_ptr as *const f32).add(j0), ldb as isize, 1, 0.0, (c_ptr as *mut f32).add(j0), ldc as isize, 1);
+        }
+    });
+}
+
 fn flex(values: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
@@ -132,29 +156,25 @@ fn forward(x: &FlexTensor, w: &FlexTensor, options: &ConvOptions<2>) -> FlexTens
     im2col_forward(x, w, &geometry(x, w, options))
 }
 
-/// y (N, C_out, Ho, Wo) from yᵀ (nb·L, C_out) = cols (nb·L, C_in·kh·kw) · Wᵀ per chunk of
-/// images: with the few output channels as the GEMM's columns, burn-flex's gemm runs up to
-/// 1.7x faster than W · colsᵀ (`examples/gemm_shapes.rs`; the quick size's forward 15% faster
-/// in `speci bench model --no-torch`, runs taken in turn).
+/// y (N, C_out, Ho, Wo) = W (C_out, C_in·kh·kw) · colsᵀ per chunk of images, on
+/// matrixmultiply: 36-44 GFLOP/s at the quick size's shapes on one thread, where burn-flex's
+/// gemm reaches 17-34 in this layout and 22-36 in its best one (`examples/gemm_shapes.rs`).
 fn im2col_forward(x: &FlexTensor, w: &FlexTensor, g: &Geometry) -> FlexTensor {
-    let xv = f32_values(x);
-    let w2 = Flex::float_reshape(w.to_contiguous(), [g.c_out, g.ckk()].into());
-    let w2_t = Flex::float_transpose(w2.clone());
-    let (l, chunk) = (g.positions(), g.chunk(CHUNK_FLOATS));
+    let (xv, wv) = (f32_values(x), f32_values(w)); // w: (C_out, C_in·kh·kw), row-major
+    let (l, chunk, ckk) = (g.positions(), g.chunk(CHUNK_FLOATS), g.ckk());
     let mut y = vec![0.0f32; g.n * g.c_out * l];
+    let mut part = Vec::new();
     for n0 in (0..g.n).step_by(chunk) {
         let nb = chunk.min(g.n - n0);
-        let cols_t = flex(im2col_t(&xv, g, n0, nb), [g.ckk(), nb * l]);
+        let cols = nb * l;
+        let cols_t = im2col_t(&xv, g, n0, nb); // (ckk, nb·L), row-major
+        part.clear();
+        part.resize(g.c_out * cols, 0.0f32);
+        sgemm_rows(g.c_out, ckk, cols, (&wv, ckk as isize, 1), &cols_t, cols, &mut part, cols);
         let dst = &mut y[n0 * g.c_out * l..(n0 + nb) * g.c_out * l];
-        let part = Flex::float_matmul(Flex::float_transpose(cols_t), w2_t.clone()); // (nb·L, C_out)
-        let part = f32_values(&part);
-        // Back to (image, channel, position): each output row gathers one channel's column.
         dst.par_chunks_mut(l).enumerate().for_each(|(idx, out)| {
             let (b, co) = (idx / g.c_out, idx % g.c_out);
-            let rows = &part[b * l * g.c_out..(b + 1) * l * g.c_out];
-            for (p, o) in out.iter_mut().enumerate() {
-                *o = rows[p * g.c_out + co];
-            }
+            out.copy_from_slice(&part[(co * nb + b) * l..][..l]);
         });
     }
     FlexTensor::from_data(TensorData::new(y, [g.n, g.c_out, g.ho, g.wo]))
@@ -198,12 +218,8 @@ fn input_grad(w: &FlexTensor, grad_t: &FlexTensor, g: &Geometry) -> FlexTensor {
         let cols = nb * l;
         dcols_t.clear();
         dcols_t.resize(ckk * cols, 0.0f32);
-        // SAFETY: A = Wᵀ (ckk x C_out) reads wv[co * ckk + r]; B = dY's columns n0·L.. of the
-        // chunk (C_out x cols) reads dyv[co * row + n0 * l + c]; C (ckk x cols) is dcols_t,
-        // all in bounds by the lengths above.
-        unsafe {
-            matrixmultiply::sgemm(ckk, g.c_out, cols, 1.0, wv.as_ptr(), 1, ckk as isize, dyv.as_ptr().add(n0 * l), row as isize, 1, 0.0, dcols_t.as_mut_ptr(), cols as isize, 1);
-        }
+        // A = Wᵀ (ckk x C_out) over wv; B = the chunk's columns n0·L.. of dY (C_out x cols).
+        sgemm_rows(ckk, g.c_out, cols, (&wv, 1, ckk as isize), &dyv[n0 * l..], row, &mut dcols_t, cols);
         col2im(&dcols_t, g, nb, &mut dx[n0 * g.c_in * plane..(n0 + nb) * g.c_in * plane]);
     }
     FlexTensor::from_data(TensorData::new(dx, [g.n, g.c_in, g.h, g.w]))
