@@ -1,4 +1,4 @@
-//! Throughput of burn-flex's matmul for the GEMM shapes of the conv kernels
+//! Throughput of burn-flex's matmul and of matrixmultiply for the GEMM shapes of the conv kernels
 //! (`src/model/layers/conv.rs`) at the quick size, in each operand layout: which way round
 //! each of the forward, input-gradient and weight-gradient products runs fastest.
 //!
@@ -38,41 +38,25 @@ fn main() {
         time("fwd'' colsNM(nbL,ckk)·Wᵀ(ckk,co)", || cols_nm.clone().matmul(w.clone().transpose()), fl);
         let wt = t([cout, ckk]);
         time("dx   Wᵀ(ckk,co)·dY(co,nbL)", || wt.clone().transpose().matmul(dy.clone()), fl);
-        // The same product by matrixmultiply on plain slices (what input_grad runs).
-        let (wv, dyv) = (w.clone().into_data().try_into_vec::<f32>().unwrap(), dy.clone().into_data().try_into_vec::<f32>().unwrap());
-        let dcols = std::cell::RefCell::new(vec![0.0f32; ckk * nbl]);
-        let mm = || {
-            let mut out = dcols.borrow_mut();
-            // SAFETY: A = Wᵀ (ckk x cout) over wv, B = dY (cout x nbl) over dyv, C = out (ckk x nbl).
-            unsafe { matrixmultiply::sgemm(ckk, cout, nbl, 1.0, wv.as_ptr(), 1, ckk as isize, dyv.as_ptr(), nbl as isize, 1, 0.0, out.as_mut_ptr(), nbl as isize, 1) };
-            Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
+        // The products by matrixmultiply on plain slices (what the forward and input_grad run).
+        let values = |t: &Tensor<2>| t.clone().into_data().try_into_vec::<f32>().unwrap();
+        let (wv, dyv, colsv) = (values(&w), values(&dy), values(&cols));
+        let mm_timed = |label: &str, (m, k, n): (usize, usize, usize), a: (&[f32], isize, isize), b: (&[f32], isize, isize)| {
+            let out = std::cell::RefCell::new(vec![0.0f32; m * n]);
+            let run = || {
+                let mut c = out.borrow_mut();
+                // SAFETY: A (m x k) and B (k x n) lie within their slices with these strides
+                // (they are the whole matrices above); C is m x n, row-major.
+                unsafe { matrixmultiply::sgemm(m, k, n, 1.0, a.0.as_ptr(), a.1, a.2, b.0.as_ptr(), b.1, b.2, 0.0, c.as_mut_ptr(), n as isize, 1) };
+                Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
+            };
+            time(label, run, fl);
         };
-        time("dx   matrixmultiply Wᵀ·dY", mm, fl);
-        let colsv = cols.clone().into_data().try_into_vec::<f32>().unwrap();
-        let out2 = std::cell::RefCell::new(vec![0.0f32; nbl * cout]);
-        let fwd_mm = || {
-            let mut out = out2.borrow_mut();
-            // SAFETY: A = colsᵀ (nbl x ckk) over colsv, B = Wᵀ (ckk x cout) over wv, C = out (nbl x cout).
-            unsafe { matrixmultiply::sgemm(nbl, ckk, cout, 1.0, colsv.as_ptr(), 1, nbl as isize, wv.as_ptr(), 1, ckk as isize, 0.0, out.as_mut_ptr(), cout as isize, 1) };
-            Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
-        };
-        time("fwd  matrixmultiply colsᵀ·Wᵀ", fwd_mm, fl);
-        let out3 = std::cell::RefCell::new(vec![0.0f32; ckk * cout]);
-        let dw_mm = || {
-            let mut out = out3.borrow_mut();
-            // SAFETY: A = cols (ckk x nbl) over colsv, B = dYᵀ (nbl x cout) over dyv, C = out (ckk x cout).
-            unsafe { matrixmultiply::sgemm(ckk, nbl, cout, 1.0, colsv.as_ptr(), nbl as isize, 1, dyv.as_ptr(), 1, nbl as isize, 0.0, out.as_mut_ptr(), cout as isize, 1) };
-            Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
-        };
-        time("dw   matrixmultiply cols·dYᵀ", dw_mm, fl);
-        let out4 = std::cell::RefCell::new(vec![0.0f32; cout * nbl]);
-        let fwd_mm2 = || {
-            let mut out = out4.borrow_mut();
-            // SAFETY: A = W (cout x ckk) over wv, B = cols (ckk x nbl) over colsv, C = out (cout x nbl).
-            unsafe { matrixmultiply::sgemm(cout, ckk, nbl, 1.0, wv.as_ptr(), ckk as isize, 1, colsv.as_ptr(), nbl as isize, 1, 0.0, out.as_mut_ptr(), nbl as isize, 1) };
-            Tensor::<2>::zeros([1, 1], &burn::tensor::Device::flex())
-        };
-        time("fwd  matrixmultiply W·cols", fwd_mm2, fl);
+        let (ckk_s, nbl_s) = (ckk as isize, nbl as isize);
+        mm_timed("dx   matrixmultiply Wᵀ·dY", (ckk, cout, nbl), (&wv, 1, ckk_s), (&dyv, nbl_s, 1));
+        mm_timed("fwd  matrixmultiply colsᵀ·Wᵀ", (nbl, ckk, cout), (&colsv, 1, nbl_s), (&wv, 1, ckk_s));
+        mm_timed("dw   matrixmultiply cols·dYᵀ", (ckk, nbl, cout), (&colsv, nbl_s, 1), (&dyv, 1, nbl_s));
+        mm_timed("fwd  matrixmultiply W·cols", (cout, ckk, nbl), (&wv, ckk_s, 1), (&colsv, nbl_s, 1));
         let wtc = t([ckk, cout]);
         time("dx'  Wᵀcontig(ckk,co)·dY", || wtc.clone().matmul(dy.clone()), fl);
         let dyt = t([nbl, cout]);

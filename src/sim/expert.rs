@@ -607,10 +607,7 @@ fn body_extent(parts: &[super::scene::Part]) -> Option<(Vec3, Vec3)> {
     if !parts.iter().any(|p| super::scene::MUG_WALLS.contains(&p.name)) {
         return None;
     }
-    let cup: Vec<_> = parts.iter().filter(|p| p.name == "floor" || super::scene::MUG_WALLS.contains(&p.name)).collect();
-    let lo = |i: usize| cup.iter().map(|p| p.centre[i] - super::scene::part_aabb_half(p)[i]).reduce(f64::min);
-    let hi = |i: usize| cup.iter().map(|p| p.centre[i] + super::scene::part_aabb_half(p)[i]).reduce(f64::max);
-    let (lo, hi) = ([lo(0)?, lo(1)?, lo(2)?], [hi(0)?, hi(1)?, hi(2)?]);
+    let (lo, hi) = super::scene::parts_bounds(parts.iter().filter(|p| p.name == "floor" || super::scene::MUG_WALLS.contains(&p.name)));
     Some(([0, 1, 2].map(|i| (lo[i] + hi[i]) / 2.0), [0, 1, 2].map(|i| (hi[i] - lo[i]) / 2.0)))
 }
 
@@ -1283,7 +1280,8 @@ fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, open: bo
     // Shutting it, the 18 cm palm lies along the closed door's normal (the finger axis): the
     // sweep, 4 cm outside the panel, pushes it with the palm's end whatever yaw the hand
     // came with (across, the palm's 2.5 cm half width would not reach the panel).
-    let yaw = if open { current } else { yaw_for_finger_axis(horizontal(mat_vec(&base.rot, [0.0, -1.0, 0.0])), current) };
+    let front = horizontal(mat_vec(&base.rot, [0.0, -1.0, 0.0]));
+    let yaw = if open { current } else { yaw_for_finger_axis(front, current) };
     let speed = draw.speed;
     let n = 24;
     let (path, reach, stop) = if open {
@@ -1315,7 +1313,6 @@ fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, open: bo
     let retreat = if open {
         Motion::to(Retreat, back, CLOSE, speed)
     } else {
-        let front = horizontal(mat_vec(&base.rot, [0.0, -1.0, 0.0]));
         let end = path.last().map_or(reach, |w| w.pos);
         let off = wp([end[0] + front[0] * 0.06, end[1] + front[1] * 0.06, end[2]], yaw);
         Motion::Path(PathMotion { kind: Retreat, path: vec![off, back], object: None, gripper: CLOSE, tolerance: 0.01, speed, steps_per_waypoint: 40, settle: false, stop: None })

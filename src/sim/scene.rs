@@ -115,16 +115,7 @@ pub struct Model {
 impl Model {
     /// Bounds of every part at joint value 0, in the model frame.
     pub fn bounds(&self) -> (Vec3, Vec3) {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for part in self.links.iter().flat_map(|l| &l.parts) {
-            let h = part_aabb_half(part);
-            for i in 0..3 {
-                lo[i] = lo[i].min(part.centre[i] - h[i]);
-                hi[i] = hi[i].max(part.centre[i] + h[i]);
-            }
-        }
-        (lo, hi)
+        parts_bounds(self.links.iter().flat_map(|l| &l.parts))
     }
 
     pub fn joints(&self) -> impl Iterator<Item = &JointSpec> {
@@ -182,8 +173,22 @@ fn part(name: &'static str, primitive: Primitive, centre: Vec3, colour: Rgb) -> 
     Part { name, primitive, centre, yaw: 0.0, colour }
 }
 
+/// Bounds (lowest and highest corner) of `parts` in their link frame; infinite when empty.
+pub fn parts_bounds<'p>(parts: impl IntoIterator<Item = &'p Part>) -> (Vec3, Vec3) {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for part in parts {
+        let h = part_aabb_half(part);
+        for i in 0..3 {
+            lo[i] = lo[i].min(part.centre[i] - h[i]);
+            hi[i] = hi[i].max(part.centre[i] + h[i]);
+        }
+    }
+    (lo, hi)
+}
+
 /// Half extents of a part's axis-aligned bounds in its link frame (its yaw included).
-pub fn part_aabb_half(p: &Part) -> Vec3 {
+fn part_aabb_half(p: &Part) -> Vec3 {
     let h = p.primitive.half_extents();
     let (s, c) = p.yaw.sin_cos();
     [h[0] * c.abs() + h[1] * s.abs(), h[0] * s.abs() + h[1] * c.abs(), h[2]]

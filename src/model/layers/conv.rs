@@ -120,14 +120,15 @@ pub(super) fn f32_values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     }
 }
 
-/// C (m x n) = A (m x k) · B (k x n), row-major, with B's and C's row strides `ldb`, `ldc`
-/// (B and C may be column windows of wider matrices), on matrixmultiply, its columns split
-/// over the rayon pool (matrixmultiply itself runs on one thread).
-fn sgemm_rows(m: usize, k: usize, n: usize, a: (&[f32], isize, isize), b: &[f32], ldb: usize, c: &mut [f32], ldc: usize) {
+/// C (m x n) = A (m x k) · B (k x n) on matrixmultiply, its columns split over the rayon pool
+/// (matrixmultiply itself runs on one thread). A has row and column strides `a.1`, `a.2`; B and
+/// C are row-major with row strides `ldb`, `ldc` (column windows of wider matrices); C need not
+/// be initialised (β = 0).
+fn sgemm_rows(m: usize, k: usize, n: usize, a: (&[f32], usize, usize), b: &[f32], ldb: usize, c: &mut [f32], ldc: usize) {
     let (a, rsa, csa) = a;
-    let (m_rows, k_rows) = (m.saturating_sub(1), k.saturating_sub(1));
-    assert!(n == 0 || (b.len() > k_rows * ldb + n - 1 && c.len() > m_rows * ldc + n - 1), "sgemm_rows: operands too short");
-    assert!(a.len() > m_rows * rsa.unsigned_abs() + k_rows * csa.unsigned_abs() || m == 0 || k == 0, "sgemm_rows: A too short");
+    // Elements a rows x cols matrix with these strides reaches, from its first.
+    let span = |rows: usize, rs: usize, cols: usize, cs: usize| if rows == 0 || cols == 0 { 0 } else { (rows - 1) * rs + (cols - 1) * cs + 1 };
+    assert!(a.len() >= span(m, rsa, k, csa) && b.len() >= span(k, ldb, n, 1) && c.len() >= span(m, ldc, n, 1), "sgemm_rows: an operand is too short");
     let blocks = rayon::current_num_threads().clamp(1, n.max(1).div_ceil(256));
     let width = n.div_ceil(blocks);
     let (a_ptr, b_ptr, c_ptr) = (a.as_ptr() as usize, b.as_ptr() as usize, c.as_mut_ptr() as usize);
@@ -139,7 +140,7 @@ fn sgemm_rows(m: usize, k: usize, n: usize, a: (&[f32], isize, isize), b: &[f32]
         // SAFETY: the asserts above keep every access in bounds; each block writes only the
         // columns j0..j1 of C, so blocks never touch the same element.
         unsafe {
-            matrixmultiply::sgemm(m, k, j1 - j0, 1.0, a_ptr as *const f32, rsa, csa, (b_ptr as *const f32).add(j0), ldb as isize, 1, 0.0, (c_ptr as *mut f32).add(j0), ldc as isize, 1);
+            matrixmultiply::sgemm(m, k, j1 - j0, 1.0, a_ptr as *const f32, rsa as isize, csa as isize, (b_ptr as *const f32).add(j0), ldb as isize, 1, 0.0, (c_ptr as *mut f32).add(j0), ldc as isize, 1);
         }
     });
 }
@@ -163,14 +164,12 @@ fn im2col_forward(x: &FlexTensor, w: &FlexTensor, g: &Geometry) -> FlexTensor {
     let (xv, wv) = (f32_values(x), f32_values(w)); // w: (C_out, C_in·kh·kw), row-major
     let (l, chunk, ckk) = (g.positions(), g.chunk(CHUNK_FLOATS), g.ckk());
     let mut y = vec![0.0f32; g.n * g.c_out * l];
-    let mut part = Vec::new();
+    let mut part = vec![0.0f32; g.c_out * chunk.min(g.n) * l];
     for n0 in (0..g.n).step_by(chunk) {
         let nb = chunk.min(g.n - n0);
         let cols = nb * l;
         let cols_t = im2col_t(&xv, g, n0, nb); // (ckk, nb·L), row-major
-        part.clear();
-        part.resize(g.c_out * cols, 0.0f32);
-        sgemm_rows(g.c_out, ckk, cols, (&wv, ckk as isize, 1), &cols_t, cols, &mut part, cols);
+        sgemm_rows(g.c_out, ckk, cols, (&wv, ckk, 1), &cols_t, cols, &mut part, cols);
         let dst = &mut y[n0 * g.c_out * l..(n0 + nb) * g.c_out * l];
         dst.par_chunks_mut(l).enumerate().for_each(|(idx, out)| {
             let (b, co) = (idx / g.c_out, idx % g.c_out);
@@ -212,15 +211,13 @@ fn input_grad(w: &FlexTensor, grad_t: &FlexTensor, g: &Geometry) -> FlexTensor {
     let (l, chunk) = (g.positions(), g.chunk(CHUNK_FLOATS));
     let (plane, ckk, row) = (g.h * g.w, g.ckk(), g.n * l);
     let mut dx = vec![0.0f32; g.n * g.c_in * plane];
-    let mut dcols_t = Vec::new();
+    let mut dcols_t = vec![0.0f32; ckk * chunk.min(g.n) * l];
     for n0 in (0..g.n).step_by(chunk) {
         let nb = chunk.min(g.n - n0);
         let cols = nb * l;
-        dcols_t.clear();
-        dcols_t.resize(ckk * cols, 0.0f32);
         // A = Wᵀ (ckk x C_out) over wv; B = the chunk's columns n0·L.. of dY (C_out x cols).
-        sgemm_rows(ckk, g.c_out, cols, (&wv, 1, ckk as isize), &dyv[n0 * l..], row, &mut dcols_t, cols);
-        col2im(&dcols_t, g, nb, &mut dx[n0 * g.c_in * plane..(n0 + nb) * g.c_in * plane]);
+        sgemm_rows(ckk, g.c_out, cols, (&wv, 1, ckk), &dyv[n0 * l..], row, &mut dcols_t, cols);
+        col2im(&dcols_t[..ckk * cols], g, nb, &mut dx[n0 * g.c_in * plane..(n0 + nb) * g.c_in * plane]);
     }
     FlexTensor::from_data(TensorData::new(dx, [g.n, g.c_in, g.h, g.w]))
 }
