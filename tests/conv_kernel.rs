@@ -13,9 +13,10 @@ fn max_abs_diff(a: &Tensor<4>, b: &Tensor<4>) -> (f32, f32) {
     (a.iter().zip(&b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())), scale)
 }
 
-/// (N, C_in, H, W, C_out, kernel, stride, padding). The last one spans three of the kernels'
-/// chunks of images (its im2col rows are 288 x 9216 floats per image, over the 2M-float chunk
-/// size in `model::layers::conv`), so every chunk after the first is checked too.
+/// (N, C_in, H, W, C_out, kernel, stride, padding). The last one spans several of the weight
+/// gradient's position steps and image groups (`speci_kernels::conv`: 9216 positions per
+/// image, shifted copies of 0.9 M floats each, over the 256-position step and the 2^18-float
+/// group), so every step and group after the first is checked too.
 const SHAPES: [(usize, usize, usize, usize, usize, usize, usize, usize); 8] = [
     (2, 3, 9, 11, 4, 3, 1, 1),
     (3, 3, 16, 16, 5, 7, 2, 3),

@@ -1,6 +1,7 @@
 //! im2col / col2im over NCHW images for a 2-D convolution without groups or dilation
 //! (the column layout of PyTorch's `slow_conv2d`: row (ci, i, j), one column per output position).
 
+use crate::gemm::{self, RowTable, DC, DR, LANES, MR, NR};
 use rayon::prelude::*;
 
 /// Shapes of one convolution: input (n, c_in, h, w), weight (c_out, c_in, kh, kw), output
@@ -59,100 +60,334 @@ impl Geometry {
     }
 }
 
-/// colsᵀ (C_in·kh·kw, nb·Ho·Wo) of images [n0, n0 + nb) of `x` (NCHW): row (ci, i, j) holds, for
-/// every output position, the input value under kernel tap (i, j) of channel ci (0 in the padding).
-pub fn im2col_t(x: &[f32], g: &Geometry, n0: usize, nb: usize) -> Vec<f32> {
-    let (l, row_len) = (g.positions(), nb * g.positions());
-    let mut cols = vec![0.0f32; g.ckk() * row_len];
-    cols.par_chunks_mut(row_len).enumerate().for_each(|(row, dst)| {
-        let (ci, i, j) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
-        let (oh_lo, oh_hi) = g.valid(i, g.h, g.ho, 0);
-        let (ow_lo, ow_hi) = g.valid(j, g.w, g.wo, 1);
-        for b in 0..nb {
-            let plane = &x[((n0 + b) * g.c_in + ci) * g.h * g.w..][..g.h * g.w];
-            let out = &mut dst[b * l..(b + 1) * l];
-            for oh in oh_lo..oh_hi {
-                let src = &plane[(oh * g.stride[0] + i - g.pad[0]) * g.w..][..g.w];
-                let row_out = &mut out[oh * g.wo..(oh + 1) * g.wo];
-                let first = ow_lo * g.stride[1] + j - g.pad[1];
-                if g.stride[1] == 1 {
-                    row_out[ow_lo..ow_hi].copy_from_slice(&src[first..first + (ow_hi - ow_lo)]);
-                } else {
-                    for (v, x) in row_out[ow_lo..ow_hi].iter_mut().zip(src[first..].iter().step_by(g.stride[1])) {
-                        *v = *x;
-                    }
-                }
-            }
-        }
-    });
-    cols
+/// The shifted planes of one image: the column matrix without its kh·kw-fold repetition.
+///
+/// Plane (a, j, ci), for a < stride_h and j < kw, holds `P[r][ow] = x[ci][r·s_h + a - pad_h]
+/// [ow·s_w + j - pad_w]` (0 in the padding), for rows r < `rows` and output columns ow < wo,
+/// row-major. Tap (ci, i, j) at output position l = oh·wo + ow then reads
+/// `P_(i mod s_h, j, ci)[l + (i div s_h)·wo]`: for every tap, the output positions in order are
+/// one contiguous run of a plane. So the GEMMs read the column matrix in place — a row per tap
+/// at the offsets in `taps` — from s_h·kw copies of the image instead of kh·kw.
+#[derive(Debug, Clone)]
+pub struct Planes {
+    rows: usize,
+    plane: usize,
+    /// Values in all planes, plus NR of slack: a tile of the last positions reads NR columns.
+    pub len: usize,
+    /// Offset of tap (ci, i, j)'s run, in the weight's flattened tap order.
+    pub taps: RowTable,
 }
 
-/// Add the column entries of channel `ci` of one image onto the input positions they were read
-/// from. `dcols_t` is (C_in·kh·kw, row_len); this image's positions start at `offset` in each row;
-/// `out` is the image's (h, w) plane of channel `ci`.
-pub fn col2im_plane(dcols_t: &[f32], row_len: usize, offset: usize, g: &Geometry, ci: usize, out: &mut [f32]) {
-    for i in 0..g.kh {
-        let (oh_lo, oh_hi) = g.valid(i, g.h, g.ho, 0);
-        for j in 0..g.kw {
-            let (ow_lo, ow_hi) = g.valid(j, g.w, g.wo, 1);
-            let row = (ci * g.kh + i) * g.kw + j;
-            let src = &dcols_t[row * row_len + offset..][..g.positions()];
-            for oh in oh_lo..oh_hi {
-                let ih = oh * g.stride[0] + i - g.pad[0];
-                let dst = &mut out[ih * g.w..(ih + 1) * g.w];
-                let first = ow_lo * g.stride[1] + j - g.pad[1];
-                let src_row = &src[oh * g.wo + ow_lo..oh * g.wo + ow_hi];
-                if g.stride[1] == 1 {
-                    for (d, v) in dst[first..first + src_row.len()].iter_mut().zip(src_row) {
-                        *d += v;
-                    }
-                } else {
-                    for (d, v) in dst[first..].iter_mut().step_by(g.stride[1]).zip(src_row) {
-                        *d += v;
+impl Planes {
+    pub fn new(g: &Geometry) -> Self {
+        let rows = g.ho + (g.kh - 1) / g.stride[0];
+        let plane = rows * g.wo;
+        let index = |ci: usize, i: usize, j: usize| (((i % g.stride[0]) * g.kw + j) * g.c_in + ci) * plane + (i / g.stride[0]) * g.wo;
+        let taps = (0..g.c_in).flat_map(|ci| (0..g.kh).flat_map(move |i| (0..g.kw).map(move |j| (ci, i, j)))).map(|(ci, i, j)| index(ci, i, j)).collect();
+        Planes { rows, plane, len: g.stride[0] * g.kw * g.c_in * plane + NR, taps: RowTable::new(taps) }
+    }
+
+    /// Visits each plane row that lies on an input row: `f(plane row start, input row start,
+    /// output columns lo..hi inside the input, first input column)`.
+    fn for_each_row(&self, g: &Geometry, mut f: impl FnMut(usize, usize, usize, usize, usize)) {
+        for a in 0..g.stride[0] {
+            for j in 0..g.kw {
+                let (lo, hi) = g.valid(j, g.w, g.wo, 1);
+                for ci in 0..g.c_in {
+                    let start = ((a * g.kw + j) * g.c_in + ci) * self.plane;
+                    for r in 0..self.rows {
+                        let ih = (r * g.stride[0] + a) as isize - g.pad[0] as isize;
+                        if ih >= 0 && (ih as usize) < g.h && lo < hi {
+                            f(start + r * g.wo, (ci * g.h + ih as usize) * g.w, lo, hi, lo * g.stride[1] + j - g.pad[1]);
+                        }
                     }
                 }
             }
         }
     }
+
+    /// The planes of one image (C_in, H, W) into `out` (`len` values, overwritten).
+    pub fn fill(&self, g: &Geometry, image: &[f32], out: &mut [f32]) {
+        out[..self.len].fill(0.0);
+        self.for_each_row(g, |row, input, lo, hi, first| {
+            let dst = &mut out[row + lo..row + hi];
+            let src = &image[input + first..];
+            if g.stride[1] == 1 {
+                dst.copy_from_slice(&src[..hi - lo]);
+            } else {
+                for (t, v) in dst.iter_mut().enumerate() {
+                    *v = src[t * g.stride[1]];
+                }
+            }
+        });
+    }
+
+    /// The adjoint of [`Planes::fill`]: adds each plane value onto the input value it was
+    /// copied from (the padding's values are dropped).
+    pub fn fold(&self, g: &Geometry, planes: &[f32], image: &mut [f32]) {
+        self.for_each_row(g, |row, input, lo, hi, first| {
+            let src = &planes[row + lo..row + hi];
+            let dst = &mut image[input + first..];
+            if g.stride[1] == 1 {
+                for (d, v) in dst[..hi - lo].iter_mut().zip(src) {
+                    *d += v;
+                }
+            } else {
+                for (t, v) in src.iter().enumerate() {
+                    dst[t * g.stride[1]] += v;
+                }
+            }
+        });
+    }
 }
 
-/// dx (N, C_in, H, W) of images [n0, n0 + nb) from their column gradient `dcols_t`
-/// (C_in·kh·kw, nb·Ho·Wo); `dst` is those images' part of dx, zero on entry.
-pub fn col2im(dcols_t: &[f32], g: &Geometry, nb: usize, dst: &mut [f32]) {
-    let (l, plane) = (g.positions(), g.h * g.w);
-    dst.par_chunks_mut(plane).enumerate().for_each(|(idx, out)| {
-        let (b, ci) = (idx / g.c_in, idx % g.c_in);
-        col2im_plane(dcols_t, nb * l, b * l, g, ci, out);
-    });
+/// The weight (C_out, C_in·kh·kw) as panels of [`MR`] output channels: panel q holds, for each
+/// tap p, the weights of channels qMR.. at p (zero past C_out) — the A operand of the forward.
+fn pack_weight_rows(w: &[f32], g: &Geometry) -> Vec<f32> {
+    let (k, panels) = (g.ckk(), g.c_out.div_ceil(MR));
+    let mut packed = vec![0.0f32; panels * k * MR];
+    for (q, panel) in packed.chunks_mut(k * MR).enumerate() {
+        for r in 0..MR.min(g.c_out - q * MR) {
+            for (p, &v) in w[(q * MR + r) * k..][..k].iter().enumerate() {
+                panel[p * MR + r] = v;
+            }
+        }
+    }
+    packed
+}
+
+/// Wᵀ as panels of [`MR`] taps: panel q holds, for each output channel co, the weights of taps
+/// qMR.. of co (zero past the last tap) — the A operand of the input gradient.
+fn pack_weight_taps(w: &[f32], g: &Geometry) -> Vec<f32> {
+    let (k, panels) = (g.ckk(), g.ckk().div_ceil(MR));
+    let mut packed = vec![0.0f32; panels * g.c_out * MR];
+    for (q, panel) in packed.chunks_mut(g.c_out * MR).enumerate() {
+        for co in 0..g.c_out {
+            for r in 0..MR.min(k - q * MR) {
+                panel[co * MR + r] = w[co * k + q * MR + r];
+            }
+        }
+    }
+    packed
+}
+
+/// y (N, C_out, Ho, Wo) = W · cols(x): per image (in parallel) its [`Planes`], then per block
+/// of [`NR`] output positions one tile per [`MR`] output channels, the block's tap rows read
+/// in place from the planes.
+pub fn conv2d_forward(x: &[f32], w: &[f32], g: &Geometry) -> Vec<f32> {
+    let (k, l, image) = (g.ckk(), g.positions(), g.c_in * g.h * g.w);
+    assert!(x.len() == g.n * image && w.len() == g.c_out * k, "conv2d_forward: x or w does not match {g:?}");
+    let (planes, a) = (Planes::new(g), pack_weight_rows(w, g));
+    let mut y = vec![0.0f32; g.n * g.c_out * l];
+    y.par_chunks_mut((g.c_out * l).max(1)).enumerate().for_each_init(
+        || vec![0.0f32; planes.len],
+        |values, (b, y_img)| {
+            planes.fill(g, &x[b * image..][..image], values);
+            let mut tile = [0.0f32; MR * NR];
+            for l0 in (0..l).step_by(NR) {
+                let width = NR.min(l - l0);
+                for (q, a_panel) in a.chunks(k * MR).enumerate() {
+                    gemm::tile(k, a_panel, values, &planes.taps, l0, &mut tile, false);
+                    for r in 0..MR.min(g.c_out - q * MR) {
+                        y_img[(q * MR + r) * l + l0..][..width].copy_from_slice(&tile[r * NR..][..width]);
+                    }
+                }
+            }
+        },
+    );
+    y
+}
+
+/// At stride 1 (and padding < kernel), the input gradient is itself a convolution: of dY,
+/// padded by kernel - 1 - padding, with the weight's channels swapped and its taps flipped. Its
+/// inner dimension is then C_out·kh·kw instead of C_out, and it runs at the forward's speed.
+fn transposed(w: &[f32], g: &Geometry) -> Option<(Geometry, Vec<f32>)> {
+    if g.stride != [1, 1] || g.pad[0] >= g.kh || g.pad[1] >= g.kw {
+        return None;
+    }
+    let pad = [g.kh - 1 - g.pad[0], g.kw - 1 - g.pad[1]];
+    let g_t = Geometry::new(g.n, g.c_out, g.ho, g.wo, g.c_in, g.kh, g.kw, [1, 1], pad)?;
+    debug_assert_eq!((g_t.ho, g_t.wo), (g.h, g.w));
+    let mut w_t = vec![0.0f32; w.len()];
+    for co in 0..g.c_out {
+        for ci in 0..g.c_in {
+            for i in 0..g.kh {
+                for j in 0..g.kw {
+                    w_t[((ci * g.c_out + co) * g.kh + g.kh - 1 - i) * g.kw + g.kw - 1 - j] = w[((co * g.c_in + ci) * g.kh + i) * g.kw + j];
+                }
+            }
+        }
+    }
+    Some((g_t, w_t))
+}
+
+/// dx (N, C_in, H, W) = the adjoint of the forward: per image (in parallel) and block of [`NR`]
+/// output positions, each [`MR`]-tap tile of Wᵀ · dY is added onto its rows of the planes'
+/// gradient, which is then folded back onto the image, all in a fixed order.
+pub fn conv2d_input_grad(w: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
+    let (k, l, image) = (g.ckk(), g.positions(), g.c_in * g.h * g.w);
+    assert!(dy.len() == g.n * g.c_out * l && w.len() == g.c_out * k, "conv2d_input_grad: dy or w does not match {g:?}");
+    if let Some((g_t, w_t)) = transposed(w, g) {
+        return conv2d_forward(dy, &w_t, &g_t);
+    }
+    let (planes, a, dy_rows) = (Planes::new(g), pack_weight_taps(w, g), RowTable::strided(g.c_out, NR));
+    let mut dx = vec![0.0f32; g.n * image];
+    dx.par_chunks_mut(image.max(1)).enumerate().for_each_init(
+        || (vec![0.0f32; planes.len], vec![0.0f32; g.c_out * NR]),
+        |(d_planes, panel), (b, dx_img)| {
+            let dy_img = &dy[b * g.c_out * l..][..g.c_out * l];
+            d_planes.fill(0.0);
+            let mut tile = [0.0f32; MR * NR];
+            for l0 in (0..l).step_by(NR) {
+                let width = NR.min(l - l0);
+                for (co, row) in panel.chunks_mut(NR).enumerate() {
+                    row[..width].copy_from_slice(&dy_img[co * l + l0..][..width]);
+                    row[width..].fill(0.0);
+                }
+                for (q, a_panel) in a.chunks(g.c_out * MR).enumerate() {
+                    gemm::tile(g.c_out, a_panel, panel, &dy_rows, 0, &mut tile, false);
+                    for r in 0..MR.min(k - q * MR) {
+                        let dst = &mut d_planes[planes.taps.offset(q * MR + r) + l0..][..width];
+                        for (d, v) in dst.iter_mut().zip(&tile[r * NR..][..width]) {
+                            *d += v;
+                        }
+                    }
+                }
+            }
+            planes.fold(g, d_planes, dx_img);
+        },
+    );
+    dx
+}
+
+/// Output positions per weight-gradient step, so that a step's dY rows stay in L2.
+const WEIGHT_GRAD_POSITIONS: usize = 256;
+/// Floats of planes and dY per group of images in the weight gradient (1 MiB): the group's
+/// rows are read once per tap group, from L2.
+const WEIGHT_GRAD_GROUP_FLOATS: usize = 1 << 18;
+
+/// dW (C_out, C_in·kh·kw) = dY · cols(x)ᵀ as dot products along the output positions: per group
+/// of images and block of positions (in order: the sums' order is fixed, whatever the threads),
+/// each [`DR`]-tap group of plane rows against every [`DC`] channels of dY, over all the group's
+/// images at once, in parallel over the tap groups. Taps and channels past the last of a
+/// partial group repeat the last one and are dropped.
+pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
+    let (k, l, image) = (g.ckk(), g.positions(), g.c_in * g.h * g.w);
+    assert!(x.len() == g.n * image && dy.len() == g.n * g.c_out * l, "conv2d_weight_grad: x or dy does not match {g:?}");
+    let (planes, channel_groups) = (Planes::new(g), g.c_out.div_ceil(DC));
+    let group = (WEIGHT_GRAD_GROUP_FLOATS / (planes.len + g.c_out * l)).clamp(1, g.n.max(1));
+    // acc[t·channel_groups + c]: taps tDR.., channels cDC..
+    let mut acc = vec![[0.0f32; DR * DC * LANES]; k.div_ceil(DR) * channel_groups];
+    let mut values = vec![0.0f32; group * planes.len];
+    for n0 in (0..g.n).step_by(group) {
+        let nb = group.min(g.n - n0);
+        values.par_chunks_mut(planes.len).take(nb).enumerate().for_each(|(i, v)| planes.fill(g, &x[(n0 + i) * image..][..image], v));
+        let dy_group = &dy[n0 * g.c_out * l..(n0 + nb) * g.c_out * l];
+        for l0 in (0..l).step_by(WEIGHT_GRAD_POSITIONS) {
+            let width = WEIGHT_GRAD_POSITIONS.min(l - l0);
+            acc.par_chunks_mut(channel_groups).enumerate().for_each(|(t, acc_t)| {
+                let offsets = std::array::from_fn(|r| planes.taps.offset((t * DR + r).min(k - 1)) + l0);
+                let a = gemm::DotRows { data: &values, offsets, stride: planes.len };
+                for (c, lanes) in acc_t.iter_mut().enumerate() {
+                    let offsets = std::array::from_fn(|q| (c * DC + q).min(g.c_out - 1) * l + l0);
+                    gemm::dot_tile(width, nb, a, gemm::DotRows { data: dy_group, offsets, stride: g.c_out * l }, lanes);
+                }
+            });
+        }
+    }
+    let mut dw = vec![0.0f32; g.c_out * k];
+    for (idx, lanes) in acc.iter().enumerate() {
+        let (t, c, tile) = (idx / channel_groups, idx % channel_groups, gemm::dot_finish(lanes));
+        for r in 0..DR.min(k - t * DR) {
+            for q in 0..DC.min(g.c_out - c * DC) {
+                dw[(c * DC + q) * k + t * DR + r] = tile[r * DC + q];
+            }
+        }
+    }
+    dw
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// im2col then col2im of all-ones columns counts, for each input position, how many output
-    /// positions read it: for a 3x3 kernel, stride 1, padding 1 on a 4x4 image, 4 at the corners,
-    /// 6 on the edges and 9 inside.
-    #[test]
-    fn col2im_counts_the_reads_of_im2col() {
-        let g = Geometry::new(1, 1, 4, 4, 1, 3, 3, [1, 1], [1, 1]).unwrap();
-        let ones = vec![1.0f32; g.ckk() * g.positions()];
-        let mut dx = vec![0.0f32; 16];
-        col2im(&ones, &g, 1, &mut dx);
-        let expect = [4., 6., 6., 4., 6., 9., 9., 6., 6., 9., 9., 6., 4., 6., 6., 4.];
-        assert_eq!(dx, expect);
-        let x: Vec<f32> = (0..16).map(|v| v as f32).collect();
-        let cols = im2col_t(&x, &g, 0, 1);
-        // Tap (1, 1) (the centre, row 4) reads the image itself.
-        assert_eq!(&cols[4 * 16..5 * 16], &x[..]);
-        // Tap (0, 0) of output (0, 0) reads the padding.
-        assert_eq!(cols[0], 0.0);
-    }
-
     #[test]
     fn geometry_rejects_a_kernel_larger_than_the_padded_input() {
         assert!(Geometry::new(1, 1, 2, 2, 1, 7, 7, [1, 1], [1, 1]).is_none());
         assert_eq!(Geometry::new(2, 3, 64, 64, 32, 7, 7, [2, 2], [3, 3]).map(|g| (g.ho, g.wo)), Some((32, 32)));
+    }
+
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// y, dx and dW by the definition of the convolution, one product at a time (f64 sums).
+    fn naive(x: &[f32], w: &[f32], dy: &[f32], g: &Geometry) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (mut y, mut dx, mut dw) = (vec![0.0f64; g.n * g.c_out * g.positions()], vec![0.0f64; x.len()], vec![0.0f64; w.len()]);
+        for b in 0..g.n {
+            for co in 0..g.c_out {
+                for oh in 0..g.ho {
+                    for ow in 0..g.wo {
+                        let out = ((b * g.c_out + co) * g.ho + oh) * g.wo + ow;
+                        for ci in 0..g.c_in {
+                            for i in 0..g.kh {
+                                for j in 0..g.kw {
+                                    let (ih, iw) = ((oh * g.stride[0] + i) as isize - g.pad[0] as isize, (ow * g.stride[1] + j) as isize - g.pad[1] as isize);
+                                    if ih < 0 || iw < 0 || ih >= g.h as isize || iw >= g.w as isize {
+                                        continue;
+                                    }
+                                    let xi = ((b * g.c_in + ci) * g.h + ih as usize) * g.w + iw as usize;
+                                    let wi = ((co * g.c_in + ci) * g.kh + i) * g.kw + j;
+                                    y[out] += x[xi] as f64 * w[wi] as f64;
+                                    dx[xi] += dy[out] as f64 * w[wi] as f64;
+                                    dw[wi] += dy[out] as f64 * x[xi] as f64;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect();
+        (f(y), f(dx), f(dw))
+    }
+
+    /// The fused GEMM kernels against the definition, on shapes with partial tiles (channels
+    /// not a multiple of MR or NR, positions not a multiple of NR), strides, padding, 1x1 and
+    /// 7x7 kernels, and more positions than one weight-gradient block.
+    #[test]
+    fn the_fused_kernels_match_the_definition() {
+        // (n, c_in, h, w, c_out, kh, kw, stride, pad): stride 1 with padding < kernel takes the
+        // transposed-convolution input gradient, the others the tile-and-fold one.
+        let shapes = [
+            (2, 3, 9, 11, 4, 3, 3, [1, 1], [1, 1]),
+            (3, 3, 16, 16, 7, 7, 7, [2, 2], [3, 3]),
+            (2, 4, 7, 9, 17, 1, 1, [2, 2], [0, 0]),
+            (1, 2, 5, 5, 3, 3, 3, [1, 1], [0, 0]),
+            (2, 5, 6, 4, 2, 1, 1, [1, 1], [0, 0]),
+            (2, 2, 6, 7, 13, 3, 3, [2, 2], [2, 2]),
+            (1, 3, 20, 18, 32, 3, 3, [1, 1], [1, 1]),
+            (2, 3, 5, 6, 5, 1, 1, [1, 1], [1, 1]),
+            (2, 3, 9, 8, 6, 3, 2, [1, 2], [1, 0]),
+            (1, 2, 7, 7, 4, 2, 3, [3, 1], [0, 2]),
+        ];
+        for (case, &(n, ci, h, w, co, kh, kw, s, p)) in shapes.iter().enumerate() {
+            let g = Geometry::new(n, ci, h, w, co, kh, kw, s, p).unwrap();
+            let (x, wt, dy) = (values(n * ci * h * w, 3 * case as u64), values(co * g.ckk(), 3 * case as u64 + 1), values(n * co * g.positions(), 3 * case as u64 + 2));
+            let (y0, dx0, dw0) = naive(&x, &wt, &dy, &g);
+            let checks = [("y", conv2d_forward(&x, &wt, &g), y0), ("dx", conv2d_input_grad(&wt, &dy, &g), dx0), ("dw", conv2d_weight_grad(&x, &dy, &g), dw0)];
+            for (what, got, want) in checks {
+                assert_eq!(got.len(), want.len(), "case {case} {what}");
+                for (a, b) in got.iter().zip(&want) {
+                    assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()) * (g.ckk().max(g.positions() * n) as f32).sqrt(), "case {case} {what}: {a} vs {b}");
+                }
+            }
+        }
     }
 }

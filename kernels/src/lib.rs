@@ -5,13 +5,19 @@
 //! `[profile.dev.package.speci-kernels]`). The burn glue (backend extensions, autodiff
 //! backward nodes) stays in `speci::model::layers::{conv, batch_norm}`; nothing here knows burn.
 //!
-//! * [`conv`]: im2col / col2im for the im2col + GEMM convolution (PyTorch's CPU "slow_conv2d",
-//!   `aten/src/ATen/native/ConvolutionMM2d.cpp`);
+//! * [`conv`]: the convolution's forward, input gradient and weight gradient as GEMMs over the
+//!   column matrix of PyTorch's CPU "slow_conv2d" (`aten/src/ATen/native/ConvolutionMM2d.cpp`),
+//!   read in place from shifted copies of each image ([`conv::Planes`]) instead of materialised;
+//! * [`gemm`]: their micro-kernels, a 6x16 AVX2/FMA tile (scalar without AVX2) and a dot-product
+//!   tile along the positions for the weight gradient;
 //! * [`batch_norm`]: BatchNorm2d in training mode (batch statistics, normalisation, backward) and
 //!   eval mode, each a few passes over NCHW data instead of a dozen tensor ops.
 //!
-//! Every reduction runs in a fixed order (per channel, sequential over the batch and positions,
-//! in f64), whatever the number of threads: the same input gives the same bits.
+//! Every reduction runs in a fixed order (BatchNorm: per channel, sequential over the batch and
+//! positions, in f64; the convolutions: per output element over the inner index in order, the
+//! weight gradient's images and positions in fixed groups), whatever the number of threads: the
+//! same input gives the same bits on the same machine.
 
 pub mod batch_norm;
 pub mod conv;
+pub mod gemm;

@@ -1,0 +1,53 @@
+//! GFLOP/s of the fused conv kernels at the quick size's shapes (one thread unless
+//! RAYON_NUM_THREADS says otherwise):
+//!   bash scripts/cargo.sh build --example conv_speed && RAYON_NUM_THREADS=1 target/debug/examples/conv_speed
+use speci_kernels::conv::{conv2d_forward, conv2d_input_grad, conv2d_weight_grad, Geometry};
+use std::time::Instant;
+
+fn time(label: &str, flops: f64, f: impl Fn() -> Vec<f32>) {
+    let _ = f();
+    let reps = 5;
+    let start = Instant::now();
+    for _ in 0..reps {
+        std::hint::black_box(f());
+    }
+    let s = start.elapsed().as_secs_f64() / reps as f64;
+    println!("{label:12} {:8.2} ms {:6.1} GFLOP/s", s * 1e3, flops / s / 1e9);
+}
+
+fn main() {
+    raw();
+    // (n, c_in, h = w, c_out, kernel, stride, pad): the convolutions of the quick trunk (one
+    // camera, B = 16 x T = 10 images), then of the paper trunk (B = 4 x T = 10).
+    let quick = [(160usize, 3usize, 64usize, 32usize, 7usize, 2usize, 3usize), (160, 32, 16, 32, 3, 1, 1), (160, 32, 16, 64, 3, 2, 1), (160, 32, 16, 64, 1, 2, 0), (160, 64, 8, 64, 3, 1, 1)];
+    let paper = [(40, 3, 128, 64, 7, 2, 3), (40, 64, 32, 64, 3, 1, 1), (40, 64, 32, 128, 3, 2, 1), (40, 64, 32, 128, 1, 2, 0), (40, 128, 16, 128, 3, 1, 1)];
+    for (n, ci, h, co, k, s, p) in quick.into_iter().chain(paper) {
+        let g = Geometry::new(n, ci, h, h, co, k, k, [s, s], [p, p]).unwrap();
+        let x: Vec<f32> = (0..n * ci * h * h).map(|i| (i % 17) as f32 * 0.1).collect();
+        let w: Vec<f32> = (0..co * g.ckk()).map(|i| (i % 13) as f32 * 0.1).collect();
+        let dy: Vec<f32> = (0..n * co * g.positions()).map(|i| (i % 11) as f32 * 0.1).collect();
+        let flops = 2.0 * (n * co * g.positions() * g.ckk()) as f64;
+        println!("n {n} c_in {ci} {h}x{h} c_out {co} k {k} s {s}");
+        time("forward", flops, || conv2d_forward(&x, &w, &g));
+        time("input grad", flops, || conv2d_input_grad(&w, &dy, &g));
+        time("weight grad", flops, || conv2d_weight_grad(&x, &dy, &g));
+    }
+}
+
+#[allow(dead_code)]
+fn raw() {
+    use speci_kernels::gemm::{tile, RowTable, MR, NR};
+    let kc = 288;
+    let a = vec![0.5f32; kc * MR];
+    let b = vec![0.25f32; kc * NR];
+    let mut c = [0.0f32; MR * NR];
+    let rows = RowTable::strided(kc, NR);
+    let reps = 200_000;
+    let start = Instant::now();
+    for _ in 0..reps {
+        tile(kc, std::hint::black_box(&a), &b, &rows, 0, &mut c, false);
+        std::hint::black_box(&c);
+    }
+    let s = start.elapsed().as_secs_f64();
+    println!("raw tile: {:.1} GFLOP/s", 2.0 * (kc * MR * NR * reps) as f64 / s / 1e9);
+}
