@@ -87,21 +87,30 @@ impl Planes {
         Planes { rows, plane, len: g.stride[0] * g.kw * g.c_in * plane + NR, taps: RowTable::new(taps) }
     }
 
-    /// Visits each plane row that lies on an input row: `f(plane row start, input row start,
-    /// output columns lo..hi inside the input, first input column)`.
-    fn for_each_row(&self, g: &Geometry, mut f: impl FnMut(usize, usize, usize, usize, usize)) {
-        for a in 0..g.stride[0] {
-            for j in 0..g.kw {
+    /// Visits each input row (ci, ih) that some plane row copies, once, with the runs it feeds:
+    /// `f(ci, ih, runs)`, each run `(plane index, phase index, len)` — `len` values of the plane
+    /// from `plane index` on, taken from the row's column phases ([`Phases`]) from `phase index`.
+    fn for_each_row(&self, g: &Geometry, phases: &Phases, mut f: impl FnMut(usize, usize, &[(usize, usize, usize)])) {
+        // Per kernel column j: the output columns lo..hi inside the input and where their
+        // inputs start in the phases; the same for every row.
+        let columns: Vec<(usize, usize, usize)> = (0..g.kw)
+            .filter_map(|j| {
                 let (lo, hi) = g.valid(j, g.w, g.wo, 1);
-                for ci in 0..g.c_in {
-                    let start = ((a * g.kw + j) * g.c_in + ci) * self.plane;
-                    for r in 0..self.rows {
-                        let ih = (r * g.stride[0] + a) as isize - g.pad[0] as isize;
-                        if ih >= 0 && (ih as usize) < g.h && lo < hi {
-                            f(start + r * g.wo, (ci * g.h + ih as usize) * g.w, lo, hi, lo * g.stride[1] + j - g.pad[1]);
-                        }
-                    }
+                (lo < hi).then(|| (j, lo, phases.index(lo * g.stride[1] + j - g.pad[1])))
+            })
+            .map(|(j, lo, at)| (j * g.c_in * self.plane + lo, at, g.valid(j, g.w, g.wo, 1).1 - lo))
+            .collect();
+        let mut runs = Vec::with_capacity(columns.len());
+        for ci in 0..g.c_in {
+            for ih in 0..g.h {
+                let (a, r) = ((ih + g.pad[0]) % g.stride[0], (ih + g.pad[0]) / g.stride[0]);
+                if r >= self.rows {
+                    continue;
                 }
+                let row = (a * g.kw * g.c_in + ci) * self.plane + r * g.wo;
+                runs.clear();
+                runs.extend(columns.iter().map(|&(plane, at, len)| (row + plane, at, len)));
+                f(ci, ih, &runs);
             }
         }
     }
@@ -109,15 +118,12 @@ impl Planes {
     /// The planes of one image (C_in, H, W) into `out` (`len` values, overwritten).
     pub fn fill(&self, g: &Geometry, image: &[f32], out: &mut [f32]) {
         out[..self.len].fill(0.0);
-        self.for_each_row(g, |row, input, lo, hi, first| {
-            let dst = &mut out[row + lo..row + hi];
-            let src = &image[input + first..];
-            if g.stride[1] == 1 {
-                dst.copy_from_slice(&src[..hi - lo]);
-            } else {
-                for (t, v) in dst.iter_mut().enumerate() {
-                    *v = src[t * g.stride[1]];
-                }
+        let mut phases = Phases::new(g.w, g.stride[1]);
+        let order = phases.clone();
+        self.for_each_row(g, &order, |ci, ih, runs| {
+            let src = phases.split(&image[(ci * g.h + ih) * g.w..][..g.w]);
+            for &(plane, at, len) in runs {
+                out[plane..plane + len].copy_from_slice(&src[at..at + len]);
             }
         });
     }
@@ -125,19 +131,69 @@ impl Planes {
     /// The adjoint of [`Planes::fill`]: adds each plane value onto the input value it was
     /// copied from (the padding's values are dropped).
     pub fn fold(&self, g: &Geometry, planes: &[f32], image: &mut [f32]) {
-        self.for_each_row(g, |row, input, lo, hi, first| {
-            let src = &planes[row + lo..row + hi];
-            let dst = &mut image[input + first..];
-            if g.stride[1] == 1 {
-                for (d, v) in dst[..hi - lo].iter_mut().zip(src) {
+        let mut phases = Phases::new(g.w, g.stride[1]);
+        let order = phases.clone();
+        self.for_each_row(g, &order, |ci, ih, runs| {
+            let sums = phases.zeroed();
+            for &(plane, at, len) in runs {
+                for (d, v) in sums[at..at + len].iter_mut().zip(&planes[plane..plane + len]) {
                     *d += v;
                 }
-            } else {
-                for (t, v) in src.iter().enumerate() {
-                    dst[t * g.stride[1]] += v;
-                }
             }
+            phases.merge_add(&mut image[(ci * g.h + ih) * g.w..][..g.w]);
         });
+    }
+}
+
+/// One input row split by column phase for a column stride s: phase q holds columns q, q + s,
+/// q + 2s, ..., the phases one after another. The inputs of consecutive output columns (s
+/// apart) are then consecutive, and the planes copy them as slices. At s = 1 the split row is
+/// the row itself.
+#[derive(Debug, Clone)]
+struct Phases {
+    stride: usize,
+    /// Where each phase starts in the split row.
+    starts: Vec<usize>,
+    buffer: Vec<f32>,
+}
+
+impl Phases {
+    fn new(width: usize, stride: usize) -> Self {
+        let starts = (0..stride).scan(0, |at, q| Some(std::mem::replace(at, *at + width.saturating_sub(q).div_ceil(stride)))).collect();
+        Phases { stride, starts, buffer: vec![0.0; width] }
+    }
+
+    /// Index in the split row of input column `col`.
+    fn index(&self, col: usize) -> usize {
+        self.starts[col % self.stride] + col / self.stride
+    }
+
+    /// The row, split (a copy unless the stride is 1).
+    fn split<'a>(&'a mut self, row: &'a [f32]) -> &'a [f32] {
+        if self.stride == 1 {
+            return row;
+        }
+        for (q, &start) in self.starts.iter().enumerate() {
+            for (dst, &v) in self.buffer[start..].iter_mut().zip(row[q..].iter().step_by(self.stride)) {
+                *dst = v;
+            }
+        }
+        &self.buffer
+    }
+
+    /// The split row's buffer, zeroed, to sum into.
+    fn zeroed(&mut self) -> &mut [f32] {
+        self.buffer.fill(0.0);
+        &mut self.buffer
+    }
+
+    /// Adds the summed buffer back onto the row's columns.
+    fn merge_add(&self, row: &mut [f32]) {
+        for (q, &start) in self.starts.iter().enumerate() {
+            for (d, &v) in row[q..].iter_mut().step_by(self.stride).zip(&self.buffer[start..]) {
+                *d += v;
+            }
+        }
     }
 }
 
