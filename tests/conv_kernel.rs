@@ -118,3 +118,28 @@ fn fused_batch_norm_matches_burns_batch_norm() {
         assert!(err <= 1e-5 * scale, "case {case} eval: max |diff| {err} at scale {scale}");
     }
 }
+
+/// The fast max pooling (src/model/layers/max_pool.rs) against burn's: outputs and input
+/// gradients on random shapes (the stem's 3x3 / 2 / 1, odd sizes, a 2x2 / 2 / 0 window).
+#[test]
+fn fast_max_pool_matches_burns_forward_and_backward() {
+    use burn::tensor::ops::MaxPoolOptions;
+    use speci::model::layers::max_pool::max_pool2d;
+    let device = Device::flex().autodiff();
+    for (case, &(n, c, h, w, k, s, p)) in [(2usize, 3usize, 8usize, 8usize, 3usize, 2usize, 1usize), (1, 2, 7, 9, 3, 2, 1), (2, 2, 6, 5, 2, 2, 0), (1, 4, 5, 5, 3, 1, 1)].iter().enumerate() {
+        let (x, cot) = with_seed(&device, 300 + case as u64, || {
+            let x = Tensor::<4>::random([n, c, h, w], Distribution::Normal(0.0, 1.0), &device);
+            let out = |size: usize| (size + 2 * p - k) / s + 1;
+            (x, Tensor::<4>::random([n, c, out(h), out(w)], Distribution::Normal(0.0, 1.0), &device))
+        });
+        let run = |fast: bool| {
+            let x = x.clone().detach().require_grad();
+            let y = if fast { max_pool2d(x.clone(), k, s, p) } else { module::max_pool2d(x.clone(), MaxPoolOptions::new([k, k]).with_stride([s, s]).with_padding([p, p])) };
+            let grads = (y.clone() * cot.clone()).sum().backward();
+            (y, x.grad(&grads).unwrap())
+        };
+        let ((y0, dx0), (y1, dx1)) = (run(false), run(true));
+        assert_eq!(to_vec_f32(&y1), to_vec_f32(&y0), "case {case}: pooled values");
+        assert_eq!(to_vec_f32(&dx1), to_vec_f32(&dx0), "case {case}: input gradient");
+    }
+}

@@ -87,61 +87,81 @@ impl Planes {
         Planes { rows, plane, len: g.stride[0] * g.kw * g.c_in * plane + NR, taps: RowTable::new(taps) }
     }
 
-    /// Visits each input row (ci, ih) that some plane row copies, once, with the runs it feeds:
-    /// `f(ci, ih, runs)`, each run `(plane index, phase index, len)` — `len` values of the plane
-    /// from `plane index` on, taken from the row's column phases ([`Phases`]) from `phase index`.
-    fn for_each_row(&self, g: &Geometry, phases: &Phases, mut f: impl FnMut(usize, usize, &[(usize, usize, usize)])) {
-        // Per kernel column j: the output columns lo..hi inside the input and where their
-        // inputs start in the phases; the same for every row.
-        let columns: Vec<(usize, usize, usize)> = (0..g.kw)
-            .filter_map(|j| {
+    /// Per kernel column j: (offset of column j's planes, lo, hi, index in the split row of
+    /// output column lo's input), for the output columns lo..hi (lo <= hi) whose inputs lie
+    /// inside the image. The same for every row.
+    fn columns(&self, g: &Geometry, phases: &Phases) -> Vec<(usize, usize, usize, usize)> {
+        (0..g.kw)
+            .map(|j| {
                 let (lo, hi) = g.valid(j, g.w, g.wo, 1);
-                (lo < hi).then(|| (j, lo, phases.index(lo * g.stride[1] + j - g.pad[1])))
+                let at = if lo < hi { phases.index(lo * g.stride[1] + j - g.pad[1]) } else { 0 };
+                (j * g.c_in * self.plane, lo, hi, at)
             })
-            .map(|(j, lo, at)| (j * g.c_in * self.plane + lo, at, g.valid(j, g.w, g.wo, 1).1 - lo))
-            .collect();
-        let mut runs = Vec::with_capacity(columns.len());
-        for ci in 0..g.c_in {
-            for ih in 0..g.h {
-                let (a, r) = ((ih + g.pad[0]) % g.stride[0], (ih + g.pad[0]) / g.stride[0]);
-                if r >= self.rows {
-                    continue;
-                }
-                let row = (a * g.kw * g.c_in + ci) * self.plane + r * g.wo;
-                runs.clear();
-                runs.extend(columns.iter().map(|&(plane, at, len)| (row + plane, at, len)));
-                f(ci, ih, &runs);
-            }
-        }
+            .collect()
     }
 
-    /// The planes of one image (C_in, H, W) into `out` (`len` values, overwritten).
+    /// Start of row r of plane (a, 0, ci); plane (a, j, ci) is `j·C_in·plane` further.
+    fn row_start(&self, g: &Geometry, a: usize, ci: usize, r: usize) -> usize {
+        (a * g.kw * g.c_in + ci) * self.plane + r * g.wo
+    }
+
+    /// The input row (ci, ·) that row r of the planes with row phase a copies, if inside.
+    fn input_row(&self, g: &Geometry, a: usize, r: usize) -> Option<usize> {
+        let ih = (r * g.stride[0] + a).checked_sub(g.pad[0])?;
+        (ih < g.h).then_some(ih)
+    }
+
+    /// The planes of one image (C_in, H, W) into `out` (`len` values, overwritten), in one pass:
+    /// each plane row gets its input run and zeros where it reads the padding.
     pub fn fill(&self, g: &Geometry, image: &[f32], out: &mut [f32]) {
-        out[..self.len].fill(0.0);
         let mut phases = Phases::new(g.w, g.stride[1]);
-        let order = phases.clone();
-        self.for_each_row(g, &order, |ci, ih, runs| {
-            let src = phases.split(&image[(ci * g.h + ih) * g.w..][..g.w]);
-            for &(plane, at, len) in runs {
-                out[plane..plane + len].copy_from_slice(&src[at..at + len]);
+        let columns = self.columns(g, &phases);
+        for ci in 0..g.c_in {
+            for a in 0..g.stride[0] {
+                for r in 0..self.rows {
+                    let start = self.row_start(g, a, ci, r);
+                    let Some(ih) = self.input_row(g, a, r) else {
+                        for &(plane, ..) in &columns {
+                            out[start + plane..][..g.wo].fill(0.0);
+                        }
+                        continue;
+                    };
+                    let src = phases.split(&image[(ci * g.h + ih) * g.w..][..g.w]);
+                    for &(plane, lo, hi, at) in &columns {
+                        let dst = &mut out[start + plane..][..g.wo];
+                        dst[..lo].fill(0.0);
+                        for (d, v) in dst[lo..hi].iter_mut().zip(&src[at..]) {
+                            *d = *v;
+                        }
+                        dst[hi..].fill(0.0);
+                    }
+                }
             }
-        });
+        }
+        out[self.len - NR..self.len].fill(0.0);
     }
 
     /// The adjoint of [`Planes::fill`]: adds each plane value onto the input value it was
     /// copied from (the padding's values are dropped).
     pub fn fold(&self, g: &Geometry, planes: &[f32], image: &mut [f32]) {
         let mut phases = Phases::new(g.w, g.stride[1]);
-        let order = phases.clone();
-        self.for_each_row(g, &order, |ci, ih, runs| {
-            let sums = phases.zeroed();
-            for &(plane, at, len) in runs {
-                for (d, v) in sums[at..at + len].iter_mut().zip(&planes[plane..plane + len]) {
-                    *d += v;
+        let columns = self.columns(g, &phases);
+        for ci in 0..g.c_in {
+            for a in 0..g.stride[0] {
+                for r in 0..self.rows {
+                    let Some(ih) = self.input_row(g, a, r) else { continue };
+                    let start = self.row_start(g, a, ci, r);
+                    let row = &mut image[(ci * g.h + ih) * g.w..][..g.w];
+                    let sums = phases.sums(row);
+                    for &(plane, lo, hi, at) in &columns {
+                        for (d, v) in sums[at..].iter_mut().zip(&planes[start + plane + lo..start + plane + hi]) {
+                            *d += v;
+                        }
+                    }
+                    phases.merge_add(row);
                 }
             }
-            phases.merge_add(&mut image[(ci * g.h + ih) * g.w..][..g.w]);
-        });
+        }
     }
 }
 
@@ -181,14 +201,21 @@ impl Phases {
         &self.buffer
     }
 
-    /// The split row's buffer, zeroed, to sum into.
-    fn zeroed(&mut self) -> &mut [f32] {
+    /// Where to sum a row's gradient in split order: the row itself at stride 1, else the
+    /// buffer, zeroed (then [`Phases::merge_add`] adds it onto the row).
+    fn sums<'a>(&'a mut self, row: &'a mut [f32]) -> &'a mut [f32] {
+        if self.stride == 1 {
+            return row;
+        }
         self.buffer.fill(0.0);
         &mut self.buffer
     }
 
-    /// Adds the summed buffer back onto the row's columns.
+    /// Adds the summed buffer back onto the row's columns (nothing to do at stride 1).
     fn merge_add(&self, row: &mut [f32]) {
+        if self.stride == 1 {
+            return;
+        }
         for (q, &start) in self.starts.iter().enumerate() {
             for (d, &v) in row[q..].iter_mut().step_by(self.stride).zip(&self.buffer[start..]) {
                 *d += v;

@@ -10,6 +10,7 @@
 //!   read in place from shifted copies of each image ([`conv::Planes`]) instead of materialised;
 //! * [`gemm`]: their micro-kernels, a 6x16 AVX2/FMA tile (scalar without AVX2) and a dot-product
 //!   tile along the positions for the weight gradient;
+//! * [`max_pool`]: the stem's max pooling with the argmax of each window, and its backward;
 //! * [`batch_norm`]: BatchNorm2d in training mode (batch statistics, normalisation, backward) and
 //!   eval mode, each a few passes over NCHW data instead of a dozen tensor ops.
 //!
@@ -21,3 +22,4 @@
 pub mod batch_norm;
 pub mod conv;
 pub mod gemm;
+pub mod max_pool;

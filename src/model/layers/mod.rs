@@ -8,6 +8,7 @@ pub mod conv;
 pub mod decoders;
 pub mod gmm;
 pub mod linear;
+pub mod max_pool;
 pub mod perception;
 pub mod resnet;
 pub mod temporal;

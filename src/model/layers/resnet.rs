@@ -11,8 +11,8 @@
 use super::linear::Linear;
 use crate::model::state::{Counter, Init, VarBuilder};
 use burn::module::{Module, Param, RunningState};
-use burn::tensor::ops::{ConvOptions, MaxPoolOptions};
-use burn::tensor::{activation, module, Device, Tensor, TensorData};
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{activation, Device, Tensor, TensorData};
 
 pub const BATCH_NORM_EPS: f64 = 1e-5;
 
@@ -268,8 +268,7 @@ impl ResnetEncoder {
     /// x (B, 3, S, S) in [0, 1], lang (B, text_dim) -> (B, out_dim).
     pub fn forward(&self, x: Tensor<4>, lang: Tensor<2>, train: bool) -> Tensor<2> {
         let h = activation::relu(self.bn1.forward(self.conv1.forward(x), train));
-        let pool = MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]);
-        let mut h = module::max_pool2d(h, pool);
+        let mut h = super::max_pool::max_pool2d(h, 3, 2, 1);
         for (block, proj) in self.blocks.iter().zip(&self.lang_proj) {
             h = film(block.forward(h, train), proj, lang.clone());
         }
