@@ -42,29 +42,54 @@ impl PoolGeometry {
 }
 
 /// y (planes, ho, wo) and the argmax of each window as an index into its plane (h·w).
+///
+/// Per output row, the window taps (i, j) are visited in row-major order, each over all the
+/// row's outputs at once: the inputs of tap j for consecutive outputs are `stride` apart in the
+/// input row, so each input row is first split by column phase (as in `conv::Planes`) and
+/// every tap reads one contiguous run, compared and selected without branches (vectorised).
 pub fn max_pool2d_forward(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<u32>) {
     let (plane_in, plane_out) = (g.h * g.w, g.ho * g.wo);
     assert!(x.len() == g.planes * plane_in, "max_pool2d_forward: x holds {} values, {g:?} needs {}", x.len(), g.planes * plane_in);
     assert!(plane_in <= u32::MAX as usize, "max_pool2d_forward: planes of {plane_in} values overflow a u32 index");
+    // Per tap column j: the outputs lo..hi whose input column o·s + j - pad is inside the row,
+    // and where output lo's input lies in the split row.
+    let starts: Vec<usize> = (0..g.stride).scan(0, |at, q| Some(std::mem::replace(at, *at + g.w.saturating_sub(q).div_ceil(g.stride)))).collect();
+    let taps: Vec<(usize, usize, usize, usize)> = (0..g.kernel)
+        .map(|j| {
+            let lo = g.pad.saturating_sub(j).div_ceil(g.stride).min(g.wo);
+            let hi = if g.w + g.pad > j { ((g.w + g.pad - j - 1) / g.stride + 1).min(g.wo) } else { 0 }.max(lo);
+            let col = (lo * g.stride + j).saturating_sub(g.pad);
+            (j, lo, hi, starts[col % g.stride] + col / g.stride)
+        })
+        .collect();
     let mut y = vec![0.0f32; g.planes * plane_out];
     let mut idx = vec![0u32; g.planes * plane_out];
     y.par_chunks_mut(plane_out.max(1)).zip(idx.par_chunks_mut(plane_out.max(1))).enumerate().for_each(|(p, (y_p, idx_p))| {
         let x_p = &x[p * plane_in..][..plane_in];
+        let (mut split, mut cols) = (vec![0.0f32; g.w], vec![0u32; g.w]);
         for oh in 0..g.ho {
             let (h0, h1) = g.window(oh, g.h);
-            for ow in 0..g.wo {
-                let (w0, w1) = g.window(ow, g.w);
-                let (mut best, mut at) = (f32::NEG_INFINITY, h0 * g.w + w0);
-                for ih in h0..h1 {
-                    for (iw, &v) in x_p[ih * g.w + w0..ih * g.w + w1].iter().enumerate() {
-                        if v > best || v.is_nan() {
-                            best = v;
-                            at = ih * g.w + w0 + iw;
-                        }
+            let (best, at) = (&mut y_p[oh * g.wo..][..g.wo], &mut idx_p[oh * g.wo..][..g.wo]);
+            best.fill(f32::NEG_INFINITY);
+            for (ow, a) in at.iter_mut().enumerate() {
+                *a = (h0 * g.w + g.window(ow, g.w).0) as u32;
+            }
+            for ih in h0..h1 {
+                let row = &x_p[ih * g.w..][..g.w];
+                for (q, &start) in starts.iter().enumerate() {
+                    for (k, col) in (q..g.w).step_by(g.stride).enumerate() {
+                        split[start + k] = row[col];
+                        cols[start + k] = (ih * g.w + col) as u32;
                     }
                 }
-                y_p[oh * g.wo + ow] = best;
-                idx_p[oh * g.wo + ow] = at as u32;
+                for &(_, lo, hi, first) in &taps {
+                    let (values, index) = (&split[first..first + hi - lo], &cols[first..first + hi - lo]);
+                    for (((b, a), &v), &i) in best[lo..hi].iter_mut().zip(&mut at[lo..hi]).zip(values).zip(index) {
+                        let take = v > *b || v.is_nan();
+                        *b = if take { v } else { *b };
+                        *a = if take { i } else { *a };
+                    }
+                }
             }
         }
     });
@@ -117,5 +142,46 @@ mod tests {
         assert!(PoolGeometry::new(1, 4, 4, 3, 2, 2).is_none(), "padding over half the window");
         assert!(PoolGeometry::new(1, 1, 1, 3, 1, 0).is_none(), "window larger than the plane");
         assert_eq!(PoolGeometry::new(1, 32, 32, 3, 2, 1).map(|g| (g.ho, g.wo)), Some((16, 16)));
+    }
+
+    /// The row-at-a-time kernel against a plain scan of each window in PyTorch's order, on
+    /// data full of ties (ReLU zeros, repeated values) and a few NaNs, for several geometries.
+    #[test]
+    fn the_vectorised_scan_matches_the_plain_one() {
+        let plain = |x: &[f32], g: &PoolGeometry| -> (Vec<f32>, Vec<u32>) {
+            let (mut y, mut idx) = (Vec::new(), Vec::new());
+            for p in 0..g.planes {
+                for oh in 0..g.ho {
+                    for ow in 0..g.wo {
+                        let ((h0, h1), (w0, w1)) = (g.window(oh, g.h), g.window(ow, g.w));
+                        let (mut best, mut at) = (f32::NEG_INFINITY, h0 * g.w + w0);
+                        for ih in h0..h1 {
+                            for iw in w0..w1 {
+                                let v = x[p * g.h * g.w + ih * g.w + iw];
+                                if v > best || v.is_nan() {
+                                    (best, at) = (v, ih * g.w + iw);
+                                }
+                            }
+                        }
+                        y.push(best);
+                        idx.push(at as u32);
+                    }
+                }
+            }
+            (y, idx)
+        };
+        for (case, &(h, w, k, s, p)) in [(8, 8, 3, 2, 1), (7, 9, 3, 2, 1), (6, 5, 2, 2, 0), (5, 5, 3, 1, 1), (9, 7, 5, 3, 2)].iter().enumerate() {
+            let g = PoolGeometry::new(3, h, w, k, s, p).unwrap();
+            let x: Vec<f32> = (0..3 * h * w)
+                .map(|i| match (i * 7919 + case) % 11 {
+                    0 if i % 5 == 0 => f32::NAN,
+                    v if v < 5 => 0.0,
+                    v => (v % 3) as f32,
+                })
+                .collect();
+            let ((y0, i0), (y1, i1)) = (plain(&x, &g), max_pool2d_forward(&x, &g));
+            assert_eq!(i1, i0, "case {case}: argmax");
+            assert!(y0.iter().zip(&y1).all(|(a, b)| a == b || (a.is_nan() && b.is_nan())), "case {case}: values");
+        }
     }
 }
