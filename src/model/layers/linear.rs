@@ -81,11 +81,46 @@ pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     activation::gelu(x)
 }
 
-/// Inverted dropout (`nn.Dropout`): active only when `train` and `p > 0`; draws from the device RNG.
+/// Inverted dropout (`nn.Dropout`): active only when `train` and `p > 0`; seeded by the device
+/// RNG.
+///
+/// The mask is drawn on the host by a PCG generator seeded with 48 bits from the device RNG, one
+/// draw per call: burn's `random_like(Bernoulli)` samples each element through its distribution
+/// sampler on ChaCha, 5% of a quick-size train step (perf, 2026-12-17). Same seed, same masks.
 pub fn dropout<const D: usize>(x: Tensor<D>, p: f64, train: bool) -> Tensor<D> {
     if !train || p == 0.0 {
         return x;
     }
-    let keep = x.random_like(Distribution::Bernoulli(1.0 - p));
-    x * keep / (1.0 - p)
+    let device = x.device();
+    let seed = Tensor::<1>::random([2], Distribution::Uniform(0.0, (1u32 << 24) as f64), &device).into_data().try_to_vec::<f32>().expect("a float tensor");
+    let seed = (seed[0] as u64) << 24 | seed[1] as u64;
+    let mut rng = <rand_pcg::Pcg32 as rand_core::SeedableRng>::seed_from_u64(seed);
+    let (threshold, scale) = (((1.0 - p) * 4294967296.0) as u64, (1.0 / (1.0 - p)) as f32);
+    let mask: Vec<f32> = (0..x.shape().num_elements()).map(|_| if (rand_core::RngCore::next_u32(&mut rng) as u64) < threshold { scale } else { 0.0 }).collect();
+    let mask = Tensor::<D>::from_data(burn::tensor::TensorData::new(mask, x.shape()), &device);
+    x * mask
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::state::{to_vec_f32, with_seed};
+    use burn::tensor::Device;
+
+    /// Dropout keeps each value with probability 1 - p, scaled by 1 / (1 - p); the same seed
+    /// gives the same mask, another seed another one; eval mode and p = 0 are the identity.
+    #[test]
+    fn dropout_keeps_one_minus_p_scaled_and_is_seeded() {
+        let device = Device::flex();
+        let ones = || Tensor::<2>::ones([200, 500], &device);
+        let draw = |seed: u64| with_seed(&device, seed, || to_vec_f32(&dropout(ones(), 0.25, true)));
+        let (a, b, c) = (draw(1), draw(1), draw(2));
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        assert!(a.iter().all(|&v| v == 0.0 || (v - 4.0 / 3.0).abs() < 1e-6));
+        let dropped = a.iter().filter(|&&v| v == 0.0).count() as f64 / a.len() as f64;
+        assert!((dropped - 0.25).abs() < 0.005, "dropped {dropped}");
+        assert_eq!(to_vec_f32(&dropout(ones(), 0.25, false)), to_vec_f32(&ones()));
+        assert_eq!(to_vec_f32(&dropout(ones(), 0.0, true)), to_vec_f32(&ones()));
+    }
 }
