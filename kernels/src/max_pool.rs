@@ -84,16 +84,41 @@ pub fn max_pool2d_forward(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<u32>) {
                 }
                 for &(_, lo, hi, first) in &taps {
                     let (values, index) = (&split[first..first + hi - lo], &cols[first..first + hi - lo]);
-                    for (((b, a), &v), &i) in best[lo..hi].iter_mut().zip(&mut at[lo..hi]).zip(values).zip(index) {
-                        let take = v > *b || v.is_nan();
-                        *b = if take { v } else { *b };
-                        *a = if take { i } else { *a };
-                    }
+                    max_run(&mut best[lo..hi], &mut at[lo..hi], values, index);
                 }
             }
         }
     });
     (y, idx)
+}
+
+/// best[o], at[o] := values[o], index[o] where values[o] > best[o] or is NaN (PyTorch's rule),
+/// compiled for AVX2 when the CPU has it: the crate's baseline (SSE2) has no blend, and the
+/// loop then branches on every value.
+fn max_run(best: &mut [f32], at: &mut [u32], values: &[f32], index: &[u32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2; the body is safe code.
+        unsafe { max_run_avx2(best, at, values, index) };
+        return;
+    }
+    max_run_plain(best, at, values, index);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn max_run_avx2(best: &mut [f32], at: &mut [u32], values: &[f32], index: &[u32]) {
+    max_run_plain(best, at, values, index);
+}
+
+#[inline(always)]
+fn max_run_plain(best: &mut [f32], at: &mut [u32], values: &[f32], index: &[u32]) {
+    for (((b, a), &v), &i) in best.iter_mut().zip(at.iter_mut()).zip(values).zip(index) {
+        // `|`, not `||`: no branch, so the loop vectorises (compare + blend).
+        let take = (v > *b) | v.is_nan();
+        *b = if take { v } else { *b };
+        *a = if take { i } else { *a };
+    }
 }
 
 /// dx (planes, h, w): each output's gradient added onto its window's argmax, in output order.
