@@ -1,5 +1,7 @@
-//! im2col / col2im over NCHW images for a 2-D convolution without groups or dilation
-//! (the column layout of PyTorch's `slow_conv2d`: row (ci, i, j), one column per output position).
+//! A 2-D convolution without groups or dilation over NCHW images: forward, input gradient and
+//! weight gradient as GEMMs over the column matrix of PyTorch's `slow_conv2d` (row (ci, i, j),
+//! one column per output position), read in place from shifted copies of each image
+//! ([`Planes`]) on the micro-kernels of [`crate::gemm`].
 
 use crate::gemm::{self, RowTable, DC, DR, LANES, MR, NR};
 use rayon::prelude::*;
@@ -45,19 +47,19 @@ impl Geometry {
         self.ho * self.wo
     }
 
-    /// Images per chunk so that one chunk's columns stay under `max_floats`.
-    pub fn chunk(&self, max_floats: usize) -> usize {
-        (max_floats / (self.ckk() * self.positions()).max(1)).clamp(1, self.n.max(1))
-    }
-
     /// For kernel offset `k` along an axis of input size `size`: output positions `o` whose input
     /// index `o * stride + k - pad` lies inside the image, as a half-open range.
     fn valid(&self, k: usize, size: usize, out: usize, axis: usize) -> (usize, usize) {
-        let (s, p) = (self.stride[axis], self.pad[axis]);
-        let lo = p.saturating_sub(k).div_ceil(s);
-        let hi = if size + p > k { ((size + p - k - 1) / s + 1).min(out) } else { 0 };
-        (lo.min(hi), hi)
+        valid_outputs(k, size, out, self.stride[axis], self.pad[axis])
     }
+}
+
+/// For kernel offset `k` along an axis of input size `size` (`out` outputs, stride `s`, padding
+/// `p`): the output positions `o` whose input index `o·s + k - p` lies inside, half-open.
+pub(crate) fn valid_outputs(k: usize, size: usize, out: usize, s: usize, p: usize) -> (usize, usize) {
+    let lo = p.saturating_sub(k).div_ceil(s);
+    let hi = if size + p > k { ((size + p - k - 1) / s + 1).min(out) } else { 0 };
+    (lo.min(hi), hi)
 }
 
 /// The shifted planes of one image: the column matrix without its kh·kw-fold repetition.
@@ -170,7 +172,7 @@ impl Planes {
 /// apart) are then consecutive, and the planes copy them as slices. At s = 1 the split row is
 /// the row itself.
 #[derive(Debug, Clone)]
-struct Phases {
+pub(crate) struct Phases {
     stride: usize,
     /// Where each phase starts in the split row.
     starts: Vec<usize>,
@@ -178,27 +180,34 @@ struct Phases {
 }
 
 impl Phases {
-    fn new(width: usize, stride: usize) -> Self {
+    pub(crate) fn new(width: usize, stride: usize) -> Self {
         let starts = (0..stride).scan(0, |at, q| Some(std::mem::replace(at, *at + width.saturating_sub(q).div_ceil(stride)))).collect();
         Phases { stride, starts, buffer: vec![0.0; width] }
     }
 
     /// Index in the split row of input column `col`.
-    fn index(&self, col: usize) -> usize {
+    pub(crate) fn index(&self, col: usize) -> usize {
         self.starts[col % self.stride] + col / self.stride
     }
 
-    /// The row, split (a copy unless the stride is 1).
-    fn split<'a>(&'a mut self, row: &'a [f32]) -> &'a [f32] {
+    /// The row, split (into the own buffer unless the stride is 1).
+    pub(crate) fn split<'a>(&'a mut self, row: &'a [f32]) -> &'a [f32] {
         if self.stride == 1 {
             return row;
         }
+        let mut buffer = std::mem::take(&mut self.buffer);
+        self.split_into(row, &mut buffer);
+        self.buffer = buffer;
+        &self.buffer
+    }
+
+    /// `out` = the row, split.
+    pub(crate) fn split_into<T: Copy>(&self, row: &[T], out: &mut [T]) {
         for (q, &start) in self.starts.iter().enumerate() {
-            for (dst, &v) in self.buffer[start..].iter_mut().zip(row[q..].iter().step_by(self.stride)) {
+            for (dst, &v) in out[start..].iter_mut().zip(row[q..].iter().step_by(self.stride)) {
                 *dst = v;
             }
         }
-        &self.buffer
     }
 
     /// Where to sum a row's gradient in split order: the row itself at stride 1, else the

@@ -1,6 +1,6 @@
 //! The GEMM micro-kernel of the convolutions in [`crate::conv`]: one MR x NR tile of C,
 //! `C (+)= Σ_p A[p, ·] ⊗ B[p, ·]`, over an A panel packed as MR values per inner index and B rows
-//! of NR values at any row stride.
+//! of NR values at any offsets ([`RowTable`]); and the weight gradient's dot-product tile.
 //!
 //! The shape is the classic AVX2 one (BLIS's Haswell kernel): 6 rows x 16 columns, twelve 8-wide
 //! accumulators, per inner index two loads of B, six broadcasts of A and twelve FMAs, so the two

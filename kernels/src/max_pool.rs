@@ -6,6 +6,7 @@
 //! or NaN, so ties keep the first maximum and a NaN wins (the last NaN, if several). The
 //! padding never wins: it is not part of any window's values.
 
+use crate::conv::{valid_outputs, Phases};
 use rayon::prelude::*;
 
 /// Shapes of one pooling: `planes` = N·C planes of h x w, a square window `kernel`, `stride`
@@ -53,20 +54,21 @@ pub fn max_pool2d_forward(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<u32>) {
     assert!(plane_in <= u32::MAX as usize, "max_pool2d_forward: planes of {plane_in} values overflow a u32 index");
     // Per tap column j: the outputs lo..hi whose input column o·s + j - pad is inside the row,
     // and where output lo's input lies in the split row.
-    let starts: Vec<usize> = (0..g.stride).scan(0, |at, q| Some(std::mem::replace(at, *at + g.w.saturating_sub(q).div_ceil(g.stride)))).collect();
-    let taps: Vec<(usize, usize, usize, usize)> = (0..g.kernel)
+    let phases = Phases::new(g.w, g.stride);
+    let taps: Vec<(usize, usize, usize)> = (0..g.kernel)
         .map(|j| {
-            let lo = g.pad.saturating_sub(j).div_ceil(g.stride).min(g.wo);
-            let hi = if g.w + g.pad > j { ((g.w + g.pad - j - 1) / g.stride + 1).min(g.wo) } else { 0 }.max(lo);
-            let col = (lo * g.stride + j).saturating_sub(g.pad);
-            (j, lo, hi, starts[col % g.stride] + col / g.stride)
+            let (lo, hi) = valid_outputs(j, g.w, g.wo, g.stride, g.pad);
+            (lo, hi, if lo < hi { phases.index(lo * g.stride + j - g.pad) } else { 0 })
         })
         .collect();
+    // The column of each split-row entry.
+    let mut columns = vec![0u32; g.w];
+    phases.split_into(&(0..g.w as u32).collect::<Vec<_>>(), &mut columns);
     let mut y = vec![0.0f32; g.planes * plane_out];
     let mut idx = vec![0u32; g.planes * plane_out];
     y.par_chunks_mut(plane_out.max(1)).zip(idx.par_chunks_mut(plane_out.max(1))).enumerate().for_each(|(p, (y_p, idx_p))| {
         let x_p = &x[p * plane_in..][..plane_in];
-        let (mut split, mut cols) = (vec![0.0f32; g.w], vec![0u32; g.w]);
+        let mut split = vec![0.0f32; g.w];
         for oh in 0..g.ho {
             let (h0, h1) = g.window(oh, g.h);
             let (best, at) = (&mut y_p[oh * g.wo..][..g.wo], &mut idx_p[oh * g.wo..][..g.wo]);
@@ -75,16 +77,10 @@ pub fn max_pool2d_forward(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<u32>) {
                 *a = (h0 * g.w + g.window(ow, g.w).0) as u32;
             }
             for ih in h0..h1 {
-                let row = &x_p[ih * g.w..][..g.w];
-                for (q, &start) in starts.iter().enumerate() {
-                    for (k, col) in (q..g.w).step_by(g.stride).enumerate() {
-                        split[start + k] = row[col];
-                        cols[start + k] = (ih * g.w + col) as u32;
-                    }
-                }
-                for &(_, lo, hi, first) in &taps {
-                    let (values, index) = (&split[first..first + hi - lo], &cols[first..first + hi - lo]);
-                    max_run(&mut best[lo..hi], &mut at[lo..hi], values, index);
+                phases.split_into(&x_p[ih * g.w..][..g.w], &mut split);
+                for &(lo, hi, first) in &taps {
+                    let (values, cols) = (&split[first..first + hi - lo], &columns[first..first + hi - lo]);
+                    max_run(&mut best[lo..hi], &mut at[lo..hi], values, cols, (ih * g.w) as u32);
                 }
             }
         }
@@ -92,32 +88,32 @@ pub fn max_pool2d_forward(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<u32>) {
     (y, idx)
 }
 
-/// best[o], at[o] := values[o], index[o] where values[o] > best[o] or is NaN (PyTorch's rule),
+/// best[o], at[o] := values[o], row + cols[o] where values[o] > best[o] or is NaN (PyTorch's rule),
 /// compiled for AVX2 when the CPU has it: the crate's baseline (SSE2) has no blend, and the
 /// loop then branches on every value.
-fn max_run(best: &mut [f32], at: &mut [u32], values: &[f32], index: &[u32]) {
+fn max_run(best: &mut [f32], at: &mut [u32], values: &[f32], cols: &[u32], row: u32) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2; the body is safe code.
-        unsafe { max_run_avx2(best, at, values, index) };
+        unsafe { max_run_avx2(best, at, values, cols, row) };
         return;
     }
-    max_run_plain(best, at, values, index);
+    max_run_plain(best, at, values, cols, row);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn max_run_avx2(best: &mut [f32], at: &mut [u32], values: &[f32], index: &[u32]) {
-    max_run_plain(best, at, values, index);
+unsafe fn max_run_avx2(best: &mut [f32], at: &mut [u32], values: &[f32], cols: &[u32], row: u32) {
+    max_run_plain(best, at, values, cols, row);
 }
 
 #[inline(always)]
-fn max_run_plain(best: &mut [f32], at: &mut [u32], values: &[f32], index: &[u32]) {
-    for (((b, a), &v), &i) in best.iter_mut().zip(at.iter_mut()).zip(values).zip(index) {
+fn max_run_plain(best: &mut [f32], at: &mut [u32], values: &[f32], cols: &[u32], row: u32) {
+    for (((b, a), &v), &c) in best.iter_mut().zip(at.iter_mut()).zip(values).zip(cols) {
         // `|`, not `||`: no branch, so the loop vectorises (compare + blend).
         let take = (v > *b) | v.is_nan();
         *b = if take { v } else { *b };
-        *a = if take { i } else { *a };
+        *a = if take { row + c } else { *a };
     }
 }
 
