@@ -10,6 +10,7 @@
 //!   read in place from shifted copies of each image ([`conv::Planes`]) instead of materialised;
 //! * [`gemm`]: their micro-kernels, a 6x16 AVX2/FMA tile (scalar without AVX2) and a dot-product
 //!   tile along the positions for the weight gradient;
+//! * [`matmul`]: dense products for the linear layers (`x Wᵀ`, `dy W`, `dyᵀ x`) on the same tile;
 //! * [`max_pool`]: the stem's max pooling with the argmax of each window, and its backward;
 //! * [`batch_norm`]: BatchNorm2d in training mode (batch statistics, normalisation, backward) and
 //!   eval mode, each a few passes over NCHW data instead of a dozen tensor ops.
@@ -22,4 +23,5 @@
 pub mod batch_norm;
 pub mod conv;
 pub mod gemm;
+pub mod matmul;
 pub mod max_pool;

@@ -175,6 +175,9 @@ struct BenchModelArgs {
     /// Timed inference steps per repetition (default: per size).
     #[arg(long)]
     infer_steps: Option<usize>,
+    /// Cases to measure: forward, train, inference.
+    #[arg(long, value_delimiter = ',', default_value = "forward,train,inference")]
+    cases: Vec<String>,
     /// Threads on each side (rayon pool for burn, torch.set_num_threads for PyTorch).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -412,10 +415,15 @@ fn parity(_args: ParityArgs) -> Result<()> {
 
 /// `speci bench model`: measure each size, print each section as it finishes, write the report.
 fn bench_model(args: BenchModelArgs) -> Result<()> {
+    // burn's Flex backend (and its gemm) run on rayon. The whole measurement runs on one of the
+    // pool's threads, so a parallel loop starts there instead of being handed over from the main
+    // thread and waited for (at batch 1 the hand-overs were ~10% of a step on one thread).
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads).build().context("building the rayon thread pool")?;
+    pool.install(|| bench_model_on_pool(args))
+}
+
+fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
     use speci::model::bench;
-    // Before any tensor work: burn's Flex backend (and its gemm) run on rayon's global pool.
-    rayon::ThreadPoolBuilder::new().num_threads(args.threads).build_global()
-        .context("setting the rayon thread pool (it must be set before any tensor work)")?;
     let command = command_line();
     let mut results = Vec::new();
     for size in &args.size {
@@ -427,6 +435,7 @@ fn bench_model(args: BenchModelArgs) -> Result<()> {
         config.warmup = args.warmup;
         config.threads = args.threads;
         config.seed = args.seed;
+        config.cases = args.cases.iter().map(|c| bench::Case::parse(c)).collect::<Result<_, _>>()?;
         let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", size, &args.variant, Ablation::default())
             .with_context(|| format!("resolving speci / {size} / {}", args.variant))?;
         let bar = indicatif::ProgressBar::new_spinner().with_prefix(size.clone());

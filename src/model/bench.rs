@@ -47,6 +47,8 @@ pub struct BenchConfig {
     /// Threads of both sides.
     pub threads: usize,
     pub seed: u64,
+    /// The cases to measure, in [`Case::ALL`]'s order (all three by default).
+    pub cases: Vec<Case>,
 }
 
 impl BenchConfig {
@@ -59,7 +61,7 @@ impl BenchConfig {
             "quick" => (16, 3, 10),
             _ => (4, 2, 5),
         };
-        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0 }
+        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0, cases: Case::ALL.to_vec() }
     }
 }
 
@@ -80,6 +82,23 @@ impl Case {
             Case::TrainStep => "train step (fwd + bwd + AdamW)",
             Case::Inference => "batch-1 inference (latent queue)",
         }
+    }
+
+    /// The command-line name (`--cases forward,train,inference`).
+    pub fn key(self) -> &'static str {
+        match self {
+            Case::Forward => "forward",
+            Case::TrainStep => "train",
+            Case::Inference => "inference",
+        }
+    }
+
+    /// Parse a command-line name, naming the accepted ones on error.
+    pub fn parse(key: &str) -> Result<Case, BenchError> {
+        Case::ALL.into_iter().find(|c| c.key() == key).ok_or_else(|| {
+            let known: Vec<_> = Case::ALL.iter().map(|c| c.key()).collect();
+            BenchError::Config(format!("unknown case `{key}`: expected one of {}", known.join(", ")))
+        })
     }
 }
 
@@ -322,7 +341,7 @@ pub fn measure(
     mut torch: Option<&mut dyn Contender>,
     mut progress: impl FnMut(&str),
 ) -> Result<Vec<CaseTimes>, BenchError> {
-    let mut out: Vec<CaseTimes> = Case::ALL.iter().map(|&case| CaseTimes { case, rust: vec![], torch: vec![] }).collect();
+    let mut out: Vec<CaseTimes> = Case::ALL.iter().filter(|c| config.cases.contains(c)).map(|&case| CaseTimes { case, rust: vec![], torch: vec![] }).collect();
     for times in &mut out {
         let runs = if times.case == Case::Inference { config.warmup.max(1) * config.infer_steps } else { config.warmup };
         for _ in 0..runs {
@@ -431,6 +450,9 @@ pub fn run(
     if config.reps == 0 || config.batch == 0 || config.infer_steps == 0 {
         return Err(BenchError::Config("reps, batch and infer steps must be at least 1".into()));
     }
+    if config.cases.is_empty() {
+        return Err(BenchError::Config("no case to measure: `cases` is empty".into()));
+    }
     let start = Instant::now();
     let load_before = load_average();
     let (policy, table) = SpeciPolicy::init(cfg, config.seed, &Device::flex())?;
@@ -464,6 +486,15 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn case_names_round_trip_and_unknown_ones_are_named() {
+        for case in Case::ALL {
+            assert_eq!(Case::parse(case.key()).unwrap(), case);
+        }
+        let message = Case::parse("backward").unwrap_err().to_string();
+        assert!(message.contains("`backward`") && message.contains("forward, train, inference"), "{message}");
+    }
 
     #[test]
     fn median_of_odd_and_even_counts() {

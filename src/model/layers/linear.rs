@@ -4,10 +4,26 @@
 //!   unchanged; burn's own `nn::Linear` stores `[in, out]`.
 //! * [`LayerNorm`]: eps 1e-5, weight 1 / bias 0 (`nn.LayerNorm` defaults).
 //! * [`gelu`]: the exact erf form (`nn.GELU()` default, not the tanh approximation).
+//!
+//! On the Flex CPU backend the product `x Wᵀ` and its two gradients run on
+//! `speci_kernels::matmul` (the convolutions' 6x16 AVX2 micro-kernel) through the backend
+//! extension [`FastLinear`]: burn-flex's GEMM (the `gemm` crate) re-packs both operands on every
+//! call and reached 32-47 GFLOP/s on the decoders' shapes, 40% of a batch-1 inference step at
+//! the paper size (perf, 2026-12-18).
 
+use super::conv::f32_values;
 use crate::model::state::{Init, VarBuilder};
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::module::{Module, Param};
-use burn::tensor::{activation, module, Distribution, Tensor};
+use burn::tensor::{activation, module, Distribution, Tensor, TensorData};
+use speci_kernels::matmul::{matmul, matmul_packed, PackedB, View, DOT_ROWS};
+use std::sync::{Arc, Mutex};
 
 /// `nn.Linear(in, out, bias)` with torch's default initialisation.
 #[derive(Module, Debug)]
@@ -37,17 +53,22 @@ impl Linear {
 
 /// y = x Wᵀ + b for a weight stored `[out, in]` (torch's layout), over any leading axes.
 ///
-/// The leading axes are folded into the rows of one 2-D matmul against the transposed *view* of
-/// W, which Flex's GEMM reads through its strides. `module::linear` instead takes a `[in, out]`
-/// weight and, for 3-D inputs at some shapes, reshapes the transposed view to rank 3 first,
-/// which makes Flex copy the whole weight on every call (perf: 19% of a batch-1 inference step
-/// at the quick size).
+/// The leading axes are folded into the rows of one 2-D product. On a Flex device it runs on
+/// [`FastLinear`]; elsewhere as a matmul against the transposed *view* of W, which the backend
+/// reads through its strides (`module::linear` takes a `[in, out]` weight and, for 3-D inputs,
+/// reshapes the transposed view to rank 3 first, which made Flex copy the whole weight on every
+/// call: 19% of a batch-1 inference step at the quick size).
 pub fn linear_out_in<const D: usize>(x: Tensor<D>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<D> {
     let dims = x.dims();
     let d_in = dims[D - 1];
     let d_out = weight.dims()[0];
     let rows = dims[..D - 1].iter().product::<usize>();
-    let y = x.reshape([rows, d_in]).matmul(weight.transpose());
+    let x = x.reshape([rows, d_in]);
+    let y = if x.device().without_autodiff() == burn::tensor::Device::flex() {
+        Tensor::from_dispatch(<Dispatch as FastLinear>::fast_matmul_nt(x.into_dispatch(), weight.into_dispatch()))
+    } else {
+        x.matmul(weight.transpose())
+    };
     let y = match bias {
         Some(b) => y + b.reshape([1, d_out]),
         None => y,
@@ -55,6 +76,132 @@ pub fn linear_out_in<const D: usize>(x: Tensor<D>, weight: Tensor<2>, bias: Opti
     let mut out = dims;
     out[D - 1] = d_out;
     y.reshape(out)
+}
+
+#[backend_extension(Flex, Autodiff)]
+pub trait FastLinear: Backend {
+    /// x (M, K) · Wᵀ for W (N, K): (M, N).
+    fn fast_matmul_nt(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+fn dims2(t: &FlexTensor) -> [usize; 2] {
+    let s = t.layout().shape();
+    [s[0], s[1]]
+}
+
+fn matmul_nt(x: &FlexTensor, w: &FlexTensor) -> FlexTensor {
+    let ([m, k], [n, _]) = (dims2(x), dims2(w));
+    let xs = f32_values(x);
+    let y = matmul(View::row_major(&xs, m, k), View::row_major(&f32_values(w), n, k).t());
+    FlexTensor::from_data(TensorData::new(y, [m, n]))
+}
+
+/// The inference-time product: the weight's packing is kept ([`PACKED_WEIGHTS`]) when the weight
+/// is held elsewhere too (a module's parameter), so a control step does not re-pack every layer.
+fn matmul_nt_eval(x: &FlexTensor, w: &FlexTensor) -> FlexTensor {
+    let ([m, k], [n, _]) = (dims2(x), dims2(w));
+    if m <= DOT_ROWS || w.is_unique() {
+        return matmul_nt(x, w);
+    }
+    let Some(packed) = PACKED_WEIGHTS.lock().map(|mut c| c.get_or_pack(w, n, k)).unwrap_or(None) else {
+        return matmul_nt(x, w);
+    };
+    let y = matmul_packed(View::row_major(&f32_values(x), m, k), &packed);
+    FlexTensor::from_data(TensorData::new(y, [m, n]))
+}
+
+/// Packed transposed weights (Wᵀ for the tile) of the eval path, least recently used first out
+/// past [`PACK_CACHE_BYTES`].
+///
+/// Sound because each entry pins the weight's buffer with a clone: while it lives no other tensor
+/// can own that address, and Flex copies a shared buffer before writing it (`Arc::make_mut`), so
+/// the values behind a key never change. An entry whose pin is the buffer's last holder (the
+/// module was dropped) is dropped at the next insertion.
+struct PackCache {
+    entries: Vec<PackEntry>,
+    clock: u64,
+}
+
+struct PackEntry {
+    key: (usize, usize, usize),
+    pin: FlexTensor,
+    packed: Arc<PackedB>,
+    used: u64,
+}
+
+/// Memory the cache may hold (the paper-size SPECI's linear weights take ~60 MB).
+const PACK_CACHE_BYTES: usize = 256 << 20;
+
+static PACKED_WEIGHTS: Mutex<PackCache> = Mutex::new(PackCache { entries: Vec::new(), clock: 0 });
+
+impl PackCache {
+    /// The packing of W (n, k), from the cache or made now; `None` when W's values are not one
+    /// contiguous f32 run (then there is no stable key).
+    fn get_or_pack(&mut self, w: &FlexTensor, n: usize, k: usize) -> Option<Arc<PackedB>> {
+        let values = w.as_slice::<f32>()?;
+        let key = (values.as_ptr() as usize, n, k);
+        self.clock += 1;
+        if let Some(e) = self.entries.iter_mut().find(|e| e.key == key) {
+            e.used = self.clock;
+            return Some(e.packed.clone());
+        }
+        let packed = Arc::new(PackedB::new(View::row_major(values, n, k).t()));
+        self.entries.retain(|e| !e.pin.is_unique());
+        let mut bytes: usize = self.entries.iter().map(|e| e.packed.bytes()).sum::<usize>() + packed.bytes();
+        while bytes > PACK_CACHE_BYTES && !self.entries.is_empty() {
+            let oldest = (0..self.entries.len()).min_by_key(|&i| self.entries[i].used).expect("not empty");
+            bytes -= self.entries.swap_remove(oldest).packed.bytes();
+        }
+        if packed.bytes() <= PACK_CACHE_BYTES {
+            self.entries.push(PackEntry { key, pin: w.clone(), packed: packed.clone(), used: self.clock });
+        }
+        Some(packed)
+    }
+}
+
+impl FastLinear for Flex {
+    fn fast_matmul_nt(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
+        matmul_nt_eval(&x, &weight)
+    }
+}
+
+#[derive(Debug)]
+struct MatmulNtBackward;
+
+impl Backward<Flex, 2> for MatmulNtBackward {
+    type State = (FlexTensor, FlexTensor);
+
+    /// dx = dy W, dW = dyᵀ x.
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (x, w) = ops.state;
+        let ([m, k], [n, _]) = (dims2(&x), dims2(&w));
+        let dy = f32_values(&grad);
+        let dy = View::row_major(&dy, m, n);
+        if let Some(node) = node_w {
+            let x = f32_values(&x);
+            let dw = matmul(dy.t(), View::row_major(&x, m, k));
+            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dw, [n, k])));
+        }
+        if let Some(node) = node_x {
+            let w = f32_values(&w);
+            let dx = matmul(dy, View::row_major(&w, n, k));
+            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dx, [m, k])));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> FastLinear for Autodiff<Flex, C> {
+    fn fast_matmul_nt(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
+        let prep = MatmulNtBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful();
+        let (x, w) = (x.into_primitive(), weight.into_primitive());
+        let out = matmul_nt(&x, &w);
+        match prep {
+            OpsKind::Tracked(prep) => prep.finish((x, w), out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
 }
 
 /// `nn.LayerNorm(dim)`: eps 1e-5, elementwise affine.
