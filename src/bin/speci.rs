@@ -1,5 +1,28 @@
 //! The `speci` command line: one subcommand per job (README.md lists them).
 
+/// mimalloc, so that the tensors' large buffers are reused instead of mapped, faulted in and
+/// zeroed anew each time (see [`keep_freed_memory`]).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// mimalloc v3's `mi_option_purge_delay` (its `mi_option_e`, 16th entry) and default (ms).
+const MI_OPTION_PURGE_DELAY: std::ffi::c_int = 15;
+const MI_DEFAULT_PURGE_DELAY: std::ffi::c_long = 1000;
+
+/// Never hand freed memory back to the OS (purge delay -1): a training step frees and
+/// re-allocates the same large buffers, and each purge made the next step fault them in again
+/// (quick-size train step 1,145 -> 1,100 ms, page faults 33,000 -> 1,800 over a bench run). The
+/// process keeps its peak memory, as PyTorch's caching allocators do. Skipped when the option
+/// is not at mimalloc's default (set through `MIMALLOC_PURGE_DELAY`, or another mimalloc).
+fn keep_freed_memory() {
+    // SAFETY: plain calls into mimalloc's option table, made before any other thread starts.
+    unsafe {
+        if libmimalloc_sys::mi_option_get(MI_OPTION_PURGE_DELAY) == MI_DEFAULT_PURGE_DELAY {
+            libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
+        }
+    }
+}
+
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use speci::config::{default_configs_dir, Ablation, CKk, ResolvedConfig};
@@ -332,6 +355,7 @@ struct RenderArgs {
 }
 
 fn main() -> Result<()> {
+    keep_freed_memory();
     let cli = Cli::parse();
     match cli.command {
         Command::Config { policy, size, variant, configs, hier, codebook, mode_approx } => {
