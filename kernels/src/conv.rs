@@ -279,8 +279,9 @@ pub fn conv2d_forward(x: &[f32], w: &[f32], g: &Geometry) -> Vec<f32> {
             for l0 in (0..l).step_by(NR) {
                 let width = NR.min(l - l0);
                 for (q, a_panel) in a.chunks(k * MR).enumerate() {
-                    gemm::tile(k, a_panel, values, &planes.taps, l0, &mut tile, false);
-                    for r in 0..MR.min(g.c_out - q * MR) {
+                    let live = MR.min(g.c_out - q * MR);
+                    gemm::tile_rows(live, k, a_panel, values, &planes.taps, l0, &mut tile, false);
+                    for r in 0..live {
                         y_img[(q * MR + r) * l + l0..][..width].copy_from_slice(&tile[r * NR..][..width]);
                     }
                 }
@@ -337,8 +338,9 @@ pub fn conv2d_input_grad(w: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
                     row[width..].fill(0.0);
                 }
                 for (q, a_panel) in a.chunks(g.c_out * MR).enumerate() {
-                    gemm::tile(g.c_out, a_panel, panel, &dy_rows, 0, &mut tile, false);
-                    for r in 0..MR.min(k - q * MR) {
+                    let live = MR.min(k - q * MR);
+                    gemm::tile_rows(live, g.c_out, a_panel, panel, &dy_rows, 0, &mut tile, false);
+                    for r in 0..live {
                         let dst = &mut d_planes[planes.taps.offset(q * MR + r) + l0..][..width];
                         for (d, v) in dst.iter_mut().zip(&tile[r * NR..][..width]) {
                             *d += v;

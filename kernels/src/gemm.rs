@@ -49,25 +49,44 @@ impl RowTable {
 /// j < NR, over the first kc rows of `rows`; `c` is overwritten unless `accumulate`. The sums run
 /// over p in order, the same bits on every call.
 pub fn tile(kc: usize, a: &[f32], b: &[f32], rows: &RowTable, base: usize, c: &mut [f32; MR * NR], accumulate: bool) {
+    tile_rows(MR, kc, a, b, rows, base, c, accumulate);
+}
+
+/// [`tile`] for the first `live` rows of C only (1 <= live <= MR; C's other rows are left as
+/// they were): the last panel of a matrix whose rows are not a multiple of MR (32 channels are
+/// five panels and two rows) skips the products of its zero rows. Same sums as [`tile`].
+#[allow(clippy::too_many_arguments)]
+pub fn tile_rows(live: usize, kc: usize, a: &[f32], b: &[f32], rows: &RowTable, base: usize, c: &mut [f32; MR * NR], accumulate: bool) {
+    assert!((1..=MR).contains(&live), "gemm::tile_rows: {live} rows, expected 1..={MR}");
     assert!(a.len() >= kc * MR && kc <= rows.len(), "gemm::tile: {kc} inner steps, A panel {} values, {} B rows", a.len(), rows.len());
     assert!(kc == 0 || base + rows.max + NR <= b.len(), "gemm::tile: B rows reach {}, B holds {}", base + rows.max + NR, b.len());
     let offsets = &rows.offsets[..kc];
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        let (a, b) = (a.as_ptr(), b[base..].as_ptr());
         // SAFETY: the CPU has AVX2 and FMA (checked above); the asserts keep every read of A
         // (kc·MR values) and of B (NR values from base + each offset) in bounds.
-        unsafe { tile_fma(a.as_ptr(), b.as_ptr().add(base), offsets, c, accumulate) };
+        unsafe {
+            match live {
+                1 => tile_fma::<1>(a, b, offsets, c, accumulate),
+                2 => tile_fma::<2>(a, b, offsets, c, accumulate),
+                3 => tile_fma::<3>(a, b, offsets, c, accumulate),
+                4 => tile_fma::<4>(a, b, offsets, c, accumulate),
+                5 => tile_fma::<5>(a, b, offsets, c, accumulate),
+                _ => tile_fma::<MR>(a, b, offsets, c, accumulate),
+            }
+        }
         return;
     }
-    tile_scalar(a, &b[base..], offsets, c, accumulate);
+    tile_scalar(live, a, &b[base..], offsets, c, accumulate);
 }
 
-fn tile_scalar(a: &[f32], b: &[f32], offsets: &[usize], c: &mut [f32; MR * NR], accumulate: bool) {
+fn tile_scalar(live: usize, a: &[f32], b: &[f32], offsets: &[usize], c: &mut [f32; MR * NR], accumulate: bool) {
     if !accumulate {
-        c.fill(0.0);
+        c[..live * NR].fill(0.0);
     }
     for (p, &off) in offsets.iter().enumerate() {
-        let (ap, bp) = (&a[p * MR..][..MR], &b[off..][..NR]);
+        let (ap, bp) = (&a[p * MR..][..live], &b[off..][..NR]);
         for (r, &av) in ap.iter().enumerate() {
             for (cv, &bv) in c[r * NR..][..NR].iter_mut().zip(bp) {
                 *cv += av * bv;
@@ -76,14 +95,16 @@ fn tile_scalar(a: &[f32], b: &[f32], offsets: &[usize], c: &mut [f32; MR * NR], 
     }
 }
 
+/// The first `R` rows of a tile: 2·R accumulators, per inner index two loads of B, R broadcasts
+/// of A and 2·R FMAs.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn tile_fma(a: *const f32, b: *const f32, offsets: &[usize], c: &mut [f32; MR * NR], accumulate: bool) {
+unsafe fn tile_fma<const R: usize>(a: *const f32, b: *const f32, offsets: &[usize], c: &mut [f32; MR * NR], accumulate: bool) {
     use std::arch::x86_64::*;
     let c = c.as_mut_ptr();
     let mut acc = [_mm256_setzero_ps(); 2 * MR];
     if accumulate {
-        for (i, v) in acc.iter_mut().enumerate() {
+        for (i, v) in acc.iter_mut().enumerate().take(2 * R) {
             *v = _mm256_loadu_ps(c.add(i * 8));
         }
     }
@@ -92,14 +113,14 @@ unsafe fn tile_fma(a: *const f32, b: *const f32, offsets: &[usize], c: &mut [f32
         let bp = b.add(off);
         let b0 = _mm256_loadu_ps(bp);
         let b1 = _mm256_loadu_ps(bp.add(8));
-        for r in 0..MR {
+        for r in 0..R {
             let av = _mm256_set1_ps(*ap.add(r));
             acc[2 * r] = _mm256_fmadd_ps(av, b0, acc[2 * r]);
             acc[2 * r + 1] = _mm256_fmadd_ps(av, b1, acc[2 * r + 1]);
         }
         ap = ap.add(MR);
     }
-    for (i, v) in acc.iter().enumerate() {
+    for (i, v) in acc.iter().enumerate().take(2 * R) {
         _mm256_storeu_ps(c.add(i * 8), *v);
     }
 }
@@ -204,23 +225,37 @@ mod tests {
     }
 
     /// The dispatched kernel (AVX2 here when the CPU has it) against the scalar one, with B
-    /// rows at a stride wider than a tile, at scattered offsets, and with accumulation.
+    /// rows at a stride wider than a tile, at scattered offsets, with accumulation, and for every
+    /// number of live rows (the rows past them untouched).
     #[test]
     fn the_tile_matches_the_scalar_sums() {
         for (kc, ldb) in [(0usize, NR), (1, NR), (7, 40), (300, NR)] {
             let (a, b) = (values(kc * MR, 1), values(kc.max(1) * ldb + NR + 5, 2));
             let strided = RowTable::strided(kc, ldb);
             let scattered = RowTable::new((0..kc).map(|p| (p * 7919) % (kc.max(1) * ldb)).collect());
-            for (rows, accumulate) in [(&strided, false), (&strided, true), (&scattered, false)] {
-                let start: [f32; MR * NR] = std::array::from_fn(|i| i as f32 * 0.01);
-                let (mut fast, mut slow) = (start, start);
-                tile(kc, &a, &b, rows, 5, &mut fast, accumulate);
-                tile_scalar(&a, &b[5..], &rows.offsets[..kc], &mut slow, accumulate);
-                for (x, y) in fast.iter().zip(&slow) {
-                    assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "kc {kc} ldb {ldb} accumulate {accumulate}: {x} vs {y}");
+            for live in 1..=MR {
+                for (rows, accumulate) in [(&strided, false), (&strided, true), (&scattered, false)] {
+                    let start: [f32; MR * NR] = std::array::from_fn(|i| i as f32 * 0.01);
+                    let (mut fast, mut slow) = (start, start);
+                    tile_rows(live, kc, &a, &b, rows, 5, &mut fast, accumulate);
+                    tile_scalar(live, &a, &b[5..], &rows.offsets[..kc], &mut slow, accumulate);
+                    for (x, y) in fast.iter().zip(&slow) {
+                        assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "kc {kc} ldb {ldb} live {live} accumulate {accumulate}: {x} vs {y}");
+                    }
+                    assert_eq!(fast[live * NR..], start[live * NR..], "kc {kc} live {live}: rows past the live ones changed");
+                    if kc == 0 && !accumulate {
+                        assert!(fast[..live * NR].iter().all(|&v| v == 0.0));
+                    }
                 }
-                if kc == 0 && !accumulate {
-                    assert!(fast.iter().all(|&v| v == 0.0));
+            }
+            if kc > 0 {
+                // Fewer live rows give the live rows' values of the full tile, bit for bit.
+                let mut full = [0.0f32; MR * NR];
+                tile(kc, &a, &b, &strided, 5, &mut full, false);
+                for live in 1..MR {
+                    let mut part = [0.0f32; MR * NR];
+                    tile_rows(live, kc, &a, &b, &strided, 5, &mut part, false);
+                    assert_eq!(part[..live * NR], full[..live * NR], "kc {kc} live {live}");
                 }
             }
         }

@@ -88,8 +88,9 @@ fn run(a: View<'_>, strips: &Strips<'_>, n: usize) -> Vec<f32> {
             let width = NR.min(n - n0);
             let (values, table, base) = strips.strip(n0);
             for (q, panel) in panels.chunks(k * MR).enumerate() {
-                gemm::tile(k, panel, values, table, base, &mut tile, false);
-                for r in 0..MR.min(rows - q * MR) {
+                let live = MR.min(rows - q * MR);
+                gemm::tile_rows(live, k, panel, values, table, base, &mut tile, false);
+                for r in 0..live {
                     c_block[(q * MR + r) * n + n0..][..width].copy_from_slice(&tile[r * NR..][..width]);
                 }
             }
