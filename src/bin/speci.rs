@@ -201,6 +201,9 @@ struct BenchModelArgs {
     /// Cases to measure: forward, train, inference.
     #[arg(long, value_delimiter = ',', default_value = "forward,train,inference")]
     cases: Vec<String>,
+    /// The Rust side's device: flex (CPU), or cuda / cuda:N in a build with `--features cuda`.
+    #[arg(long, default_value = "flex")]
+    device: String,
     /// Threads on each side (rayon pool for burn, torch.set_num_threads for PyTorch).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -460,6 +463,7 @@ fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
         config.threads = args.threads;
         config.seed = args.seed;
         config.cases = args.cases.iter().map(|c| bench::Case::parse(c)).collect::<Result<_, _>>()?;
+        config.device = args.device.clone();
         let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", size, &args.variant, Ablation::default())
             .with_context(|| format!("resolving speci / {size} / {}", args.variant))?;
         let bar = indicatif::ProgressBar::new_spinner().with_prefix(size.clone());

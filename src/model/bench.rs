@@ -49,6 +49,9 @@ pub struct BenchConfig {
     pub seed: u64,
     /// The cases to measure, in [`Case::ALL`]'s order (all three by default).
     pub cases: Vec<Case>,
+    /// The Rust side's device ([`crate::model::device::parse`]: `flex`, or `cuda` with the
+    /// `cuda` feature); PyTorch always runs on the CPU.
+    pub device: String,
 }
 
 impl BenchConfig {
@@ -61,7 +64,7 @@ impl BenchConfig {
             "quick" => (16, 3, 10),
             _ => (4, 2, 5),
         };
-        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0, cases: Case::ALL.to_vec() }
+        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0, cases: Case::ALL.to_vec(), device: "flex".into() }
     }
 }
 
@@ -202,8 +205,9 @@ impl BenchInputs {
 }
 
 /// The Rust side: one policy on the autodiff device for the train step, one copy of the same
-/// weights on the plain Flex device for the forward and inference cases.
+/// weights on the plain device for the forward and inference cases.
 pub struct RustContender {
+    device: Device,
     train_policy: Option<SpeciPolicy>,
     eval_policy: SpeciPolicy,
     opt: AdamW,
@@ -215,8 +219,8 @@ pub struct RustContender {
 
 impl RustContender {
     /// Build from a state dict (the exported initial weights) and the shared inputs.
-    pub fn new(cfg: &ResolvedConfig, state: &StateDict, inputs: &BenchInputs) -> Result<Self, BenchError> {
-        let (train_dev, eval_dev) = (Device::flex().autodiff(), Device::flex());
+    pub fn new(cfg: &ResolvedConfig, state: &StateDict, inputs: &BenchInputs, device: &Device) -> Result<Self, BenchError> {
+        let (train_dev, eval_dev) = (device.clone().autodiff(), device.clone());
         let (train_policy, table) = SpeciPolicy::load(state.clone(), cfg, 0, &train_dev)?;
         let (eval_policy, _) = SpeciPolicy::load(state.clone(), cfg, 0, &eval_dev)?;
         let opt = AdamW::new(AdamWConfig::default(), membership(cfg, &table));
@@ -224,6 +228,7 @@ impl RustContender {
             Ok((inputs.observation("", d)?, inputs.tensor::<2>("task_emb", d)?, inputs.tensor::<3>("actions", d)?))
         };
         Ok(RustContender {
+            device: device.clone(),
             train_policy: Some(train_policy),
             eval_policy,
             opt,
@@ -249,7 +254,8 @@ impl RustContender {
         let grads = loss.backward();
         let (next, _) = self.opt.step(policy, &grads);
         self.train_policy = Some(next);
-        value
+        // On a GPU the update is queued: the step ends when it has run (a no-op on Flex).
+        self.device.sync().map(|_| value).unwrap_or(f32::NAN)
     }
 
     fn infer(&mut self) -> f32 {
@@ -268,7 +274,7 @@ fn membership(cfg: &ResolvedConfig, table: &ParamTable) -> Membership {
 
 impl Contender for RustContender {
     fn name(&self) -> &'static str {
-        "Rust (burn Flex)"
+        if crate::model::device::is_flex(&self.device) { "Rust (burn Flex)" } else { "Rust (burn CUDA)" }
     }
 
     fn run(&mut self, case: Case) -> Result<f64, BenchError> {
@@ -408,6 +414,7 @@ impl BenchResult {
         let _ = writeln!(s, "| model | SPECI, `{}` variant, {} parameters |", c.variant, self.parameters);
         let _ = writeln!(s, "| batch (forward, train step) | B = {} x T = {} steps |", c.batch, self.steps);
         let _ = writeln!(s, "| repetitions | {} warm-up, {} timed (inference: {} steps each) |", c.warmup, c.reps, c.infer_steps);
+        let _ = writeln!(s, "| Rust device | `{}` |", c.device);
         let _ = writeln!(s, "| threads | {} on each side (burn Flex: rayon global pool; PyTorch: `torch.set_num_threads`), {} cores |", c.threads, self.cores);
         let load = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "unknown".into());
         let _ = writeln!(s, "| load average (1 min) | {} before, {} after |", load(self.load_before), load(self.load_after));
@@ -459,7 +466,8 @@ pub fn run(
     let state = table.export(&policy);
     let parameters = table.params.values().map(|t| t.shape().iter().product::<usize>()).sum();
     let inputs = BenchInputs::draw(cfg, config.batch, config.seed);
-    let mut rust = RustContender::new(cfg, &state, &inputs)?;
+    let device = crate::model::device::parse(&config.device).map_err(BenchError::Config)?;
+    let mut rust = RustContender::new(cfg, &state, &inputs, &device)?;
     let (mut torch_side, torch_version, torch_missing) = match torch(config, cfg, &state, &inputs) {
         Ok((side, version)) => (Some(side), Some(version), None),
         Err(why) => (None, None, Some(why)),

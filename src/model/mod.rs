@@ -10,6 +10,7 @@
 //! * [`layers`]: what they share (perception, decoders, attention, GMM head, ResNet trunk);
 //! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-12), [`topk`] (torch's tie-breaking);
 //! * [`bench`]: `speci bench model`, Rust against PyTorch in one process;
+//! * [`device`]: the backend by name (`flex`, `cuda` with the `cuda` feature);
 //! * [`train`]: AdamW as torch computes it, global-norm clipping, exact freezing;
 //! * [`state`]: state dicts, the builder, seeded sections;
 //! * [`text`]: the frozen text encoder (BERT WordPiece + all-MiniLM-L6-v2) and the embedding cache.
@@ -18,6 +19,7 @@
 
 pub mod bench;
 pub mod codebook;
+pub mod device;
 pub mod layers;
 pub mod mode_approx;
 pub mod parity;

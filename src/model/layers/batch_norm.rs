@@ -115,7 +115,7 @@ impl<C: CheckpointStrategy> FastBatchNormTrain for Autodiff<Flex, C> {
 }
 
 fn on_flex(x: &Tensor<4>) -> bool {
-    x.device().without_autodiff() == burn::tensor::Device::flex()
+    crate::model::device::is_flex(&x.device())
 }
 
 /// `module::batch_norm_train` (output, batch mean, biased batch variance), fused on Flex.
