@@ -115,9 +115,17 @@ struct EmbedArgs {
 
 #[derive(clap::Args)]
 struct ParityArgs {
-    /// The Markdown report (written atomically).
-    #[arg(long, default_value = "reports/parity.md")]
-    out: PathBuf,
+    /// The Markdown report (written atomically; default reports/parity.md, with --golden
+    /// reports/parity_golden_<device>.md).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Compare with the stored tensors of golden/ instead of the live reference (no Python
+    /// needed): the check of another device (`--device cuda`).
+    #[arg(long)]
+    golden: bool,
+    /// The device of the Rust side with --golden: flex, or cuda / cuda:N in a `--features cuda` build.
+    #[arg(long, default_value = "flex")]
+    device: String,
     /// Seed of every case's weights and inputs.
     #[arg(long, default_value_t = 20261214)]
     seed: u64,
@@ -407,9 +415,50 @@ fn report(args: ReportArgs) -> Result<()> {
 }
 
 /// `speci parity`: the full live set, one progress bar, the per-layer table, the report.
+/// Print the per-layer table of `records`, write `report` to `out`, fail when any is out of tolerance.
+fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: usize, report: &str, out: &std::path::Path) -> Result<()> {
+    use speci::model::parity;
+    let rows = parity::layer_rows(records, depth);
+    println!("{:<26} {:<52} {:>4} {:>10} {:>10} {:>9}  pass", "case", "layer", "n", "max abs", "max rel", "tolerance");
+    for r in &rows {
+        println!("{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}", r.case, r.layer, r.tensors, r.max_abs, r.max_rel, r.tolerance,
+            if r.pass { "yes" } else { "NO" });
+    }
+    parity::write_atomic(out, report).with_context(|| format!("writing {}", out.display()))?;
+    let failed = records.iter().filter(|r| !r.pass).count();
+    println!("{} tensors in {cases} cases, {failed} out of tolerance; report: {}", records.len(), out.display());
+    anyhow::ensure!(failed == 0, "{failed} tensors out of tolerance (see {})", out.display());
+    Ok(())
+}
+
+/// `speci parity --golden`: every golden case on `--device`, against the stored tensors.
+fn parity_golden(args: &ParityArgs) -> Result<()> {
+    use speci::model::parity;
+    let device = speci::model::device::parse(&args.device).map_err(anyhow::Error::msg)?;
+    // Like the configs (SPECI_CONFIGS): the checkout's golden/ unless SPECI_GOLDEN names another.
+    let dir = std::env::var_os("SPECI_GOLDEN").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden"));
+    let names = parity::golden_case_names(&dir)?;
+    let bar = indicatif::ProgressBar::new(names.len() as u64)
+        .with_style(indicatif::ProgressStyle::with_template("golden parity {bar:30} {pos}/{len} {msg}")?);
+    let mut records = Vec::new();
+    for name in &names {
+        bar.set_message(name.clone());
+        records.extend(parity::run_golden(&dir, name, &device).with_context(|| format!("golden case `{name}` on {}", args.device))?);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_golden_{}.md", args.device.replace(':', "_"))));
+    let report = parity::golden_report(&command_line(), &args.device, &records, args.depth);
+    finish_parity(&records, names.len(), args.depth, &report, &out)
+}
+
 #[cfg(feature = "python")]
 fn parity(args: ParityArgs) -> Result<()> {
     use speci::model::parity;
+    if args.golden {
+        return parity_golden(&args);
+    }
+    anyhow::ensure!(args.device == "flex", "the live comparison runs on flex; another device needs --golden");
     let suite = parity::live_suite(args.seed);
     let bar = indicatif::ProgressBar::new(suite.len() as u64)
         .with_style(indicatif::ProgressStyle::with_template("parity {bar:30} {pos}/{len} {msg}")?);
@@ -420,24 +469,16 @@ fn parity(args: ParityArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let rows = parity::layer_rows(&records, args.depth);
-    println!("{:<26} {:<52} {:>4} {:>10} {:>10} {:>9}  pass", "case", "layer", "n", "max abs", "max rel", "tolerance");
-    for r in &rows {
-        println!("{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}", r.case, r.layer, r.tensors, r.max_abs, r.max_rel, r.tolerance,
-            if r.pass { "yes" } else { "NO" });
-    }
     let torch = speci::python::torch_version()?;
     let report = parity::markdown_report(&command_line(), &torch, &records, args.depth);
-    parity::write_atomic(&args.out, &report).with_context(|| format!("writing {}", args.out.display()))?;
-    let failed = records.iter().filter(|r| !r.pass).count();
-    println!("{} tensors in {} cases, {failed} out of tolerance; report: {}", records.len(), suite.len(), args.out.display());
-    anyhow::ensure!(failed == 0, "{failed} tensors out of tolerance (see {})", args.out.display());
-    Ok(())
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports/parity.md"));
+    finish_parity(&records, suite.len(), args.depth, &report, &out)
 }
 
 #[cfg(not(feature = "python"))]
-fn parity(_args: ParityArgs) -> Result<()> {
-    anyhow::bail!("`speci parity` needs the embedded reference: build with `--features python` (bash scripts/cargo.sh run -- parity)")
+fn parity(args: ParityArgs) -> Result<()> {
+    anyhow::ensure!(args.golden, "the live `speci parity` needs the embedded reference: build with `--features python` (bash scripts/cargo.sh run -- parity), or compare with golden/ (--golden)");
+    parity_golden(&args)
 }
 
 /// `speci bench model`: measure each size, print each section as it finishes, write the report.

@@ -115,9 +115,11 @@ pub fn survey(tasks: &[Task], seed: u64, steps: usize, image_size: usize, repeat
         let mut i = 0;
         for task in tasks {
             for cameras in [None, Some(image_size)] {
-                let mut measured = vec![rapier_rate(task, seed, steps, cameras)?];
+                let rapier = rapier_rate(task, seed, steps, cameras)?;
                 #[cfg(feature = "mujoco")]
-                measured.push(mujoco_rate(task, seed, steps, cameras)?);
+                let measured = vec![rapier, mujoco_rate(task, seed, steps, cameras)?];
+                #[cfg(not(feature = "mujoco"))]
+                let measured = vec![rapier];
                 for m in measured {
                     if round == 0 {
                         best.push(m);
