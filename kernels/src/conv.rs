@@ -356,6 +356,8 @@ pub fn conv2d_input_grad(w: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
 
 /// Output positions per weight-gradient step, so that a step's dY rows stay in L2.
 const WEIGHT_GRAD_POSITIONS: usize = 256;
+/// Plane-row floats of one tap group that a dot tile's images read together: half of a 32 KiB L1.
+const DOT_L1_FLOATS: usize = 4096;
 /// Floats of planes and dY per group of images in the weight gradient (1 MiB): the group's
 /// rows are read once per tap group, from L2.
 const WEIGHT_GRAD_GROUP_FLOATS: usize = 1 << 18;
@@ -380,11 +382,19 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
         for l0 in (0..l).step_by(WEIGHT_GRAD_POSITIONS) {
             let width = WEIGHT_GRAD_POSITIONS.min(l - l0);
             acc.par_chunks_mut(channel_groups).enumerate().for_each(|(t, acc_t)| {
-                let offsets = std::array::from_fn(|r| planes.taps.offset((t * DR + r).min(k - 1)) + l0);
-                let a = gemm::DotRows { data: &values, offsets, stride: planes.len };
-                for (c, lanes) in acc_t.iter_mut().enumerate() {
-                    let offsets = std::array::from_fn(|q| (c * DC + q).min(g.c_out - 1) * l + l0);
-                    gemm::dot_tile(width, nb, a, gemm::DotRows { data: dy_group, offsets, stride: g.c_out * l }, lanes);
+                // A few images at a time, so that the tap group's plane rows (DR x width values
+                // per image) stay in L1 while every channel pair reads them; over all the group's
+                // images at once they were re-read from L2 for each pair. The lanes' sums run in
+                // the same order either way (images, then positions).
+                let step = (DOT_L1_FLOATS / (DR * width)).clamp(1, nb);
+                for i0 in (0..nb).step_by(step) {
+                    let images = step.min(nb - i0);
+                    let offsets = std::array::from_fn(|r| planes.taps.offset((t * DR + r).min(k - 1)) + l0 + i0 * planes.len);
+                    let a = gemm::DotRows { data: &values, offsets, stride: planes.len };
+                    for (c, lanes) in acc_t.iter_mut().enumerate() {
+                        let offsets = std::array::from_fn(|q| (i0 * g.c_out + (c * DC + q).min(g.c_out - 1)) * l + l0);
+                        gemm::dot_tile(width, images, a, gemm::DotRows { data: dy_group, offsets, stride: g.c_out * l }, lanes);
+                    }
                 }
             });
         }
