@@ -3,22 +3,23 @@
 //!
 //! C = A · B, with A and B read through [`View`]s (any row and column stride, so the transposes
 //! of the three products cost nothing but a strided pack). A is packed MR rows at a time, as
-//! the tile wants it; B is read in place when its rows are contiguous, otherwise copied once to
-//! row-major. Blocks of [`BLOCK_ROWS`] rows of C are independent jobs: each packs its A panels
-//! once and runs them against every 16-column strip of B, so a strip (K x 16) is read from L1
-//! six-by-eight times in a row and a panel block stays in L2. Each element of C is one sum over
-//! the inner index in order, whatever the thread count: the same bits on every run.
+//! the tile wants it; B is read in place when its rows are contiguous, otherwise packed strip by
+//! strip ([`PackedB`], which a caller may keep: the eval path keeps each layer's weight). Blocks
+//! of [`BLOCK_ROWS`] rows of C are independent jobs: each packs its A panels once and runs them
+//! against every 16-column strip of B, so a strip (K x 16) is read from L1 six-by-eight times in
+//! a row and a panel block stays in L2. Each element of C is the sum, in order, of partial sums
+//! over [`KC`] inner indices, whatever the thread count: the same bits on every run.
+//!
+//! There is no separate path for a few rows (batch-1 inference): dot products of rows, summed
+//! lane-wise, were no faster there once the weights' packing was kept, and their other rounding
+//! flipped a near-tie of the skill selection in the multi-task training series (live parity
+//! train_paper_task1: loss error 1.8e-7 -> 3.6e-6 relative, back with the tile).
 
-use crate::gemm::{self, RowTable, DC, DR, LANES, MR, NR};
+use crate::gemm::{self, RowTable, MR, NR};
 use rayon::prelude::*;
 
 /// Rows of C per job: eight A panels.
 pub const BLOCK_ROWS: usize = 8 * MR;
-
-/// Up to this many rows of C, a product `X Wᵀ` of two row-major operands runs as dot products
-/// of their rows ([`gemm::dot_tile`]) instead of packing W: at batch 1 the packing of the
-/// decoders' and the GMM head's weights cost more than the products.
-pub const DOT_ROWS: usize = 2 * MR;
 
 /// A read-only matrix: element (i, p) at `data[i·row + p·col]`.
 #[derive(Debug, Clone, Copy)]
@@ -61,9 +62,6 @@ impl<'a> View<'a> {
 pub fn matmul(a: View<'_>, b: View<'_>) -> Vec<f32> {
     assert!(a.cols == b.rows, "matmul: A is {}x{}, B is {}x{}", a.rows, a.cols, b.rows, b.cols);
     assert!(a.fits() && b.fits(), "matmul: a view reaches past its data");
-    if a.col == 1 && b.row == 1 && a.rows <= DOT_ROWS && a.cols > 0 {
-        return matmul_dots(a, b);
-    }
     run(a, &Strips::new(b), b.cols)
 }
 
@@ -74,62 +72,63 @@ pub fn matmul_packed(a: View<'_>, b: &PackedB) -> Vec<f32> {
     run(a, &Strips::Packed(std::borrow::Cow::Borrowed(b)), b.cols)
 }
 
+/// Inner indices per partial sum: each element of C is the sum, in order, of its blocks' sums,
+/// each block's a plain FMA chain over KC products. One chain over a long inner dimension (the
+/// GMM head's 1024, the weight gradients' 800-1,600 tokens) rounds worse (160x1024x1024: max
+/// error 5.7e-5 as one chain, 2.1e-5 blocked, burn's GEMM 3.3e-5).
+pub const KC: usize = 256;
+
+/// Row tables for the blocks of one B layout (rows `stride` apart): a whole block's and the last.
+struct BlockTables {
+    full: RowTable,
+    last: RowTable,
+}
+
+impl BlockTables {
+    fn new(k: usize, stride: usize) -> Self {
+        let last = match k % KC {
+            0 => KC.min(k),
+            r => r,
+        };
+        BlockTables { full: RowTable::strided(KC.min(k), stride), last: RowTable::strided(last, stride) }
+    }
+}
+
 fn run(a: View<'_>, strips: &Strips<'_>, n: usize) -> Vec<f32> {
     let (m, k) = (a.rows, a.cols);
     let mut c = vec![0.0f32; m * n];
     if m == 0 || n == 0 || k == 0 {
         return c;
     }
+    let tables = |stride: usize| BlockTables::new(k, stride);
+    let (in_place, packed) = (tables(strips.in_place_stride()), tables(NR));
     c.par_chunks_mut(BLOCK_ROWS * n).enumerate().for_each(|(block, c_block)| {
         let rows = c_block.len() / n;
         let panels = pack_panels(&a, block * BLOCK_ROWS, rows);
         let mut tile = [0.0f32; MR * NR];
         for n0 in (0..n).step_by(NR) {
             let width = NR.min(n - n0);
-            let (values, table, base) = strips.strip(n0);
+            let (values, stride, base) = strips.strip(n0);
+            let t = if stride == NR { &packed } else { &in_place };
             for (q, panel) in panels.chunks(k * MR).enumerate() {
                 let live = MR.min(rows - q * MR);
-                gemm::tile_rows(live, k, panel, values, table, base, &mut tile, false);
-                for r in 0..live {
-                    c_block[(q * MR + r) * n + n0..][..width].copy_from_slice(&tile[r * NR..][..width]);
+                for k0 in (0..k).step_by(KC) {
+                    let table = if k0 + KC >= k { &t.last } else { &t.full };
+                    gemm::tile_rows(live, table.len(), &panel[k0 * MR..], values, table, base + k0 * stride, &mut tile, false);
+                    for r in 0..live {
+                        let out = &mut c_block[(q * MR + r) * n + n0..][..width];
+                        if k0 == 0 {
+                            out.copy_from_slice(&tile[r * NR..][..width]);
+                        } else {
+                            for (o, v) in out.iter_mut().zip(&tile[r * NR..][..width]) {
+                                *o += v;
+                            }
+                        }
+                    }
                 }
             }
         }
     });
-    c
-}
-
-/// C = A · B for A with contiguous rows and B with contiguous columns (B = Wᵀ of a row-major W):
-/// `C[i, j]` is the dot product of A's row i and W's row j, DR rows of W by DC rows of A per tile.
-fn matmul_dots(a: View<'_>, b: View<'_>) -> Vec<f32> {
-    let (m, k, n) = (a.rows, a.cols, b.cols);
-    let clamp = |first: usize, count: usize, step: usize| move |r: usize| (first + r).min(count - 1) * step;
-    let blocks: Vec<Vec<f32>> = (0..n.div_ceil(DR))
-        .into_par_iter()
-        .map(|jb| {
-            let w_rows = gemm::DotRows { data: b.data, offsets: std::array::from_fn(clamp(jb * DR, n, b.col)), stride: 0 };
-            let mut out = vec![0.0f32; m * DR];
-            for i0 in (0..m).step_by(DC) {
-                let x_rows = gemm::DotRows { data: a.data, offsets: std::array::from_fn(clamp(i0, m, a.row)), stride: 0 };
-                let mut lanes = [0.0f32; DR * DC * LANES];
-                gemm::dot_tile(k, 1, w_rows, x_rows, &mut lanes);
-                let sums = gemm::dot_finish(&lanes);
-                for q in 0..DC.min(m - i0) {
-                    for r in 0..DR {
-                        out[(i0 + q) * DR + r] = sums[r * DC + q];
-                    }
-                }
-            }
-            out
-        })
-        .collect();
-    let mut c = vec![0.0f32; m * n];
-    for (jb, block) in blocks.iter().enumerate() {
-        let width = DR.min(n - jb * DR);
-        for i in 0..m {
-            c[i * n + jb * DR..][..width].copy_from_slice(&block[i * DR..][..width]);
-        }
-    }
     c
 }
 
@@ -163,7 +162,6 @@ pub struct PackedB {
     pub rows: usize,
     pub cols: usize,
     values: Vec<f32>,
-    table: RowTable,
 }
 
 impl PackedB {
@@ -186,7 +184,7 @@ impl PackedB {
                 }
             }
         }
-        PackedB { rows: k, cols: n, values, table: RowTable::strided(k, NR) }
+        PackedB { rows: k, cols: n, values }
     }
 
     /// Memory held, in bytes.
@@ -199,7 +197,7 @@ impl PackedB {
 enum Strips<'a> {
     /// B's rows are contiguous: read in place, except a last partial strip (from column
     /// `first`), copied and padded with zeros so the tile's reads stay inside the slice.
-    InPlace { b: &'a [f32], rows: RowTable, tail: Option<(Vec<f32>, RowTable, usize)> },
+    InPlace { b: &'a [f32], step: usize, tail: Option<(Vec<f32>, usize)> },
     /// Otherwise packed ([`PackedB`]), by the caller or here.
     Packed(std::borrow::Cow<'a, PackedB>),
 }
@@ -216,17 +214,26 @@ impl<'a> Strips<'a> {
             for p in 0..k {
                 strip[p * NR..][..width].copy_from_slice(&b.data[p * b.row + first..][..width]);
             }
-            (strip, RowTable::strided(k, NR), first)
+            (strip, first)
         });
-        Strips::InPlace { b: b.data, rows: RowTable::strided(k, b.row), tail }
+        Strips::InPlace { b: b.data, step: b.row, tail }
     }
 
-    /// (values, row table, base) of the strip starting at column n0.
-    fn strip(&self, n0: usize) -> (&[f32], &RowTable, usize) {
+    /// (values, row step, base) of the strip starting at column n0: row p of the strip is at
+    /// `base + p·step`.
+    fn strip(&self, n0: usize) -> (&[f32], usize, usize) {
         match self {
-            Strips::InPlace { tail: Some((values, rows, first)), .. } if n0 >= *first => (values, rows, 0),
-            Strips::InPlace { b, rows, .. } => (b, rows, n0),
-            Strips::Packed(p) => (&p.values, &p.table, n0 * p.rows),
+            Strips::InPlace { tail: Some((values, first)), .. } if n0 >= *first => (values, NR, 0),
+            Strips::InPlace { b, step, .. } => (b, *step, n0),
+            Strips::Packed(p) => (&p.values, NR, n0 * p.rows),
+        }
+    }
+
+    /// The row step of B read in place (NR when everything is packed).
+    fn in_place_stride(&self) -> usize {
+        match self {
+            Strips::InPlace { step, .. } => *step,
+            Strips::Packed(_) => NR,
         }
     }
 }
@@ -259,7 +266,7 @@ mod tests {
     /// strips, one row, one inner index and more rows than one job.
     #[test]
     fn products_of_plain_and_transposed_views_match_the_definition() {
-        let shapes = [(1, 1, 1), (1, 384, 7), (2, 9, 13), (7, 3, 17), (12, 40, 6), (50, 128, 384), (6, 16, 16), (97, 33, 45), (13, 1, 5), (5, 70, 1)];
+        let shapes = [(1, 1, 1), (1, 384, 7), (2, 9, 13), (7, 3, 17), (12, 40, 6), (50, 128, 384), (6, 16, 16), (97, 33, 45), (13, 1, 5), (5, 70, 1), (20, 512, 20), (9, 600, 33)];
         for (case, &(m, k, n)) in shapes.iter().enumerate() {
             let (a_values, b_values) = (values(m * k, 2 * case as u64), values(k * n, 2 * case as u64 + 1));
             let a_plain = View::row_major(&a_values, m, k);

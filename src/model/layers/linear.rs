@@ -22,7 +22,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::module::{Module, Param};
 use burn::tensor::{activation, module, Distribution, Tensor, TensorData};
-use speci_kernels::matmul::{matmul, matmul_packed, PackedB, View, DOT_ROWS};
+use speci_kernels::matmul::{matmul, matmul_packed, PackedB, View};
 use std::sync::{Arc, Mutex};
 
 /// `nn.Linear(in, out, bias)` with torch's default initialisation.
@@ -100,7 +100,7 @@ fn matmul_nt(x: &FlexTensor, w: &FlexTensor) -> FlexTensor {
 /// is held elsewhere too (a module's parameter), so a control step does not re-pack every layer.
 fn matmul_nt_eval(x: &FlexTensor, w: &FlexTensor) -> FlexTensor {
     let ([m, k], [n, _]) = (dims2(x), dims2(w));
-    if m <= DOT_ROWS || w.is_unique() {
+    if w.is_unique() {
         return matmul_nt(x, w);
     }
     let Some(packed) = PACKED_WEIGHTS.lock().map(|mut c| c.get_or_pack(w, n, k)).unwrap_or(None) else {
