@@ -254,6 +254,28 @@ mod tests {
     use crate::model::state::{to_vec_f32, with_seed};
     use burn::tensor::Device;
 
+    /// The eval path keeps a shared weight's packing: the second product of the same weight gives
+    /// the same bits, a new weight (another buffer) its own result, never the old one's; both
+    /// agree with burn's matmul.
+    #[test]
+    fn eval_products_reuse_a_weights_packing_and_never_a_stale_one() {
+        let device = Device::flex();
+        let normal = Distribution::Normal(0.0, 1.0);
+        // Drawn under the seed lock: other tests seed the shared device RNG and draw from it.
+        let (x, w) = with_seed(&device, 7, || (Tensor::<2>::random([20, 40], normal, &device), Tensor::<2>::random([35, 40], normal, &device)));
+        let first = to_vec_f32(&linear_out_in(x.clone(), w.clone(), None));
+        let again = to_vec_f32(&linear_out_in(x.clone(), w.clone(), None));
+        assert_eq!(first, again);
+        let burn = to_vec_f32(&x.clone().matmul(w.clone().transpose()));
+        assert!(first.iter().zip(&burn).all(|(a, b)| (a - b).abs() <= 1e-5 * (1.0 + b.abs())));
+        let doubled = w.clone() * 2.0;
+        let second = to_vec_f32(&linear_out_in(x.clone(), doubled.clone(), None));
+        assert!(second.iter().zip(&first).all(|(a, b)| (a - 2.0 * b).abs() <= 1e-5 * (1.0 + b.abs())));
+        drop(w);
+        let third = to_vec_f32(&linear_out_in(x, doubled, None));
+        assert_eq!(second, third);
+    }
+
     /// Dropout keeps each value with probability 1 - p, scaled by 1 / (1 - p); the same seed
     /// gives the same mask, another seed another one; eval mode and p = 0 are the identity.
     #[test]
