@@ -414,6 +414,7 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_values::values;
 
     #[test]
     fn geometry_rejects_a_kernel_larger_than_the_padded_input() {
@@ -421,15 +422,6 @@ mod tests {
         assert_eq!(Geometry::new(2, 3, 64, 64, 32, 7, 7, [2, 2], [3, 3]).map(|g| (g.ho, g.wo)), Some((32, 32)));
     }
 
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (0..n)
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-            })
-            .collect()
-    }
 
     /// y, dx and dW by the definition of the convolution, one product at a time (f64 sums).
     fn naive(x: &[f32], w: &[f32], dy: &[f32], g: &Geometry) -> (Vec<f32>, Vec<f32>, Vec<f32>) {

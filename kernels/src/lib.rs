@@ -25,3 +25,17 @@ pub mod conv;
 pub mod gemm;
 pub mod matmul;
 pub mod max_pool;
+
+/// Reproducible test inputs in [-1, 1) (an LCG; the kernels' tests share it).
+#[cfg(test)]
+pub(crate) mod test_values {
+    pub fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+}

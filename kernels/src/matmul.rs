@@ -135,18 +135,25 @@ fn run(a: View<'_>, strips: &Strips<'_>, n: usize) -> Vec<f32> {
 /// Rows `first..first + rows` of A as MR-row panels, `panel[p·MR + r] = A[first + q·MR + r, p]`
 /// (zero past the last row).
 fn pack_panels(a: &View<'_>, first: usize, rows: usize) -> Vec<f32> {
-    let k = a.cols;
-    let mut out = vec![0.0f32; rows.div_ceil(MR) * MR * k];
-    for (q, panel) in out.chunks_mut(k * MR).enumerate() {
-        for r in 0..MR.min(rows - q * MR) {
-            let i = first + q * MR + r;
-            if a.col == 1 {
-                for (p, v) in a.data[i * a.row..][..k].iter().enumerate() {
-                    panel[p * MR + r] = *v;
+    interleave(a, first, rows, MR)
+}
+
+/// Rows `first..first + rows` of V in groups of `width`, each group stored by inner index:
+/// `out[(q·K + p)·width + r] = V[first + q·width + r, p]`, zero past the last row. A's panels
+/// (width MR) and B's strips (Bᵀ's rows, width NR) are both this.
+fn interleave(v: &View<'_>, first: usize, rows: usize, width: usize) -> Vec<f32> {
+    let k = v.cols;
+    let mut out = vec![0.0f32; rows.div_ceil(width) * width * k];
+    for (q, group) in out.chunks_mut((k * width).max(1)).enumerate() {
+        for r in 0..width.min(rows - q * width) {
+            let i = first + q * width + r;
+            if v.col == 1 {
+                for (p, x) in v.data[i * v.row..][..k].iter().enumerate() {
+                    group[p * width + r] = *x;
                 }
             } else {
                 for p in 0..k {
-                    panel[p * MR + r] = a.at(i, p);
+                    group[p * width + r] = v.at(i, p);
                 }
             }
         }
@@ -167,24 +174,8 @@ pub struct PackedB {
 impl PackedB {
     pub fn new(b: View<'_>) -> Self {
         assert!(b.fits(), "PackedB: the view reaches past its data");
-        let (k, n) = (b.rows, b.cols);
-        let mut values = vec![0.0f32; n.div_ceil(NR) * k * NR];
-        for (s, strip) in values.chunks_mut((k * NR).max(1)).enumerate() {
-            for j in 0..NR.min(n - s * NR) {
-                let column = s * NR + j;
-                if b.row == 1 {
-                    // A transposed row-major W: column j of B is row j of W, one run.
-                    for (p, v) in b.data[column * b.col..][..k].iter().enumerate() {
-                        strip[p * NR + j] = *v;
-                    }
-                } else {
-                    for p in 0..k {
-                        strip[p * NR + j] = b.at(p, column);
-                    }
-                }
-            }
-        }
-        PackedB { rows: k, cols: n, values }
+        // Strip s is Bᵀ's rows s·NR.. interleaved: a transposed row-major W reads W's rows in runs.
+        PackedB { rows: b.rows, cols: b.cols, values: interleave(&b.t(), 0, b.cols, NR) }
     }
 
     /// Memory held, in bytes.
@@ -241,16 +232,8 @@ impl<'a> Strips<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_values::values;
 
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (0..n)
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-            })
-            .collect()
-    }
 
     fn naive(a: &View<'_>, b: &View<'_>) -> Vec<f64> {
         let mut c = vec![0.0f64; a.rows * b.cols];
