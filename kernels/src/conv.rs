@@ -113,31 +113,35 @@ impl Planes {
         (ih < g.h).then_some(ih)
     }
 
+    /// Every plane row of one image, channel by channel and row phase by phase, the order
+    /// [`Planes::fill`] and [`Planes::fold`] walk them in: (start of row r of plane (a, 0, ci),
+    /// the image row `ci·H + ih` it copies, or `None` in the padding).
+    fn plane_rows<'a>(&'a self, g: &'a Geometry) -> impl Iterator<Item = (usize, Option<usize>)> + 'a {
+        (0..g.c_in).flat_map(move |ci| {
+            (0..g.stride[0]).flat_map(move |a| (0..self.rows).map(move |r| (self.row_start(g, a, ci, r), self.input_row(g, a, r).map(|ih| ci * g.h + ih))))
+        })
+    }
+
     /// The planes of one image (C_in, H, W) into `out` (`len` values, overwritten), in one pass:
     /// each plane row gets its input run and zeros where it reads the padding.
     pub fn fill(&self, g: &Geometry, image: &[f32], out: &mut [f32]) {
         let mut phases = Phases::new(g.w, g.stride[1]);
         let columns = self.columns(g, &phases);
-        for ci in 0..g.c_in {
-            for a in 0..g.stride[0] {
-                for r in 0..self.rows {
-                    let start = self.row_start(g, a, ci, r);
-                    let Some(ih) = self.input_row(g, a, r) else {
-                        for &(plane, ..) in &columns {
-                            out[start + plane..][..g.wo].fill(0.0);
-                        }
-                        continue;
-                    };
-                    let src = phases.split(&image[(ci * g.h + ih) * g.w..][..g.w]);
-                    for &(plane, lo, hi, at) in &columns {
-                        let dst = &mut out[start + plane..][..g.wo];
-                        dst[..lo].fill(0.0);
-                        for (d, v) in dst[lo..hi].iter_mut().zip(&src[at..]) {
-                            *d = *v;
-                        }
-                        dst[hi..].fill(0.0);
-                    }
+        for (start, input) in self.plane_rows(g) {
+            let Some(row) = input else {
+                for &(plane, ..) in &columns {
+                    out[start + plane..][..g.wo].fill(0.0);
                 }
+                continue;
+            };
+            let src = phases.split(&image[row * g.w..][..g.w]);
+            for &(plane, lo, hi, at) in &columns {
+                let dst = &mut out[start + plane..][..g.wo];
+                dst[..lo].fill(0.0);
+                for (d, v) in dst[lo..hi].iter_mut().zip(&src[at..]) {
+                    *d = *v;
+                }
+                dst[hi..].fill(0.0);
             }
         }
         out[self.len - NR..self.len].fill(0.0);
@@ -148,21 +152,16 @@ impl Planes {
     pub fn fold(&self, g: &Geometry, planes: &[f32], image: &mut [f32]) {
         let mut phases = Phases::new(g.w, g.stride[1]);
         let columns = self.columns(g, &phases);
-        for ci in 0..g.c_in {
-            for a in 0..g.stride[0] {
-                for r in 0..self.rows {
-                    let Some(ih) = self.input_row(g, a, r) else { continue };
-                    let start = self.row_start(g, a, ci, r);
-                    let row = &mut image[(ci * g.h + ih) * g.w..][..g.w];
-                    let sums = phases.sums(row);
-                    for &(plane, lo, hi, at) in &columns {
-                        for (d, v) in sums[at..].iter_mut().zip(&planes[start + plane + lo..start + plane + hi]) {
-                            *d += v;
-                        }
-                    }
-                    phases.merge_add(row);
+        for (start, input) in self.plane_rows(g) {
+            let Some(row) = input else { continue };
+            let row = &mut image[row * g.w..][..g.w];
+            let sums = phases.sums(row);
+            for &(plane, lo, hi, at) in &columns {
+                for (d, v) in sums[at..].iter_mut().zip(&planes[start + plane + lo..start + plane + hi]) {
+                    *d += v;
                 }
             }
+            phases.merge_add(row);
         }
     }
 }

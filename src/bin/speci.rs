@@ -435,8 +435,7 @@ fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: 
 fn parity_golden(args: &ParityArgs) -> Result<()> {
     use speci::model::parity;
     let device = speci::model::device::parse(&args.device).map_err(anyhow::Error::msg)?;
-    // Like the configs (SPECI_CONFIGS): the checkout's golden/ unless SPECI_GOLDEN names another.
-    let dir = std::env::var_os("SPECI_GOLDEN").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden"));
+    let dir = parity::default_golden_dir();
     let names = parity::golden_case_names(&dir)?;
     let bar = indicatif::ProgressBar::new(names.len() as u64)
         .with_style(indicatif::ProgressStyle::with_template("golden parity {bar:30} {pos}/{len} {msg}")?);

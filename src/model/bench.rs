@@ -415,7 +415,7 @@ impl BenchResult {
         let _ = writeln!(s, "| batch (forward, train step) | B = {} x T = {} steps |", c.batch, self.steps);
         let _ = writeln!(s, "| repetitions | {} warm-up, {} timed (inference: {} steps each) |", c.warmup, c.reps, c.infer_steps);
         let _ = writeln!(s, "| Rust device | `{}` |", c.device);
-        let _ = writeln!(s, "| threads | {} on each side (burn Flex: rayon global pool; PyTorch: `torch.set_num_threads`), {} cores |", c.threads, self.cores);
+        let _ = writeln!(s, "| threads | {} on each side (burn Flex: the rayon pool the run is on; PyTorch: `torch.set_num_threads`), {} cores |", c.threads, self.cores);
         let load = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "unknown".into());
         let _ = writeln!(s, "| load average (1 min) | {} before, {} after |", load(self.load_before), load(self.load_after));
         let _ = writeln!(s, "| PyTorch | {} |", self.torch_version.clone().unwrap_or_else(|| "not run".into()));

@@ -1074,6 +1074,13 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
     md
 }
 
+/// The checkout's golden/, unless `SPECI_GOLDEN` names another (like the configs' `SPECI_CONFIGS`).
+pub fn default_golden_dir() -> std::path::PathBuf {
+    std::env::var_os("SPECI_GOLDEN")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden"))
+}
+
 /// Names of the golden cases (`manifest.json`'s `cases`), sorted.
 pub fn golden_case_names(dir: &Path) -> Result<Vec<String>, ParityError> {
     let path = dir.join("manifest.json");
@@ -1123,18 +1130,14 @@ pub fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
 mod tests {
     use super::*;
 
-    fn golden_dir() -> std::path::PathBuf {
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden")
-    }
-
     /// `speci parity --golden` walks the manifest: every case is listed, and a case run on a
     /// named device compares every stored tensor within tolerance.
     #[test]
     fn golden_cases_are_listed_and_run_on_a_named_device() {
-        let names = golden_case_names(&golden_dir()).unwrap();
+        let names = golden_case_names(&default_golden_dir()).unwrap();
         assert!(names.len() >= 30 && names.iter().any(|n| n == "gmm_head"), "{names:?}");
         let device = crate::model::device::parse("flex").unwrap();
-        let records = run_golden(&golden_dir(), "gmm_head", &device).unwrap();
+        let records = run_golden(&default_golden_dir(), "gmm_head", &device).unwrap();
         assert!(!records.is_empty() && records.iter().all(|r| r.pass), "{:?}", records.iter().filter(|r| !r.pass).map(|r| &r.name).collect::<Vec<_>>());
         let report = golden_report("speci parity --golden", "flex", &records, 3);
         assert!(report.contains("device `flex`") && report.contains("0 out of tolerance"), "{report}");
