@@ -113,37 +113,39 @@ impl Planes {
         (ih < g.h).then_some(ih)
     }
 
-    /// Every plane row of one image, channel by channel and row phase by phase, the order
-    /// [`Planes::fill`] and [`Planes::fold`] walk them in: (start of row r of plane (a, 0, ci),
-    /// the image row `ci·H + ih` it copies, or `None` in the padding).
-    fn plane_rows<'a>(&'a self, g: &'a Geometry) -> impl Iterator<Item = (usize, Option<usize>)> + 'a {
-        (0..g.c_in).flat_map(move |ci| {
-            (0..g.stride[0]).flat_map(move |a| (0..self.rows).map(move |r| (self.row_start(g, a, ci, r), self.input_row(g, a, r).map(|ih| ci * g.h + ih))))
-        })
+    /// Calls `f(start, input)` for every plane row of one image, channel by channel and row phase
+    /// by phase, the order [`Planes::fill`] and [`Planes::fold`] walk them in: the start of row r
+    /// of plane (a, 0, ci), and the image row `ci·H + ih` it copies, or `None` in the padding.
+    /// (Nested loops around a closure: as a `flat_map` iterator, stepping it cost a quarter of
+    /// the fill, 2.5% of a quick train step.)
+    fn for_each_plane_row(&self, g: &Geometry, mut f: impl FnMut(usize, Option<usize>)) {
+        for ci in 0..g.c_in {
+            for a in 0..g.stride[0] {
+                for r in 0..self.rows {
+                    f(self.row_start(g, a, ci, r), self.input_row(g, a, r).map(|ih| ci * g.h + ih));
+                }
+            }
+        }
     }
 
     /// The planes of one image (C_in, H, W) into `out` (`len` values, overwritten), in one pass:
-    /// each plane row gets its input run and zeros where it reads the padding.
+    /// row r of plane (a, j, ci) is the run of `wo` values of the padded, phase-split input row
+    /// that starts at kernel column j ([`PaddedRow::run`]), or zeros in the padding rows.
     pub fn fill(&self, g: &Geometry, image: &[f32], out: &mut [f32]) {
-        let mut phases = Phases::new(g.w, g.stride[1]);
-        let columns = self.columns(g, &phases);
-        for (start, input) in self.plane_rows(g) {
-            let Some(row) = input else {
-                for &(plane, ..) in &columns {
-                    out[start + plane..][..g.wo].fill(0.0);
+        let mut row = PaddedRow::new(g);
+        let plane_of = |j: usize| j * g.c_in * self.plane;
+        self.for_each_plane_row(g, |start, input| {
+            let Some(ih) = input else {
+                for j in 0..g.kw {
+                    zero_run(&mut out[start + plane_of(j)..][..g.wo]);
                 }
-                continue;
+                return;
             };
-            let src = phases.split(&image[row * g.w..][..g.w]);
-            for &(plane, lo, hi, at) in &columns {
-                let dst = &mut out[start + plane..][..g.wo];
-                dst[..lo].fill(0.0);
-                for (d, v) in dst[lo..hi].iter_mut().zip(&src[at..]) {
-                    *d = *v;
-                }
-                dst[hi..].fill(0.0);
+            row.load(&image[ih * g.w..][..g.w]);
+            for j in 0..g.kw {
+                copy_run(&mut out[start + plane_of(j)..][..g.wo], row.run(j, g.wo));
             }
-        }
+        });
         out[self.len - NR..self.len].fill(0.0);
     }
 
@@ -152,8 +154,8 @@ impl Planes {
     pub fn fold(&self, g: &Geometry, planes: &[f32], image: &mut [f32]) {
         let mut phases = Phases::new(g.w, g.stride[1]);
         let columns = self.columns(g, &phases);
-        for (start, input) in self.plane_rows(g) {
-            let Some(row) = input else { continue };
+        self.for_each_plane_row(g, |start, input| {
+            let Some(row) = input else { return };
             let row = &mut image[row * g.w..][..g.w];
             let sums = phases.sums(row);
             for &(plane, lo, hi, at) in &columns {
@@ -162,7 +164,78 @@ impl Planes {
                 }
             }
             phases.merge_add(row);
+        });
+    }
+}
+
+/// Floats moved at a time by [`copy_run`] and [`zero_run`]: a run is one plane row (8-64
+/// values in our trunks), too short for a `memcpy` / `memset` call per run to pay.
+const RUN_CHUNK: usize = 8;
+
+/// `dst` = `src[..dst.len()]`, in fixed-size chunks (inlined moves, no library call per run).
+#[inline]
+fn copy_run(dst: &mut [f32], src: &[f32]) {
+    let mut d = dst.chunks_exact_mut(RUN_CHUNK);
+    let mut s = src.chunks_exact(RUN_CHUNK);
+    for (d, s) in (&mut d).zip(&mut s) {
+        let s: &[f32; RUN_CHUNK] = s.try_into().expect("a chunk");
+        d.copy_from_slice(s);
+    }
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = *s;
+    }
+}
+
+#[inline]
+fn zero_run(dst: &mut [f32]) {
+    let mut d = dst.chunks_exact_mut(RUN_CHUNK);
+    for d in &mut d {
+        d.copy_from_slice(&[0.0; RUN_CHUNK]);
+    }
+    for d in d.into_remainder() {
+        *d = 0.0;
+    }
+}
+
+/// One input row, zero-padded by `pad_w` on both sides and split by column phase for the column
+/// stride s: phase q holds padded columns q, q + s, q + 2s, ... Output column ow of kernel column
+/// j reads padded column `ow·s + j`, entry `ow + j div s` of phase `j mod s`: every kernel
+/// column's inputs are one contiguous run, padding included, and the fill is one copy per run.
+#[derive(Debug, Clone)]
+struct PaddedRow {
+    stride: usize,
+    pad: usize,
+    /// Values per phase: enough for the longest phase.
+    phase_len: usize,
+    buffer: Vec<f32>,
+}
+
+impl PaddedRow {
+    fn new(g: &Geometry) -> Self {
+        let (stride, pad) = (g.stride[1], g.pad[1]);
+        let phase_len = (g.w + 2 * pad).div_ceil(stride);
+        PaddedRow { stride, pad, phase_len, buffer: vec![0.0; stride * phase_len] }
+    }
+
+    /// The input row's values into their places (the padding's zeros stay).
+    fn load(&mut self, row: &[f32]) {
+        if self.stride == 1 {
+            copy_run(&mut self.buffer[self.pad..][..row.len()], row);
+            return;
         }
+        for q in 0..self.stride {
+            // Phase q's entry i is padded column q + s·i, input column q + s·i - pad.
+            let first = self.pad.saturating_sub(q).div_ceil(self.stride);
+            let phase = &mut self.buffer[q * self.phase_len + first..(q + 1) * self.phase_len];
+            for (d, &v) in phase.iter_mut().zip(row.iter().skip(q + first * self.stride - self.pad).step_by(self.stride)) {
+                *d = v;
+            }
+        }
+    }
+
+    /// The `wo` inputs of kernel column j.
+    fn run(&self, j: usize, wo: usize) -> &[f32] {
+        &self.buffer[(j % self.stride) * self.phase_len + j / self.stride..][..wo]
     }
 }
 
@@ -187,17 +260,6 @@ impl Phases {
     /// Index in the split row of input column `col`.
     pub(crate) fn index(&self, col: usize) -> usize {
         self.starts[col % self.stride] + col / self.stride
-    }
-
-    /// The row, split (into the own buffer unless the stride is 1).
-    pub(crate) fn split<'a>(&'a mut self, row: &'a [f32]) -> &'a [f32] {
-        if self.stride == 1 {
-            return row;
-        }
-        let mut buffer = std::mem::take(&mut self.buffer);
-        self.split_into(row, &mut buffer);
-        self.buffer = buffer;
-        &self.buffer
     }
 
     /// `out` = the row, split.
@@ -451,6 +513,41 @@ mod tests {
         }
         let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect();
         (f(y), f(dx), f(dw))
+    }
+
+    /// Every value of the planes is the definition's (the input value, or 0 in the padding),
+    /// bit for bit; the fold is the fill's adjoint (integer values: the sums are exact).
+    #[test]
+    fn planes_hold_the_shifted_image_and_fold_is_their_adjoint() {
+        let shapes = [(1, 2, 5, 7, 3, 3, [1, 1], [1, 1]), (1, 3, 9, 11, 7, 7, [2, 2], [3, 3]), (1, 2, 6, 7, 3, 3, [2, 2], [2, 2]),
+            (1, 2, 7, 7, 2, 3, [3, 1], [0, 2]), (1, 3, 9, 8, 3, 2, [1, 2], [1, 0]), (1, 4, 7, 9, 1, 1, [2, 2], [0, 0]), (1, 2, 16, 16, 3, 3, [1, 1], [1, 1])];
+        for (case, &(n, ci, h, w, kh, kw, s, p)) in shapes.iter().enumerate() {
+            let g = Geometry::new(n, ci, h, w, 1, kh, kw, s, p).unwrap();
+            let planes = Planes::new(&g);
+            let x: Vec<f32> = (0..ci * h * w).map(|i| (i % 97) as f32 - 40.0).collect();
+            let mut out = vec![f32::NAN; planes.len];
+            planes.fill(&g, &x, &mut out);
+            for c in 0..ci {
+                for i in 0..kh {
+                    for j in 0..kw {
+                        let run = planes.taps.offset((c * kh + i) * kw + j);
+                        for (l, &got) in out[run..][..g.positions()].iter().enumerate() {
+                            let (ih, iw) = ((l / g.wo * s[0] + i) as isize - p[0] as isize, (l % g.wo * s[1] + j) as isize - p[1] as isize);
+                            let inside = ih >= 0 && iw >= 0 && (ih as usize) < h && (iw as usize) < w;
+                            let want = if inside { x[(c * h + ih as usize) * w + iw as usize] } else { 0.0 };
+                            assert_eq!(got.to_bits(), want.to_bits(), "case {case} tap ({c}, {i}, {j}) position {l}");
+                        }
+                    }
+                }
+            }
+            assert!(out.iter().all(|v| !v.is_nan()), "case {case}: a plane value left unwritten");
+            let weights: Vec<f32> = (0..planes.len).map(|i| (i % 13) as f32 - 6.0).collect();
+            let mut folded = vec![0.0f32; x.len()];
+            planes.fold(&g, &weights, &mut folded);
+            let lhs: f64 = out.iter().zip(&weights).map(|(a, b)| (a * b) as f64).sum();
+            let rhs: f64 = x.iter().zip(&folded).map(|(a, b)| (a * b) as f64).sum();
+            assert_eq!(lhs, rhs, "case {case}: <fill x, P> != <x, fold P>");
+        }
     }
 
     /// The fused GEMM kernels against the definition, on shapes with partial tiles (channels

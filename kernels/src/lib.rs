@@ -5,6 +5,7 @@
 //! `[profile.dev.package.speci-kernels]`). The burn glue (backend extensions, autodiff
 //! backward nodes) stays in `speci::model::layers::{conv, batch_norm}`; nothing here knows burn.
 //!
+//! * [`activation`]: the exact GELU and its derivative, one vectorised pass each;
 //! * [`conv`]: the convolution's forward, input gradient and weight gradient as GEMMs over the
 //!   column matrix of PyTorch's CPU "slow_conv2d" (`aten/src/ATen/native/ConvolutionMM2d.cpp`),
 //!   read in place from shifted copies of each image ([`conv::Planes`]) instead of materialised;
@@ -20,6 +21,7 @@
 //! weight gradient's images and positions in fixed groups), whatever the number of threads: the
 //! same input gives the same bits on the same machine.
 
+pub mod activation;
 pub mod batch_norm;
 pub mod conv;
 pub mod gemm;

@@ -145,13 +145,18 @@ fn interleave(v: &View<'_>, first: usize, rows: usize, width: usize) -> Vec<f32>
     let k = v.cols;
     let mut out = vec![0.0f32; rows.div_ceil(width) * width * k];
     for (q, group) in out.chunks_mut((k * width).max(1)).enumerate() {
-        for r in 0..width.min(rows - q * width) {
-            let i = first + q * width + r;
-            if v.col == 1 {
-                for (p, x) in v.data[i * v.row..][..k].iter().enumerate() {
-                    group[p * width + r] = *x;
+        let live = first + q * width..first + q * width + width.min(rows - q * width);
+        if v.col == 1 {
+            // Inner index outermost: the group is written in order, from `width` row streams
+            // (a store per value `width` apart made this 2-5% of a step, perf 2026-12-18).
+            let sources: Vec<&[f32]> = live.map(|i| &v.data[i * v.row..][..k]).collect();
+            for (p, dst) in group.chunks_exact_mut(width).enumerate() {
+                for (d, src) in dst.iter_mut().zip(&sources) {
+                    *d = src[p];
                 }
-            } else {
+            }
+        } else {
+            for (r, i) in live.enumerate() {
                 for p in 0..k {
                     group[p * width + r] = v.at(i, p);
                 }

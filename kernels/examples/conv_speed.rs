@@ -1,6 +1,7 @@
-//! GFLOP/s of the fused conv kernels at the quick size's shapes (one thread unless
-//! RAYON_NUM_THREADS says otherwise):
-//!   bash scripts/cargo.sh build --example conv_speed && RAYON_NUM_THREADS=1 target/debug/examples/conv_speed
+//! GFLOP/s of the fused conv kernels at the quick and paper trunks' shapes (one thread unless
+//! RAYON_NUM_THREADS says otherwise); arguments pick the passes (`forward`, `input`, `weight`):
+//!   SPECI_CARGO_FEATURES= bash scripts/cargo.sh build -p speci-kernels --example conv_speed
+//!   RAYON_NUM_THREADS=1 target/debug/examples/conv_speed [forward] [input] [weight]
 use speci_kernels::conv::{conv2d_forward, conv2d_input_grad, conv2d_weight_grad, Geometry};
 use std::time::Instant;
 
@@ -16,6 +17,8 @@ fn time(label: &str, flops: f64, f: impl Fn() -> Vec<f32>) {
 }
 
 fn main() {
+    let picked: Vec<String> = std::env::args().skip(1).collect();
+    let runs = |pass: &str| picked.is_empty() || picked.iter().any(|p| p == pass);
     raw();
     // (n, c_in, h = w, c_out, kernel, stride, pad): the convolutions of the quick trunk (one
     // camera, B = 16 x T = 10 images), then of the paper trunk (B = 4 x T = 10).
@@ -28,9 +31,15 @@ fn main() {
         let dy: Vec<f32> = (0..n * co * g.positions()).map(|i| (i % 11) as f32 * 0.1).collect();
         let flops = 2.0 * (n * co * g.positions() * g.ckk()) as f64;
         println!("n {n} c_in {ci} {h}x{h} c_out {co} k {k} s {s}");
-        time("forward", flops, || conv2d_forward(&x, &w, &g));
-        time("input grad", flops, || conv2d_input_grad(&w, &dy, &g));
-        time("weight grad", flops, || conv2d_weight_grad(&x, &dy, &g));
+        if runs("forward") {
+            time("forward", flops, || conv2d_forward(&x, &w, &g));
+        }
+        if runs("input") {
+            time("input grad", flops, || conv2d_input_grad(&w, &dy, &g));
+        }
+        if runs("weight") {
+            time("weight grad", flops, || conv2d_weight_grad(&x, &dy, &g));
+        }
     }
 }
 
