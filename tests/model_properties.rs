@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use speci::config::{ResolvedConfig, Ablation};
 use speci::model::codebook::{gram_schmidt, select_top_c};
 use speci::model::layers::{AttentionDims, FeedForward, ModeApproxFeedForward, SelfAttention};
-use speci::model::mode_approx::ModeApprox;
+use speci::model::mode_approx::{BranchSlices, ModeApprox};
 use speci::model::state::{StateDict, VarBuilder};
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -267,6 +267,31 @@ proptest! {
                     let g = got[(w * e + i) * e + j] as f64;
                     prop_assert!((g - want).abs() <= 1e-5 * want.abs().max(1.0), "w {} ({}, {}): {} vs {}", w, i, j, g, want);
                 }
+            }
+        }
+    }
+
+    /// Eq. (11) = Eq. (12): the branch V(U(x) S_w) equals x · dW_w^T with dW_w^T reconstructed;
+    /// with the CP core the diagonal form of S_w gives the dense product's bits.
+    #[test]
+    fn the_branch_applies_the_reconstructed_delta_w(seed in any::<u64>(), form in prop::sample::select(vec!["tucker", "cp"]),
+                                                    task_specific in any::<bool>(), rows in 1usize..7) {
+        let cfg = tiny(form, task_specific);
+        let (ma, factor, _) = random_mode_approx(&cfg, seed);
+        let device = Device::flex();
+        let e = cfg.size.embed_size;
+        let x = Tensor::<3>::from_data(TensorData::new(random_matrix(rows, e, seed ^ 5), [1, rows, e]), &device);
+        let slices = ma.branch_slices(&factor);
+        prop_assert_eq!(matches!(slices, BranchSlices::Diagonal(_)), form == "cp");
+        let delta = ma.reconstruct_delta(&factor);
+        for w in 0..4 {
+            let branch = ma.branch(x.clone(), &slices, w, 0.0, false);
+            let dense = ma.branch(x.clone(), &BranchSlices::Dense(ma.slices(&factor)), w, 0.0, false);
+            prop_assert_eq!(bits(branch.clone()), bits(dense));
+            let explicit = x.clone().matmul(delta.clone().narrow(0, w, 1));
+            let (got, want) = (branch.to_data().try_to_vec::<f32>().unwrap(), explicit.to_data().try_to_vec::<f32>().unwrap());
+            for (g, t) in got.iter().zip(&want) {
+                prop_assert!((g - t).abs() <= 1e-5 * t.abs().max(1.0), "w {}: {} vs {}", w, g, t);
             }
         }
     }

@@ -53,6 +53,15 @@ pub enum Core {
     Cp(TaskTensor<1, 2>),
 }
 
+/// Core slices for [`ModeApprox::branch`].
+#[derive(Debug, Clone)]
+pub enum BranchSlices {
+    /// S (R x R x n_w).
+    Dense(Tensor<3>),
+    /// The diagonals of S (R x n_w).
+    Diagonal(Tensor<2>),
+}
+
 /// The policy-level shared factors U, V and the core. Modules hold their own factor P
 /// (built with [`ModeApprox::new_factor`]) and call [`ModeApprox::slices`] / [`ModeApprox::branch`].
 #[derive(Module, Debug)]
@@ -127,6 +136,36 @@ impl ModeApprox {
         }
     }
 
+    /// A module's slices in the form its branches multiply by: the CP core's slices are
+    /// diagonal, S_w = diag(λ ∘ P[:, w]), so their product is a per-rank scale (the same values
+    /// as the dense product, whose other terms are exact zeros, at R instead of R² products per
+    /// token); Tucker's are dense.
+    pub fn branch_slices(&self, factor: &TaskTensor<2, 3>) -> BranchSlices {
+        match &self.core {
+            Core::Tucker(_) => BranchSlices::Dense(self.slices(factor)),
+            Core::Cp(lambda) => {
+                let p = factor.pick(self.active_task);
+                let r = p.dims()[0];
+                BranchSlices::Diagonal(lambda.pick(self.active_task).reshape([r, 1]) * p)
+            }
+        }
+    }
+
+    /// The branch V(drop(U(x) · S_w)) of slice w: x · dW_w^T for an E-wide input (Eq. 11).
+    pub fn branch<const D: usize>(&self, x: Tensor<D>, slices: &BranchSlices, w: usize, dropout_p: f64, train: bool) -> Tensor<D> {
+        let down = self.down(x);
+        let z = match slices {
+            BranchSlices::Dense(s) => module::linear(down, Self::slice_w(s, w), None),
+            BranchSlices::Diagonal(weights) => {
+                let r = weights.dims()[0];
+                let mut shape = [1; D];
+                shape[D - 1] = r;
+                down * weights.clone().narrow(1, w, 1).reshape(shape)
+            }
+        };
+        self.up(crate::model::layers::dropout(z, dropout_p, train))
+    }
+
     /// Slice w of `slices` as an R x R matrix.
     pub fn slice_w(slices: &Tensor<3>, w: usize) -> Tensor<2> {
         let [r, _, _] = slices.dims();
@@ -143,11 +182,6 @@ impl ModeApprox {
         crate::model::layers::linear::linear_out_in(z, self.v.val(), None)
     }
 
-    /// The branch V(drop(U(x) · S_w)): x · dW_w^T for an E-wide input (Eq. 11).
-    pub fn branch<const D: usize>(&self, x: Tensor<D>, slice_w: Tensor<2>, dropout_p: f64, train: bool) -> Tensor<D> {
-        let z = module::linear(self.down(x), slice_w, None);
-        self.up(crate::model::layers::dropout(z, dropout_p, train))
-    }
 
     /// dW_w^T = U^T S_w V^T for every w: (n_w, E, E) (Eq. 12; the parity check of the factorisation).
     pub fn reconstruct_delta(&self, factor: &TaskTensor<2, 3>) -> Tensor<3> {

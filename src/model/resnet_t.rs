@@ -49,6 +49,16 @@ pub(crate) fn decode_plain(dec: &ActionDecoder, inv_freq: &Tensor<1>, tokens: Te
     (out, h)
 }
 
+/// Eval mode, [`decode_plain`]'s `h` at the newest step alone (B, 1, E), through
+/// [`ActionDecoder::forward_row`].
+pub(crate) fn decode_plain_newest(dec: &ActionDecoder, inv_freq: &Tensor<1>, tokens: Tensor<4>) -> Tensor<3> {
+    let [b, t, m, e] = tokens.dims();
+    let device = tokens.device();
+    let pe = position_encoding(&to_vec_f32(inv_freq), t, &device).reshape([1, t, 1, e]);
+    let mask = block_causal_mask(t, m).to_tensor(&device);
+    dec.forward_row((tokens + pe).reshape([b, t * m, e]), &mask, None, (t - 1) * m)
+}
+
 /// The head at the newest step of `h` (B, t, E): (B, K, A) / (B, K).
 pub(crate) fn last_step_head(head: &GmmHead, h: Tensor<3>) -> GmmParams<2, 3> {
     let [b, t, _] = h.dims();
@@ -90,7 +100,6 @@ impl ResnetTPolicy {
     /// One eval-mode control step through the latent queue.
     pub fn step(&self, queue: &mut LatentQueue, obs: &Observation, task_emb: Tensor<2>) -> GmmParams<2, 3> {
         let window = queue.push(self.perception.encode(obs, task_emb, false).tokens);
-        let (_, h) = decode_plain(&self.temporal_transformer, &self.inv_freq, window, false);
-        last_step_head(&self.policy_head, h)
+        last_step_head(&self.policy_head, decode_plain_newest(&self.temporal_transformer, &self.inv_freq, window))
     }
 }

@@ -144,28 +144,51 @@ impl SpeciPolicy {
     /// tokens (B, T, 5, E) -> decoder outputs and the language-slot features (B, T, E).
     fn decode(&self, tokens: Tensor<4>, train: bool) -> (Tensor<3>, Option<Tensor<3>>, Tensor<3>, Tensor<1>, Vec<Tensor<3>>) {
         let [b, t, m, e] = tokens.dims();
-        let device = tokens.device();
-        let pe = self.position_encoding(t, &device).reshape([1, t, 1, e]);
-        let x = (tokens + pe.clone()).reshape([b, t * m, e]);
-        let ma = self.ma.as_ref();
-        let (first, prompt_loss, alphas) = match &self.first {
-            FirstStage::Skill(dec) => {
-                let out = dec.forward(x, m, ma, self.prompt.as_ref(), train);
-                (out.x, out.prompt_loss, out.alphas)
-            }
-            FirstStage::Plain(dec) => {
-                let mask = block_causal_mask(t, m).to_tensor(&device);
-                (dec.forward(x, Some(&mask), None, train), Tensor::zeros([1], &device), Vec::new())
-            }
-        };
+        let (first, pe, prompt_loss, alphas) = self.first_stage(tokens, train);
         let action = self.action.as_ref().map(|dec| {
             let x = (first.clone().reshape([b, t, m, e]) + pe).reshape([b, t * m, e]);
-            let mask = block_causal_mask(t, m).to_tensor(&device);
-            dec.forward(x, Some(&mask), ma, train)
+            let mask = block_causal_mask(t, m).to_tensor(&first.device());
+            dec.forward(x, Some(&mask), self.ma.as_ref(), train)
         });
         let last = action.clone().unwrap_or_else(|| first.clone());
         let h = last.reshape([b, t, m, e]).narrow(2, 0, 1).reshape([b, t, e]);
         (first, action, h, prompt_loss, alphas)
+    }
+
+    /// Eval mode, the newest step's language-slot feature alone (B, 1, E): `decode(..).2`'s last
+    /// step, with the action decoder's last layer run for that one token
+    /// ([`ActionDecoder::forward_row`]).
+    fn decode_newest(&self, tokens: Tensor<4>) -> Tensor<3> {
+        let [b, t, m, e] = tokens.dims();
+        let (first, pe, _, _) = self.first_stage(tokens, false);
+        let newest = (t - 1) * m;
+        match &self.action {
+            Some(dec) => {
+                let x = (first.clone().reshape([b, t, m, e]) + pe).reshape([b, t * m, e]);
+                let mask = block_causal_mask(t, m).to_tensor(&first.device());
+                dec.forward_row(x, &mask, self.ma.as_ref(), newest)
+            }
+            None => first.narrow(1, newest, 1),
+        }
+    }
+
+    /// The first decoder over tokens + PE: its output (B, T·M, E), the PE (1, T, 1, E), the
+    /// prompt loss and the selection weights.
+    fn first_stage(&self, tokens: Tensor<4>, train: bool) -> (Tensor<3>, Tensor<4>, Tensor<1>, Vec<Tensor<3>>) {
+        let [b, t, m, e] = tokens.dims();
+        let device = tokens.device();
+        let pe = self.position_encoding(t, &device).reshape([1, t, 1, e]);
+        let x = (tokens + pe.clone()).reshape([b, t * m, e]);
+        match &self.first {
+            FirstStage::Skill(dec) => {
+                let out = dec.forward(x, m, self.ma.as_ref(), self.prompt.as_ref(), train);
+                (out.x, pe, out.prompt_loss, out.alphas)
+            }
+            FirstStage::Plain(dec) => {
+                let mask = block_causal_mask(t, m).to_tensor(&device);
+                (dec.forward(x, Some(&mask), None, train), pe, Tensor::zeros([1], &device), Vec::new())
+            }
+        }
     }
 
     /// The training forward over a window (B, T): GMM parameters per step, prompt loss, hooks.
@@ -233,10 +256,40 @@ impl SpeciPolicy {
     pub fn step(&self, queue: &mut LatentQueue, obs: &Observation, task_emb: Tensor<2>) -> GmmParams<2, 3> {
         let z = self.perception.encode(obs, task_emb, false).tokens;
         let window = queue.push(z);
-        let (_, _, h, _, _) = self.decode(window, false);
-        let [b, t, _] = h.dims();
-        let p = self.policy_head.forward(h.narrow(1, t - 1, 1));
+        let b = window.dims()[0];
+        let p = self.policy_head.forward(self.decode_newest(window));
         let (k, a) = (self.policy_head.modes, self.policy_head.action_dim);
         GmmParams { means: p.means.reshape([b, k, a]), stds: p.stds.reshape([b, k, a]), logits: p.logits.reshape([b, k]) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Ablation;
+    use crate::model::state::with_seed;
+    use burn::tensor::Distribution;
+
+    /// The control step's shortened last layer gives the full decode's newest step: both
+    /// variants, quick size (two layers per decoder, so one full layer precedes the shortened
+    /// one), a window of random tokens.
+    #[test]
+    fn the_newest_step_alone_matches_the_full_decode() {
+        let configs = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("configs");
+        for variant in ["paper", "official"] {
+            let cfg = ResolvedConfig::resolve(&configs, "speci", "quick", variant, Ablation::default()).unwrap();
+            let device = Device::flex();
+            let policy = SpeciPolicy::new(&VarBuilder::init(5, &device), &cfg).unwrap();
+            assert!(policy.action.as_ref().is_some_and(|a| a.layers.len() >= 2), "{variant}: the case needs an earlier layer");
+            let s = &cfg.size;
+            let tokens = with_seed(&device, 11, || Tensor::<4>::random([2, s.seq_len, 5, s.embed_size], Distribution::Normal(0.0, 1.0), &device));
+            let (_, _, h, _, _) = policy.decode(tokens.clone(), false);
+            let full = to_vec_f32(&h.narrow(1, s.seq_len - 1, 1));
+            let newest = to_vec_f32(&policy.decode_newest(tokens));
+            assert_eq!(full.len(), newest.len());
+            for (a, b) in newest.iter().zip(&full) {
+                assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()), "{variant}: {a} vs {b}");
+            }
+        }
     }
 }

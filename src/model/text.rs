@@ -407,7 +407,7 @@ impl BertLayer {
         let scale = 1.0 / ((d / self.heads) as f64).sqrt();
         let ctx = attend(heads(&self.query), heads(&self.key), heads(&self.value), scale, None);
         let x = self.attention_norm.forward(x + self.attention_output.forward(ctx));
-        let h = burn::tensor::activation::gelu(self.intermediate.forward(x.clone()));
+        let h = crate::model::layers::gelu(self.intermediate.forward(x.clone()));
         self.output_norm.forward(x + self.output.forward(h))
     }
 }

@@ -13,7 +13,7 @@ use crate::model::layers::decoders::{ActionDecoder, ActionDecoderDims};
 use crate::model::layers::perception::{ExtraModalityTokens, LanguageEncoder, Observation};
 use crate::model::layers::resnet::ConvGeometry;
 use crate::model::layers::{gmm_nll, AttentionDims, BatchNorm2d, Conv2d, GmmHead, GmmParams, Linear};
-use crate::model::resnet_t::{decode_plain, last_step_head, pe_buffer};
+use crate::model::resnet_t::{decode_plain, decode_plain_newest, last_step_head, pe_buffer};
 use crate::model::speci::{LatentQueue, ACTION_DIM};
 use crate::model::state::{Init, VarBuilder};
 use crate::model::ModelError;
@@ -166,7 +166,6 @@ impl VitTPolicy {
     pub fn step(&self, queue: &mut LatentQueue, obs: &Observation, task_emb: Tensor<2>) -> GmmParams<2, 3> {
         let (tokens, _, _, _) = self.encode(obs, task_emb, false);
         let window = queue.push(tokens);
-        let (_, h) = decode_plain(&self.temporal_transformer, &self.inv_freq, window, false);
-        last_step_head(&self.policy_head, h)
+        last_step_head(&self.policy_head, decode_plain_newest(&self.temporal_transformer, &self.inv_freq, window))
     }
 }

@@ -8,8 +8,9 @@
 //! is the projection, as in the code's plain `Attention`. No dropout on attention probabilities;
 //! masked logits are -inf.
 
-use super::linear::{dropout, gelu, Linear};
-use crate::model::mode_approx::{ModeApprox, TaskTensor};
+use super::activation::gelu;
+use super::linear::{dropout, Linear};
+use crate::model::mode_approx::{BranchSlices, ModeApprox, TaskTensor};
 use crate::model::state::VarBuilder;
 use burn::module::Module;
 use burn::tensor::{activation, Bool, Tensor};
@@ -57,10 +58,10 @@ impl Projection {
         }
     }
 
-    fn forward(&self, x: Tensor<3>, ma: Option<(&ModeApprox, &Tensor<3>)>, train: bool) -> Tensor<3> {
+    fn forward(&self, x: Tensor<3>, ma: Option<(&ModeApprox, &BranchSlices)>, train: bool) -> Tensor<3> {
         match (ma, &self.proj) {
             (Some((ma, slices)), Some(proj)) => {
-                let out = proj.forward(x.clone()) + ma.branch(x, ModeApprox::slice_w(slices, 3), self.dropout, train);
+                let out = proj.forward(x.clone()) + ma.branch(x, slices, 3, self.dropout, train);
                 dropout(out, self.dropout, train)
             }
             _ => dropout(self.output_layer.forward(x), self.dropout, train),
@@ -113,25 +114,40 @@ impl SelfAttention {
 
     /// x (B, N, E), mask (N, N) -> (B, N, E).
     pub fn forward(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>, train: bool) -> Tensor<3> {
+        self.forward_queries(x, mask, ma, train, None)
+    }
+
+    /// The outputs of the queries at tokens `rows` = (first, count) only: x (B, N, E), mask
+    /// (count, N) -> (B, count, E), as `forward(..).narrow(1, first, count)` (keys and values are
+    /// every token's; each query's attention, projection and branch are its own).
+    pub fn forward_rows(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>, train: bool, rows: (usize, usize)) -> Tensor<3> {
+        self.forward_queries(x, mask, ma, train, Some(rows))
+    }
+
+    fn forward_queries(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>, train: bool, rows: Option<(usize, usize)>) -> Tensor<3> {
         let [b, n, _] = x.dims();
         let mut qkv = self.qkv.forward(x.clone());
         let slices = ma_slices(ma, &self.cp_attention);
         if let (Some(ma), Some(s)) = (ma, &slices) {
-            let deltas = (0..3).map(|w| ma.branch(x.clone(), ModeApprox::slice_w(s, w), self.dropout, train)).collect();
+            let deltas = (0..3).map(|w| ma.branch(x.clone(), s, w, self.dropout, train)).collect();
             qkv = qkv + Tensor::cat(deltas, 2);
         }
         // (B, N, 3, H, Dh) -> (3, B, H, N, Dh)
         let head_size = qkv.dims()[2] / (3 * self.heads);
         let qkv = qkv.reshape([b, n, 3, self.heads, head_size]).permute([2, 0, 3, 1, 4]);
         let part = |i: usize| -> Tensor<4> { qkv.clone().narrow(0, i, 1).squeeze_dim(0) };
-        let out = attend(part(0), part(1), part(2), self.scale, mask);
+        let queries = match rows {
+            Some((first, count)) => part(0).narrow(2, first, count),
+            None => part(0),
+        };
+        let out = attend(queries, part(1), part(2), self.scale, mask);
         self.projection.forward(out, ma.zip(slices.as_ref()), train)
     }
 }
 
 /// The module's core slices, when both the policy's factors and the module's factor exist.
-fn ma_slices(ma: Option<&ModeApprox>, factor: &Option<TaskTensor<2, 3>>) -> Option<Tensor<3>> {
-    ma.zip(factor.as_ref()).map(|(ma, f)| ma.slices(f))
+fn ma_slices(ma: Option<&ModeApprox>, factor: &Option<TaskTensor<2, 3>>) -> Option<BranchSlices> {
+    ma.zip(factor.as_ref()).map(|(ma, f)| ma.branch_slices(f))
 }
 
 /// MCA with separate q, k, v (no bias) and optional per-token prefix keys/values (Eq. 7):
@@ -168,7 +184,7 @@ impl PromptAttention {
         let (mut q, mut k, mut v) = (self.q.forward(x.clone()), self.k.forward(x.clone()), self.v.forward(x.clone()));
         let slices = ma_slices(ma, &self.cp_attention);
         if let (Some(ma), Some(s)) = (ma, &slices) {
-            let delta = |w| ma.branch(x.clone(), ModeApprox::slice_w(s, w), self.dropout, train);
+            let delta = |w| ma.branch(x.clone(), s, w, self.dropout, train);
             q = q + delta(0);
             k = k + delta(1);
             v = v + delta(2);

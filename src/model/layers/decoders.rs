@@ -205,8 +205,31 @@ impl ActionDecoder {
         let mut x = x;
         for layer in &self.layers {
             x = x.clone() + layer.msa.forward(layer.ln1.forward(x.clone()), mask, ma, train);
-            x = x.clone() + drop_path(layer.ff.forward(layer.ln2.forward(x), ma, train), self.dropout, train);
+            x = self.feed_forward(layer, x, ma, train);
         }
         x
+    }
+
+    /// Eval-mode output at token `row` alone, (B, 1, E): `forward(x, mask, ..).narrow(1, row, 1)`
+    /// with less work. What a control step reads is the newest step's first token; every layer
+    /// but the last feeds all tokens' keys and values onward, but the last one only needs its
+    /// query, projection and FF at `row` (at the quick size a seventh of a batch-1 step's work).
+    pub fn forward_row(&self, x: Tensor<3>, mask: &Tensor<2, Bool>, ma: Option<&ModeApprox>, row: usize) -> Tensor<3> {
+        let Some((last, earlier)) = self.layers.split_last() else {
+            return x.narrow(1, row, 1);
+        };
+        let mut x = x;
+        for layer in earlier {
+            x = x.clone() + layer.msa.forward(layer.ln1.forward(x.clone()), Some(mask), ma, false);
+            x = self.feed_forward(layer, x, ma, false);
+        }
+        let row_mask = mask.clone().narrow(0, row, 1);
+        let y = x.clone().narrow(1, row, 1) + last.msa.forward_rows(last.ln1.forward(x), Some(&row_mask), ma, false, (row, 1));
+        self.feed_forward(last, y, ma, false)
+    }
+
+    /// x + DropPath(FF(LN2 x)).
+    fn feed_forward(&self, layer: &ActionLayer, x: Tensor<3>, ma: Option<&ModeApprox>, train: bool) -> Tensor<3> {
+        x.clone() + drop_path(layer.ff.forward(layer.ln2.forward(x), ma, train), self.dropout, train)
     }
 }

@@ -3,7 +3,6 @@
 //! * [`Linear`]: weight stored `[out, in]` as in torch (`y = x W^T + b`), so state dicts load
 //!   unchanged; burn's own `nn::Linear` stores `[in, out]`.
 //! * [`LayerNorm`]: eps 1e-5, weight 1 / bias 0 (`nn.LayerNorm` defaults).
-//! * [`gelu`]: the exact erf form (`nn.GELU()` default, not the tanh approximation).
 //!
 //! On the Flex CPU backend the product `x Wᵀ` and its two gradients run on
 //! `speci_kernels::matmul` (the convolutions' 6x16 AVX2 micro-kernel) through the backend
@@ -21,7 +20,7 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::module::{Module, Param};
-use burn::tensor::{activation, module, Distribution, Tensor, TensorData};
+use burn::tensor::{module, Distribution, Tensor, TensorData};
 use speci_kernels::matmul::{matmul, matmul_packed, PackedB, View};
 use std::sync::{Arc, Mutex};
 
@@ -221,11 +220,6 @@ impl LayerNorm {
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         module::layer_norm(x, self.weight.val(), Some(self.bias.val()), LAYER_NORM_EPS)
     }
-}
-
-/// Exact GELU: x * Phi(x) = x/2 * (1 + erf(x / sqrt 2)).
-pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    activation::gelu(x)
 }
 
 /// Inverted dropout (`nn.Dropout`): active only when `train` and `p > 0`; seeded by the device

@@ -2,6 +2,7 @@
 //! prefix and mode approximation, temporal encodings and masks, the GMM head, and the ResNet-18
 //! image encoder with FiLM and spatial softmax.
 
+pub mod activation;
 pub mod attention;
 pub mod batch_norm;
 pub mod conv;
@@ -15,6 +16,7 @@ pub mod temporal;
 
 pub use attention::{attend, AttentionDims, FeedForward, ModeApproxFeedForward, PromptAttention, SelfAttention};
 pub use gmm::{gmm_log_prob, gmm_nll, logsumexp_last, GmmHead, GmmParams};
-pub use linear::{dropout, gelu, LayerNorm, Linear};
+pub use activation::gelu;
+pub use linear::{dropout, LayerNorm, Linear};
 pub use resnet::{film, BasicBlock, BatchNorm2d, Conv2d, ResnetEncoder, SpatialProjection, SpatialSoftmax};
 pub use temporal::{block_causal_mask, inv_freq, position_encoding, prompt_mask, Mask};
