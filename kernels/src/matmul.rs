@@ -150,9 +150,15 @@ fn interleave(v: &View<'_>, first: usize, rows: usize, width: usize) -> Vec<f32>
             // Inner index outermost: the group is written in order, from `width` row streams
             // (a store per value `width` apart made this 2-5% of a step, perf 2026-12-18).
             let sources: Vec<&[f32]> = live.map(|i| &v.data[i * v.row..][..k]).collect();
-            for (p, dst) in group.chunks_exact_mut(width).enumerate() {
-                for (d, src) in dst.iter_mut().zip(&sources) {
-                    *d = src[p];
+            match (width, sources.len()) {
+                (MR, MR) => interleave_full::<MR>(&sources, group),
+                (NR, NR) => interleave_full::<NR>(&sources, group),
+                _ => {
+                    for (p, dst) in group.chunks_exact_mut(width).enumerate() {
+                        for (d, src) in dst.iter_mut().zip(&sources) {
+                            *d = src[p];
+                        }
+                    }
                 }
             }
         } else {
@@ -164,6 +170,20 @@ fn interleave(v: &View<'_>, first: usize, rows: usize, width: usize) -> Vec<f32>
         }
     }
     out
+}
+
+/// A whole group of `W` rows of equal length: `group[p·W + r] = rows[r][p]` (fixed width, so
+/// the row loop unrolls and the bounds checks leave the loop).
+fn interleave_full<const W: usize>(rows: &[&[f32]], group: &mut [f32]) {
+    let rows: [&[f32]; W] = std::array::from_fn(|r| rows[r]);
+    let k = rows[0].len();
+    let rows = rows.map(|row| &row[..k]);
+    for (p, dst) in group.chunks_exact_mut(W).take(k).enumerate() {
+        let dst: &mut [f32; W] = dst.try_into().expect("a group of W");
+        for r in 0..W {
+            dst[r] = rows[r][p];
+        }
+    }
 }
 
 /// B packed for the tile, strip by strip: strip s holds `[p·NR + j] = B[p, s·NR + j]` (zero
