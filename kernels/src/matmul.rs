@@ -161,6 +161,18 @@ fn interleave(v: &View<'_>, first: usize, rows: usize, width: usize) -> Vec<f32>
                     }
                 }
             }
+        } else if v.row == 1 {
+            // A transposed row-major matrix: the group's values at inner index p are one run.
+            let n = live.len();
+            match (width, n) {
+                (MR, MR) => columns_full::<MR>(v, live.start, group),
+                (NR, NR) => columns_full::<NR>(v, live.start, group),
+                _ => {
+                    for (p, dst) in group.chunks_exact_mut(width).enumerate() {
+                        dst[..n].copy_from_slice(&v.data[p * v.col + live.start..][..n]);
+                    }
+                }
+            }
         } else {
             for (r, i) in live.enumerate() {
                 for p in 0..k {
@@ -183,6 +195,15 @@ fn interleave_full<const W: usize>(rows: &[&[f32]], group: &mut [f32]) {
         for r in 0..W {
             dst[r] = rows[r][p];
         }
+    }
+}
+
+/// A whole group of `W` rows of a view with unit row step: `group[p·W + r] = V[first + r, p]`,
+/// one fixed-size run per inner index (no `memcpy` call per run).
+fn columns_full<const W: usize>(v: &View<'_>, first: usize, group: &mut [f32]) {
+    for (p, dst) in group.chunks_exact_mut(W).take(v.cols).enumerate() {
+        let dst: &mut [f32; W] = dst.try_into().expect("a group of W");
+        *dst = v.data[p * v.col + first..][..W].try_into().expect("W values");
     }
 }
 
