@@ -275,9 +275,8 @@ mod tests {
     /// one), a window of random tokens.
     #[test]
     fn the_newest_step_alone_matches_the_full_decode() {
-        let configs = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("configs");
         for variant in ["paper", "official"] {
-            let cfg = ResolvedConfig::resolve(&configs, "speci", "quick", variant, Ablation::default()).unwrap();
+            let cfg = ResolvedConfig::resolve(&crate::config::default_configs_dir(), "speci", "quick", variant, Ablation::default()).unwrap();
             let device = Device::flex();
             let policy = SpeciPolicy::new(&VarBuilder::init(5, &device), &cfg).unwrap();
             assert!(policy.action.as_ref().is_some_and(|a| a.layers.len() >= 2), "{variant}: the case needs an earlier layer");

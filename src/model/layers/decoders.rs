@@ -213,7 +213,7 @@ impl ActionDecoder {
     /// Eval-mode output at token `row` alone, (B, 1, E): `forward(x, mask, ..).narrow(1, row, 1)`
     /// with less work. What a control step reads is the newest step's first token; every layer
     /// but the last feeds all tokens' keys and values onward, but the last one only needs its
-    /// query, projection and FF at `row` (at the quick size a seventh of a batch-1 step's work).
+    /// query, projection and FF at `row` (12% of a quick-size batch-1 step, measured 2026-12-18).
     pub fn forward_row(&self, x: Tensor<3>, mask: &Tensor<2, Bool>, ma: Option<&ModeApprox>, row: usize) -> Tensor<3> {
         let Some((last, earlier)) = self.layers.split_last() else {
             return x.narrow(1, row, 1);
