@@ -241,21 +241,42 @@ def expanded_policy(cfg: ResolvedConfig, seed: int, tasks: int):
     return policy.train()
 
 
-# Inputs closer than this to a ReLU's kink (the forward tolerance at unit scale) are redrawn in
-# the live cases: there the gradient is a matter of rounding. Live seed 312315 put one trunk
-# activation at 4e-7, on one side of 0 in PyTorch and the other in Rust, and every gradient
-# upstream of it differed by ~3e-2.
+# Inputs closer than this to a point where the gradient jumps (the forward tolerance at unit
+# scale) are redrawn in the live cases: there the gradient is a matter of rounding. Live seed
+# 312315 put one trunk activation at 4e-7, on one side of a ReLU's 0 in PyTorch and the other in
+# Rust, and every gradient upstream of it differed by ~3e-2; live seed 255723 (resnet_encoder,
+# batch 3) put two values of one max-pool window within rounding of each other, so the window's
+# gradient went to a different input on each side (stem weight gradient off by 5.5e-2).
 KINK_MARGIN = 1e-5
 
 
+def _pool_gap(pool: torch.nn.MaxPool2d, x: torch.Tensor) -> float:
+    """The smallest gap between the two largest values of any window of ``pool`` over ``x``
+    (exact ties, ReLU's zeros, are broken the same way on both sides and do not count)."""
+    pair = lambda v: v if isinstance(v, tuple) else (v, v)
+    (kh, kw), (sh, sw), (ph, pw) = pair(pool.kernel_size), pair(pool.stride), pair(pool.padding)
+    padded = torch.nn.functional.pad(x, (pw, pw, ph, ph), value=float("-inf"))
+    windows = padded.unfold(2, kh, sh).unfold(3, kw, sw).flatten(-2)
+    if windows.shape[-1] < 2:
+        return float("inf")
+    top = windows.topk(2, dim=-1).values
+    gap = top[..., 0] - top[..., 1]
+    gap = gap[(gap > 0) & torch.isfinite(gap)]
+    return float(gap.min()) if gap.numel() else float("inf")
+
+
 def relu_margin(module: torch.nn.Module, forward: Callable[[torch.nn.Module], object]) -> float:
-    """The smallest |input| of any ``nn.ReLU`` in ``module`` during ``forward``, run on a copy
-    with the global RNG restored afterwards (BatchNorm statistics and dropout draws untouched)."""
+    """The distance of ``forward`` to a kink of its gradient: the smallest |input| of any
+    ``nn.ReLU`` and the smallest gap between a ``nn.MaxPool2d`` window's two largest values,
+    run on a copy with the global RNG restored afterwards (BatchNorm statistics and dropout
+    draws untouched)."""
     probe = copy.deepcopy(module)
     rng = torch.get_rng_state()
     margins: list[float] = []
     hooks = [m.register_forward_hook(lambda _m, inputs, _out: margins.append(float(inputs[0].abs().min())))
              for m in probe.modules() if isinstance(m, torch.nn.ReLU)]
+    hooks += [m.register_forward_hook(lambda m, inputs, _out: margins.append(_pool_gap(m, inputs[0])))
+              for m in probe.modules() if isinstance(m, torch.nn.MaxPool2d)]
     with torch.no_grad():
         forward(probe)
     for h in hooks:
@@ -276,7 +297,8 @@ def model_case(name: str, cfg: ResolvedConfig, tasks: int, seed: int, batch_size
     """The whole policy after `tasks` codebook expansions: loss, hooked outputs, grads, then 3 act() steps.
 
     `init_state` (live parity: a state dict Rust built) replaces the seeded parameters, strictly.
-    `avoid_kinks` (live parity) redraws a batch that puts a ReLU input within KINK_MARGIN of 0.
+    `avoid_kinks` (live parity) redraws a batch that comes within KINK_MARGIN of a gradient kink
+    (a ReLU input near 0, a max-pool window's two largest values nearly equal).
     """
     policy = expanded_policy(cfg, seed, tasks)
     if init_state is not None:

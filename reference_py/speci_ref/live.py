@@ -61,7 +61,8 @@ def resnet_encoder(args: dict, tensors: dict) -> Case:
     s, g = cfg.size, _gen(args)
     torch.manual_seed(args["seed"])
     enc = ResnetEncoder(s.image_size, s.resnet_width, s.text_dim, s.embed_size).train()
-    # Draws until no ReLU input lies within KINK_MARGIN of 0 (the first draw almost always).
+    # Draws until no ReLU input lies within KINK_MARGIN of 0 and no max-pool window holds a
+    # near-tie (the first draw almost always).
     for _ in range(16):
         x = torch.rand(args["batch"], 3, s.image_size, s.image_size, generator=g)
         lang = rand(args["batch"], s.text_dim, g=g)

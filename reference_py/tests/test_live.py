@@ -49,3 +49,17 @@ def test_bad_args_name_the_field():
         live.case({"kind": "nope", "seed": 0}, {})
     with pytest.raises(ConfigError, match="head_output_size"):
         live.case({"kind": "ff_plain", "seed": 0, "batch": 1, "size": {"embed_size": 24}}, {})
+
+
+def test_the_kink_margin_sees_max_pool_near_ties_but_not_exact_ones():
+    from speci_ref.golden import relu_margin
+    pool = torch.nn.MaxPool2d(3, 2, 1)
+    x = torch.zeros(1, 1, 4, 4)
+    assert relu_margin(pool, lambda m: m(x)) == float("inf"), "exact ties (ReLU's zeros) are broken alike"
+    x[0, 0, 1, 1], x[0, 0, 1, 2] = 0.5, 0.5 + 3e-7
+    assert relu_margin(pool, lambda m: m(x)) < 1e-6
+    x[0, 0, 1, 2] = 0.75
+    assert abs(relu_margin(pool, lambda m: m(x)) - 0.25) < 1e-6
+    # A ReLU input near 0 is a kink too.
+    relu = torch.nn.Sequential(torch.nn.ReLU())
+    assert relu_margin(relu, lambda m: m(torch.tensor([1.0, -2e-7, 3.0]))) < 1e-6
