@@ -158,3 +158,11 @@ fn resnet_inputs_near_a_relu_kink_are_redrawn() {
     let sz = json!({"embed_size": 32, "head_output_size": 16, "mlp_hidden_size": 128, "seq_len": 2, "top_c": 3});
     live("resnet_encoder", json!({"kind": "resnet_encoder", "seed": 312315, "batch": 3, "size": sz})).unwrap();
 }
+
+/// Regression: this draw put two values of one max-pool window within rounding of each other, so
+/// the window's gradient went to a different input on each side (stem weight gradient off by
+/// 5.5e-2). The kink check now also redraws such near-ties.
+#[test]
+fn resnet_inputs_near_a_max_pool_tie_are_redrawn() {
+    live("resnet_encoder", json!({"kind": "resnet_encoder", "seed": 255723, "batch": 3, "size": size(32, 4, 3)})).unwrap();
+}
