@@ -51,7 +51,7 @@ def test_bad_args_name_the_field():
         live.case({"kind": "ff_plain", "seed": 0, "batch": 1, "size": {"embed_size": 24}}, {})
 
 
-def test_the_kink_margin_sees_max_pool_near_ties_but_not_exact_ones():
+def test_the_relu_margin_sees_max_pool_near_ties_but_not_exact_ones():
     from speci_ref.golden import relu_margin
     pool = torch.nn.MaxPool2d(3, 2, 1)
     x = torch.zeros(1, 1, 4, 4)
@@ -63,3 +63,23 @@ def test_the_kink_margin_sees_max_pool_near_ties_but_not_exact_ones():
     # A ReLU input near 0 is a kink too.
     relu = torch.nn.Sequential(torch.nn.ReLU())
     assert relu_margin(relu, lambda m: m(torch.tensor([1.0, -2e-7, 3.0]))) < 1e-6
+
+
+@pytest.mark.parametrize("variant", ["paper", "official"])
+def test_the_kink_probe_leaves_a_training_policy_as_it_was(variant):
+    from speci_ref.config import resolve
+    from speci_ref.golden import _batch_inputs, expanded_policy, make_batch, relu_margin
+    cfg = resolve("speci", "tiny", variant)
+    batch = _batch_inputs(make_batch(cfg, 2, torch.Generator().manual_seed(3)))
+
+    def run(probe: bool):
+        torch.manual_seed(0)
+        policy = expanded_policy(cfg, 4, 1).train()
+        if probe:
+            assert relu_margin(policy, lambda m: m.loss(batch, train=True)) >= 0.0
+        loss = policy.loss(batch, train=True)[0]
+        return loss.item(), {k: v.clone() for k, v in policy.state_dict().items()}
+
+    (plain, plain_state), (probed, probed_state) = run(False), run(True)
+    assert plain == probed, "the probe changed the next forward (RNG or BatchNorm statistics)"
+    assert plain_state.keys() == probed_state.keys() and all(torch.equal(plain_state[k], probed_state[k]) for k in plain_state)
