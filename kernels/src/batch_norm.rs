@@ -106,11 +106,22 @@ pub fn train_forward(x: &[f32], n: usize, c: usize, plane: usize, gamma: &[f32],
 #[allow(clippy::too_many_arguments)]
 pub fn train_backward(x: &[f32], dy: &[f32], n: usize, c: usize, plane: usize, gamma: &[f32], mean: &[f32], var: &[f32], eps: f64)
     -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut dx = dy.to_vec();
+    let (dgamma, dbeta) = train_backward_in_place(x, &mut dx, n, c, plane, gamma, mean, var, eps);
+    (dx, dgamma, dbeta)
+}
+
+/// [`train_backward`] writing dx over `dy` (the same bits): the autodiff node owns the output
+/// gradient, so the input gradient needs no buffer of its own.
+#[allow(clippy::too_many_arguments)]
+pub fn train_backward_in_place(x: &[f32], dy: &mut [f32], n: usize, c: usize, plane: usize, gamma: &[f32], mean: &[f32], var: &[f32], eps: f64)
+    -> (Vec<f32>, Vec<f32>) {
     let m = (n * plane).max(1) as f64;
     // Per channel: Σ dy and Σ (x - mean) dy.
+    let dy_read: &[f32] = dy;
     let sums: Vec<(f64, f64)> = (0..c).into_par_iter().map(|ch| {
         let mu = mean[ch] as f64;
-        planes(x, n, c, plane, ch).zip(planes(dy, n, c, plane, ch))
+        planes(x, n, c, plane, ch).zip(planes(dy_read, n, c, plane, ch))
             .map(|(a, g)| sum_and_dot(a, g, mu))
             .fold((0.0, 0.0), |acc, v| (acc.0 + v.0, acc.1 + v.1))
     }).collect();
@@ -121,17 +132,16 @@ pub fn train_backward(x: &[f32], dy: &[f32], n: usize, c: usize, plane: usize, g
         let k = dot * inv_std * inv_std / m;
         [mean[ch], k as f32, (s / m) as f32, (gamma[ch] as f64 * inv_std) as f32]
     }).collect();
-    let mut dx = vec![0.0f32; x.len()];
     let p = plane.max(1);
-    dx.par_chunks_mut(p).zip(x.par_chunks(p).zip(dy.par_chunks(p))).enumerate().for_each(|(idx, (out, (a, g)))| {
+    dy.par_chunks_mut(p).zip(x.par_chunks(p)).enumerate().for_each(|(idx, (g, a))| {
         let [mu, k, grad_mean, scale] = coef[idx % c];
-        for ((o, &xv), &gv) in out.iter_mut().zip(a).zip(g) {
-            *o = (gv - (xv - mu) * k - grad_mean) * scale;
+        for (gv, &xv) in g.iter_mut().zip(a) {
+            *gv = (*gv - (xv - mu) * k - grad_mean) * scale;
         }
     });
     let dgamma = (0..c).map(|ch| (sums[ch].1 / (var[ch] as f64 + eps).sqrt()) as f32).collect();
     let dbeta = sums.iter().map(|s| s.0 as f32).collect();
-    (dx, dgamma, dbeta)
+    (dgamma, dbeta)
 }
 
 #[cfg(test)]

@@ -83,12 +83,24 @@ impl Backward<Flex, 3> for FastBatchNormBackward {
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
         let [node_x, node_gamma, node_beta] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node);
+        let mut grad = grads.consume::<Flex>(&ops.node);
         let (x, gamma, mean, var, epsilon) = ops.state;
         let (n, c, plane) = dims(&x);
-        let (dx, dgamma, dbeta) = kernel::train_backward(&values(&x), &values(&grad), n, c, plane, &values(&gamma), &values(&mean), &values(&var), epsilon);
+        let (xs, gs, ms, vs) = (values(&x), values(&gamma), values(&mean), values(&var));
+        // The output gradient is ours: when it owns its whole buffer, dx is written over it.
+        let whole = grad.as_slice::<f32>().map(|s| s.len()) == Some(grad.storage::<f32>().len());
+        let (dx, dgamma, dbeta) = match grad.try_storage_mut::<f32>().filter(|_| whole) {
+            Some(dy) => {
+                let (dgamma, dbeta) = kernel::train_backward_in_place(&xs, dy, n, c, plane, &gs, &ms, &vs, epsilon);
+                (grad, dgamma, dbeta)
+            }
+            None => {
+                let (dx, dgamma, dbeta) = kernel::train_backward(&xs, &values(&grad), n, c, plane, &gs, &ms, &vs, epsilon);
+                (flex(dx, x.layout().shape().to_vec()), dgamma, dbeta)
+            }
+        };
         if let Some(node) = node_x {
-            grads.register::<Flex>(node.id, flex(dx, x.layout().shape().to_vec()));
+            grads.register::<Flex>(node.id, dx);
         }
         if let Some(node) = node_gamma {
             grads.register::<Flex>(node.id, flex(dgamma, vec![c]));
