@@ -241,8 +241,8 @@ impl PaddedRow {
 
 /// One input row split by column phase for a column stride s: phase q holds columns q, q + s,
 /// q + 2s, ..., the phases one after another. The inputs of consecutive output columns (s
-/// apart) are then consecutive, and the planes copy them as slices. At s = 1 the split row is
-/// the row itself.
+/// apart) are then consecutive: the fold sums each kernel column's run into them, and the stem's
+/// max pooling compares them as slices. At s = 1 the split row is the row itself.
 #[derive(Debug, Clone)]
 pub(crate) struct Phases {
     stride: usize,
@@ -482,7 +482,6 @@ mod tests {
         assert!(Geometry::new(1, 1, 2, 2, 1, 7, 7, [1, 1], [1, 1]).is_none());
         assert_eq!(Geometry::new(2, 3, 64, 64, 32, 7, 7, [2, 2], [3, 3]).map(|g| (g.ho, g.wo)), Some((32, 32)));
     }
-
 
     /// y, dx and dW by the definition of the convolution, one product at a time (f64 sums).
     fn naive(x: &[f32], w: &[f32], dy: &[f32], g: &Geometry) -> (Vec<f32>, Vec<f32>, Vec<f32>) {

@@ -280,7 +280,6 @@ mod tests {
     use super::*;
     use crate::test_values::values;
 
-
     fn naive(a: &View<'_>, b: &View<'_>) -> Vec<f64> {
         let mut c = vec![0.0f64; a.rows * b.cols];
         for i in 0..a.rows {

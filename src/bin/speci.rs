@@ -1,5 +1,10 @@
 //! The `speci` command line: one subcommand per job (README.md lists them).
 
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use speci::config::{default_configs_dir, Ablation, CKk, ResolvedConfig};
+use std::path::PathBuf;
+
 /// mimalloc, so that the tensors' large buffers are reused instead of mapped, faulted in and
 /// zeroed anew each time (see [`keep_freed_memory`]).
 #[global_allocator]
@@ -22,11 +27,6 @@ fn keep_freed_memory() {
         }
     }
 }
-
-use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
-use speci::config::{default_configs_dir, Ablation, CKk, ResolvedConfig};
-use std::path::PathBuf;
 
 #[derive(Parser)]
 #[command(name = "speci", version, about = "SPECI continual imitation learning, in Rust")]
@@ -414,7 +414,6 @@ fn report(args: ReportArgs) -> Result<()> {
     Ok(())
 }
 
-/// `speci parity`: the full live set, one progress bar, the per-layer table, the report.
 /// Print the per-layer table of `records`, write `report` to `out`, fail when any is out of tolerance.
 fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: usize, report: &str, out: &std::path::Path) -> Result<()> {
     use speci::model::parity;
@@ -451,6 +450,7 @@ fn parity_golden(args: &ParityArgs) -> Result<()> {
     finish_parity(&records, names.len(), args.depth, &report, &out)
 }
 
+/// `speci parity`: the full live set, one progress bar, the per-layer table, the report.
 #[cfg(feature = "python")]
 fn parity(args: ParityArgs) -> Result<()> {
     use speci::model::parity;

@@ -1041,6 +1041,16 @@ fn case_summary(records: &[Record]) -> Vec<CaseSummary> {
     out
 }
 
+/// The per-case summary table of both reports.
+fn case_table(records: &[Record]) -> String {
+    let mut out = String::from("| case | tensors | worst forward max abs | worst gradient max abs | worst error / bound | pass |\n|---|---:|---:|---:|---:|:---:|\n");
+    for s in case_summary(records) {
+        out.push_str(&format!("| {} | {} | {:.2e} | {:.2e} | {:.3} | {} |\n", s.case, s.tensors, s.forward, s.grad, s.margin,
+            if s.pass { "yes" } else { "**NO**" }));
+    }
+    out
+}
+
 /// The Markdown report `speci parity` writes: the command that made it, the tolerances, a
 /// summary per case and the per-layer table.
 pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], depth: usize) -> String {
@@ -1063,12 +1073,8 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
         rounding differences grow over the 20 steps (Adam divides by sqrt(v), and the official prompts' gradients \
         are never zeroed, as in the authors' code), as in the golden case train_official_task0.\n\n");
     md.push_str("## Per case\n\n`worst error / bound`: the closest call of the case (training series: relative error / \
-        tolerance); it passes at <= 1.\n\n\
-        | case | tensors | worst forward max abs | worst gradient max abs | worst error / bound | pass |\n|---|---:|---:|---:|---:|:---:|\n");
-    for s in case_summary(records) {
-        md.push_str(&format!("| {} | {} | {:.2e} | {:.2e} | {:.3} | {} |\n", s.case, s.tensors, s.forward, s.grad, s.margin,
-            if s.pass { "yes" } else { "**NO**" }));
-    }
+        tolerance); it passes at <= 1.\n\n");
+    md.push_str(&case_table(records));
     md.push_str(&format!("\n## Per layer\n\nRecords grouped by case and layer (module path up to {depth} components).\n\n"));
     md.push_str(&markdown_table(&layer_rows(records, depth)));
     md
@@ -1106,11 +1112,8 @@ pub fn golden_report(command: &str, device: &str, records: &[Record], depth: usi
         reference_py/speci_ref/golden.py). Same tolerances as `cargo test` and the live report: forward max abs <= \
         {FORWARD_TOL:e} x max(1, max |torch|), gradients and trained parameters {GRAD_TOL:e}, training series \
         {TRAIN_REL_TOL:e} relative per step.\n\n**{} tensors compared, {failed} out of tolerance.**\n\n", records.len()));
-    md.push_str("## Per case\n\n| case | tensors | worst forward max abs | worst gradient max abs | worst error / bound | pass |\n|---|---:|---:|---:|---:|:---:|\n");
-    for s in case_summary(records) {
-        md.push_str(&format!("| {} | {} | {:.2e} | {:.2e} | {:.3} | {} |\n", s.case, s.tensors, s.forward, s.grad, s.margin,
-            if s.pass { "yes" } else { "**NO**" }));
-    }
+    md.push_str("## Per case\n\n");
+    md.push_str(&case_table(records));
     md.push_str(&format!("\n## Per layer\n\nModule paths up to {depth} components.\n\n"));
     md.push_str(&markdown_table(&layer_rows(records, depth)));
     md

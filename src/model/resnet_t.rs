@@ -13,7 +13,7 @@ use crate::model::speci::{LatentQueue, ACTION_DIM, PE_BASE};
 use crate::model::state::{to_vec_f32, VarBuilder};
 use crate::model::ModelError;
 use burn::module::Module;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Bool, Tensor, TensorData};
 
 #[derive(Module, Debug)]
 pub struct ResnetTPolicy {
@@ -41,10 +41,8 @@ pub(crate) fn pe_buffer(vb: &VarBuilder, e: usize) -> Tensor<1> {
 /// tokens (B, T, M, E) + PE -> block-causal decoder -> (decoder output (B, T*M, E), slot-0 features (B, T, E)).
 pub(crate) fn decode_plain(dec: &ActionDecoder, inv_freq: &Tensor<1>, tokens: Tensor<4>, train: bool) -> (Tensor<3>, Tensor<3>) {
     let [b, t, m, e] = tokens.dims();
-    let device = tokens.device();
-    let pe = position_encoding(&to_vec_f32(inv_freq), t, &device).reshape([1, t, 1, e]);
-    let mask = block_causal_mask(t, m).to_tensor(&device);
-    let out = dec.forward((tokens + pe).reshape([b, t * m, e]), Some(&mask), None, train);
+    let (x, mask) = positioned(inv_freq, tokens);
+    let out = dec.forward(x, Some(&mask), None, train);
     let h = out.clone().reshape([b, t, m, e]).narrow(2, 0, 1).reshape([b, t, e]);
     (out, h)
 }
@@ -52,11 +50,17 @@ pub(crate) fn decode_plain(dec: &ActionDecoder, inv_freq: &Tensor<1>, tokens: Te
 /// Eval mode, [`decode_plain`]'s `h` at the newest step alone (B, 1, E), through
 /// [`ActionDecoder::forward_row`].
 pub(crate) fn decode_plain_newest(dec: &ActionDecoder, inv_freq: &Tensor<1>, tokens: Tensor<4>) -> Tensor<3> {
+    let [_, t, m, _] = tokens.dims();
+    let (x, mask) = positioned(inv_freq, tokens);
+    dec.forward_row(x, &mask, None, (t - 1) * m)
+}
+
+/// tokens (B, T, M, E) + the position encoding, flattened to (B, T·M, E), and the block-causal mask.
+fn positioned(inv_freq: &Tensor<1>, tokens: Tensor<4>) -> (Tensor<3>, Tensor<2, Bool>) {
     let [b, t, m, e] = tokens.dims();
     let device = tokens.device();
     let pe = position_encoding(&to_vec_f32(inv_freq), t, &device).reshape([1, t, 1, e]);
-    let mask = block_causal_mask(t, m).to_tensor(&device);
-    dec.forward_row((tokens + pe).reshape([b, t * m, e]), &mask, None, (t - 1) * m)
+    ((tokens + pe).reshape([b, t * m, e]), block_causal_mask(t, m).to_tensor(&device))
 }
 
 /// The head at the newest step of `h` (B, t, E): (B, K, A) / (B, K).

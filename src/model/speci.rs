@@ -16,7 +16,7 @@ use crate::model::layers::{block_causal_mask, gmm_nll, inv_freq, position_encodi
 use crate::model::mode_approx::ModeApprox;
 use crate::model::state::{to_vec_f32, StateDict, VarBuilder};
 use burn::module::Module;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 /// Tokens per step: [lang, joint, gripper, agentview, eye_in_hand].
 pub const TOKENS_PER_STEP: usize = 5;
@@ -146,8 +146,7 @@ impl SpeciPolicy {
         let [b, t, m, e] = tokens.dims();
         let (first, pe, prompt_loss, alphas) = self.first_stage(tokens, train);
         let action = self.action.as_ref().map(|dec| {
-            let x = (first.clone().reshape([b, t, m, e]) + pe).reshape([b, t * m, e]);
-            let mask = block_causal_mask(t, m).to_tensor(&first.device());
+            let (x, mask) = action_input(&first, pe, t, m);
             dec.forward(x, Some(&mask), self.ma.as_ref(), train)
         });
         let last = action.clone().unwrap_or_else(|| first.clone());
@@ -159,13 +158,12 @@ impl SpeciPolicy {
     /// step, with the action decoder's last layer run for that one token
     /// ([`ActionDecoder::forward_row`]).
     fn decode_newest(&self, tokens: Tensor<4>) -> Tensor<3> {
-        let [b, t, m, e] = tokens.dims();
+        let [_, t, m, _] = tokens.dims();
         let (first, pe, _, _) = self.first_stage(tokens, false);
         let newest = (t - 1) * m;
         match &self.action {
             Some(dec) => {
-                let x = (first.clone().reshape([b, t, m, e]) + pe).reshape([b, t * m, e]);
-                let mask = block_causal_mask(t, m).to_tensor(&first.device());
+                let (x, mask) = action_input(&first, pe, t, m);
                 dec.forward_row(x, &mask, self.ma.as_ref(), newest)
             }
             None => first.narrow(1, newest, 1),
@@ -204,6 +202,14 @@ impl SpeciPolicy {
         let nll = gmm_nll(&out.head, actions);
         (nll.clone() + out.prompt_loss.clone(), nll)
     }
+}
+
+/// The action decoder's input: the first decoder's output (B, T·M, E) with the position
+/// encoding (1, T, 1, E) added again, and the block-causal mask over T steps of M tokens.
+fn action_input(first: &Tensor<3>, pe: Tensor<4>, t: usize, m: usize) -> (Tensor<3>, Tensor<2, Bool>) {
+    let [b, _, e] = first.dims();
+    let x = (first.clone().reshape([b, t, m, e]) + pe).reshape([b, t * m, e]);
+    (x, block_causal_mask(t, m).to_tensor(&first.device()))
 }
 
 /// Which variant preset a SPECI state dict was saved from, judged by its mode-approximation
