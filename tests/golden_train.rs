@@ -4,9 +4,13 @@
 //!
 //! Tolerances: loss and gradient norm <= 1e-4 relative per step (issue 5, item 3). Final
 //! parameters: 1e-4 at unit scale, the gradient bound, since each step moves a parameter by an
-//! Adam-normalised function of its gradient. Measured: `paper` agrees to <= 2e-6 throughout; in
-//! `official` the f32 rounding differences grow after ~15 steps (grad norm up to 6e-5 relative at
-//! step 17, loss 3e-6): Adam divides by sqrt(v), which amplifies differences in small gradients,
+//! Adam-normalised function of its gradient. Each record that misses PyTorch's f32 run is judged
+//! against the reference's float64 run of the same steps (`exact.*`): it passes when Rust is within
+//! the bound of it, or no further from it than PyTorch's f32 run is (`ExactCheck`).
+//!
+//! Measured at the golden seed: `paper` agrees to <= 5e-6 throughout. In `official` PyTorch's f32
+//! run drifts from the float64 one after ~15 steps (grad norm 5.8e-5 relative, CP_U 1.3e-5), Rust
+//! stays within 1e-6 of it: Adam divides by sqrt(v), which amplifies rounding in small gradients,
 //! and the official prompts' gradients are summed over steps (never zeroed, as in the code).
 
 mod golden_support;
@@ -24,6 +28,8 @@ fn train_case(variant: &str, tasks: usize) {
     let case = check_golden(&name);
     let finals = case.records.iter().filter(|r| r.name.starts_with("output.final.")).count();
     assert_eq!(finals, 4, "{name}: tracked parameters");
+    let against_exact = case.records.iter().filter(|r| r.exact.is_some()).count();
+    assert_eq!(against_exact, 6, "{name}: loss, grad norm and the 4 parameters against the float64 run");
 }
 
 #[test]

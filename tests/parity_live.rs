@@ -6,7 +6,8 @@
 //!
 //! Tolerances (stated once, in src/model/parity.rs, the same for every layer): forward max-abs
 //! <= 1e-5 and gradients <= 1e-4 at unit scale; training loss and grad norm <= 1e-4 relative per
-//! step; masks exact. Few proptest cases (CI budget); `speci parity` runs the full set.
+//! step, a record that misses PyTorch's f32 run judged against its float64 run (`ExactCheck`);
+//! masks exact. Few proptest cases (CI budget); `speci parity` runs the full set.
 #![cfg(feature = "python")]
 
 use proptest::prelude::*;
@@ -123,12 +124,16 @@ fn rust_initialised_weights_load_into_reference() {
 }
 
 /// 20 AdamW steps from the same init and data: loss and grad norm per step (<= 1e-4 relative)
-/// and the tracked parameters, both variants.
+/// and the tracked parameters, both variants, each also against the reference's float64 run.
 #[test]
 fn twenty_adamw_steps_match_reference() {
     for (variant, tasks) in [("paper", 1), ("official", 0)] {
         let args = json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": 11, "batch": 2});
-        check(live_case(&format!("train_{variant}_task{tasks}"), &args, &StateDict::default())).unwrap();
+        let mut case = live_case(&format!("train_{variant}_task{tasks}"), &args, &StateDict::default()).unwrap();
+        run(&mut case).unwrap();
+        assert_eq!(case.records.iter().filter(|r| r.exact.is_some()).count(), 6, "{variant}: every training record has its float64 check");
+        let failures: Vec<String> = case.failures().iter().map(|r| format!("{}: {r:?}", r.name)).collect();
+        assert!(failures.is_empty(), "{variant}: {failures:?}");
     }
 }
 

@@ -357,38 +357,65 @@ TRAIN_STEPS = 20
 TRACKED = ("CP_U.weight", "prompt.e_p_0", "policy_head.logits_layer.weight", "encoders.0.resnet18_base.0.weight")
 
 
-def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, seed: int = SEED,
-                  batch_size: int = 2, init_state: dict[str, torch.Tensor] | None = None) -> Case:
-    """20 AdamW steps (train.py settings, lr 1e-3 so parameters visibly move) on two alternating batches.
-
-    The initial state dict is the one stored in `init_case` (same config, seed and expansions),
-    or `init_state` (loaded strictly) when given.
-    """
+def _train(policy, batches: list[dict], dtype: torch.dtype) -> tuple[list[float], list[float]]:
+    """TRAIN_STEPS steps (train.py settings, lr 1e-3) on `batches` in turn, in `dtype`: per-step
+    loss and pre-clipping gradient norm."""
     from .train import make_optimizer, train_step
-    policy = expanded_policy(cfg, seed, tasks)
-    if init_state is not None:
-        policy.load_state_dict(init_state, strict=True)
-    case = Case(name, f"{TRAIN_STEPS} AdamW steps of the whole tiny SPECI ({cfg.variant}) after {tasks} expansions: "
-                "loss and pre-clipping grad norm per step, final values of tracked parameters", cfg, seed)
-    case.extra = {"init_case": init_case, "steps": TRAIN_STEPS, "lr": 1e-3, "tasks_expanded": tasks,
-                  "batch_order": "batch0, batch1, batch0, ..."}
-    g = torch.Generator().manual_seed(seed + 23)
-    batches = [make_batch(cfg, batch_size, g) for _ in range(2)]
     opt = make_optimizer(policy, lr=1e-3)
     losses, norms = [], []
     for step in range(TRAIN_STEPS):
         raw = batches[step % 2]
-        obs = {cam: u8.float() / 255.0 for cam, u8 in raw["obs_u8"].items()}
-        obs.update(joint_states=raw["joint_states"], gripper_states=raw["gripper_states"])
-        loss, norm = train_step(policy, opt, {"obs": obs, "task_emb": raw["task_emb"], "actions": raw["actions"]})
+        obs = {cam: u8.to(dtype) / 255.0 for cam, u8 in raw["obs_u8"].items()}
+        obs.update(joint_states=raw["joint_states"].to(dtype), gripper_states=raw["gripper_states"].to(dtype))
+        loss, norm = train_step(policy, opt, {"obs": obs, "task_emb": raw["task_emb"].to(dtype), "actions": raw["actions"].to(dtype)})
         losses.append(loss)
         norms.append(norm)
+    return losses, norms
+
+
+def _exact_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
+    """The same steps in float64 (tensors created inside the model too): the exact trajectory
+    up to f64 rounding, rounded to f32 for storage. It arbitrates the training comparison
+    (src/model/parity.rs, `Case::check_training`): 20 Adam steps amplify f32 rounding wherever a
+    gradient element is mostly cancellation (Adam divides by sqrt(v)), so at some seeds PyTorch's
+    own f32 run is 1e-4..1e-3 off this one (stem conv weights; the official gradient norm)."""
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        losses, norms = _train(policy.double(), batches, torch.float64)
+    finally:
+        torch.set_default_dtype(previous)
+    sd = policy.state_dict()
+    return {"losses": torch.tensor(losses).float(), "grad_norms": torch.tensor(norms).float(),
+            **{f"final.{k}": sd[k].float() for k in TRACKED}}
+
+
+def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, seed: int = SEED,
+                  batch_size: int = 2, init_state: dict[str, torch.Tensor] | None = None) -> Case:
+    """20 AdamW steps (train.py settings, lr 1e-3 so parameters visibly move) on two alternating
+    batches, in f32 (`output.*`) and, from the same start, in f64 (`exact.*`, see `_exact_run`).
+
+    The initial state dict is the one stored in `init_case` (same config, seed and expansions),
+    or `init_state` (loaded strictly) when given.
+    """
+    policy = expanded_policy(cfg, seed, tasks)
+    if init_state is not None:
+        policy.load_state_dict(init_state, strict=True)
+    start = copy.deepcopy(policy)
+    case = Case(name, f"{TRAIN_STEPS} AdamW steps of the whole tiny SPECI ({cfg.variant}) after {tasks} expansions: "
+                "loss and pre-clipping grad norm per step, final values of tracked parameters; the same in float64", cfg, seed)
+    case.extra = {"init_case": init_case, "steps": TRAIN_STEPS, "lr": 1e-3, "tasks_expanded": tasks,
+                  "batch_order": "batch0, batch1, batch0, ..."}
+    g = torch.Generator().manual_seed(seed + 23)
+    batches = [make_batch(cfg, batch_size, g) for _ in range(2)]
+    losses, norms = _train(policy, batches, torch.float32)
     for i, raw in enumerate(batches):
         case.put(f"input.batch{i}.", {**{f"{c}_u8": u for c, u in raw["obs_u8"].items()},
                                       **{k: raw[k] for k in ("joint_states", "gripper_states", "task_emb", "actions")}})
     sd = policy.state_dict()
     case.put("output.", {"losses": torch.tensor(losses), "grad_norms": torch.tensor(norms),
                          **{f"final.{k}": sd[k] for k in TRACKED}})
+    case.put("exact.", _exact_run(start, batches))
     return case
 
 

@@ -83,3 +83,18 @@ def test_the_kink_probe_leaves_a_training_policy_as_it_was(variant):
     (plain, plain_state), (probed, probed_state) = run(False), run(True)
     assert plain == probed, "the probe changed the next forward (RNG or BatchNorm statistics)"
     assert plain_state.keys() == probed_state.keys() and all(torch.equal(plain_state[k], probed_state[k]) for k in plain_state)
+
+
+def test_the_train_case_has_its_float64_trajectory():
+    """`exact.*` mirrors the f32 outputs, comes from a float64 run of the same steps (close to,
+    not equal to, the f32 values), and leaves torch's default dtype as it was."""
+    tensors, _ = live.case({"kind": "train", "seed": 5, "batch": 1, "variant": "paper"}, {})
+    outputs = {k[len("output."):] for k in tensors if k.startswith("output.")}
+    exact = {k[len("exact."):] for k in tensors if k.startswith("exact.")}
+    assert exact == outputs and {"losses", "grad_norms"} <= exact
+    assert torch.get_default_dtype() == torch.float32
+    for k in exact:
+        f32, f64 = tensors[f"output.{k}"], tensors[f"exact.{k}"]
+        assert f64.dtype == torch.float32 and f64.shape == f32.shape, k
+        assert torch.allclose(f32, f64, rtol=1e-3, atol=1e-3), k
+    assert not torch.equal(tensors["output.losses"], tensors["exact.losses"]), "the exact run must not be the f32 one"

@@ -421,7 +421,7 @@ fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: 
     println!("{:<26} {:<52} {:>4} {:>10} {:>10} {:>9}  pass", "case", "layer", "n", "max abs", "max rel", "tolerance");
     for r in &rows {
         println!("{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}", r.case, r.layer, r.tensors, r.max_abs, r.max_rel, r.tolerance,
-            if r.pass { "yes" } else { "NO" });
+            r.verdict());
     }
     parity::write_atomic(out, report).with_context(|| format!("writing {}", out.display()))?;
     let failed = records.iter().filter(|r| !r.pass).count();

@@ -58,6 +58,57 @@ pub struct Record {
     /// The absolute bound applied: tolerance x max(1, max |torch|) (training: = tolerance).
     pub bound: f64,
     pub pass: bool,
+    /// Training records: the distances to the reference's float64 run of the same steps.
+    pub exact: Option<ExactCheck>,
+}
+
+/// A training record against the exact trajectory (the reference's float64 run, `exact.*`), in
+/// the record's own measure: relative per step for the loss and gradient-norm series, max abs
+/// for trained parameters. It passes a record the direct comparison fails when Rust is within
+/// the tolerance of the exact values, or no further from them than PyTorch's own f32 run.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct ExactCheck {
+    /// Rust's f32 run against the exact trajectory.
+    pub rust: f64,
+    /// PyTorch's f32 run (the case's `output.*`) against the exact trajectory.
+    pub reference: f64,
+    /// The bound in the same measure: the tolerance (series) or tolerance x max(1, max |exact|).
+    pub bound: f64,
+}
+
+impl ExactCheck {
+    /// Rust is within the bound of the exact values, or at least as close to them as PyTorch.
+    pub fn pass(&self) -> bool {
+        self.rust <= self.bound.max(self.reference)
+    }
+}
+
+impl Record {
+    fn is_series(&self) -> bool {
+        self.name == "output.losses" || self.name == "output.grad_norms"
+    }
+
+    /// The direct comparison's error over its bound (<= 1: within tolerance of PyTorch).
+    fn direct_ratio(&self) -> f64 {
+        if self.is_series() { ratio(self.max_rel, self.tolerance) } else { ratio(self.max_abs, self.bound) }
+    }
+
+    /// Passed through the exact trajectory, not the direct comparison.
+    pub fn decided_by_exact(&self) -> bool {
+        self.pass && self.exact.is_some() && self.direct_ratio() > 1.0
+    }
+
+    /// The error over what it was allowed, in the measure that decided `pass` (<= 1: pass).
+    pub fn margin(&self) -> f64 {
+        match self.exact {
+            Some(e) if self.direct_ratio() > 1.0 => ratio(e.rust, e.bound.max(e.reference)),
+            _ => self.direct_ratio(),
+        }
+    }
+}
+
+fn ratio(err: f64, bound: f64) -> f64 {
+    if bound > 0.0 { err / bound } else if err > 0.0 { f64::INFINITY } else { 0.0 }
 }
 
 /// A case that cannot be compared at all (as opposed to one that compares and fails).
@@ -205,23 +256,53 @@ impl Case {
         let (err, scale) = max_abs_diff(&got.to_f32(), &want.to_f32());
         let bound = tol * scale.max(1.0);
         let max_rel = if scale > 0.0 { err / scale } else { err };
-        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: err, max_rel, tolerance: tol, bound, pass: err <= bound });
+        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: err, max_rel, tolerance: tol, bound, pass: err <= bound, exact: None });
         Ok(())
     }
 
     /// A per-step series (training losses, gradient norms) against `key`: relative error per step.
     pub fn check_relative(&mut self, key: &str, got: &[f64], tol: f64) -> Result<(), ParityError> {
-        let want = self.host(key)?.to_f32();
+        let want: Vec<f64> = self.host(key)?.to_f32().into_iter().map(f64::from).collect();
         if want.len() != got.len() {
             return Err(self.fail(format!("`{key}`: Rust has {} steps, the reference {}", got.len(), want.len())));
         }
-        let (mut abs, mut rel) = (0.0f64, 0.0f64);
-        for (g, w) in got.iter().zip(&want) {
-            let e = (g - *w as f64).abs();
-            abs = abs.max(e);
-            rel = rel.max(e / (*w as f64).abs().max(1e-12));
+        let (abs, rel) = series_error(got, &want);
+        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: abs, max_rel: rel, tolerance: tol, bound: tol, pass: rel <= tol, exact: None });
+        Ok(())
+    }
+
+    /// A training series `output.<name>` (loss, gradient norm): relative per step, arbitrated by
+    /// the exact trajectory `exact.<name>` when the case has it (see [`ExactCheck`]).
+    pub fn check_training_series(&mut self, name: &str, got: &[f64], tol: f64) -> Result<(), ParityError> {
+        self.check_relative(&format!("output.{name}"), got, tol)?;
+        self.arbitrate(name, got, tol, true)
+    }
+
+    /// A trained parameter `output.<name>` at the gradient scale, arbitrated like the series.
+    pub fn check_training_tensor(&mut self, name: &str, got: &HostTensor, tol: f64) -> Result<(), ParityError> {
+        self.check_host(&format!("output.{name}"), got, tol)?;
+        let values: Vec<f64> = got.to_f32().into_iter().map(f64::from).collect();
+        self.arbitrate(name, &values, tol, false)
+    }
+
+    /// Add the exact-trajectory check to the record just pushed for `output.<name>`.
+    fn arbitrate(&mut self, name: &str, got: &[f64], tol: f64, relative: bool) -> Result<(), ParityError> {
+        let exact_key = format!("exact.{name}");
+        if !self.tensors.tensors.contains_key(&exact_key) {
+            return Ok(());
         }
-        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: abs, max_rel: rel, tolerance: tol, bound: tol, pass: rel <= tol });
+        let as_f64 = |k: &str| -> Result<Vec<f64>, ParityError> { Ok(self.host(k)?.to_f32().into_iter().map(f64::from).collect()) };
+        let (exact, reference) = (as_f64(&exact_key)?, as_f64(&format!("output.{name}"))?);
+        if exact.len() != reference.len() {
+            return Err(self.fail(format!("`{exact_key}` has {} values, `output.{name}` {}", exact.len(), reference.len())));
+        }
+        let distance = |a: &[f64]| if relative { series_error(a, &exact).1 } else { series_error(a, &exact).0 };
+        let scale = exact.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let bound = if relative { tol } else { tol * scale.max(1.0) };
+        let check = ExactCheck { rust: distance(got), reference: distance(&reference), bound };
+        let record = self.records.last_mut().expect("pushed by the caller");
+        record.pass |= check.pass();
+        record.exact = Some(check);
         Ok(())
     }
 
@@ -321,11 +402,15 @@ impl Case {
         self.check("output.loss", loss, FORWARD_TOL)
     }
 
-    /// `output.*` and `grad.*` tensors of the case no comparison covered (must be none).
+    /// `output.*`, `grad.*` and `exact.*` tensors of the case no comparison covered (must be none).
     pub fn unchecked(&self) -> Vec<String> {
         let checked: BTreeSet<&str> = self.records.iter().map(|r| r.name.as_str()).collect();
+        let arbitrated: BTreeSet<String> = self.records.iter().filter(|r| r.exact.is_some())
+            .map(|r| r.name.replacen("output.", "exact.", 1)).collect();
         self.tensors.tensors.keys()
-            .filter(|k| (k.starts_with("output.") || k.starts_with("grad.")) && !checked.contains(k.as_str()))
+            .filter(|k| if k.starts_with("exact.") { !arbitrated.contains(k.as_str()) } else {
+                (k.starts_with("output.") || k.starts_with("grad.")) && !checked.contains(k.as_str())
+            })
             .cloned()
             .collect()
     }
@@ -333,6 +418,14 @@ impl Case {
     pub fn failures(&self) -> Vec<&Record> {
         self.records.iter().filter(|r| !r.pass).collect()
     }
+}
+
+/// (max |got - want|, max |got - want| / |want|) over the steps of a series.
+pub fn series_error(got: &[f64], want: &[f64]) -> (f64, f64) {
+    got.iter().zip(want).fold((0.0f64, 0.0f64), |(abs, rel), (g, w)| {
+        let e = (g - w).abs();
+        (abs.max(e), rel.max(e / w.abs().max(1e-12)))
+    })
 }
 
 /// (max |a - b|, max |b|).
@@ -750,13 +843,13 @@ fn train(case: &mut Case) -> Result<(), ParityError> {
         policy = next;
         norms.push(norm);
     }
-    case.check_relative("output.losses", &losses, TRAIN_REL_TOL)?;
-    case.check_relative("output.grad_norms", &norms, TRAIN_REL_TOL)?;
+    case.check_training_series("losses", &losses, TRAIN_REL_TOL)?;
+    case.check_training_series("grad_norms", &norms, TRAIN_REL_TOL)?;
     let by_name = named_values(&policy, &table);
     let finals: Vec<String> = case.tensors.tensors.keys().filter_map(|k| k.strip_prefix("output.final.").map(str::to_owned)).collect();
     for key in finals {
         let got = by_name.get(&key).ok_or_else(|| case.fail(format!("no parameter `{key}`")))?.clone();
-        case.check_host(&format!("output.final.{key}"), &got, GRAD_TOL)?;
+        case.check_training_tensor(&format!("final.{key}"), &got, GRAD_TOL)?;
     }
     Ok(())
 }
@@ -822,6 +915,19 @@ pub struct LayerRow {
     pub max_rel: f64,
     pub tolerance: f64,
     pub pass: bool,
+    /// Some record passed through the exact (float64) trajectory, not the direct comparison.
+    pub by_exact: bool,
+}
+
+impl LayerRow {
+    /// `yes`, `yes (f64)` (passed through the exact trajectory) or `NO`.
+    pub fn verdict(&self) -> &'static str {
+        match (self.pass, self.by_exact) {
+            (true, false) => "yes",
+            (true, true) => "yes (f64)",
+            (false, _) => "NO",
+        }
+    }
 }
 
 /// The layer a record belongs to: its kind (forward, grad, grad input, bn stats, act step,
@@ -866,10 +972,12 @@ pub fn layer_rows(records: &[Record], depth: usize) -> Vec<LayerRow> {
                 row.max_abs = row.max_abs.max(r.max_abs);
                 row.max_rel = row.max_rel.max(r.max_rel);
                 row.pass &= r.pass;
+                row.by_exact |= r.decided_by_exact();
             }
             None => {
                 index.insert(key, rows.len());
-                rows.push(LayerRow { case: r.case.clone(), layer, tensors: 1, max_abs: r.max_abs, max_rel: r.max_rel, tolerance: r.tolerance, pass: r.pass });
+                rows.push(LayerRow { case: r.case.clone(), layer, tensors: 1, max_abs: r.max_abs, max_rel: r.max_rel, tolerance: r.tolerance,
+                    pass: r.pass, by_exact: r.decided_by_exact() });
             }
         }
     }
@@ -881,9 +989,39 @@ pub fn markdown_table(rows: &[LayerRow]) -> String {
     let mut out = String::from("| case | layer | tensors | max abs | max rel | tolerance | pass |\n|---|---|---:|---:|---:|---:|:---:|\n");
     for r in rows {
         out.push_str(&format!("| {} | {} | {} | {:.2e} | {:.2e} | {:.0e} | {} |\n", r.case, r.layer, r.tensors, r.max_abs, r.max_rel,
-            r.tolerance, if r.pass { "yes" } else { "**NO**" }));
+            r.tolerance, if r.pass { r.verdict() } else { "**NO**" }));
     }
     out
+}
+
+/// The training records against the exact trajectory: one row per series or trained parameter.
+pub fn exact_table(records: &[Record]) -> String {
+    let mut out = String::from("| case | output | rust vs torch | rust vs f64 | torch vs f64 | bound | pass | decided by |\n\
+        |---|---|---:|---:|---:|---:|:---:|---|\n");
+    for r in records {
+        let Some(e) = r.exact else { continue };
+        let direct = if r.is_series() { r.max_rel } else { r.max_abs };
+        let by = if r.decided_by_exact() { "f64" } else if r.pass { "torch" } else { "-" };
+        out.push_str(&format!("| {} | {} | {direct:.2e} | {:.2e} | {:.2e} | {:.0e} | {} | {by} |\n",
+            r.case, r.name.trim_start_matches("output."), e.rust, e.reference, e.bound, if r.pass { "yes" } else { "**NO**" }));
+    }
+    out
+}
+
+/// The report section on the training cases' exact trajectory (empty when no record has one).
+fn exact_section(records: &[Record]) -> String {
+    if records.iter().all(|r| r.exact.is_none()) {
+        return String::new();
+    }
+    let arbitrated = records.iter().filter(|r| r.decided_by_exact()).count();
+    format!("\n## Training against the exact trajectory\n\nThe reference also runs each training case's 20 steps in \
+        float64 from the same start (`exact.*`, reference_py/speci_ref/golden.py `_exact_run`). A training record passes \
+        when Rust is within tolerance of PyTorch's f32 run (`decided by` torch) or, failing that, when Rust is within \
+        the bound of the float64 run or no further from it than PyTorch's f32 run is (`decided by` f64): 20 Adam steps \
+        amplify f32 rounding wherever a gradient element is mostly cancellation (Adam divides by sqrt(v)), and at some \
+        seeds PyTorch's own f32 run is 1e-4..1e-3 away from the float64 one. Distances in each record's measure \
+        (series: max relative error per step; trained parameters: max abs, bound tolerance x max(1, max |f64|)). \
+        {arbitrated} record(s) decided by f64.\n\n{}", exact_table(records))
 }
 
 // -------------------------------------------------------------------------------------------
@@ -1033,9 +1171,7 @@ fn case_summary(records: &[Record]) -> Vec<CaseSummary> {
         let s = out.last_mut().expect("pushed above");
         s.tensors += 1;
         if r.name.starts_with("grad.") { s.grad = s.grad.max(r.max_abs) } else { s.forward = s.forward.max(r.max_abs) }
-        let series = r.name == "output.losses" || r.name == "output.grad_norms";
-        let ratio = if series { r.max_rel / r.tolerance } else if r.bound > 0.0 { r.max_abs / r.bound } else if r.max_abs > 0.0 { f64::INFINITY } else { 0.0 };
-        s.margin = s.margin.max(ratio);
+        s.margin = s.margin.max(r.margin());
         s.pass &= r.pass;
     }
     out
@@ -1071,10 +1207,12 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
     md.push_str("Known ties: torch's `topk` order among equal similarities is replayed in src/model/topk.rs \
         (`select_top_c_3_ties` duplicates a slot). Closest call: the `official` training gradient norm, whose f32 \
         rounding differences grow over the 20 steps (Adam divides by sqrt(v), and the official prompts' gradients \
-        are never zeroed, as in the authors' code), as in the golden case train_official_task0.\n\n");
+        are never zeroed, as in the authors' code); the float64 run (below) shows which side is off: at the default \
+        seed it is PyTorch's f32 run (5.8e-5 relative), Rust is 9e-7 from the float64 one.\n\n");
     md.push_str("## Per case\n\n`worst error / bound`: the closest call of the case (training series: relative error / \
         tolerance); it passes at <= 1.\n\n");
     md.push_str(&case_table(records));
+    md.push_str(&exact_section(records));
     md.push_str(&format!("\n## Per layer\n\nRecords grouped by case and layer (module path up to {depth} components).\n\n"));
     md.push_str(&markdown_table(&layer_rows(records, depth)));
     md
@@ -1114,6 +1252,7 @@ pub fn golden_report(command: &str, device: &str, records: &[Record], depth: usi
         {TRAIN_REL_TOL:e} relative per step.\n\n**{} tensors compared, {failed} out of tolerance.**\n\n", records.len()));
     md.push_str("## Per case\n\n");
     md.push_str(&case_table(records));
+    md.push_str(&exact_section(records));
     md.push_str(&format!("\n## Per layer\n\nModule paths up to {depth} components.\n\n"));
     md.push_str(&markdown_table(&layer_rows(records, depth)));
     md
@@ -1146,5 +1285,70 @@ mod tests {
         assert!(report.contains("device `flex`") && report.contains("0 out of tolerance"), "{report}");
         let missing = golden_case_names(Path::new("/nonexistent")).unwrap_err().to_string();
         assert!(missing.contains("manifest.json"), "{missing}");
+    }
+
+    /// A case holding a 3-step series `output.losses` (PyTorch's f32 run) and `exact.losses`.
+    fn series_case(reference: [f32; 3], exact: [f32; 3]) -> Case {
+        let mut tensors = StateDict::default();
+        tensors.tensors.insert("output.losses".into(), HostTensor::f32(vec![3], reference.to_vec()));
+        tensors.tensors.insert("exact.losses".into(), HostTensor::f32(vec![3], exact.to_vec()));
+        Case::new("train_test", tensors, None, serde_json::json!({}))
+    }
+
+    fn judged(reference: [f32; 3], exact: [f32; 3], rust: [f64; 3]) -> Record {
+        let mut case = series_case(reference, exact);
+        case.check_training_series("losses", &rust, TRAIN_REL_TOL).unwrap();
+        assert!(case.unchecked().is_empty(), "{:?}", case.unchecked());
+        case.records.pop().unwrap()
+    }
+
+    /// The training comparison: direct agreement with PyTorch's f32 run passes; otherwise Rust
+    /// passes only within the tolerance of the float64 run or no further from it than PyTorch.
+    #[test]
+    fn a_training_series_is_arbitrated_by_the_exact_trajectory() {
+        let exact = [2.0f32, 1.5, 1.0];
+        let off = |v: [f32; 3], rel: f32| v.map(|x| x * (1.0 + rel));
+        let as_f64 = |v: [f32; 3]| v.map(|x| x as f64);
+        // Rust = PyTorch: passes directly, whatever the exact run says.
+        let same = judged(off(exact, 1e-3), exact, as_f64(off(exact, 1e-3)));
+        assert!(same.pass && !same.decided_by_exact() && same.margin() < 1e-3, "{same:?}");
+        // PyTorch's f32 run is the one off the exact trajectory: Rust on it passes, through f64.
+        let torch_off = judged(off(exact, 1e-3), exact, as_f64(exact));
+        assert!(torch_off.pass && torch_off.decided_by_exact() && torch_off.margin() <= 1.0, "{torch_off:?}");
+        // Rust off the exact trajectory that PyTorch follows: fails.
+        let rust_off = judged(exact, exact, as_f64(off(exact, 1e-3)));
+        assert!(!rust_off.pass && rust_off.margin() > 1.0, "{rust_off:?}");
+        // Both off, on either side: Rust closer to the exact run than PyTorch passes, farther fails.
+        let closer = judged(off(exact, 5e-4), exact, as_f64(off(exact, -3e-4)));
+        assert!(closer.pass && closer.decided_by_exact(), "{closer:?}");
+        let farther = judged(off(exact, 2e-4), exact, as_f64(off(exact, -5e-4)));
+        assert!(!farther.pass, "{farther:?}");
+        let e = farther.exact.unwrap();
+        assert!((e.reference - 2e-4).abs() < 1e-6 && (e.rust - 5e-4).abs() < 1e-6 && e.bound == TRAIN_REL_TOL, "{e:?}");
+    }
+
+    /// An exact trajectory no record used is reported, like an uncompared output.
+    #[test]
+    fn an_unused_exact_trajectory_counts_as_unchecked() {
+        let mut case = series_case([1.0; 3], [1.0; 3]);
+        case.check_relative("output.losses", &[1.0; 3], TRAIN_REL_TOL).unwrap();
+        assert_eq!(case.unchecked(), vec!["exact.losses".to_string()]);
+    }
+
+    /// Trained parameters are judged at the gradient bound, scaled by max(1, max |exact|).
+    #[test]
+    fn a_trained_parameter_is_arbitrated_at_its_scale() {
+        let mut tensors = StateDict::default();
+        tensors.tensors.insert("output.final.w".into(), HostTensor::f32(vec![2], vec![0.5, 3.0 + 9e-4]));
+        tensors.tensors.insert("exact.final.w".into(), HostTensor::f32(vec![2], vec![0.5, 3.0]));
+        let mut case = Case::new("train_test", tensors, None, serde_json::json!({}));
+        case.check_training_tensor("final.w", &HostTensor::f32(vec![2], vec![0.5, 3.0 + 2e-4]), GRAD_TOL).unwrap();
+        let r = &case.records[0];
+        let e = r.exact.unwrap();
+        assert!((e.bound - 3.0 * GRAD_TOL).abs() < 1e-9, "{e:?}");
+        assert!(r.max_abs > r.bound && r.pass && r.decided_by_exact(), "7e-4 from PyTorch at bound 3e-4 fails directly, 2e-4 from f64 passes: {r:?}");
+        let rows = layer_rows(&case.records, 3);
+        assert_eq!(rows[0].verdict(), "yes (f64)");
+        assert!(exact_table(&case.records).contains("| f64 |"));
     }
 }
