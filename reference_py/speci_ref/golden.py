@@ -390,10 +390,20 @@ def _exact_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
             **{f"final.{k}": sd[k].float() for k in TRACKED}}
 
 
+def _control_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
+    """The same f32 steps with oneDNN off (PyTorch's native convolutions: another summation
+    order): how far PyTorch's f32 training is from itself, for `speci parity --seeds`."""
+    with torch.backends.mkldnn.flags(enabled=False):
+        losses, norms = _train(policy, batches, torch.float32)
+    sd = policy.state_dict()
+    return {"losses": torch.tensor(losses), "grad_norms": torch.tensor(norms), **{f"final.{k}": sd[k] for k in TRACKED}}
+
+
 def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, seed: int = SEED,
-                  batch_size: int = 2, init_state: dict[str, torch.Tensor] | None = None) -> Case:
+                  batch_size: int = 2, init_state: dict[str, torch.Tensor] | None = None, control: bool = False) -> Case:
     """20 AdamW steps (train.py settings, lr 1e-3 so parameters visibly move) on two alternating
-    batches, in f32 (`output.*`) and, from the same start, in f64 (`exact.*`, see `_exact_run`).
+    batches, in f32 (`output.*`) and, from the same start, in f64 (`exact.*`, see `_exact_run`);
+    with `control`, also in f32 without oneDNN (`control.*`, see `_control_run`).
 
     The initial state dict is the one stored in `init_case` (same config, seed and expansions),
     or `init_state` (loaded strictly) when given.
@@ -415,6 +425,8 @@ def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, se
     sd = policy.state_dict()
     case.put("output.", {"losses": torch.tensor(losses), "grad_norms": torch.tensor(norms),
                          **{f"final.{k}": sd[k] for k in TRACKED}})
+    if control:
+        case.put("control.", _control_run(copy.deepcopy(start), batches))
     case.put("exact.", _exact_run(start, batches))
     return case
 

@@ -10,7 +10,9 @@ files (``input.*``, ``param.*``, ``output.*``, ``input.cotangent.*``, ``grad.*``
   ``ortho_penalty``, ``gmm_head``;
 * whole policies: ``model`` (SPECI after ``tasks`` expansions, or a baseline), optionally from a
   state dict Rust initialised (``param.*`` in the tensors, loaded strictly);
-* ``train``: 20 AdamW steps of the whole SPECI, with the initial state dict (``param.*``) added.
+* ``train``: 20 AdamW steps of the whole SPECI, with the initial state dict (``param.*``) added;
+  the same steps in float64 (``exact.*``) and, with ``args["control"]``, in f32 without oneDNN
+  (``control.*``).
 
 Shapes come from ``args["size"]`` (overrides of the tiny preset, validated like a file) and the
 kind's own fields. Torch runs on one thread, as in golden.py, so the bits do not depend on the
@@ -224,7 +226,7 @@ def train(args: dict, tensors: dict) -> Case:
     tasks = args.get("tasks", 0)
     # One initial state dict for both the training and the case (Rust starts from `param.*`).
     init = {k: v.clone() for k, v in expanded_policy(cfg, args["seed"], tasks).state_dict().items()}
-    case = training_case("train", cfg, tasks, "<live>", args["seed"], args["batch"], init)
+    case = training_case("train", cfg, tasks, "<live>", args["seed"], args["batch"], init, bool(args.get("control")))
     case.put("param.", init)
     return case
 

@@ -98,3 +98,15 @@ def test_the_train_case_has_its_float64_trajectory():
         assert f64.dtype == torch.float32 and f64.shape == f32.shape, k
         assert torch.allclose(f32, f64, rtol=1e-3, atol=1e-3), k
     assert not torch.equal(tensors["output.losses"], tensors["exact.losses"]), "the exact run must not be the f32 one"
+
+
+def test_the_train_case_runs_the_control_only_when_asked():
+    """`control` adds PyTorch's f32 training without oneDNN (`control.*`) for every f32 output."""
+    args = {"kind": "train", "seed": 5, "batch": 1, "variant": "official"}
+    plain, _ = live.case(args, {})
+    assert not any(k.startswith("control.") for k in plain)
+    tensors, _ = live.case({**args, "control": True}, {})
+    outputs = {k[len("output."):] for k in tensors if k.startswith("output.")}
+    assert {k[len("control."):] for k in tensors if k.startswith("control.")} == outputs
+    assert all(torch.equal(tensors[k], plain[k]) for k in plain), "the control leaves the case's other tensors alone"
+    assert torch.backends.mkldnn.enabled, "oneDNN is back on afterwards"

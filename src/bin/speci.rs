@@ -129,10 +129,19 @@ struct ParityArgs {
     /// Seed of every case's weights and inputs.
     #[arg(long, default_value_t = 20261214)]
     seed: u64,
+    /// Run the full live set at each of these seeds instead (`1-20,312315`) and write a sweep
+    /// report (default reports/parity_seeds.md): per seed the records out of tolerance, and how
+    /// often each f32 run left the float64 one in the training cases.
+    #[arg(long, value_parser = |t: &str| speci::model::parity::parse_seeds(t).map(SeedList), conflicts_with_all = ["seed", "golden"])]
+    seeds: Option<SeedList>,
     /// Layers are module paths cut to this many components.
     #[arg(long, default_value_t = 3)]
     depth: usize,
 }
+
+/// The seeds of `speci parity --seeds` (one argument, so clap keeps it whole).
+#[derive(Clone)]
+struct SeedList(Vec<u64>);
 
 #[derive(Subcommand)]
 enum BenchCommand {
@@ -458,7 +467,10 @@ fn parity(args: ParityArgs) -> Result<()> {
         return parity_golden(&args);
     }
     anyhow::ensure!(args.device == "flex", "the live comparison runs on flex; another device needs --golden");
-    let suite = parity::live_suite(args.seed);
+    if let Some(SeedList(seeds)) = &args.seeds {
+        return parity_seeds(seeds, &args);
+    }
+    let suite = parity::live_suite(args.seed, false);
     let bar = indicatif::ProgressBar::new(suite.len() as u64)
         .with_style(indicatif::ProgressStyle::with_template("parity {bar:30} {pos}/{len} {msg}")?);
     let mut records = Vec::new();
@@ -472,6 +484,34 @@ fn parity(args: ParityArgs) -> Result<()> {
     let report = parity::markdown_report(&command_line(), &torch, &records, args.depth);
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports/parity.md"));
     finish_parity(&records, suite.len(), args.depth, &report, &out)
+}
+
+/// `speci parity --seeds`: the live set at every seed, one progress bar, the sweep report.
+#[cfg(feature = "python")]
+fn parity_seeds(seeds: &[u64], args: &ParityArgs) -> Result<()> {
+    use speci::model::parity;
+    let cases = parity::live_suite(0, true).len();
+    let bar = indicatif::ProgressBar::new((seeds.len() * cases) as u64)
+        .with_style(indicatif::ProgressStyle::with_template("parity sweep {bar:30} {pos}/{len} {msg}")?);
+    let mut runs = Vec::new();
+    for &seed in seeds {
+        let mut records = Vec::new();
+        for spec in parity::live_suite(seed, true) {
+            bar.set_message(format!("seed {seed} {}", spec.name));
+            records.extend(parity::run_live(&spec).with_context(|| format!("live parity case `{}` at seed {seed}", spec.name))?);
+            bar.inc(1);
+        }
+        runs.push(parity::SeedRun { seed, records });
+    }
+    bar.finish_and_clear();
+    let torch = speci::python::torch_version()?;
+    let report = parity::seeds_report(&command_line(), &torch, &runs);
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports/parity_seeds.md"));
+    parity::write_atomic(&out, &report).with_context(|| format!("writing {}", out.display()))?;
+    let failing: Vec<u64> = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).map(|r| r.seed).collect();
+    println!("{} seeds x {cases} cases, {} seeds with a record out of tolerance {failing:?}; report: {}", runs.len(), failing.len(), out.display());
+    anyhow::ensure!(failing.is_empty(), "seeds {failing:?} have records out of tolerance (see {})", out.display());
+    Ok(())
 }
 
 #[cfg(not(feature = "python"))]

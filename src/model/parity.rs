@@ -74,6 +74,20 @@ pub struct ExactCheck {
     pub reference: f64,
     /// The bound in the same measure: the tolerance (series) or tolerance x max(1, max |exact|).
     pub bound: f64,
+    /// PyTorch's f32 run without oneDNN (`control.*`, live cases asked for it), held to Rust's rule.
+    pub control: Option<ControlCheck>,
+}
+
+/// The control of a training record: PyTorch's own f32 training with its native convolutions
+/// (another summation order) judged by the rule Rust is judged by, so `speci parity --seeds`
+/// can say how often the comparison would fail PyTorch against itself.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct ControlCheck {
+    /// Against PyTorch's f32 run, in the direct comparison's measure.
+    pub direct: f64,
+    /// Against the float64 run.
+    pub exact: f64,
+    pub pass: bool,
 }
 
 impl ExactCheck {
@@ -299,7 +313,19 @@ impl Case {
         let distance = |a: &[f64]| if relative { series_error(a, &exact).1 } else { series_error(a, &exact).0 };
         let scale = exact.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let bound = if relative { tol } else { tol * scale.max(1.0) };
-        let check = ExactCheck { rust: distance(got), reference: distance(&reference), bound };
+        let mut check = ExactCheck { rust: distance(got), reference: distance(&reference), bound, control: None };
+        let direct_bound = self.records.last().expect("pushed by the caller").bound;
+        let control_key = format!("control.{name}");
+        if self.tensors.tensors.contains_key(&control_key) {
+            let control = as_f64(&control_key)?;
+            if control.len() != reference.len() {
+                return Err(self.fail(format!("`{control_key}` has {} values, `output.{name}` {}", control.len(), reference.len())));
+            }
+            let direct = if relative { series_error(&control, &reference).1 } else { series_error(&control, &reference).0 };
+            let exact = distance(&control);
+            let pass = direct <= direct_bound || ExactCheck { rust: exact, ..check }.pass();
+            check.control = Some(ControlCheck { direct, exact, pass });
+        }
         let record = self.records.last_mut().expect("pushed by the caller");
         record.pass |= check.pass();
         record.exact = Some(check);
@@ -402,13 +428,20 @@ impl Case {
         self.check("output.loss", loss, FORWARD_TOL)
     }
 
-    /// `output.*`, `grad.*` and `exact.*` tensors of the case no comparison covered (must be none).
+    /// `output.*`, `grad.*`, `exact.*` and `control.*` tensors of the case no comparison covered (must be none).
     pub fn unchecked(&self) -> Vec<String> {
         let checked: BTreeSet<&str> = self.records.iter().map(|r| r.name.as_str()).collect();
-        let arbitrated: BTreeSet<String> = self.records.iter().filter(|r| r.exact.is_some())
-            .map(|r| r.name.replacen("output.", "exact.", 1)).collect();
+        let mut arbitrated: BTreeSet<String> = BTreeSet::new();
+        for r in &self.records {
+            if let Some(e) = r.exact {
+                arbitrated.insert(r.name.replacen("output.", "exact.", 1));
+                if e.control.is_some() {
+                    arbitrated.insert(r.name.replacen("output.", "control.", 1));
+                }
+            }
+        }
         self.tensors.tensors.keys()
-            .filter(|k| if k.starts_with("exact.") { !arbitrated.contains(k.as_str()) } else {
+            .filter(|k| if k.starts_with("exact.") || k.starts_with("control.") { !arbitrated.contains(k.as_str()) } else {
                 (k.starts_with("output.") || k.starts_with("grad.")) && !checked.contains(k.as_str())
             })
             .cloned()
@@ -994,16 +1027,25 @@ pub fn markdown_table(rows: &[LayerRow]) -> String {
     out
 }
 
-/// The training records against the exact trajectory: one row per series or trained parameter.
+/// The training records against the exact trajectory: one row per series or trained parameter
+/// (with the control's columns when the records have one).
 pub fn exact_table(records: &[Record]) -> String {
-    let mut out = String::from("| case | output | rust vs torch | rust vs f64 | torch vs f64 | bound | pass | decided by |\n\
-        |---|---|---:|---:|---:|---:|:---:|---|\n");
+    let with_control = records.iter().any(|r| r.exact.is_some_and(|e| e.control.is_some()));
+    let mut out = String::from("| case | output | rust vs torch | rust vs f64 | torch vs f64 | bound | pass | decided by |");
+    out.push_str(if with_control { " control vs torch | control vs f64 | control pass |\n" } else { "\n" });
+    out.push_str("|---|---|---:|---:|---:|---:|:---:|---|");
+    out.push_str(if with_control { "---:|---:|:---:|\n" } else { "\n" });
     for r in records {
         let Some(e) = r.exact else { continue };
         let direct = if r.is_series() { r.max_rel } else { r.max_abs };
         let by = if r.decided_by_exact() { "f64" } else if r.pass { "torch" } else { "-" };
-        out.push_str(&format!("| {} | {} | {direct:.2e} | {:.2e} | {:.2e} | {:.0e} | {} | {by} |\n",
+        out.push_str(&format!("| {} | {} | {direct:.2e} | {:.2e} | {:.2e} | {:.0e} | {} | {by} |",
             r.case, r.name.trim_start_matches("output."), e.rust, e.reference, e.bound, if r.pass { "yes" } else { "**NO**" }));
+        match (with_control, e.control) {
+            (true, Some(c)) => out.push_str(&format!(" {:.2e} | {:.2e} | {} |\n", c.direct, c.exact, if c.pass { "yes" } else { "no" })),
+            (true, None) => out.push_str(" - | - | - |\n"),
+            (false, _) => out.push('\n'),
+        }
     }
     out
 }
@@ -1100,8 +1142,9 @@ pub struct LiveSpec {
 /// The full live set: every module (both mode-approximation forms and `none`, both prompt masks,
 /// top-C with and without ties), SPECI in both variants after 0, 1, 2 expansions, the three
 /// baselines, Rust-initialised SPECI (both variants) and baselines, and 20 AdamW steps of
-/// SPECI in both variants (paper also after one expansion), all from `seed`.
-pub fn live_suite(seed: u64) -> Vec<LiveSpec> {
+/// SPECI in both variants (paper also after one expansion), all from `seed`; with `control`, the
+/// training cases also run PyTorch's f32 training without oneDNN ([`ControlCheck`]).
+pub fn live_suite(seed: u64, control: bool) -> Vec<LiveSpec> {
     use serde_json::json;
     let mut out = Vec::new();
     let mut add = |name: String, args: serde_json::Value, rust_init: bool| out.push(LiveSpec { name, args, rust_init });
@@ -1137,7 +1180,7 @@ pub fn live_suite(seed: u64) -> Vec<LiveSpec> {
         add(format!("{policy}_rust_init"), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), true);
     }
     for (variant, tasks) in [("paper", 0), ("paper", 1), ("official", 0)] {
-        add(format!("train_{variant}_task{tasks}"), json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2}), false);
+        add(format!("train_{variant}_task{tasks}"), json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2, "control": control}), false);
     }
     out
 }
@@ -1185,6 +1228,87 @@ fn case_table(records: &[Record]) -> String {
             if s.pass { "yes" } else { "**NO**" }));
     }
     out
+}
+
+/// `1-20,312315`: seeds and inclusive ranges, comma-separated, each seed once.
+pub fn parse_seeds(text: &str) -> Result<Vec<u64>, String> {
+    let number = |t: &str| t.trim().parse::<u64>().map_err(|_| format!("`{t}` is not a seed (a non-negative integer)"));
+    let mut seeds = Vec::new();
+    for part in text.split(',') {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b) = (number(a)?, number(b)?);
+                if a > b || b - a >= 10_000 {
+                    return Err(format!("`{part}`: expected a range `low-high` with low <= high, at most 10000 seeds"));
+                }
+                seeds.extend(a..=b);
+            }
+            None => seeds.push(number(part)?),
+        }
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(twice) = seeds.iter().find(|s| !seen.insert(**s)) {
+        return Err(format!("seed {twice} is listed twice"));
+    }
+    Ok(seeds)
+}
+
+/// The records of the live set at one seed (`speci parity --seeds`).
+pub struct SeedRun {
+    pub seed: u64,
+    pub records: Vec<Record>,
+}
+
+/// The report of `speci parity --seeds`: per seed what is out of tolerance, and for the training
+/// records how often PyTorch's and Rust's f32 runs each end beyond the bound of the float64 run.
+pub fn seeds_report(command: &str, torch_version: &str, runs: &[SeedRun]) -> String {
+    let failing = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).count();
+    let training: Vec<(u64, &Record, ExactCheck)> = runs.iter()
+        .flat_map(|r| r.records.iter().filter_map(move |x| x.exact.map(|e| (r.seed, x, e)))).collect();
+    let beyond = |f: fn(&ExactCheck) -> f64| training.iter().filter(|(_, _, e)| f(e) > e.bound).count();
+    let (torch_off, rust_off) = (beyond(|e| e.reference), beyond(|e| e.rust));
+    let both_off = training.iter().filter(|(_, _, e)| e.reference > e.bound && e.rust > e.bound).count();
+    let by_exact = training.iter().filter(|(_, r, _)| r.decided_by_exact()).count();
+    let controls: Vec<(u64, ControlCheck)> = training.iter().filter_map(|(seed, _, e)| e.control.map(|c| (*seed, c))).collect();
+    let control_failed: BTreeSet<u64> = controls.iter().filter(|(_, c)| !c.pass).map(|(s, _)| *s).collect();
+    let control_off = controls.iter().filter(|(_, c)| !c.pass).count();
+    let rust_failed: BTreeSet<u64> = training.iter().filter(|(_, r, _)| !r.pass).map(|(s, _, _)| *s).collect();
+    let rust_failed_records = training.iter().filter(|(_, r, _)| !r.pass).count();
+    let mut md = String::from("# Live parity across seeds\n\n");
+    md.push_str(&format!("Generated by `{command}` (torch {torch_version}, one torch thread; src/model/parity.rs). Each seed runs \
+        the full live set of `speci parity --seed S` with the same tolerances.\n\n"));
+    md.push_str(&format!("**{} seeds, {failing} with a record out of tolerance.** Training records (loss and grad-norm series, \
+        tracked parameters; {} in all): PyTorch's f32 run ends beyond the bound of the float64 run in {torch_off}, Rust's in \
+        {rust_off}, both in {both_off}; {by_exact} passed through the float64 run (`yes (f64)`).\n\n", runs.len(), training.len()));
+    if !controls.is_empty() {
+        md.push_str(&format!("Control: PyTorch's own f32 training with oneDNN off (its native convolutions, another summation order), \
+            judged by the rule Rust is judged by, fails {control_off} of {} training records, at {} of the seeds {:?}; Rust \
+            fails {rust_failed_records}, at {} seeds {:?}. That is the rate this comparison gives two correct f32 \
+            implementations.\n\n", controls.len(), control_failed.len(), control_failed, rust_failed.len(), rust_failed));
+    }
+    md.push_str("| seed | tensors | out of tolerance | decided by f64 | worst error / bound |\n|---:|---:|---:|---:|---:|\n");
+    for r in runs {
+        let worst = r.records.iter().map(Record::margin).fold(0.0, f64::max);
+        md.push_str(&format!("| {} | {} | {} | {} | {worst:.3} |\n", r.seed, r.records.len(), r.records.iter().filter(|x| !x.pass).count(),
+            r.records.iter().filter(|x| x.decided_by_exact()).count()));
+    }
+    md.push_str("\n## Records out of tolerance\n\n");
+    let failed: Vec<&SeedRun> = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).collect();
+    if failed.is_empty() {
+        md.push_str("None.\n");
+    }
+    for r in failed {
+        md.push_str(&format!("Seed {}:\n\n", r.seed));
+        let (exact, plain): (Vec<Record>, Vec<Record>) = r.records.iter().filter(|x| !x.pass).cloned().partition(|x| x.exact.is_some());
+        if !exact.is_empty() {
+            md.push_str(&exact_table(&exact));
+        }
+        if !plain.is_empty() {
+            md.push_str(&markdown_table(&layer_rows(&plain, 3)));
+        }
+        md.push('\n');
+    }
+    md
 }
 
 /// The Markdown report `speci parity` writes: the command that made it, the tolerances, a
@@ -1350,5 +1474,45 @@ mod tests {
         let rows = layer_rows(&case.records, 3);
         assert_eq!(rows[0].verdict(), "yes (f64)");
         assert!(exact_table(&case.records).contains("| f64 |"));
+    }
+
+    /// `--seeds` lists: single seeds and inclusive ranges; bad parts named.
+    #[test]
+    fn seed_lists_parse_and_name_what_is_wrong() {
+        assert_eq!(parse_seeds("1-3,312315").unwrap(), vec![1, 2, 3, 312315]);
+        assert_eq!(parse_seeds("7").unwrap(), vec![7]);
+        for (bad, says) in [("3-1", "low <= high"), ("a", "`a` is not a seed"), ("1,2-4,3", "seed 3 is listed twice"), ("0-20000", "at most")] {
+            let e = parse_seeds(bad).unwrap_err();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+    }
+
+    /// The sweep report counts seeds with failures and which f32 run left the float64 one.
+    #[test]
+    fn the_seed_report_counts_failures_and_departures() {
+        let judged_at = |reference: [f32; 3], rust: [f64; 3]| judged(reference, [2.0, 1.5, 1.0], rust);
+        let good = judged_at([2.0, 1.5, 1.0], [2.0, 1.5, 1.0]);
+        let torch_off = judged_at([2.0, 1.5, 1.0 + 1e-3], [2.0, 1.5, 1.0]);
+        let rust_off = judged_at([2.0, 1.5, 1.0], [2.0, 1.5, 1.0 + 1e-3]);
+        let runs = [SeedRun { seed: 1, records: vec![good, torch_off] }, SeedRun { seed: 2, records: vec![rust_off] }];
+        let md = seeds_report("speci parity --seeds 1-2", "2.x", &runs);
+        assert!(md.contains("**2 seeds, 1 with a record out of tolerance.**"), "{md}");
+        assert!(md.contains("3 in all): PyTorch's f32 run ends beyond the bound of the float64 run in 1, Rust's in 1, both in 0; 1 passed"), "{md}");
+        assert!(md.contains("Seed 2:") && !md.contains("Seed 1:"), "{md}");
+    }
+
+    /// The control (PyTorch without oneDNN) is held to Rust's rule, and its tensors count as used.
+    #[test]
+    fn the_control_run_is_judged_like_rust() {
+        for (control, passes) in [([2.0f32, 1.5, 1.0 + 2e-5], true), ([2.0, 1.5, 1.0 + 1e-3], false)] {
+            let mut case = series_case([2.0, 1.5, 1.0], [2.0, 1.5, 1.0]);
+            case.tensors.tensors.insert("control.losses".into(), HostTensor::f32(vec![3], control.to_vec()));
+            case.check_training_series("losses", &[2.0, 1.5, 1.0], TRAIN_REL_TOL).unwrap();
+            assert!(case.unchecked().is_empty(), "{:?}", case.unchecked());
+            let c = case.records[0].exact.unwrap().control.unwrap();
+            assert_eq!(c.pass, passes, "{control:?}: {c:?}");
+            assert!((c.direct - (control[2] as f64 - 1.0)).abs() < 1e-7 && (c.exact - c.direct).abs() < 1e-12, "{c:?}");
+            assert!(case.records[0].pass, "the control does not decide Rust's record");
+        }
     }
 }
