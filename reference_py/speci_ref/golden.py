@@ -22,6 +22,7 @@ import dataclasses
 import filecmp
 import json
 import sys
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -393,8 +394,11 @@ def _exact_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
 def _control_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
     """The same f32 steps with oneDNN off (PyTorch's native convolutions: another summation
     order): how far PyTorch's f32 training is from itself, for `speci parity --seeds`."""
-    with torch.backends.mkldnn.flags(enabled=False):
-        losses, norms = _train(policy, batches, torch.float32)
+    with warnings.catch_warnings():
+        # torch's flags() context re-sets every oneDNN flag and warns about TF32 on Intel GPUs.
+        warnings.filterwarnings("ignore", message="TF32 acceleration on top of oneDNN")
+        with torch.backends.mkldnn.flags(enabled=False):
+            losses, norms = _train(policy, batches, torch.float32)
     sd = policy.state_dict()
     return {"losses": torch.tensor(losses), "grad_norms": torch.tensor(norms), **{f"final.{k}": sd[k] for k in TRACKED}}
 
