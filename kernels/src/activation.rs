@@ -15,9 +15,10 @@ const FRAC_1_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
 /// 1/√(2π), φ(0).
 const FRAC_1_SQRT_2PI: f32 = 0.398_942_28;
 
-/// exp(z) for z <= 0; 0 below -87 (exp(-87) is ~1.6e-38, near f32's smallest normal).
+/// exp(z) for z <= 0; 0 below -87 (exp(-87) is ~1.6e-38, near f32's smallest normal). A NaN
+/// argument gives exp(-87): callers that can see NaN test for it ([`crate::softmax`]).
 #[inline(always)]
-fn exp_neg(z: f32) -> f32 {
+pub(crate) fn exp_neg(z: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_375;
     const LN2_LO: f32 = -2.121_944_4e-4;

@@ -13,6 +13,7 @@
 //!   tile along the positions for the weight gradient;
 //! * [`matmul`]: dense products for the linear layers (`x Wᵀ`, `dy W`, `dyᵀ x`) on the same tile;
 //! * [`max_pool`]: the stem's max pooling with the argmax of each window, and its backward;
+//! * [`softmax`]: softmax along rows and its backward, one vectorised pass per row each;
 //! * [`batch_norm`]: BatchNorm2d in training mode (batch statistics, normalisation, backward) and
 //!   eval mode, each a few passes over NCHW data instead of a dozen tensor ops.
 //!
@@ -27,6 +28,7 @@ pub mod conv;
 pub mod gemm;
 pub mod matmul;
 pub mod max_pool;
+pub mod softmax;
 
 /// Reproducible test inputs in [-1, 1) (an LCG; the kernels' tests share it).
 #[cfg(test)]

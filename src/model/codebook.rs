@@ -14,7 +14,8 @@ use crate::config::{Prefix, PromptTaskCount, ResolvedConfig};
 use crate::model::state::{to_vec_f32, Init, VarBuilder};
 use burn::module::{Module, Param};
 use crate::model::topk::torch_topk_indices;
-use burn::tensor::{activation, IndexingUpdateOp, Int, Tensor, TensorData};
+use crate::model::layers::activation::softmax_last;
+use burn::tensor::{IndexingUpdateOp, Int, Tensor, TensorData};
 
 /// The code's threshold on a squared norm before it skips a row / redraws a vector.
 pub const DEGENERATE: f64 = 1e-8;
@@ -139,7 +140,7 @@ pub fn select_top_c(query: Tensor<3>, keys: Tensor<2>, attn: Tensor<2>, top_c: u
     let index: Vec<i64> = host.chunks(slots).flat_map(|row| torch_topk_indices(row, c)).map(|i| i as i64).collect();
     let index = Tensor::<3, Int>::from_data(TensorData::new(index, [b, n, c]), &gamma.device());
     let values = gamma.clone().gather(2, index.clone());
-    gamma.zeros_like().scatter(2, index, activation::softmax(values, 2), IndexingUpdateOp::Add)
+    gamma.zeros_like().scatter(2, index, softmax_last(values), IndexingUpdateOp::Add)
 }
 
 /// mean((X X^T - I)^2) over the n x n entries, X (n, d).

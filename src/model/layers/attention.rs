@@ -8,12 +8,12 @@
 //! is the projection, as in the code's plain `Attention`. No dropout on attention probabilities;
 //! masked logits are -inf.
 
-use super::activation::gelu;
+use super::activation::{gelu, softmax_last};
 use super::linear::{dropout, Linear};
 use crate::model::mode_approx::{BranchSlices, ModeApprox, TaskTensor};
 use crate::model::state::VarBuilder;
 use burn::module::Module;
-use burn::tensor::{activation, Bool, Tensor};
+use burn::tensor::{Bool, Tensor};
 
 /// (B, N, H*Dh) -> (B, H, N, Dh).
 pub fn split_heads(x: Tensor<3>, heads: usize) -> Tensor<4> {
@@ -36,7 +36,7 @@ pub fn attend(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, scale: f64, mask: Option
         let blocked = mask.clone().bool_not().reshape([1, 1, dims[2], dims[3]]).expand(dims);
         logits = logits.mask_fill(blocked, f32::NEG_INFINITY);
     }
-    merge_heads(activation::softmax(logits, 3).matmul(v))
+    merge_heads(softmax_last(logits).matmul(v))
 }
 
 /// The output projection shared by both attentions: `proj` + CP branch, or `output_layer.0`.

@@ -8,6 +8,7 @@
 //! * Spatial softmax: no temperature; the code's coordinate convention, `pos_x` is the *vertical*
 //!   coordinate (see [`spatial_grid`]).
 
+use super::activation::softmax_last;
 use super::linear::Linear;
 use crate::model::state::{Counter, Init, VarBuilder};
 use burn::module::{Module, Param, RunningState};
@@ -196,7 +197,7 @@ impl SpatialSoftmax {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let x = if self.num_kp != self.channels { self.spatial_conv.forward(x) } else { x };
         let [b, k, h, w] = x.dims();
-        let attention = activation::softmax(x.reshape([b * k, h * w]), 1);
+        let attention = softmax_last(x.reshape([b * k, h * w]));
         let kx = (self.pos_x.clone() * attention.clone()).sum_dim(1).reshape([b, k]);
         let ky = (self.pos_y.clone() * attention).sum_dim(1).reshape([b, k]);
         Tensor::cat(vec![kx, ky], 1)
