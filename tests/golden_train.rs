@@ -10,8 +10,9 @@
 //!
 //! Measured at the golden seed: `paper` agrees to <= 5e-6 throughout. In `official` PyTorch's f32
 //! run drifts from the float64 one after ~15 steps (grad norm 5.8e-5 relative, CP_U 1.3e-5), Rust
-//! stays within 1e-6 of it: Adam divides by sqrt(v), which amplifies rounding in small gradients,
-//! and the official prompts' gradients are summed over steps (never zeroed, as in the code).
+//! stays within 1.1e-6 (grad norm) and 4e-7 (parameters) of it: Adam divides by sqrt(v), which
+//! amplifies rounding in small gradients, and the official prompts' gradients are summed over
+//! steps (never zeroed, as in the code).
 
 mod golden_support;
 

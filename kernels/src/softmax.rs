@@ -6,7 +6,9 @@
 //! is [`crate::activation`]'s branch-free `exp_neg` (x - max <= 0) and the sums run in
 //! [`LANES`] partial sums (value t of a row goes to sum t mod LANES), added pairwise at the end:
 //! straight-line code that vectorises, with the same bits from the AVX2 + FMA build and the
-//! portable one, and a fixed order whatever the threads.
+//! portable one, and a fixed order whatever the threads. `exp_neg` gives 0 below x - max = -87
+//! (exp(-87) ≈ 1.6e-38) where PyTorch's exp goes on into f32's subnormals: those weights are
+//! below every tolerance here.
 
 use crate::activation::exp_neg;
 use rayon::prelude::*;

@@ -66,6 +66,9 @@ pub struct Record {
 /// the record's own measure: relative per step for the loss and gradient-norm series, max abs
 /// for trained parameters. It passes a record the direct comparison fails when Rust is within
 /// the tolerance of the exact values, or no further from them than PyTorch's own f32 run.
+/// "Further" compares the two runs' errors in that measure, a max over steps or elements, as
+/// the tolerance does: it is the accuracy of each run; element by element, two correct f32 runs
+/// that part at a kink are off at different elements.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct ExactCheck {
     /// Rust's f32 run against the exact trajectory.
@@ -306,10 +309,12 @@ impl Case {
             return Ok(());
         }
         let as_f64 = |k: &str| -> Result<Vec<f64>, ParityError> { Ok(self.host(k)?.to_f32().into_iter().map(f64::from).collect()) };
+        let same_shape = |k: &str| -> Result<(), ParityError> {
+            let (a, b) = (&self.host(k)?.shape, &self.host(&format!("output.{name}"))?.shape);
+            if a == b { Ok(()) } else { Err(self.fail(format!("`{k}` has shape {a:?}, `output.{name}` {b:?}"))) }
+        };
+        same_shape(&exact_key)?;
         let (exact, reference) = (as_f64(&exact_key)?, as_f64(&format!("output.{name}"))?);
-        if exact.len() != reference.len() {
-            return Err(self.fail(format!("`{exact_key}` has {} values, `output.{name}` {}", exact.len(), reference.len())));
-        }
         let distance = |a: &[f64]| if relative { series_error(a, &exact).1 } else { series_error(a, &exact).0 };
         let scale = exact.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let bound = if relative { tol } else { tol * scale.max(1.0) };
@@ -317,10 +322,8 @@ impl Case {
         let direct_bound = self.records.last().expect("pushed by the caller").bound;
         let control_key = format!("control.{name}");
         if self.tensors.tensors.contains_key(&control_key) {
+            same_shape(&control_key)?;
             let control = as_f64(&control_key)?;
-            if control.len() != reference.len() {
-                return Err(self.fail(format!("`{control_key}` has {} values, `output.{name}` {}", control.len(), reference.len())));
-            }
             let direct = if relative { series_error(&control, &reference).1 } else { series_error(&control, &reference).0 };
             let exact = distance(&control);
             let pass = direct <= direct_bound || ExactCheck { rust: exact, ..check }.pass();
@@ -455,15 +458,25 @@ impl Case {
 
 /// (max |got - want|, max |got - want| / |want|) over the steps of a series.
 pub fn series_error(got: &[f64], want: &[f64]) -> (f64, f64) {
-    got.iter().zip(want).fold((0.0f64, 0.0f64), |(abs, rel), (g, w)| {
-        let e = (g - w).abs();
+    got.iter().zip(want).fold((0.0f64, 0.0f64), |(abs, rel), (&g, &w)| {
+        let e = distance(g, w);
         (abs.max(e), rel.max(e / w.abs().max(1e-12)))
     })
 }
 
-/// (max |a - b|, max |b|).
+/// |x - y|; a NaN against a number (or infinities apart) is infinitely far, so that it fails
+/// every bound (`f64::max` would drop a NaN error), and equal values, NaN with NaN included, are 0.
+pub fn distance(x: f64, y: f64) -> f64 {
+    if x == y || (x.is_nan() && y.is_nan()) {
+        return 0.0;
+    }
+    let d = (x - y).abs();
+    if d.is_nan() { f64::INFINITY } else { d }
+}
+
+/// (max |a - b|, max |b|), [`distance`] per element.
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> (f64, f64) {
-    let err = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()).fold(0.0, f64::max);
+    let err = a.iter().zip(b).map(|(x, y)| distance(*x as f64, *y as f64)).fold(0.0, f64::max);
     let scale = b.iter().map(|y| (*y as f64).abs()).fold(0.0, f64::max);
     (err, scale)
 }
@@ -1331,8 +1344,8 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
     md.push_str("Known ties: torch's `topk` order among equal similarities is replayed in src/model/topk.rs \
         (`select_top_c_3_ties` duplicates a slot). Closest call: the `official` training gradient norm, whose f32 \
         rounding differences grow over the 20 steps (Adam divides by sqrt(v), and the official prompts' gradients \
-        are never zeroed, as in the authors' code); the float64 run (below) shows which side is off: at the default \
-        seed it is PyTorch's f32 run (5.8e-5 relative), Rust is 9e-7 from the float64 one.\n\n");
+        are never zeroed, as in the authors' code); the float64 run (below, `torch vs f64` and `rust vs f64`) shows which side \
+        is off.\n\n");
     md.push_str("## Per case\n\n`worst error / bound`: the closest call of the case (training series: relative error / \
         tolerance); it passes at <= 1.\n\n");
     md.push_str(&case_table(records));
@@ -1514,5 +1527,30 @@ mod tests {
             assert!((c.direct - (control[2] as f64 - 1.0)).abs() < 1e-7 && (c.exact - c.direct).abs() < 1e-12, "{c:?}");
             assert!(case.records[0].pass, "the control does not decide Rust's record");
         }
+    }
+
+    /// A NaN fails every bound instead of vanishing in a max; equal values, NaN with NaN, agree.
+    #[test]
+    fn nan_and_infinite_differences_fail() {
+        assert_eq!(distance(f64::NAN, 1.0), f64::INFINITY);
+        assert_eq!(distance(1.0, f64::NAN), f64::INFINITY);
+        assert_eq!(distance(f64::NAN, f64::NAN), 0.0);
+        assert_eq!(distance(f64::INFINITY, f64::INFINITY), 0.0);
+        assert_eq!(distance(f64::INFINITY, f64::NEG_INFINITY), f64::INFINITY);
+        assert_eq!(series_error(&[1.0, f64::NAN], &[1.0, 2.0]).1, f64::INFINITY);
+        assert_eq!(max_abs_diff(&[f32::NAN, 0.0], &[0.0, 0.0]).0, f64::INFINITY);
+        let rust_nan = judged([2.0, 1.5, 1.0], [2.0, 1.5, 1.0], [2.0, f64::NAN, 1.0]);
+        assert!(!rust_nan.pass && rust_nan.margin() == f64::INFINITY, "{rust_nan:?}");
+    }
+
+    /// `exact.*` must have the output's shape, not just its length.
+    #[test]
+    fn an_exact_trajectory_of_another_shape_is_an_error() {
+        let mut tensors = StateDict::default();
+        tensors.tensors.insert("output.final.w".into(), HostTensor::f32(vec![2, 3], vec![0.0; 6]));
+        tensors.tensors.insert("exact.final.w".into(), HostTensor::f32(vec![3, 2], vec![0.0; 6]));
+        let mut case = Case::new("train_test", tensors, None, serde_json::json!({}));
+        let e = case.check_training_tensor("final.w", &HostTensor::f32(vec![2, 3], vec![0.0; 6]), GRAD_TOL).unwrap_err().to_string();
+        assert!(e.contains("`exact.final.w` has shape [3, 2], `output.final.w` [2, 3]"), "{e}");
     }
 }
