@@ -55,17 +55,21 @@ fn fast_conv_matches_burns_conv_forward_and_backward() {
     }
 }
 
+/// Without autodiff: the direct kernel (a 7x7 stem) and Winograd's F(2x2, 3x3) (64 input
+/// channels, 16x16 and odd 17x15 outputs) against burn's conv.
 #[test]
 fn fast_conv_without_autodiff_matches_burns_forward() {
     let device = Device::flex();
-    let (x, w) = with_seed(&device, 7, || {
-        (Tensor::<4>::random([2, 3, 10, 10], Distribution::Default, &device), Tensor::<4>::random([4, 3, 7, 7], Distribution::Default, &device))
-    });
-    let options = ConvOptions::new([2, 2], [3, 3], [1, 1], 1);
-    let a = conv2d(x.clone(), w.clone(), None, options.clone());
-    let b = module::conv2d(x, w, None, options);
-    let (err, scale) = max_abs_diff(&a, &b);
-    assert!(err <= 1e-5 * scale, "max |diff| {err} at scale {scale}");
+    for (case, &(n, ci, h, w, co, k, s, p)) in [(2usize, 3usize, 10usize, 10usize, 4usize, 7usize, 2usize, 3usize), (1, 64, 16, 16, 8, 3, 1, 1), (2, 64, 17, 15, 5, 3, 1, 1)].iter().enumerate() {
+        let (x, wt) = with_seed(&device, 7 + case as u64, || {
+            (Tensor::<4>::random([n, ci, h, w], Distribution::Default, &device), Tensor::<4>::random([co, ci, k, k], Distribution::Default, &device))
+        });
+        let options = ConvOptions::new([s, s], [p, p], [1, 1], 1);
+        let a = conv2d(x.clone(), wt.clone(), None, options.clone());
+        let b = module::conv2d(x, wt, None, options);
+        let (err, scale) = max_abs_diff(&a, &b);
+        assert!(err <= 1e-5 * scale, "case {case}: max |diff| {err} at scale {scale}");
+    }
 }
 
 /// The fused BatchNorm (src/model/layers/batch_norm.rs) against burn's own `batch_norm_train`:

@@ -199,6 +199,24 @@ fn official_variant_loads_the_authors_state_dict_unchanged_and_runs() {
     let p = policy.step(&mut queue, &obs, Tensor::ones([1, 512], &device));
     assert_eq!(p.means.dims(), [1, s.gmm_modes, 7]);
     assert!(to_vec_f32(&p.means).iter().chain(&to_vec_f32(&p.stds)).all(|v| v.is_finite()));
+    // The same step on the autodiff device, whose convolutions (direct kernel) the golden and live
+    // parity check against PyTorch: the plain device's (Winograd at 64 ch 32² and 128 ch 16²)
+    // agree to rounding.
+    let tracked = Device::flex().autodiff();
+    let (policy_t, _) = SpeciPolicy::load(state, &cfg, 0, &tracked).unwrap_or_else(|e| panic!("{e}"));
+    let obs_t = Observation {
+        agentview: Tensor::<5>::full([1, 1, 3, s.image_size, s.image_size], 0.5, &tracked),
+        eye_in_hand: Tensor::<5>::full([1, 1, 3, s.image_size, s.image_size], 0.5, &tracked),
+        joint_states: Tensor::zeros([1, 1, 7], &tracked), gripper_states: Tensor::zeros([1, 1, 2], &tracked),
+    };
+    let mut queue_t = LatentQueue::new(s.seq_len, cfg.switches.queue_padding);
+    let q = policy_t.step(&mut queue_t, &obs_t, Tensor::ones([1, 512], &tracked));
+    let values = |g: &speci::model::layers::GmmParams<2, 3>| [to_vec_f32(&g.means), to_vec_f32(&g.stds), to_vec_f32(&g.logits)];
+    for ((what, a), b) in ["means", "stds", "logits"].into_iter().zip(values(&p)).zip(values(&q)) {
+        let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        let err = a.iter().zip(&b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(err <= 1e-5 * scale, "{what}: plain and autodiff devices differ by {err:.3e} at scale {scale}");
+    }
 }
 
 #[test]

@@ -3,6 +3,7 @@
 //!   SPECI_CARGO_FEATURES= bash scripts/cargo.sh build -p speci-kernels --example conv_speed
 //!   RAYON_NUM_THREADS=1 target/debug/examples/conv_speed [forward] [input] [weight]
 use speci_kernels::conv::{conv2d_forward, conv2d_input_grad, conv2d_weight_grad, Geometry};
+use speci_kernels::winograd;
 use std::time::Instant;
 
 fn time(label: &str, flops: f64, f: impl Fn() -> Vec<f32>) {
@@ -17,6 +18,13 @@ fn time(label: &str, flops: f64, f: impl Fn() -> Vec<f32>) {
 }
 
 fn main() {
+    // Inside the pool, as the `speci` binary runs its work (from outside, every parallel call
+    // would be injected into the pool and the caller would wait for it).
+    let threads = std::env::var("RAYON_NUM_THREADS").ok().and_then(|t| t.parse().ok()).unwrap_or(0);
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a rayon pool").install(run_all);
+}
+
+fn run_all() {
     let picked: Vec<String> = std::env::args().skip(1).collect();
     let runs = |pass: &str| picked.is_empty() || picked.iter().any(|p| p == pass);
     raw();
@@ -24,7 +32,9 @@ fn main() {
     // camera, B = 16 x T = 10 images), then of the paper trunk (B = 4 x T = 10).
     let quick = [(160usize, 3usize, 64usize, 32usize, 7usize, 2usize, 3usize), (160, 32, 16, 32, 3, 1, 1), (160, 32, 16, 64, 3, 2, 1), (160, 32, 16, 64, 1, 2, 0), (160, 64, 8, 64, 3, 1, 1)];
     let paper = [(40, 3, 128, 64, 7, 2, 3), (40, 64, 32, 64, 3, 1, 1), (40, 64, 32, 128, 3, 2, 1), (40, 64, 32, 128, 1, 2, 0), (40, 128, 16, 128, 3, 1, 1)];
-    for (n, ci, h, co, k, s, p) in quick.into_iter().chain(paper) {
+    let batch1 = [(1, 32, 16, 32, 3, 1, 1), (1, 64, 32, 64, 3, 1, 1), (1, 128, 16, 128, 3, 1, 1)];
+    let extra: &[(usize, usize, usize, usize, usize, usize, usize)] = if runs("winograd") { &batch1 } else { &[] };
+    for (n, ci, h, co, k, s, p) in quick.into_iter().chain(paper).chain(extra.iter().copied()) {
         let g = Geometry::new(n, ci, h, h, co, k, k, [s, s], [p, p]).unwrap();
         let x: Vec<f32> = (0..n * ci * h * h).map(|i| (i % 17) as f32 * 0.1).collect();
         let w: Vec<f32> = (0..co * g.ckk()).map(|i| (i % 13) as f32 * 0.1).collect();
@@ -39,6 +49,10 @@ fn main() {
         }
         if runs("weight") {
             time("weight grad", flops, || conv2d_weight_grad(&x, &dy, &g));
+        }
+        if picked.iter().any(|p| p == "winograd") && winograd::applies(&g) {
+            time("direct", flops, || conv2d_forward(&x, &w, &g));
+            time("winograd", flops, || winograd::conv3x3_forward(&x, &w, &g));
         }
     }
 }

@@ -9,6 +9,8 @@
 //! * [`conv`]: the convolution's forward, input gradient and weight gradient as GEMMs over the
 //!   column matrix of PyTorch's CPU "slow_conv2d" (`aten/src/ATen/native/ConvolutionMM2d.cpp`),
 //!   read in place from shifted copies of each image ([`conv::Planes`]) instead of materialised;
+//! * [`winograd`]: F(2x2, 3x3) for the 3x3 stride-1 convolutions at inference, 16 matrix
+//!   products on [`matmul`] with 16/36 of the direct sum's multiplications;
 //! * [`gemm`]: their micro-kernels, a 6x16 AVX2/FMA tile (scalar without AVX2) and a dot-product
 //!   tile along the positions for the weight gradient;
 //! * [`matmul`]: dense products for the linear layers (`x Wᵀ`, `dy W`, `dyᵀ x`) on the same tile;
@@ -29,6 +31,7 @@ pub mod gemm;
 pub mod matmul;
 pub mod max_pool;
 pub mod softmax;
+pub mod winograd;
 
 /// Reproducible test inputs in [-1, 1) (an LCG; the kernels' tests share it).
 #[cfg(test)]

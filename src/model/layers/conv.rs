@@ -15,7 +15,10 @@
 //! * dx: at stride 1 the convolution of dY with the flipped, channel-swapped weight (the same
 //!   kernel as the forward); otherwise Wᵀ · dY tile by tile, added onto the shifted copies'
 //!   gradient and folded back onto the image;
-//! * dW = dY · cols(x)ᵀ as dot products along the positions, over groups of images.
+//! * dW = dY · cols(x)ᵀ as dot products along the positions, over groups of images;
+//! * without autodiff (inference), 3x3 stride-1 convolutions with >= 64 input channels and
+//!   >= 16x16 outputs by Winograd's F(2x2, 3x3) (`speci_kernels::winograd`): 16 matrix products
+//!   with 16/36 of the multiplications, equal to the direct sum to rounding.
 //!
 //! The op is a burn backend extension: a trait implemented for `Flex` and for `Autodiff<Flex, _>`
 //! (which records the backward above). Other backends, biased, grouped or dilated
@@ -33,6 +36,7 @@ use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{module, Tensor, TensorData};
 use speci_kernels::conv::{conv2d_forward, conv2d_input_grad, conv2d_weight_grad, Geometry};
+use speci_kernels::winograd;
 
 #[backend_extension(Flex, Autodiff)]
 pub trait FastConv: Backend {
@@ -41,8 +45,15 @@ pub trait FastConv: Backend {
 }
 
 impl FastConv for Flex {
+    /// Without autodiff (inference, evaluation rollouts): 3x3 stride-1 convolutions with enough
+    /// tiles and channels by Winograd's F(2x2, 3x3), the rest like the training forward.
     fn fast_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, options: ConvOptions<2>) -> FloatTensor<Self> {
-        forward(&x, &weight, &options)
+        let g = geometry(&x, &weight, &options);
+        if !winograd::applies(&g) {
+            return forward(&x, &weight, &options);
+        }
+        let y = winograd::conv3x3_forward(&f32_values(&x), &f32_values(&weight), &g);
+        FlexTensor::from_data(TensorData::new(y, [g.n, g.c_out, g.ho, g.wo]))
     }
 }
 
