@@ -136,7 +136,7 @@ impl<C: CheckpointStrategy> FastActivation for Autodiff<Flex, C> {
 /// Softmax along the last dimension (`dim` must be D - 1), fused on a Flex device (with or
 /// without autodiff); burn's `activation::softmax` elsewhere.
 pub fn softmax_last<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if !crate::model::device::is_flex(&x.device()) || x.dims().iter().any(|&d| d == 0) {
+    if !crate::model::device::is_flex(&x.device()) || x.dims().contains(&0) {
         return activation::softmax(x, D - 1);
     }
     Tensor::from_dispatch(<Dispatch as FastActivation>::fast_softmax_last(x.into_dispatch()))

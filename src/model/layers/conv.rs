@@ -16,8 +16,8 @@
 //!   kernel as the forward); otherwise Wᵀ · dY tile by tile, added onto the shifted copies'
 //!   gradient and folded back onto the image;
 //! * dW = dY · cols(x)ᵀ as dot products along the positions, over groups of images;
-//! * without autodiff (inference), 3x3 stride-1 convolutions with >= 64 input channels and
-//!   >= 16x16 outputs by Winograd's F(2x2, 3x3) (`speci_kernels::winograd`): 16 matrix products
+//! * without autodiff (inference), 3x3 stride-1 convolutions with at least 64 input channels and
+//!   16x16 outputs by Winograd's F(2x2, 3x3) (`speci_kernels::winograd`): 16 matrix products
 //!   with 16/36 of the multiplications, equal to the direct sum to rounding.
 //!
 //! The op is a burn backend extension: a trait implemented for `Flex` and for `Autodiff<Flex, _>`
