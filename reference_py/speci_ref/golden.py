@@ -358,9 +358,9 @@ TRAIN_STEPS = 20
 TRACKED = ("CP_U.weight", "prompt.e_p_0", "policy_head.logits_layer.weight", "encoders.0.resnet18_base.0.weight")
 
 
-def _train(policy, batches: list[dict], dtype: torch.dtype) -> tuple[list[float], list[float]]:
+def _train(policy, batches: list[dict], dtype: torch.dtype) -> dict[str, torch.Tensor]:
     """TRAIN_STEPS steps (train.py settings, lr 1e-3) on `batches` in turn, in `dtype`: per-step
-    loss and pre-clipping gradient norm."""
+    loss and pre-clipping gradient norm, and the tracked parameters' final values, as f32."""
     from .train import make_optimizer, train_step
     opt = make_optimizer(policy, lr=1e-3)
     losses, norms = [], []
@@ -371,24 +371,24 @@ def _train(policy, batches: list[dict], dtype: torch.dtype) -> tuple[list[float]
         loss, norm = train_step(policy, opt, {"obs": obs, "task_emb": raw["task_emb"].to(dtype), "actions": raw["actions"].to(dtype)})
         losses.append(loss)
         norms.append(norm)
-    return losses, norms
+    sd = policy.state_dict()
+    return {"losses": torch.tensor(losses, dtype=torch.float32), "grad_norms": torch.tensor(norms, dtype=torch.float32),
+            **{f"final.{k}": sd[k].float() for k in TRACKED}}
 
 
 def _exact_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
     """The same steps in float64 (tensors created inside the model too): the exact trajectory
     up to f64 rounding, rounded to f32 for storage. It arbitrates the training comparison
-    (src/model/parity.rs, `Case::check_training_series` / `check_training_tensor`): 20 Adam steps amplify f32 rounding wherever a
-    gradient element is mostly cancellation (Adam divides by sqrt(v)), so at some seeds PyTorch's
-    own f32 run is 1e-4..1e-3 off this one (stem conv weights; the official gradient norm)."""
+    (src/model/parity.rs, `Case::check_training_series` / `check_training_tensor`): 20 Adam steps
+    amplify f32 rounding wherever a gradient element is mostly cancellation (Adam divides by
+    sqrt(v)), so at some seeds PyTorch's own f32 run is 1e-4..1e-3 off this one (stem conv
+    weights; the official gradient norm)."""
     previous = torch.get_default_dtype()
     torch.set_default_dtype(torch.float64)
     try:
-        losses, norms = _train(policy.double(), batches, torch.float64)
+        return _train(policy.double(), batches, torch.float64)
     finally:
         torch.set_default_dtype(previous)
-    sd = policy.state_dict()
-    return {"losses": torch.tensor(losses).float(), "grad_norms": torch.tensor(norms).float(),
-            **{f"final.{k}": sd[k].float() for k in TRACKED}}
 
 
 def _control_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
@@ -398,9 +398,7 @@ def _control_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
         # torch's flags() context re-sets every oneDNN flag and warns about TF32 on Intel GPUs.
         warnings.filterwarnings("ignore", message="TF32 acceleration on top of oneDNN")
         with torch.backends.mkldnn.flags(enabled=False):
-            losses, norms = _train(policy, batches, torch.float32)
-    sd = policy.state_dict()
-    return {"losses": torch.tensor(losses), "grad_norms": torch.tensor(norms), **{f"final.{k}": sd[k] for k in TRACKED}}
+            return _train(policy, batches, torch.float32)
 
 
 def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, seed: int = SEED,
@@ -422,13 +420,11 @@ def training_case(name: str, cfg: ResolvedConfig, tasks: int, init_case: str, se
                   "batch_order": "batch0, batch1, batch0, ..."}
     g = torch.Generator().manual_seed(seed + 23)
     batches = [make_batch(cfg, batch_size, g) for _ in range(2)]
-    losses, norms = _train(policy, batches, torch.float32)
+    outputs = _train(policy, batches, torch.float32)
     for i, raw in enumerate(batches):
         case.put(f"input.batch{i}.", {**{f"{c}_u8": u for c, u in raw["obs_u8"].items()},
                                       **{k: raw[k] for k in ("joint_states", "gripper_states", "task_emb", "actions")}})
-    sd = policy.state_dict()
-    case.put("output.", {"losses": torch.tensor(losses), "grad_norms": torch.tensor(norms),
-                         **{f"final.{k}": sd[k] for k in TRACKED}})
+    case.put("output.", outputs)
     if control:
         case.put("control.", _control_run(copy.deepcopy(start), batches))
     case.put("exact.", _exact_run(start, batches))

@@ -473,17 +473,26 @@ fn parity(args: ParityArgs) -> Result<()> {
     let suite = parity::live_suite(args.seed, false);
     let bar = indicatif::ProgressBar::new(suite.len() as u64)
         .with_style(indicatif::ProgressStyle::with_template("parity {bar:30} {pos}/{len} {msg}")?);
-    let mut records = Vec::new();
-    for spec in &suite {
-        bar.set_message(spec.name.clone());
-        records.extend(parity::run_live(spec).with_context(|| format!("live parity case `{}`", spec.name))?);
-        bar.inc(1);
-    }
+    let records = run_suite(&suite, &bar, "")?;
     bar.finish_and_clear();
     let torch = speci::python::torch_version()?;
     let report = parity::markdown_report(&command_line(), &torch, &records, args.depth);
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports/parity.md"));
     finish_parity(&records, suite.len(), args.depth, &report, &out)
+}
+
+/// Every case of `suite` through the embedded reference, `bar` advancing per case (its message
+/// `label` and the case's name).
+#[cfg(feature = "python")]
+fn run_suite(suite: &[speci::model::parity::LiveSpec], bar: &indicatif::ProgressBar, label: &str) -> Result<Vec<speci::model::parity::Record>> {
+    let mut records = Vec::new();
+    for spec in suite {
+        bar.set_message(format!("{label}{}", spec.name));
+        let at = if label.is_empty() { String::new() } else { format!(" at {}", label.trim_end()) };
+        records.extend(speci::model::parity::run_live(spec).with_context(|| format!("live parity case `{}`{at}", spec.name))?);
+        bar.inc(1);
+    }
+    Ok(records)
 }
 
 /// `speci parity --seeds`: the live set at every seed, one progress bar, the sweep report.
@@ -495,12 +504,7 @@ fn parity_seeds(seeds: &[u64], args: &ParityArgs) -> Result<()> {
         .with_style(indicatif::ProgressStyle::with_template("parity sweep {bar:30} {pos}/{len} {msg}")?);
     let mut runs = Vec::new();
     for &seed in seeds {
-        let mut records = Vec::new();
-        for spec in parity::live_suite(seed, true) {
-            bar.set_message(format!("seed {seed} {}", spec.name));
-            records.extend(parity::run_live(&spec).with_context(|| format!("live parity case `{}` at seed {seed}", spec.name))?);
-            bar.inc(1);
-        }
+        let records = run_suite(&parity::live_suite(seed, true), &bar, &format!("seed {seed} "))?;
         runs.push(parity::SeedRun { seed, records });
     }
     bar.finish_and_clear();

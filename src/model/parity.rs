@@ -315,7 +315,9 @@ impl Case {
         };
         same_shape(&exact_key)?;
         let (exact, reference) = (as_f64(&exact_key)?, as_f64(&format!("output.{name}"))?);
-        let distance = |a: &[f64]| if relative { series_error(a, &exact).1 } else { series_error(a, &exact).0 };
+        // The record's measure: max relative error per step (series) or max abs (tensors).
+        let measure = |a: &[f64], b: &[f64]| { let (abs, rel) = series_error(a, b); if relative { rel } else { abs } };
+        let distance = |a: &[f64]| measure(a, &exact);
         let scale = exact.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let bound = if relative { tol } else { tol * scale.max(1.0) };
         let mut check = ExactCheck { rust: distance(got), reference: distance(&reference), bound, control: None };
@@ -324,7 +326,7 @@ impl Case {
         if self.tensors.tensors.contains_key(&control_key) {
             same_shape(&control_key)?;
             let control = as_f64(&control_key)?;
-            let direct = if relative { series_error(&control, &reference).1 } else { series_error(&control, &reference).0 };
+            let direct = measure(&control, &reference);
             let exact = distance(&control);
             let pass = direct <= direct_bound || ExactCheck { rust: exact, ..check }.pass();
             check.control = Some(ControlCheck { direct, exact, pass });

@@ -49,10 +49,8 @@ impl FastConv for Flex {
     /// tiles and channels by Winograd's F(2x2, 3x3), the rest like the training forward.
     fn fast_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, options: ConvOptions<2>) -> FloatTensor<Self> {
         let g = geometry(&x, &weight, &options);
-        if !winograd::applies(&g) {
-            return forward(&x, &weight, &options);
-        }
-        let y = winograd::conv3x3_forward(&f32_values(&x), &f32_values(&weight), &g);
+        let kernel = if winograd::applies(&g) { winograd::conv3x3_forward } else { conv2d_forward };
+        let y = kernel(&f32_values(&x), &f32_values(&weight), &g);
         FlexTensor::from_data(TensorData::new(y, [g.n, g.c_out, g.ho, g.wo]))
     }
 }
