@@ -7,6 +7,8 @@
 //!
 //! * policies, one file each: [`speci`] (with the Table III ablation switches), [`resnet_t`],
 //!   [`resnet_rnn`], [`vit_t`];
+//! * [`policy`]: the interface they share (training loss, control steps with a rollout memory,
+//!   actions sampled from the GMM head);
 //! * [`layers`]: what they share (perception, decoders, attention, GMM head, ResNet trunk);
 //! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-12), [`topk`] (torch's tie-breaking);
 //! * [`bench`]: `speci bench model`, Rust against PyTorch in one process;
@@ -23,6 +25,7 @@ pub mod device;
 pub mod layers;
 pub mod mode_approx;
 pub mod parity;
+pub mod policy;
 pub mod resnet_rnn;
 pub mod resnet_t;
 pub mod speci;

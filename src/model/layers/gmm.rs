@@ -4,12 +4,12 @@
 //! share = Linear(E, H), ReLU, ..., Linear(H, H) (no activation after the last; keys `share.0`,
 //! `share.2`, ...); means = tanh(Linear), stds = softplus(Linear) + min_std, logits = Linear.
 //! The mixture of diagonal Gaussians is written out with a hand-written stable log-sum-exp
-//! (burn 0.22 has none).
+//! (burn 0.22 has none). [`gmm_sample`] draws an action from the mixture (the policies' `act`).
 
 use super::linear::Linear;
-use crate::model::state::VarBuilder;
+use crate::model::state::{to_vec_f32, VarBuilder};
 use burn::module::Module;
-use burn::tensor::{activation, Tensor};
+use burn::tensor::{activation, Tensor, TensorData};
 
 /// The head's outputs for (..., E) inputs: means and stds (..., K, A), logits (..., K).
 #[derive(Debug, Clone)]
@@ -87,4 +87,86 @@ pub fn gmm_log_prob(p: &GmmParams<3, 4>, action: Tensor<3>) -> Tensor<2> {
 /// Eq. (9): mean over every (batch, step) of -log p(a).
 pub fn gmm_nll(p: &GmmParams<3, 4>, action: Tensor<3>) -> Tensor<1> {
     gmm_log_prob(p, action).mean().neg()
+}
+
+/// A seeded source of the draws [`gmm_sample`] needs (PCG32: small, fast, and the same stream on
+/// every platform, so a rollout's actions are reproducible from its seed).
+#[derive(Debug, Clone)]
+pub struct ActionSampler(rand_pcg::Pcg32);
+
+impl ActionSampler {
+    pub fn new(seed: u64) -> Self {
+        ActionSampler(<rand_pcg::Pcg32 as rand_core::SeedableRng>::seed_from_u64(seed))
+    }
+
+    /// Uniform in [0, 1) with 53 random bits.
+    fn uniform(&mut self) -> f64 {
+        (rand_core::RngCore::next_u64(&mut self.0) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Standard normal (Box-Muller, one value per pair of uniforms: no state carried over).
+    fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.uniform(); // (0, 1]: the log is finite
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// An index drawn with probabilities softmax(logits).
+    fn mode(&mut self, logits: &[f32]) -> usize {
+        let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+        let weights: Vec<f64> = logits.iter().map(|&l| (l as f64 - max).exp()).collect();
+        let mut u = self.uniform() * weights.iter().sum::<f64>();
+        for (k, w) in weights.iter().enumerate() {
+            if u < *w {
+                return k;
+            }
+            u -= w;
+        }
+        weights.len() - 1 // u landed on the rounding of the sum
+    }
+}
+
+/// One action per row from the mixture of [`GmmParams`] (B, K, A) / (B, K), as the reference's
+/// `gmm_sample` (torch.distributions' `sample()`): pick a mode k ~ softmax(logits), then
+/// a = mu_k + std_k * N(0, I). Drawn on the host (B x (1 + A) numbers per control step);
+/// returns (B, A) on the parameters' device.
+pub fn gmm_sample(p: &GmmParams<2, 3>, sampler: &mut ActionSampler) -> Tensor<2> {
+    let [b, k, a] = p.means.dims();
+    let (means, stds, logits) = (to_vec_f32(&p.means), to_vec_f32(&p.stds), to_vec_f32(&p.logits));
+    let mut actions = Vec::with_capacity(b * a);
+    for row in 0..b {
+        let mode = sampler.mode(&logits[row * k..(row + 1) * k]);
+        let at = (row * k + mode) * a;
+        for d in 0..a {
+            actions.push((means[at + d] as f64 + stds[at + d] as f64 * sampler.normal()) as f32);
+        }
+    }
+    Tensor::from_data(TensorData::new(actions, [b, a]), &p.means.device())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Device;
+
+    fn params(means: Vec<f32>, stds: Vec<f32>, logits: Vec<f32>, [b, k, a]: [usize; 3]) -> GmmParams<2, 3> {
+        let device = Device::flex();
+        GmmParams {
+            means: Tensor::from_data(TensorData::new(means, [b, k, a]), &device),
+            stds: Tensor::from_data(TensorData::new(stds, [b, k, a]), &device),
+            logits: Tensor::from_data(TensorData::new(logits, [b, k]), &device),
+        }
+    }
+
+    /// A one-hot mixture with zero spread returns its mean exactly; the same seed gives the same
+    /// draws and another seed different ones.
+    #[test]
+    fn sampling_is_seeded_and_picks_the_dominant_mode() {
+        let p = params(vec![0.1, -0.2, 0.7, 0.5], vec![1e-30, 1e-30, 1e-30, 1e-30], vec![-1e4, 0.0], [1, 2, 2]);
+        assert_eq!(to_vec_f32(&gmm_sample(&p, &mut ActionSampler::new(3))), vec![0.7, 0.5]);
+        let p = params(vec![0.0; 4], vec![1.0; 4], vec![0.0, 0.0], [1, 2, 2]);
+        let draw = |seed| to_vec_f32(&gmm_sample(&p, &mut ActionSampler::new(seed)));
+        assert_eq!(draw(5), draw(5));
+        assert_ne!(draw(5), draw(6));
+    }
 }

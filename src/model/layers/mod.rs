@@ -15,7 +15,7 @@ pub mod resnet;
 pub mod temporal;
 
 pub use attention::{attend, AttentionDims, FeedForward, ModeApproxFeedForward, PromptAttention, SelfAttention};
-pub use gmm::{gmm_log_prob, gmm_nll, logsumexp_last, GmmHead, GmmParams};
+pub use gmm::{gmm_log_prob, gmm_nll, gmm_sample, logsumexp_last, ActionSampler, GmmHead, GmmParams};
 pub use activation::gelu;
 pub use linear::{dropout, LayerNorm, Linear};
 pub use resnet::{film, BasicBlock, BatchNorm2d, Conv2d, ResnetEncoder, SpatialProjection, SpatialSoftmax};

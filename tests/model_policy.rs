@@ -1,0 +1,104 @@
+//! The policies' shared interface (`speci::model::policy::Policy`): every policy samples
+//! reproducible actions through its rollout memory, and resetting the memory replays an episode
+//! exactly (issue 5, item 1: act with the latent queue, reset).
+
+use burn::tensor::{Device, Distribution, Tensor};
+use speci::config::{Ablation, ResolvedConfig};
+use speci::model::layers::perception::Observation;
+use speci::model::layers::ActionSampler;
+use speci::model::policy::{Policy, RolloutMemory};
+use speci::model::resnet_rnn::ResnetRnnPolicy;
+use speci::model::resnet_t::ResnetTPolicy;
+use speci::model::speci::SpeciPolicy;
+use speci::model::state::{to_vec_f32, with_seed, VarBuilder};
+use speci::model::vit_t::VitTPolicy;
+
+fn tiny(policy: &str, variant: &str) -> ResolvedConfig {
+    ResolvedConfig::resolve(&speci::config::default_configs_dir(), policy, "tiny", variant, Ablation::default()).unwrap()
+}
+
+/// `steps` control-step observations (B = 2, one time step each) and a task embedding.
+fn episode(cfg: &ResolvedConfig, steps: usize, device: &Device) -> (Vec<Observation>, Tensor<2>) {
+    let s = &cfg.size;
+    with_seed(device, 77, || {
+        let obs = (0..steps)
+            .map(|_| Observation {
+                agentview: Tensor::random([2, 1, 3, s.image_size, s.image_size], Distribution::Default, device),
+                eye_in_hand: Tensor::random([2, 1, 3, s.image_size, s.image_size], Distribution::Default, device),
+                joint_states: Tensor::random([2, 1, 7], Distribution::Normal(0.0, 1.0), device),
+                gripper_states: Tensor::random([2, 1, 2], Distribution::Normal(0.0, 1.0), device),
+            })
+            .collect();
+        (obs, Tensor::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), device))
+    })
+}
+
+/// The actions of one episode, from a fresh sampler seeded `seed`, through `memory`.
+fn rollout<P: Policy>(policy: &P, memory: &mut P::Memory, episode: &(Vec<Observation>, Tensor<2>), seed: u64) -> Vec<Vec<f32>> {
+    let mut sampler = ActionSampler::new(seed);
+    episode.0.iter().map(|obs| {
+        let action = policy.act(memory, obs, episode.1.clone(), &mut sampler);
+        assert_eq!(action.dims(), [2, 7]);
+        to_vec_f32(&action)
+    }).collect()
+}
+
+fn check_policy<P: Policy>(name: &str, policy: &P, cfg: &ResolvedConfig, device: &Device) {
+    // Longer than the window, so the queue drops its oldest entries.
+    let episode = episode(cfg, cfg.size.seq_len + 2, device);
+    let mut memory = P::memory(cfg);
+    let first = rollout(policy, &mut memory, &episode, 9);
+    assert!(first.iter().flatten().all(|a| a.is_finite()), "{name}: {first:?}");
+    memory.reset();
+    assert_eq!(rollout(policy, &mut memory, &episode, 9), first, "{name}: a reset memory replays the episode");
+    memory.reset();
+    assert_ne!(rollout(policy, &mut memory, &episode, 10), first, "{name}: another sampler seed draws other actions");
+    // Without a reset, the second pass starts from a full window: the GMM parameters differ.
+    let mut fresh = P::memory(cfg);
+    let first_step = to_vec_f32(&policy.step_params(&mut fresh, &episode.0[1], episode.1.clone()).means);
+    let after_history = to_vec_f32(&policy.step_params(&mut memory, &episode.0[1], episode.1.clone()).means);
+    assert_ne!(first_step, after_history, "{name}: the memory carries history");
+}
+
+#[test]
+fn every_policy_acts_reproducibly_and_resets() {
+    let device = Device::flex();
+    for variant in ["paper", "official"] {
+        let cfg = tiny("speci", variant);
+        let (policy, _) = SpeciPolicy::init(&cfg, 3, &device).unwrap();
+        check_policy(&format!("speci {variant}"), &policy, &cfg, &device);
+    }
+    let cfg = tiny("resnet_t", "paper");
+    check_policy("resnet_t", &ResnetTPolicy::new(&VarBuilder::init(3, &device), &cfg).unwrap(), &cfg, &device);
+    let cfg = tiny("vit_t", "paper");
+    check_policy("vit_t", &VitTPolicy::new(&VarBuilder::init(3, &device), &cfg).unwrap(), &cfg, &device);
+    // The code's ResNet-RNN restarts its LSTM at every step; with `rnn_stateful_eval` it carries it.
+    let mut cfg = tiny("resnet_rnn", "paper");
+    cfg.switches.rnn_stateful_eval = true;
+    check_policy("resnet_rnn (stateful)", &ResnetRnnPolicy::new(&VarBuilder::init(3, &device), &cfg), &cfg, &device);
+}
+
+/// The training loss through the trait is the policy's own (NLL + prompt loss for SPECI) and
+/// reaches every trained module.
+#[test]
+fn the_training_loss_is_the_policys_own() {
+    let device = Device::flex().autodiff();
+    let cfg = tiny("speci", "paper");
+    let (policy, table) = SpeciPolicy::init(&cfg, 4, &device).unwrap();
+    let s = &cfg.size;
+    let (obs, emb, actions) = with_seed(&device, 5, || {
+        let img = || Tensor::random([2, s.seq_len, 3, s.image_size, s.image_size], Distribution::Default, &device);
+        let obs = Observation {
+            agentview: img(), eye_in_hand: img(),
+            joint_states: Tensor::random([2, s.seq_len, 7], Distribution::Normal(0.0, 1.0), &device),
+            gripper_states: Tensor::random([2, s.seq_len, 2], Distribution::Normal(0.0, 1.0), &device),
+        };
+        (obs, Tensor::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), &device), Tensor::<3>::random([2, s.seq_len, 7], Distribution::Uniform(-0.9, 0.9), &device))
+    });
+    // Dropout is on in training mode: the same seeded section gives the same masks.
+    let via_trait = with_seed(&device, 6, || policy.training_loss(&obs, emb.clone(), actions.clone()));
+    let direct = with_seed(&device, 6, || policy.loss(&policy.forward(&obs, emb.clone(), true), actions.clone()).0);
+    assert_eq!(to_vec_f32(&via_trait), to_vec_f32(&direct));
+    let grads = table.grads(&policy, &via_trait.backward());
+    assert!(grads.contains_key("prompt.e_k_0") && grads.contains_key("policy_head.logits_layer.weight"), "{:?}", grads.keys().take(5).collect::<Vec<_>>());
+}
