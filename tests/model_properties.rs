@@ -1,11 +1,12 @@
 //! Property tests of the model's building blocks (issue 5, item 4): Gram-Schmidt, top-C
-//! selection and mode approximation with V = 0.
+//! selection, mode approximation (V = 0, the reconstructed dW, the rank of its unfoldings) and the
+//! GMM head (log-probability, sampling).
 
 use burn::tensor::{Device, Tensor, TensorData};
 use proptest::prelude::*;
 use speci::config::{ResolvedConfig, Ablation};
 use speci::model::codebook::{gram_schmidt, select_top_c};
-use speci::model::layers::{AttentionDims, FeedForward, ModeApproxFeedForward, SelfAttention};
+use speci::model::layers::{AttentionDims, FeedForward, ModeApproxFeedForward, PromptAttention, SelfAttention};
 use speci::model::mode_approx::{BranchSlices, ModeApprox};
 use speci::model::state::{StateDict, VarBuilder};
 
@@ -174,7 +175,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(12))]
 
     /// V = 0 (the initial state): the mode-approximated layers compute exactly their base layers,
-    /// bit for bit (attention with the CP branches vs plain attention with the same weights; the
+    /// bit for bit (MSA and MCA with the CP branches vs plain attention with the same weights; the
     /// CP-MLP vs the plain MLP).
     #[test]
     fn zero_v_gives_the_base_layer_bit_for_bit(seed in 0u64..1000, form in prop::sample::select(vec!["tucker", "cp"]),
@@ -187,6 +188,7 @@ proptest! {
         let ma = ModeApprox::new(&vb.pp("ma"), &cfg);
         let attn = SelfAttention::new(&vb.pp("attn"), dims, Some(&ma));
         let ff = ModeApproxFeedForward::new(&vb.pp("ff"), e, 4 * e, 0.0, 0.0, &ma).unwrap();
+        let mca = PromptAttention::new(&vb.pp("mca"), dims, Some(&ma));
         let state = vb.finish().unwrap().state_dict();
         // The base layers get the same weights under the plain modules' names.
         let rename = |pairs: &[(&str, &str)]| StateDict { tensors: pairs.iter()
@@ -199,13 +201,23 @@ proptest! {
             ("net.3.weight", "ff.fc2.weight"), ("net.3.bias", "ff.fc2.bias")]), &device);
         let plain_ff = FeedForward::new(&plain_ff_vb, e, 4 * e, 0.0);
         plain_ff_vb.finish().unwrap();
+        let plain_mca_vb = VarBuilder::load(rename(&[("q.weight", "mca.q.weight"), ("k.weight", "mca.k.weight"), ("v.weight", "mca.v.weight"),
+            ("output_layer.0.weight", "mca.proj.weight"), ("output_layer.0.bias", "mca.proj.bias")]), &device);
+        let plain_mca = PromptAttention::new(&plain_mca_vb, dims, None);
+        plain_mca_vb.finish().unwrap();
 
         let n = cfg.size.seq_len * 5;
         let x = Tensor::<3>::from_data(TensorData::new(random_matrix(batch * n, e, seed), [batch, n, e]), &device);
         let mask = speci::model::layers::block_causal_mask(cfg.size.seq_len, 5).to_tensor(&device);
         prop_assert_eq!(bits(attn.forward(x.clone(), Some(&mask), Some(&ma), false)),
                         bits(plain_attn.forward(x.clone(), Some(&mask), None, false)));
-        prop_assert_eq!(bits(ff.forward(x.clone(), &ma, false)), bits(plain_ff.forward(x, false)));
+        prop_assert_eq!(bits(ff.forward(x.clone(), &ma, false)), bits(plain_ff.forward(x.clone(), false)));
+        // MCA (Eq. 7) with per-token prefix keys and values and the aligned prompt mask.
+        let prefix = |salt: u64| Tensor::<4>::from_data(TensorData::new(random_matrix(batch * n, e, seed ^ salt), [batch, n, 1, e]), &device);
+        let (pk, pv) = (prefix(21), prefix(22));
+        let prompt_mask = speci::model::layers::prompt_mask(cfg.size.seq_len, 5, n, speci::config::PromptMask::Aligned).unwrap().to_tensor(&device);
+        prop_assert_eq!(bits(mca.forward(x.clone(), Some(&prompt_mask), Some(&ma), Some((pk.clone(), pv.clone())), false)),
+                        bits(plain_mca.forward(x, Some(&prompt_mask), None, Some((pk, pv)), false)));
     }
 }
 
@@ -319,5 +331,124 @@ proptest! {
             (logits[k] as f64).exp() / z * comp
         }).sum();
         prop_assert!((got - density.ln()).abs() <= 1e-5 * density.ln().abs().max(1.0), "{} vs {}", got, density.ln());
+    }
+}
+
+/// The rank of a dense matrix (rows of equal length), by Gaussian elimination with full pivoting
+/// in f64: pivots below `rel_tol` times the largest entry count as zero.
+fn matrix_rank(mut rows: Vec<Vec<f64>>, rel_tol: f64) -> usize {
+    let scale = rows.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+    let cols = rows.first().map_or(0, Vec::len);
+    let mut rank = 0;
+    while rank < rows.len().min(cols) {
+        let (mut pr, mut pc, mut best) = (rank, 0, 0.0);
+        for (r, row) in rows.iter().enumerate().skip(rank) {
+            for (c, v) in row.iter().enumerate() {
+                if v.abs() > best {
+                    (pr, pc, best) = (r, c, v.abs());
+                }
+            }
+        }
+        if best <= rel_tol * scale {
+            break;
+        }
+        rows.swap(rank, pr);
+        let pivot = rows[rank].clone();
+        for row in rows.iter_mut().skip(rank + 1) {
+            let f = row[pc] / pivot[pc];
+            for (x, p) in row.iter_mut().zip(&pivot) {
+                *x -= f * p;
+            }
+            row[pc] = 0.0;
+        }
+        rank += 1;
+    }
+    rank
+}
+
+/// The mode-n unfolding of a dense tensor (row-major `values` of `shape`): shape[n] rows, the
+/// other axes' entries as columns.
+fn unfold(values: &[f64], shape: &[usize], n: usize) -> Vec<Vec<f64>> {
+    let mut rows = vec![Vec::with_capacity(values.len() / shape[n]); shape[n]];
+    let stride: usize = shape[n + 1..].iter().product();
+    for (i, v) in values.iter().enumerate() {
+        rows[(i / stride) % shape[n]].push(*v);
+    }
+    rows
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(12))]
+
+    /// Eq. (10): dW as one tensor over (task, weight w, input i, output j), all tasks' factors
+    /// stacked, has every mode unfolding of rank <= R (U and V are shared by the tasks, lambda^k
+    /// and Q^k have R columns). Noise of 1e-2 added to the same tensor gives full rank, so the
+    /// rank test can tell.
+    #[test]
+    fn every_mode_unfolding_has_rank_at_most_r(seed in any::<u64>(), form in prop::sample::select(vec!["tucker", "cp"])) {
+        let cfg = tiny(form, true);
+        let (mut ma, factor, _) = random_mode_approx(&cfg, seed);
+        let (r, e, tasks) = (cfg.switches.ma_rank, cfg.size.embed_size, cfg.size.n_tasks);
+        let mut values = Vec::new();
+        for task in 0..tasks {
+            ma.set_task(task).unwrap();
+            values.extend(ma.reconstruct_delta(&factor).to_data().try_into_vec_as::<f32>().unwrap().into_iter().map(f64::from));
+        }
+        let shape = [tasks, 4, e, e];
+        prop_assert_eq!(values.len(), shape.iter().product::<usize>());
+        prop_assert!(r < e, "the case needs R < E to say anything");
+        for n in 0..4 {
+            let rank = matrix_rank(unfold(&values, &shape, n), 1e-4);
+            prop_assert!(rank <= r, "mode {}: rank {} > R = {}", n, rank, r);
+            prop_assert!(rank >= 1);
+        }
+        let noisy: Vec<f64> = values.iter().zip(random_matrix(1, values.len(), seed ^ 99)).map(|(v, z)| v + 1e-2 * z as f64).collect();
+        for n in 2..4 {
+            prop_assert_eq!(matrix_rank(unfold(&noisy, &shape, n), 1e-4), e, "noisy mode {}", n);
+        }
+    }
+
+    /// Sampling (the policies' `act`): pick k ~ softmax(logits), then mu_k + std_k * N(0, 1). Over
+    /// 6,000 draws the sample mean and variance of every action dimension converge to the
+    /// mixture's, sum_k pi_k mu_k and sum_k pi_k (std_k^2 + mu_k^2) - mean^2, within 5 standard
+    /// errors (the variance's from the mixture's fourth central moment).
+    #[test]
+    fn gmm_sample_moments_converge_to_the_mixture(seed in any::<u64>(), batch in 1usize..3, modes in 1usize..4, dim in 1usize..5) {
+        let device = Device::flex();
+        let (b, k, a) = (batch, modes, dim);
+        let means = random_matrix(b * k, a, seed).iter().map(|x| x * 0.5).collect::<Vec<f32>>();
+        let stds = random_matrix(b * k, a, seed ^ 1).iter().map(|x| 0.05 + x.abs() * 0.3).collect::<Vec<f32>>();
+        let logits = random_matrix(b, k, seed ^ 2);
+        let t3 = |v: &Vec<f32>| Tensor::<3>::from_data(TensorData::new(v.clone(), [b, k, a]), &device);
+        let params = speci::model::layers::GmmParams { means: t3(&means), stds: t3(&stds), logits: Tensor::<2>::from_data(TensorData::new(logits.clone(), [b, k]), &device) };
+        let mut sampler = speci::model::layers::ActionSampler::new(seed);
+        let draws = 6000;
+        let (mut sum, mut sq) = (vec![0.0f64; b * a], vec![0.0f64; b * a]);
+        for _ in 0..draws {
+            let x = speci::model::layers::gmm_sample(&params, &mut sampler).to_data().try_into_vec_as::<f32>().unwrap();
+            for (i, v) in x.iter().enumerate() {
+                sum[i] += *v as f64;
+                sq[i] += (*v as f64).powi(2);
+            }
+        }
+        for row in 0..b {
+            let z: f64 = (0..k).map(|m| (logits[row * k + m] as f64).exp()).sum();
+            let pi = |m: usize| (logits[row * k + m] as f64).exp() / z;
+            for d in 0..a {
+                let at = |m: usize| (row * k + m) * a + d;
+                let mean: f64 = (0..k).map(|m| pi(m) * means[at(m)] as f64).sum();
+                let var: f64 = (0..k).map(|m| pi(m) * ((stds[at(m)] as f64).powi(2) + (means[at(m)] as f64).powi(2))).sum::<f64>() - mean * mean;
+                let got_mean = sum[row * a + d] / draws as f64;
+                // The mixture's fourth central moment: per mode E(X - mean)^4 = g^4 + 6 g^2 s^2 + 3 s^4, g = mu - mean.
+                let mu4: f64 = (0..k).map(|m| {
+                    let (g, s2) = (means[at(m)] as f64 - mean, (stds[at(m)] as f64).powi(2));
+                    pi(m) * (g.powi(4) + 6.0 * g * g * s2 + 3.0 * s2 * s2)
+                }).sum();
+                let got_var = sq[row * a + d] / draws as f64 - got_mean * got_mean;
+                let n = draws as f64;
+                prop_assert!((got_mean - mean).abs() <= 5.0 * (var / n).sqrt(), "row {} dim {}: mean {} vs {}", row, d, got_mean, mean);
+                prop_assert!((got_var - var).abs() <= 5.0 * ((mu4 - var * var) / n).sqrt() + var / n, "row {} dim {}: variance {} vs {}", row, d, got_var, var);
+            }
+        }
     }
 }

@@ -3,8 +3,12 @@
 
 mod golden_support;
 
-use burn::tensor::Device;
+use burn::tensor::{Device, Distribution, Tensor};
 use golden_support::{case_config, Case};
+use speci::model::layers::perception::Observation;
+use speci::model::parity::named_values;
+use speci::model::state::HostTensor;
+use speci::model::train::{AdamW, AdamWConfig, Membership};
 use proptest::prelude::*;
 use speci::config::{Ablation, ResolvedConfig};
 use speci::model::codebook::slot_window;
@@ -58,7 +62,7 @@ fn a_checkpoint_of_the_other_variant_is_named_and_not_loaded() {
         Err(ModelError::WrongVariant { expected, found, problems }) => {
             assert_eq!((expected.as_str(), found.as_str()), ("paper", "official"));
             assert!(problems.missing.iter().any(|(n, _)| n == "CP_lambda"), "{problems}");
-            assert!(problems.extra.iter().any(|n| n == "CP_C"), "{problems}");
+            assert!(problems.extra.iter().any(|(n, _)| n == "CP_C"), "{problems}");
         }
         Err(other) => panic!("expected WrongVariant, got {other}"),
         Ok(_) => panic!("an official checkpoint must not load into the paper variant"),
@@ -188,4 +192,104 @@ fn quick_size_trains_with_dropout_on() {
             }
         }
     }
+}
+
+/// `steps` AdamW steps (lr 1e-2, weight decay 0.1, so the decay moves every trainable value) of
+/// SPECI at task `k` on random batches, under `membership`; the named values before and after.
+fn train_at_task(cfg: &ResolvedConfig, seed: u64, k: usize, membership: impl Fn(&speci::model::ParamTable, usize) -> Membership, steps: usize)
+    -> (std::collections::HashMap<String, HostTensor>, std::collections::HashMap<String, HostTensor>) {
+    let device = Device::flex().autodiff();
+    let (mut policy, table) = SpeciPolicy::init(cfg, seed, &device).unwrap();
+    for task in 1..=k {
+        let cb = policy.prompt.as_mut().unwrap();
+        with_seed(&device, seed + task as u64, || cb.expand(task, |d| to_vec_f32(&Tensor::<1>::random([d], Distribution::Normal(0.0, 1.0), &device)))).unwrap();
+    }
+    policy.set_task(k).unwrap();
+    let frozen = slot_window(cfg.switches.prompt_task_count, k, cfg.size.skills_per_task, true).frozen;
+    let mut opt = AdamW::new(AdamWConfig { lr: 1e-2, weight_decay: 0.1, ..AdamWConfig::default() }, membership(&table, frozen));
+    let before = named_values(&policy, &table);
+    let s = &cfg.size;
+    for step in 0..steps {
+        let loss = with_seed(&device, seed ^ (0xBA7C4 + step as u64), || {
+            let img = || Tensor::<5>::random([2, s.seq_len, 3, s.image_size, s.image_size], Distribution::Default, &device);
+            let obs = Observation {
+                agentview: img(), eye_in_hand: img(),
+                joint_states: Tensor::random([2, s.seq_len, 7], Distribution::Normal(0.0, 1.0), &device),
+                gripper_states: Tensor::random([2, s.seq_len, 2], Distribution::Normal(0.0, 1.0), &device),
+            };
+            let emb = Tensor::<2>::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), &device);
+            let actions = Tensor::<3>::random([2, s.seq_len, 7], Distribution::Uniform(-0.9, 0.9), &device);
+            policy.loss(&policy.forward(&obs, emb, true), actions).0
+        });
+        policy = opt.step(policy, &loss.backward()).0;
+    }
+    (before, named_values(&policy, &table))
+}
+
+/// Rows [from, to) of a (rows, ...) tensor, as bits.
+fn row_bits(t: &HostTensor, from: usize, to: usize) -> Vec<Vec<u32>> {
+    let values = t.to_f32();
+    let width = values.len() / t.shape[0];
+    (from..to.min(t.shape[0])).map(|r| values[r * width..(r + 1) * width].iter().map(|v| v.to_bits()).collect()).collect()
+}
+
+fn is_task_factor(name: &str) -> bool {
+    name == "CP_lambda" || name.ends_with(".CP_attention")
+}
+
+fn paper_rule(table: &speci::model::ParamTable, frozen: usize, k: usize) -> Membership {
+    Membership::for_codebook(table, true, frozen).with_task_factors(table, k)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(6))]
+
+    /// Training task k (paper rule, weight decay on) leaves every codebook row of tasks < k
+    /// bit-identical in all three tensors (keys e_k, attention vectors e_a, prompts e_p) and every
+    /// task-specific factor slice of tasks j != k (lambda^j, Q^j of both decoders); the rows of
+    /// task k and the slice of task k move; slots of later tasks stay zero. M, the number of
+    /// tasks, top-C and k are drawn.
+    #[test]
+    fn training_task_k_leaves_earlier_rows_and_other_factors_bit_identical(
+        seed in 0u64..10_000, m in 1usize..=3, n_tasks in 2usize..=4, top_c in 1usize..=4, k_frac in 0.0f64..1.0,
+    ) {
+        let mut cfg = tiny("paper");
+        cfg.size.skills_per_task = m;
+        cfg.size.n_tasks = n_tasks;
+        cfg.size.top_c = top_c;
+        let k = (1 + ((n_tasks - 1) as f64 * k_frac) as usize).min(n_tasks - 1);
+        let (before, after) = train_at_task(&cfg, seed, k, |t, frozen| paper_rule(t, frozen, k), 2);
+        let mut prompt_tensors = 0;
+        for (name, old) in &before {
+            let new = &after[name];
+            if name.starts_with("prompt.") {
+                prompt_tensors += 1;
+                prop_assert_eq!(row_bits(old, 0, k * m), row_bits(new, 0, k * m), "{}: rows of tasks < {} moved", name, k);
+                for (r, (o, n)) in row_bits(old, k * m, (k + 1) * m).iter().zip(row_bits(new, k * m, (k + 1) * m)).enumerate() {
+                    prop_assert!(o != &n, "{}: row {} of task {} did not train", name, k * m + r, k);
+                }
+                let rest = row_bits(new, (k + 1) * m, usize::MAX);
+                prop_assert!(rest.iter().flatten().all(|&b| b == 0), "{}: a later task's slot is not zero", name);
+            } else if is_task_factor(name) {
+                for task in 0..n_tasks {
+                    let same = row_bits(old, task, task + 1) == row_bits(new, task, task + 1);
+                    prop_assert_eq!(same, task != k, "{}: task {} slice {}", name, task, if same { "unchanged" } else { "moved" });
+                }
+            }
+        }
+        prop_assert_eq!(prompt_tensors, 3 * cfg.size.num_layers, "e_k, e_a, e_p per skill layer");
+    }
+}
+
+/// The check above can fail: without the freezing rule (every row in the optimizer) weight decay
+/// alone moves the rows of earlier tasks and the other tasks' factors.
+#[test]
+fn without_the_freezing_rule_earlier_rows_move() {
+    let cfg = tiny("paper");
+    let (before, after) = train_at_task(&cfg, 1, 1, |_, _| Membership::default(), 1);
+    let m = cfg.size.skills_per_task;
+    for name in ["prompt.e_k_0", "prompt.e_a_0", "prompt.e_p_0"] {
+        assert_ne!(row_bits(&before[name], 0, m), row_bits(&after[name], 0, m), "{name}");
+    }
+    assert_ne!(row_bits(&before["CP_lambda"], 0, 1), row_bits(&after["CP_lambda"], 0, 1));
 }

@@ -200,7 +200,52 @@ impl ModuleMapper for Update<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::cosine_lr;
+    use super::*;
+    use crate::model::layers::linear::Linear;
+    use crate::model::state::{to_vec_f32, VarBuilder};
+    use burn::tensor::{Device, TensorData};
+
+    /// One AdamW step on a bias-carrying linear layer whose loss is `scale` * sum(W x + b): the
+    /// returned norm, and each parameter's first moment m = (1 - beta1) * clipped gradient, next
+    /// to the raw gradients.
+    fn one_step(scale: f32) -> (f64, Vec<(Vec<f32>, Vec<f32>)>) {
+        let device = Device::flex().autodiff();
+        let layer = Linear::new(&VarBuilder::init(3, &device).pp("lin"), 4, 3, true);
+        let x = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, -2.0, 0.5, 3.0], [1, 4]), &device);
+        let loss = layer.forward(x).sum() * scale;
+        let grads = loss.backward();
+        let raw = [to_vec_f32(&layer.weight.val().grad(&grads).unwrap()), to_vec_f32(&layer.bias.as_ref().unwrap().val().grad(&grads).unwrap())];
+        let ids = [layer.weight.id, layer.bias.as_ref().unwrap().id];
+        let mut opt = AdamW::new(AdamWConfig::default(), Membership::default());
+        let (_, norm) = opt.step(layer, &grads);
+        let moments = ids.iter().zip(raw).map(|(id, g)| (g, to_vec_f32(&opt.moments[id].0))).collect();
+        (norm, moments)
+    }
+
+    /// Clipping is by the global norm over all parameters at 100 (torch's clip_grad_norm_: scale
+    /// max_norm / (norm + 1e-6) when below 1), one factor for every parameter; below the
+    /// threshold gradients pass unchanged.
+    #[test]
+    fn gradients_are_clipped_by_their_global_norm_at_100() {
+        for scale in [1.0f32, 1000.0] {
+            let (norm, moments) = one_step(scale);
+            let want: f64 = moments.iter().flat_map(|(g, _)| g).map(|&v| v as f64 * v as f64).sum::<f64>().sqrt();
+            assert!((norm - want).abs() <= 1e-5 * want, "norm {norm} vs {want}");
+            let coef = (CLIP_NORM / (want + 1e-6)).min(1.0);
+            assert_eq!(coef < 1.0, scale > 1.0, "the large loss is clipped, the small one not (norm {want})");
+            for (g, m) in &moments {
+                for (gi, mi) in g.iter().zip(m) {
+                    let expect = 0.1 * *gi as f64 * coef;
+                    assert!((*mi as f64 - expect).abs() <= 1e-6 * expect.abs().max(1e-3), "m {mi} vs {expect} (coef {coef})");
+                }
+            }
+            if scale > 1.0 {
+                // A per-parameter rule would clip the bias (norm ~1,700) by its own norm instead.
+                let bias_norm: f64 = moments[1].0.iter().map(|&v| v as f64 * v as f64).sum::<f64>().sqrt();
+                assert!(CLIP_NORM / bias_norm > coef * 1.5, "the case tells global from per-parameter clipping");
+            }
+        }
+    }
 
     #[test]
     fn cosine_schedule_matches_the_closed_form() {

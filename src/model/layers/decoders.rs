@@ -233,3 +233,34 @@ impl ActionDecoder {
         x.clone() + drop_path(layer.ff.forward(layer.ln2.forward(x), ma, train), self.dropout, train)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::state::{to_vec_f32, with_seed};
+    use burn::tensor::Device;
+
+    /// DropPath zeroes or keeps each sample's whole branch (never part of one), scales the kept
+    /// ones by 1/(1-p), drops about a fraction p of the samples, is the identity in eval mode or at
+    /// p = 0, and draws the same samples from the same seed.
+    #[test]
+    fn drop_path_drops_whole_samples_scaled_and_seeded() {
+        let device = Device::flex();
+        let (b, n, e, p) = (400, 3, 4, 0.25);
+        let x = Tensor::<3>::ones([b, n, e], &device);
+        assert_eq!(to_vec_f32(&drop_path(x.clone(), p, false)), to_vec_f32(&x));
+        assert_eq!(to_vec_f32(&drop_path(x.clone(), 0.0, true)), to_vec_f32(&x));
+        let draw = |seed| with_seed(&device, seed, || to_vec_f32(&drop_path(x.clone(), p, true)));
+        let y = draw(8);
+        assert_eq!(y, draw(8));
+        assert_ne!(y, draw(9));
+        let scale = (1.0 / (1.0 - p)) as f32;
+        let mut dropped = 0;
+        for sample in y.chunks(n * e) {
+            assert!(sample.iter().all(|&v| v == 0.0) || sample.iter().all(|&v| (v - scale).abs() <= 1e-6), "{sample:?}");
+            dropped += usize::from(sample[0] == 0.0);
+        }
+        // Binomial(400, 0.25): mean 100, sd 8.7.
+        assert!((60..=140).contains(&dropped), "{dropped} of {b} dropped at p = {p}");
+    }
+}
