@@ -1,8 +1,9 @@
 //! Live parity through pyo3 (issue 5 item 3): Rust builds each reference case in the embedded
 //! PyTorch (`reference_py/speci_ref/live.py`) for shapes, seeds, batch sizes, tasks learned so
 //! far and top-C drawn by proptest, runs the same inputs through the Rust module, and compares
-//! outputs and all gradients (src/model/parity.rs). Also: Rust-drawn weights loaded strictly by
-//! the reference, and 20 AdamW steps of the whole tiny SPECI in both variants.
+//! outputs and all gradients (src/model/parity.rs); SPECI also under every Table III ablation and
+//! the switch values no preset uses. Also: Rust-drawn weights loaded strictly by the reference,
+//! and 20 AdamW steps of the whole tiny SPECI in both variants.
 //!
 //! Tolerances (stated once, in src/model/parity.rs, the same for every layer): forward max-abs
 //! <= 1e-5 and gradients <= 1e-4 at unit scale; training loss and grad norm <= 1e-4 relative per
@@ -100,14 +101,48 @@ proptest! {
 }
 
 proptest! {
+    #![proptest_config(config(4))]
+
+    /// SPECI under every Table III ablation (`hier`, `codebook`, `mode_approx`) and the switch
+    /// values no preset uses (a pooled prefix, the state embedding as the prompt query, a growing
+    /// queue, the aligned mask in `official`), for drawn variant, tasks learned so far, depth and
+    /// seed.
+    #[test]
+    fn ablations_and_non_preset_switches_match_reference(
+        seed in 0u64..1_000_000,
+        variant in prop::sample::select(vec!["paper", "official"]),
+        tasks in 0usize..=2,
+        (hier, codebook, mode_approx) in (any::<bool>(), any::<bool>(), any::<bool>()),
+        prefix in prop::sample::select(vec!["per_token", "pooled"]),
+        prompt_query in prop::sample::select(vec!["residual", "state_embedding"]),
+        queue_padding in prop::sample::select(vec!["repeat_first", "grow"]),
+        prompt_mask in prop::sample::select(vec!["aligned", "misaligned"]),
+        num_layers in 1usize..=2,
+    ) {
+        // The code's misaligned mask needs one prefix per token (the config refuses the pair).
+        let prompt_mask = if prefix == "pooled" { "aligned" } else { prompt_mask };
+        // Two layers per decoder: at the first, the state embedding is the residual stream.
+        live("speci_switches", json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2,
+            "size": {"num_layers": num_layers},
+            "ablation": {"hier": hier, "codebook": codebook, "mode_approx": mode_approx},
+            "switches": {"prefix": prefix, "prompt_query": prompt_query, "queue_padding": queue_padding, "prompt_mask": prompt_mask}}))?;
+    }
+}
+
+proptest! {
     #![proptest_config(config(2))]
 
-    /// The three baselines at a drawn seed and batch.
+    /// The three baselines at a drawn seed, batch, window (>= 3: the case runs three control
+    /// steps from one window) and image size; ResNet-RNN also with its LSTM state carried
+    /// across control steps (`rnn_stateful_eval`, the switch the code leaves off).
     #[test]
-    fn baselines_match_reference(seed in 0u64..1_000_000, batch in 1usize..=2) {
+    fn baselines_match_reference(seed in 0u64..1_000_000, batch in 1usize..=2, seq_len in 3usize..=4, image_size in prop::sample::select(vec![16usize, 32])) {
+        let sz = json!({"seq_len": seq_len, "image_size": image_size});
         for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
-            live(policy, json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": batch}))?;
+            live(policy, json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": batch, "size": sz}))?;
         }
+        live("resnet_rnn_stateful", json!({"kind": "model", "policy": "resnet_rnn", "variant": "paper", "seed": seed, "batch": batch, "size": sz,
+            "switches": {"rnn_stateful_eval": true}}))?;
     }
 }
 

@@ -131,6 +131,10 @@ class Switches:
         if self.pretrained:
             raise ConfigError(f"{path}: field `switches.pretrained`: ImageNet weights cannot be obtained offline; "
                               "set pretrained = false")
+        if self.prefix == "pooled" and self.prompt_mask == "misaligned":
+            # The code's mask reads its 2N columns as one prefix per token (§7.13, §7.14).
+            raise ConfigError(f"{path}: field `switches.prefix`: `pooled` needs prompt_mask = \"aligned\": "
+                              "the code's misaligned mask assumes one prefix per token")
 
 
 @dataclass(frozen=True)

@@ -38,11 +38,21 @@ TOKENS_PER_STEP = 5
 
 def config(args: dict) -> ResolvedConfig:
     """tiny `args["policy"]` (default speci) in `args["variant"]` (default official), dropout off,
-    with the size overrides `args["size"]` applied and validated."""
+    with the size overrides `args["size"]`, the switch overrides `args["switches"]` and the
+    Table III ablation `args["ablation"]` applied and validated."""
     cfg = deterministic(resolve(args.get("policy", "speci"), "tiny", args.get("variant", "official")))
     size = dataclasses.replace(cfg.size, **args.get("size", {}))
     size.validate(Path("<live args>"))
-    return dataclasses.replace(cfg, size=size)
+    cfg = dataclasses.replace(cfg, size=size)
+    for field in ("switches", "ablation"):
+        changes = args.get(field, {})
+        if not isinstance(changes, dict):
+            raise ValueError(f"live args: field `{field}`: expected a table of overrides, got {changes!r}")
+        try:
+            cfg = getattr(cfg, f"with_{field}")(**changes)
+        except TypeError as e:  # an unknown field name
+            raise ValueError(f"live args: field `{field}`: {e}") from e
+    return cfg
 
 
 def _params(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor] | None:

@@ -71,6 +71,13 @@ def test_pretrained_is_refused_with_reason():
         cfg.with_switches(pretrained=True)
 
 
+def test_a_pooled_prefix_needs_the_aligned_mask():
+    cfg = resolve("speci", "tiny", "official")
+    with pytest.raises(ConfigError, match="switches.prefix.*aligned"):
+        cfg.with_switches(prefix="pooled")
+    assert cfg.with_switches(prefix="pooled", prompt_mask="aligned").switches.prefix == "pooled"
+
+
 def test_round_trip_json():
     for policy in POLICIES:
         cfg = resolve(policy, "quick", "official")

@@ -51,6 +51,27 @@ def test_bad_args_name_the_field():
         live.case({"kind": "ff_plain", "seed": 0, "batch": 1, "size": {"embed_size": 24}}, {})
 
 
+def test_switch_and_ablation_overrides_reach_the_case():
+    args = {"kind": "model", "seed": 4, "batch": 1, "variant": "paper", "tasks": 1,
+            "switches": {"prefix": "pooled", "prompt_query": "state_embedding"}, "ablation": {"hier": False}}
+    tensors, meta = live.case(args, {})
+    assert meta["config"]["switches"]["prefix"] == "pooled"
+    assert meta["config"]["switches"]["prompt_query"] == "state_embedding"
+    assert meta["config"]["ablation"] == {"hier": False, "codebook": True, "mode_approx": True}
+    assert "output.hook.temporal_transformer" in tensors and not any("temporal_transformer_action" in k for k in tensors)
+    # At one decoder layer the state embedding is the residual stream; at two the switch matters.
+    two = {**args, "size": {"num_layers": 2}, "ablation": {}}
+    residual, _ = live.case({**two, "switches": {}}, {})
+    state, _ = live.case({**two, "switches": {"prompt_query": "state_embedding"}}, {})
+    assert not torch.equal(residual["output.loss"], state["output.loss"])
+    with pytest.raises(ValueError, match="field `switches`"):
+        live.case({**args, "switches": {"no_such_switch": 1}}, {})
+    with pytest.raises(ValueError, match="field `ablation`"):
+        live.case({**args, "ablation": {"hierarchy": False}}, {})
+    with pytest.raises(ConfigError, match="switches.prefix"):
+        live.case({**args, "switches": {"prefix": "sideways"}}, {})
+
+
 def test_the_relu_margin_sees_max_pool_near_ties_but_not_exact_ones():
     from speci_ref.golden import relu_margin
     pool = torch.nn.MaxPool2d(3, 2, 1)

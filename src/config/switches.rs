@@ -187,6 +187,10 @@ impl Switches {
         if self.pretrained {
             return bad("pretrained", "ImageNet weights cannot be obtained offline; set pretrained = false".into());
         }
+        if self.prefix == Prefix::Pooled && self.prompt_mask == PromptMask::Misaligned {
+            // The code's mask reads its 2N columns as one prefix per token (§7.13, §7.14).
+            return bad("prefix", "`pooled` needs prompt_mask = \"aligned\": the code's misaligned mask assumes one prefix per token".into());
+        }
         Ok(())
     }
 }

@@ -58,3 +58,19 @@ fn unknown_names_are_listed() {
     let err = ResolvedConfig::resolve(&dir(), "speci", "huge", "paper", Ablation::default()).unwrap_err().to_string();
     assert!(err.contains("huge") && err.contains("tiny, quick, paper"), "{err}");
 }
+
+/// The code's misaligned prompt mask only makes sense with one prefix per token: a pooled prefix
+/// with it is refused at load time, naming the field, not when the first forward builds the mask.
+#[test]
+fn a_pooled_prefix_with_the_misaligned_mask_is_refused() {
+    let tmp = std::env::temp_dir().join(format!("speci-cfg-pooled-{}", std::process::id()));
+    std::fs::create_dir_all(tmp.join("model")).unwrap();
+    std::fs::create_dir_all(tmp.join("variants")).unwrap();
+    std::fs::copy(dir().join("model/tiny.toml"), tmp.join("model/tiny.toml")).unwrap();
+    let official = std::fs::read_to_string(dir().join("variants/official.toml")).unwrap();
+    assert!(official.contains("prefix = \"per_token\""), "the preset's spelling changed");
+    std::fs::write(tmp.join("variants/official.toml"), official.replace("prefix = \"per_token\"", "prefix = \"pooled\"")).unwrap();
+    let err = ResolvedConfig::resolve(&tmp, "speci", "tiny", "official", Ablation::default()).unwrap_err().to_string();
+    assert!(err.contains("official.toml") && err.contains("`prefix`") && err.contains("aligned"), "{err}");
+    std::fs::remove_dir_all(&tmp).ok();
+}

@@ -24,6 +24,7 @@ use crate::model::layers::{
     FeedForward, GmmHead, GmmParams, ModeApproxFeedForward, PromptAttention, ResnetEncoder, SelfAttention, SpatialSoftmax,
 };
 use crate::model::mode_approx::ModeApprox;
+use crate::model::policy::Policy;
 use crate::model::resnet_rnn::ResnetRnnPolicy;
 use crate::model::resnet_t::ResnetTPolicy;
 use crate::model::speci::{LatentQueue, SpeciPolicy};
@@ -263,6 +264,11 @@ impl Case {
     }
 
     pub fn check_host(&mut self, key: &str, got: &HostTensor, tol: f64) -> Result<(), ParityError> {
+        self.check_host_as(key, key, got, tol)
+    }
+
+    /// [`Case::check_host`] against the reference tensor `key`, recorded as `record`.
+    fn check_host_as(&mut self, record: &str, key: &str, got: &HostTensor, tol: f64) -> Result<(), ParityError> {
         let mut want = self.host(key)?.clone();
         if want.shape.is_empty() {
             want.shape = vec![1];
@@ -273,7 +279,7 @@ impl Case {
         let (err, scale) = max_abs_diff(&got.to_f32(), &want.to_f32());
         let bound = tol * scale.max(1.0);
         let max_rel = if scale > 0.0 { err / scale } else { err };
-        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: err, max_rel, tolerance: tol, bound, pass: err <= bound, exact: None });
+        self.records.push(Record { case: self.name.clone(), name: record.to_owned(), max_abs: err, max_rel, tolerance: tol, bound, pass: err <= bound, exact: None });
         Ok(())
     }
 
@@ -419,6 +425,33 @@ impl Case {
             self.check(&format!("output.act.{t}.means"), p.means, FORWARD_TOL)?;
             self.check(&format!("output.act.{t}.stds"), p.stds, FORWARD_TOL)?;
             self.check(&format!("output.act.{t}.logits"), p.logits, FORWARD_TOL)?;
+        }
+        Ok(())
+    }
+
+    /// The three control steps again without autodiff (the device's plain form: the inference
+    /// kernels rollouts use, e.g. packed-weight linears, eval BatchNorm, Winograd convolutions),
+    /// on a policy that `build` makes from `state` (the weights and BatchNorm statistics the
+    /// training forward left), against the same reference steps; recorded as `<key> (plain)`.
+    pub fn check_act_steps_plain<P: Policy>(&mut self, state: StateDict, build: impl FnOnce(&VarBuilder) -> Result<P, ModelError>) -> Result<(), ParityError> {
+        let cfg = self.config()?.clone();
+        let plain = self.device.clone().inner();
+        let vb = VarBuilder::load(state, &plain);
+        let policy = build(&vb).map_err(|e| self.model_err(e))?;
+        vb.finish().map_err(|e| self.model_err(e.into()))?;
+        let mut memory = P::memory(&cfg);
+        let autodiff = std::mem::replace(&mut self.device, plain);
+        let steps: Result<Vec<GmmParams<2, 3>>, ParityError> = self.constant::<2>("input.act.task_emb").and_then(|emb| {
+            (0..3).map(|t| Ok(policy.step_params(&mut memory, &self.act_observation(t)?, emb.clone()))).collect()
+        });
+        self.device = autodiff;
+        let host = |t: Vec<usize>, v: Vec<f32>| HostTensor::f32(t, v);
+        for (t, p) in steps?.into_iter().enumerate() {
+            for (what, got) in [("means", host(p.means.dims().to_vec(), to_vec_f32(&p.means))), ("stds", host(p.stds.dims().to_vec(), to_vec_f32(&p.stds))),
+                                ("logits", host(p.logits.dims().to_vec(), to_vec_f32(&p.logits)))] {
+                let key = format!("output.act.{t}.{what}");
+                self.check_host_as(&format!("{key} (plain)"), &key, &got, FORWARD_TOL)?;
+            }
         }
         Ok(())
     }
@@ -767,7 +800,12 @@ fn speci_model(case: &mut Case) -> Result<(), ParityError> {
         case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms())?;
     }
     let mut queue = LatentQueue::new(cfg.size.seq_len, cfg.switches.queue_padding);
-    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))?;
+    case.check_act_steps_plain(table.export(&policy), |vb| {
+        let mut plain = SpeciPolicy::new(vb, &cfg)?;
+        plain.set_task(tasks)?;
+        Ok(plain)
+    })
 }
 
 /// The baselines have no auxiliary loss: the reference stores a zero prompt loss.
@@ -795,7 +833,8 @@ fn resnet_t(case: &mut Case) -> Result<(), ParityError> {
         case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms())?;
     }
     let mut queue = ResnetTPolicy::queue(&cfg);
-    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))?;
+    case.check_act_steps_plain(table.export(&policy), |vb| ResnetTPolicy::new(vb, &cfg))
 }
 
 fn resnet_rnn(case: &mut Case) -> Result<(), ParityError> {
@@ -817,7 +856,8 @@ fn resnet_rnn(case: &mut Case) -> Result<(), ParityError> {
         case.check_batch_norms(&format!("encoders.{i}"), enc.batch_norms())?;
     }
     let mut state = None;
-    case.check_act_steps(|obs, emb| policy.step(&mut state, obs, emb))
+    case.check_act_steps(|obs, emb| policy.step(&mut state, obs, emb))?;
+    case.check_act_steps_plain(table.export(&policy), |vb| Ok(ResnetRnnPolicy::new(vb, &cfg)))
 }
 
 fn vit_t(case: &mut Case) -> Result<(), ParityError> {
@@ -840,7 +880,8 @@ fn vit_t(case: &mut Case) -> Result<(), ParityError> {
         case.check_batch_norms(&format!("encoders.{i}"), vec![("conv.1".to_owned(), &enc.conv_bn), ("bn".to_owned(), &enc.bn)])?;
     }
     let mut queue = VitTPolicy::queue(&cfg);
-    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))
+    case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))?;
+    case.check_act_steps_plain(table.export(&policy), |vb| VitTPolicy::new(vb, &cfg))
 }
 
 // -------------------------------------------------------------------------------------------
@@ -1155,8 +1196,9 @@ pub struct LiveSpec {
 }
 
 /// The full live set: every module (both mode-approximation forms and `none`, both prompt masks,
-/// top-C with and without ties), SPECI in both variants after 0, 1, 2 expansions, the three
-/// baselines, Rust-initialised SPECI (both variants) and baselines, and 20 AdamW steps of
+/// top-C with and without ties), SPECI in both variants after 0, 1, 2 expansions, SPECI under the
+/// seven Table III ablations and the switch values no preset uses, the three baselines (ResNet-RNN
+/// also with its state carried), Rust-initialised SPECI (both variants) and baselines, and 20 AdamW steps of
 /// SPECI in both variants (paper also after one expansion), all from `seed`; with `control`, the
 /// training cases also run PyTorch's f32 training without oneDNN ([`ControlCheck`]).
 pub fn live_suite(seed: u64, control: bool) -> Vec<LiveSpec> {
@@ -1190,6 +1232,26 @@ pub fn live_suite(seed: u64, control: bool) -> Vec<LiveSpec> {
         }
         add(format!("speci_{variant}_rust_init"), json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": 0, "seed": seed, "batch": 2}), true);
     }
+    // Table III: every ablation (the name lists the modules taken out), after one expansion.
+    for off in 1u8..8 {
+        let (hier, codebook, mode_approx) = (off & 1 == 0, off & 2 == 0, off & 4 == 0);
+        let names: Vec<&str> = [(hier, "hier"), (codebook, "codebook"), (mode_approx, "mode_approx")].iter().filter(|(on, _)| !on).map(|(_, n)| *n).collect();
+        add(format!("speci_paper_without_{}", names.join("_")), json!({"kind": "model", "policy": "speci", "variant": "paper", "tasks": 1, "seed": seed, "batch": 2,
+            "ablation": {"hier": hier, "codebook": codebook, "mode_approx": mode_approx}}), false);
+    }
+    // The switch values no preset uses.
+    for (name, variant, switches) in [
+        ("speci_paper_pooled_prefix", "paper", json!({"prefix": "pooled"})),
+        ("speci_paper_state_query", "paper", json!({"prompt_query": "state_embedding"})),
+        ("speci_paper_growing_queue", "paper", json!({"queue_padding": "grow"})),
+        ("speci_official_aligned_mask", "official", json!({"prompt_mask": "aligned"})),
+    ] {
+        // Two layers per decoder: at the first, the state embedding is the residual stream.
+        add(name.into(), json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": 1, "seed": seed, "batch": 2,
+            "size": {"num_layers": 2}, "switches": switches}), false);
+    }
+    add("resnet_rnn_stateful".into(), json!({"kind": "model", "policy": "resnet_rnn", "variant": "paper", "seed": seed, "batch": 2,
+        "switches": {"rnn_stateful_eval": true}}), false);
     for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
         add(policy.into(), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), false);
         add(format!("{policy}_rust_init"), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), true);
