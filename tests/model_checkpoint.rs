@@ -226,8 +226,8 @@ fn a_checkpoint_of_the_other_variant_is_named_and_never_half_loaded() {
         Err(ModelError::WrongVariant { expected, found, problems }) => {
             assert_eq!((expected.as_str(), found.as_str()), ("paper", "official"));
             assert!(problems.missing.iter().any(|(n, _)| n == "CP_lambda"), "{problems}");
-            assert!(problems.extra.iter().any(|n| n == "CP_C"), "{problems}");
-            assert!(problems.extra.iter().any(|n| n.ends_with(".mlp_CP")), "{problems}");
+            assert!(problems.extra.iter().any(|(n, _)| n == "CP_C"), "{problems}");
+            assert!(problems.extra.iter().any(|(n, _)| n.ends_with(".mlp_CP")), "{problems}");
         }
         Err(other) => panic!("expected WrongVariant, got {other}"),
         Ok(_) => panic!("the authors' (official) state dict must not load into the paper variant"),
@@ -254,7 +254,7 @@ fn a_broken_authors_state_dict_lists_every_bad_tensor() {
     match SpeciPolicy::load(state, &authors_config("official"), 0, &Device::flex()) {
         Err(ModelError::Load(problems)) => {
             assert_eq!(problems.missing, vec![("CP_U.weight".to_owned(), vec![16, 384])]);
-            assert_eq!(problems.extra, vec!["stray.weight".to_owned()]);
+            assert_eq!(problems.extra, vec![("stray.weight".to_owned(), vec![2])]);
             assert_eq!(problems.mismatched, vec![(head.to_owned(), want.clone(), vec![3, 5])]);
             assert!(problems.conflicting.is_empty());
             let text = problems.to_string();

@@ -27,10 +27,10 @@ fn load_reports_every_missing_extra_and_misshaped_tensor() {
     let _attn = SelfAttention::new(&vb, dims(), None);
     let err = vb.finish().expect_err("the state dict is broken three ways");
     assert_eq!(err.missing, vec![("qkv.weight".to_owned(), vec![24, 8])]);
-    assert_eq!(err.extra, vec!["stray.weight".to_owned()]);
+    assert_eq!(err.extra, vec![("stray.weight".to_owned(), vec![1])]);
     assert_eq!(err.mismatched, vec![("output_layer.0.bias".to_owned(), vec![8], vec![3])]);
     let text = err.to_string();
-    for needle in ["missing    qkv.weight: expected shape [24, 8]", "extra      stray.weight",
+    for needle in ["missing    qkv.weight: expected shape [24, 8]", "extra      stray.weight: found shape [1]",
                    "mis-shaped output_layer.0.bias: expected shape [8], found [3]"] {
         assert!(text.contains(needle), "error text lacks `{needle}`:\n{text}");
     }

@@ -152,3 +152,25 @@ fn a_missing_model_directory_is_an_error_naming_the_path() {
     let err = TextEncoder::open(std::path::Path::new("/nonexistent/minilm"), None, &Device::flex()).unwrap_err();
     assert!(err.to_string().contains("/nonexistent/minilm/model.safetensors"), "{err}");
 }
+
+/// Switch `instruction_text` (§7.29): under either value every one of the 40 tasks' model text
+/// has its embedding in the committed cache, and the two values name different texts for some
+/// tasks (so the switch changes what the model sees).
+#[test]
+fn either_instruction_text_has_an_embedding_for_every_task() {
+    use speci::config::InstructionText;
+    use speci::sim::suites::{LiberoFiles, SuiteId};
+    let cache = text::load_embedding_cache(&text::default_cache_path()).unwrap();
+    let files = LiberoFiles::locate().unwrap();
+    let mut differ = 0;
+    for suite in SuiteId::ALL {
+        for task in files.load_suite(suite).unwrap() {
+            for which in [InstructionText::Filename, InstructionText::Bddl] {
+                assert!(cache.embeddings.contains_key(task.model_text(which)), "{}: no embedding for {which:?} text {:?}", task.name, task.model_text(which));
+            }
+            assert_eq!(task.model_text(InstructionText::Filename), task.instruction);
+            differ += usize::from(task.model_text(InstructionText::Bddl) != task.instruction);
+        }
+    }
+    assert!(differ > 0, "the BDDL texts equal the file-name instructions everywhere");
+}

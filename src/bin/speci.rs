@@ -126,6 +126,10 @@ struct ParityArgs {
     /// The device of the Rust side with --golden: flex, or cuda / cuda:N in a `--features cuda` build.
     #[arg(long, default_value = "flex")]
     device: String,
+    /// The layers' implementation on flex: `ours` (speci-kernels) or `burn` (burn's own ops only,
+    /// the code path of the CUDA backend, checked on the CPU).
+    #[arg(long, default_value = "ours", value_parser = ["ours", "burn"])]
+    kernels: String,
     /// Seed of every case's weights and inputs.
     #[arg(long, default_value_t = 20261214)]
     seed: u64,
@@ -172,6 +176,11 @@ struct DemoArgs {
     /// Seeds tried per requested demonstration before a task is given up (with an error).
     #[arg(long, default_value_t = speci::data::demo::MAX_SEEDS_PER_DEMO)]
     max_seeds_per_demo: usize,
+    /// The task text stored with each episode, the one the model embeds (switch
+    /// `instruction_text`, §7.29): `filename` (the code's, derived from the BDDL file name) or
+    /// `bddl` (the file's `(:language ...)` string).
+    #[arg(long, default_value = "filename", value_parser = parse_instruction_text)]
+    instruction_text: speci::config::InstructionText,
     /// The new dataset's folder (must not exist).
     #[arg(long)]
     out: PathBuf,
@@ -221,6 +230,10 @@ struct BenchModelArgs {
     /// The Rust side's device: flex (CPU), or cuda / cuda:N in a build with `--features cuda`.
     #[arg(long, default_value = "flex")]
     device: String,
+    /// The layers' implementation on flex: `ours` (speci-kernels) or `burn` (burn's own ops
+    /// only: what our kernels gain, against the same PyTorch run).
+    #[arg(long, default_value = "ours", value_parser = ["ours", "burn"])]
+    kernels: String,
     /// Threads on each side (rayon pool for burn, torch.set_num_threads for PyTorch).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -443,6 +456,7 @@ fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: 
 fn parity_golden(args: &ParityArgs) -> Result<()> {
     use speci::model::parity;
     let device = speci::model::device::parse(&args.device).map_err(anyhow::Error::msg)?;
+    speci::model::device::set_burn_ops_only(args.kernels == "burn");
     let dir = parity::default_golden_dir();
     let names = parity::golden_case_names(&dir)?;
     let bar = indicatif::ProgressBar::new(names.len() as u64)
@@ -454,7 +468,8 @@ fn parity_golden(args: &ParityArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_golden_{}.md", args.device.replace(':', "_"))));
+    let suffix = if args.kernels == "burn" { "_burn_ops" } else { "" };
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_golden_{}{suffix}.md", args.device.replace(':', "_"))));
     let report = parity::golden_report(&command_line(), &args.device, &records, args.depth);
     finish_parity(&records, names.len(), args.depth, &report, &out)
 }
@@ -467,6 +482,7 @@ fn parity(args: ParityArgs) -> Result<()> {
         return parity_golden(&args);
     }
     anyhow::ensure!(args.device == "flex", "the live comparison runs on flex; another device needs --golden");
+    speci::model::device::set_burn_ops_only(args.kernels == "burn");
     if let Some(SeedList(seeds)) = &args.seeds {
         return parity_seeds(seeds, &args);
     }
@@ -535,6 +551,7 @@ fn bench_model(args: BenchModelArgs) -> Result<()> {
 
 fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
     use speci::model::bench;
+    speci::model::device::set_burn_ops_only(args.kernels == "burn");
     let command = command_line();
     let mut results = Vec::new();
     for size in &args.size {
@@ -810,6 +827,11 @@ fn expert_episode(backend: SimBackend, config: speci::sim::env::EnvConfig, exper
 }
 
 /// `speci demo`: expert demonstrations into a new dataset; prints the seeds used.
+/// `filename` | `bddl`, the spellings of the config files.
+fn parse_instruction_text(s: &str) -> std::result::Result<speci::config::InstructionText, String> {
+    serde_json::from_value(serde_json::Value::String(s.to_owned())).map_err(|_| format!("expected `filename` or `bddl`, got `{s}`"))
+}
+
 fn demo(args: DemoArgs) -> Result<()> {
     use speci::sim::suites::{LiberoFiles, SuiteId};
     let suite: SuiteId = args.suite.parse()?;
@@ -818,7 +840,7 @@ fn demo(args: DemoArgs) -> Result<()> {
         Some(i) => vec![files.load_task(suite, i)?],
         None => files.load_suite(suite)?,
     };
-    let summary = speci::data::demo::record_demos(&args.out, &tasks, args.episodes, args.first_seed, args.size, args.max_seeds_per_demo)?;
+    let summary = speci::data::demo::record_demos(&args.out, &tasks, args.episodes, args.first_seed, args.size, args.max_seeds_per_demo, args.instruction_text)?;
     for (task, seeds) in &summary.recorded {
         println!("{task}: {} demonstrations, seeds {seeds:?}", seeds.len());
     }

@@ -6,6 +6,7 @@
 
 use super::lerobot::{DatasetSpec, DatasetWriter};
 use super::record::{episode_progress, record_episode};
+use crate::config::InstructionText;
 use crate::sim::env::{EnvConfig, RapierEnv};
 use crate::sim::expert::{run_episode, ExpertConfig};
 use crate::sim::render::{RenderOptions, Renderer};
@@ -29,8 +30,10 @@ pub struct DemoSummary {
 
 /// Records `episodes` successful expert demonstrations of every task into a new dataset at
 /// `root` (both cameras at `image_size`), trying at most `max_seeds_per_demo * episodes` seeds
-/// per task. The dataset appears only when every task is done.
-pub fn record_demos(root: &Path, tasks: &[Task], episodes: usize, first_seed: u64, image_size: usize, max_seeds_per_demo: usize) -> anyhow::Result<DemoSummary> {
+/// per task; each episode's task text is the one switch `instruction_text` says the model embeds.
+/// The dataset appears only when every task is done.
+pub fn record_demos(root: &Path, tasks: &[Task], episodes: usize, first_seed: u64, image_size: usize, max_seeds_per_demo: usize,
+                    instruction_text: InstructionText) -> anyhow::Result<DemoSummary> {
     let mut writer = DatasetWriter::create(root, DatasetSpec::libero(image_size))?;
     let bar = episode_progress((tasks.len() * episodes) as u64);
     let renderer = Renderer::new(RenderOptions::default())?;
@@ -49,7 +52,7 @@ pub fn record_demos(root: &Path, tasks: &[Task], episodes: usize, first_seed: u6
                 .with_context(|| format!("{}, seed {seed}", task.name))?;
             if demo.success {
                 let mut frames = frames.into_iter();
-                record_episode(&mut writer, &task.instruction, || frames.next(), &bar)?;
+                record_episode(&mut writer, task.model_text(instruction_text), || frames.next(), &bar)?;
                 seeds.push(seed);
             } else {
                 summary.failed.push((task.name.clone(), seed));

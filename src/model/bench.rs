@@ -397,9 +397,48 @@ pub fn render_report(results: &[BenchResult], command: &str, notes: &[String]) -
     for note in notes {
         let _ = writeln!(s, "{note}\n");
     }
+    s.push_str(&targets_table(results));
     for r in results {
         s.push_str(&r.section());
     }
+    s
+}
+
+/// Issue 5's speed targets: a training step at least as fast as PyTorch's at the quick and paper
+/// sizes, batch-1 inference at least 3x; the ratios this run measured, and whether each is met.
+pub const TRAIN_TARGET: f64 = 1.0;
+pub const INFERENCE_TARGET: f64 = 3.0;
+
+/// The summary table at the top of the report: one row per measured size and targeted case.
+fn targets_table(results: &[BenchResult]) -> String {
+    let mut rows = Vec::new();
+    for r in results {
+        for t in &r.cases {
+            let target = match (t.case, r.config.size.as_str()) {
+                (Case::TrainStep, "quick" | "paper") => TRAIN_TARGET,
+                (Case::Inference, _) => INFERENCE_TARGET,
+                _ => continue,
+            };
+            let (ratio, verdict) = match t.ratio() {
+                Some(x) => (format!("{x:.2}x"), if x >= target { "met" } else { "not met" }),
+                None => ("-".into(), "not measured (no PyTorch column)"),
+            };
+            rows.push(format!("| `{}` | {} | >= {target:.1}x | {ratio} | {verdict} |", r.config.size, t.case.label()));
+        }
+    }
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from("## Targets (issue 5)
+
+| size | case | target | this run | verdict |
+|---|---|---:|---:|---|
+");
+    for row in rows {
+        s.push_str(&row);
+        s.push('\n');
+    }
+    s.push('\n');
     s
 }
 
@@ -414,7 +453,8 @@ impl BenchResult {
         let _ = writeln!(s, "| model | SPECI, `{}` variant, {} parameters |", c.variant, self.parameters);
         let _ = writeln!(s, "| batch (forward, train step) | B = {} x T = {} steps |", c.batch, self.steps);
         let _ = writeln!(s, "| repetitions | {} warm-up, {} timed (inference: {} steps each) |", c.warmup, c.reps, c.infer_steps);
-        let _ = writeln!(s, "| Rust device | `{}` |", c.device);
+        let kernels = if crate::model::device::burn_ops_only() { " with burn's own ops only (`--kernels burn`)" } else { "" };
+        let _ = writeln!(s, "| Rust device | `{}`{kernels} |", c.device);
         let _ = writeln!(s, "| threads | {} on each side (burn Flex: the rayon pool the run is on; PyTorch: `torch.set_num_threads`), {} cores |", c.threads, self.cores);
         let load = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "unknown".into());
         let _ = writeln!(s, "| load average (1 min) | {} before, {} after |", load(self.load_before), load(self.load_after));
@@ -502,6 +542,29 @@ mod tests {
         }
         let message = Case::parse("backward").unwrap_err().to_string();
         assert!(message.contains("`backward`") && message.contains("forward, train, inference"), "{message}");
+    }
+
+    /// The targets table judges each targeted ratio (train step at quick / paper >= 1x, batch-1
+    /// >= 3x everywhere), leaves tiny's train step and every forward out, and says when PyTorch
+    /// did not run.
+    #[test]
+    fn the_targets_table_gives_a_verdict_per_targeted_case() {
+        let result = |size: &str, train: f64, inference: f64, torch: bool| BenchResult {
+            config: BenchConfig::for_size(size),
+            cases: [(Case::Forward, 1.0), (Case::TrainStep, train), (Case::Inference, inference)].into_iter()
+                .map(|(case, ratio)| CaseTimes { case, rust: vec![1.0], torch: if torch { vec![ratio] } else { vec![] } }).collect(),
+            parameters: 1, steps: 1, cores: 2, load_before: None, load_after: None, torch_version: None, torch_missing: None, wall_s: 0.0,
+        };
+        let table = targets_table(&[result("tiny", 1.2, 7.0, true), result("quick", 1.05, 2.3, true), result("paper", 0.9, 1.5, false)]);
+        let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| `")).collect();
+        assert_eq!(rows, vec![
+            "| `tiny` | batch-1 inference (latent queue) | >= 3.0x | 7.00x | met |",
+            "| `quick` | train step (fwd + bwd + AdamW) | >= 1.0x | 1.05x | met |",
+            "| `quick` | batch-1 inference (latent queue) | >= 3.0x | 2.30x | not met |",
+            "| `paper` | train step (fwd + bwd + AdamW) | >= 1.0x | - | not measured (no PyTorch column) |",
+            "| `paper` | batch-1 inference (latent queue) | >= 3.0x | - | not measured (no PyTorch column) |",
+        ]);
+        assert!(render_report(&[], "speci bench model", &[]).find("## Targets").is_none());
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! build time, the NVIDIA driver and NVRTC at run time).
 
 use burn::tensor::Device;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Device names `parse` accepts, for help texts and errors.
 pub const DEVICE_NAMES: &str = "flex, cuda, cuda:N";
@@ -41,9 +42,29 @@ fn cuda(_: usize) -> Result<Device, String> {
     Err("this binary was built without the `cuda` feature: rebuild with `--features cuda` (bash scripts/gpu_check.sh does)".into())
 }
 
-/// Whether `device` is the Flex CPU device (with or without autodiff): where our kernels apply.
+/// Whether `device` is the Flex CPU device (with or without autodiff).
 pub fn is_flex(device: &Device) -> bool {
     device.clone().without_autodiff() == Device::flex()
+}
+
+/// Process-wide: run every layer on burn's own ops, on Flex too. That is the code path the CUDA
+/// backend takes, so the golden suite can check it on a CPU (`speci parity --golden --kernels
+/// burn`, tests/golden_burn_ops.rs).
+static BURN_OPS_ONLY: AtomicBool = AtomicBool::new(false);
+
+/// Which implementation the layers use on Flex: ours (the default) or burn's own ops only.
+pub fn set_burn_ops_only(on: bool) {
+    BURN_OPS_ONLY.store(on, Ordering::SeqCst);
+}
+
+pub fn burn_ops_only() -> bool {
+    BURN_OPS_ONLY.load(Ordering::SeqCst)
+}
+
+/// Whether our fast kernels (src/model/layers' `Fast*` extensions on speci-kernels) run on
+/// `device`: on Flex, unless [`set_burn_ops_only`] turned them off.
+pub fn our_kernels_apply(device: &Device) -> bool {
+    is_flex(device) && !burn_ops_only()
 }
 
 #[cfg(test)]

@@ -41,8 +41,8 @@ pub enum ModelError {
 pub struct LoadError {
     /// (name, expected shape) of tensors the module needs and the state dict lacks.
     pub missing: Vec<(String, Vec<usize>)>,
-    /// Names in the state dict that no module asked for.
-    pub extra: Vec<String>,
+    /// (name, found shape) of tensors in the state dict that no module asked for.
+    pub extra: Vec<(String, Vec<usize>)>,
     /// (name, expected shape, found shape).
     pub mismatched: Vec<(String, Vec<usize>, Vec<usize>)>,
     /// (alias, name): the state dict gives a second name of a shared tensor other values than the
@@ -64,8 +64,8 @@ impl fmt::Display for LoadError {
         for (name, shape) in &self.missing {
             writeln!(f, "  missing    {name}: expected shape {shape:?}")?;
         }
-        for name in &self.extra {
-            writeln!(f, "  extra      {name}")?;
+        for (name, shape) in &self.extra {
+            writeln!(f, "  extra      {name}: found shape {shape:?}, not part of the model")?;
         }
         for (name, want, got) in &self.mismatched {
             writeln!(f, "  mis-shaped {name}: expected shape {want:?}, found {got:?}")?;
@@ -576,7 +576,7 @@ impl VarBuilder {
         let b = self.inner.borrow();
         let mut problems = b.problems.clone();
         if let Some(source) = &b.source {
-            problems.extra = source.tensors.keys().filter(|k| !b.used.contains(*k)).cloned().collect();
+            problems.extra = source.tensors.iter().filter(|(k, _)| !b.used.contains(*k)).map(|(k, t)| (k.clone(), t.shape.clone())).collect();
             for (alias, name) in &b.table.aliases {
                 if let (Some(a), Some(t)) = (source.tensors.get(alias), source.tensors.get(name)) {
                     if a != t {

@@ -191,6 +191,17 @@ pub fn instruction_from_filename(file_name: &str) -> String {
     }
 }
 
+impl Task {
+    /// The text the model embeds for this task under switch `instruction_text` (§7.29): the
+    /// file-name instruction (the code's) or the BDDL `(:language ...)` string.
+    pub fn model_text(&self, which: crate::config::InstructionText) -> &str {
+        match which {
+            crate::config::InstructionText::Filename => &self.instruction,
+            crate::config::InstructionText::Bddl => &self.language,
+        }
+    }
+}
+
 /// LIBERO's problem classes (`libero/libero/envs/problems/`): the arena and the workspace
 /// fixture whose named regions carry `:ranges`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]

@@ -93,7 +93,7 @@ fn gelu_rule(x: &FlexTensor, dy: &FlexTensor) -> FlexTensor {
 
 /// Exact GELU: x·Φ(x) = x/2·(1 + erf(x/√2)), fused on a Flex device (with or without autodiff).
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if !crate::model::device::is_flex(&x.device()) {
+    if !crate::model::device::our_kernels_apply(&x.device()) {
         return activation::gelu(x);
     }
     Tensor::from_dispatch(<Dispatch as FastActivation>::fast_gelu(x.into_dispatch()))
@@ -136,7 +136,7 @@ impl<C: CheckpointStrategy> FastActivation for Autodiff<Flex, C> {
 /// Softmax along the last dimension (`dim` must be D - 1), fused on a Flex device (with or
 /// without autodiff); burn's `activation::softmax` elsewhere.
 pub fn softmax_last<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if !crate::model::device::is_flex(&x.device()) || x.dims().contains(&0) {
+    if !crate::model::device::our_kernels_apply(&x.device()) || x.dims().contains(&0) {
         return activation::softmax(x, D - 1);
     }
     Tensor::from_dispatch(<Dispatch as FastActivation>::fast_softmax_last(x.into_dispatch()))

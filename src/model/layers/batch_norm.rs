@@ -127,7 +127,7 @@ impl<C: CheckpointStrategy> FastBatchNormTrain for Autodiff<Flex, C> {
 }
 
 fn on_flex(x: &Tensor<4>) -> bool {
-    crate::model::device::is_flex(&x.device())
+    crate::model::device::our_kernels_apply(&x.device())
 }
 
 /// `module::batch_norm_train` (output, batch mean, biased batch variance), fused on Flex.

@@ -97,7 +97,7 @@ pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options:
         && options.groups == 1
         && options.dilation == [1, 1]
         && options.padding.iter().all(|(a, b)| a == b)
-        && crate::model::device::is_flex(&x.device());
+        && crate::model::device::our_kernels_apply(&x.device());
     if !simple {
         return module::conv2d(x, weight, bias, options);
     }

@@ -63,7 +63,7 @@ pub fn linear_out_in<const D: usize>(x: Tensor<D>, weight: Tensor<2>, bias: Opti
     let d_out = weight.dims()[0];
     let rows = dims[..D - 1].iter().product::<usize>();
     let x = x.reshape([rows, d_in]);
-    let y = if crate::model::device::is_flex(&x.device()) {
+    let y = if crate::model::device::our_kernels_apply(&x.device()) {
         Tensor::from_dispatch(<Dispatch as FastLinear>::fast_matmul_nt(x.into_dispatch(), weight.into_dispatch()))
     } else {
         x.matmul(weight.transpose())

@@ -82,7 +82,7 @@ impl<C: CheckpointStrategy> FastMaxPool for Autodiff<Flex, C> {
 pub fn max_pool2d(x: Tensor<4>, kernel: usize, stride: usize, pad: usize) -> Tensor<4> {
     let [n, c, h, w] = x.dims();
     let valid = PoolGeometry::new(n * c, h, w, kernel, stride, pad).is_some();
-    if !valid || !crate::model::device::is_flex(&x.device()) {
+    if !valid || !crate::model::device::our_kernels_apply(&x.device()) {
         return module::max_pool2d(x, MaxPoolOptions::new([kernel, kernel]).with_stride([stride, stride]).with_padding([pad, pad]));
     }
     Tensor::from_dispatch(<Dispatch as FastMaxPool>::fast_max_pool2d(x.into_dispatch(), kernel, stride, pad))
