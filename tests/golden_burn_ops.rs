@@ -6,13 +6,29 @@
 use burn::tensor::Device;
 use speci::model::parity::{default_golden_dir, golden_case_names, run_golden};
 
+/// Turns burn's-ops-only on for its lifetime, and off again even when an assertion fails.
+struct BurnOpsOnly;
+
+impl BurnOpsOnly {
+    fn on() -> Self {
+        speci::model::device::set_burn_ops_only(true);
+        BurnOpsOnly
+    }
+}
+
+impl Drop for BurnOpsOnly {
+    fn drop(&mut self) {
+        speci::model::device::set_burn_ops_only(false);
+    }
+}
+
 #[test]
 fn every_golden_case_passes_on_burns_own_ops() {
     let dir = default_golden_dir();
     // The switch changes what runs: our kernels and burn's sum in other orders.
     let errors = |name: &str| -> Vec<u64> { run_golden(&dir, name, &Device::flex()).unwrap().iter().map(|r| r.max_abs.to_bits()).collect() };
     let ours = errors("speci_paper_task1");
-    speci::model::device::set_burn_ops_only(true);
+    let _burn_ops = BurnOpsOnly::on();
     assert_ne!(errors("speci_paper_task1"), ours, "burn's own ops gave our kernels' bits");
     let names = golden_case_names(&dir).unwrap();
     assert!(names.len() >= 30, "{} golden cases", names.len());
@@ -25,5 +41,4 @@ fn every_golden_case_passes_on_burns_own_ops() {
     }
     println!("{} cases, {tensors} tensors on burn's own ops", names.len());
     assert!(failures.is_empty(), "{failures:#?}");
-    speci::model::device::set_burn_ops_only(false);
 }

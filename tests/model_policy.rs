@@ -69,13 +69,14 @@ fn every_policy_acts_reproducibly_and_resets() {
         check_policy(&format!("speci {variant}"), &policy, &cfg, &device);
     }
     let cfg = tiny("resnet_t", "paper");
-    check_policy("resnet_t", &ResnetTPolicy::new(&VarBuilder::init(3, &device), &cfg).unwrap(), &cfg, &device);
+    // Built under the RNG lock, as SpeciPolicy::init builds: the other test checks seeded dropout bit for bit.
+    check_policy("resnet_t", &with_seed(&device, 3, || ResnetTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap(), &cfg, &device);
     let cfg = tiny("vit_t", "paper");
-    check_policy("vit_t", &VitTPolicy::new(&VarBuilder::init(3, &device), &cfg).unwrap(), &cfg, &device);
+    check_policy("vit_t", &with_seed(&device, 3, || VitTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap(), &cfg, &device);
     // The code's ResNet-RNN restarts its LSTM at every step; with `rnn_stateful_eval` it carries it.
     let mut cfg = tiny("resnet_rnn", "paper");
     cfg.switches.rnn_stateful_eval = true;
-    check_policy("resnet_rnn (stateful)", &ResnetRnnPolicy::new(&VarBuilder::init(3, &device), &cfg), &cfg, &device);
+    check_policy("resnet_rnn (stateful)", &with_seed(&device, 3, || ResnetRnnPolicy::new(&VarBuilder::init(3, &device), &cfg)), &cfg, &device);
 }
 
 /// The training loss through the trait is the policy's own (NLL + prompt loss for SPECI) and

@@ -381,11 +381,13 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(12))]
 
     /// Eq. (10): dW as one tensor over (task, weight w, input i, output j), all tasks' factors
-    /// stacked, has every mode unfolding of rank <= R (U and V are shared by the tasks, lambda^k
-    /// and Q^k have R columns). Noise of 1e-2 added to the same tensor gives full rank, so the
-    /// rank test can tell.
+    /// stacked. Its input and output unfoldings (E x 3·4·E) have rank <= R: U and V are shared
+    /// by every task and weight. The task and weight unfoldings are bounded by their own sizes
+    /// (at most min(tasks, 4R) and min(4, tasks·R)) and say nothing at tiny size, so they are
+    /// only checked for being non-zero. Noise of 1e-2 added to the same tensor gives the input
+    /// and output unfoldings full rank E, so the rank test can tell.
     #[test]
-    fn every_mode_unfolding_has_rank_at_most_r(seed in any::<u64>(), form in prop::sample::select(vec!["tucker", "cp"])) {
+    fn the_input_and_output_unfoldings_have_rank_at_most_r(seed in any::<u64>(), form in prop::sample::select(vec!["tucker", "cp"])) {
         let cfg = tiny(form, true);
         let (mut ma, factor, _) = random_mode_approx(&cfg, seed);
         let (r, e, tasks) = (cfg.switches.ma_rank, cfg.size.embed_size, cfg.size.n_tasks);
@@ -397,10 +399,12 @@ proptest! {
         let shape = [tasks, 4, e, e];
         prop_assert_eq!(values.len(), shape.iter().product::<usize>());
         prop_assert!(r < e, "the case needs R < E to say anything");
-        for n in 0..4 {
+        for n in 0..2 {
+            prop_assert!(matrix_rank(unfold(&values, &shape, n), 1e-4) >= 1, "mode {}: dW is zero", n);
+        }
+        for n in 2..4 {
             let rank = matrix_rank(unfold(&values, &shape, n), 1e-4);
-            prop_assert!(rank <= r, "mode {}: rank {} > R = {}", n, rank, r);
-            prop_assert!(rank >= 1);
+            prop_assert!((1..=r).contains(&rank), "mode {}: rank {} not in 1..=R = {}", n, rank, r);
         }
         let noisy: Vec<f64> = values.iter().zip(random_matrix(1, values.len(), seed ^ 99)).map(|(v, z)| v + 1e-2 * z as f64).collect();
         for n in 2..4 {

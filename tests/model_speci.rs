@@ -260,6 +260,7 @@ proptest! {
         let k = (1 + ((n_tasks - 1) as f64 * k_frac) as usize).min(n_tasks - 1);
         let (before, after) = train_at_task(&cfg, seed, k, |t, frozen| paper_rule(t, frozen, k), 2);
         let mut prompt_tensors = 0;
+        prop_assert!(!before.keys().any(|n| n.ends_with(".mlp_CP")), "paper has no CP-MLP factors; with them, check them too");
         for (name, old) in &before {
             let new = &after[name];
             if name.starts_with("prompt.") {

@@ -48,10 +48,13 @@ def config(args: dict) -> ResolvedConfig:
         changes = args.get(field, {})
         if not isinstance(changes, dict):
             raise ValueError(f"live args: field `{field}`: expected a table of overrides, got {changes!r}")
-        try:
-            cfg = getattr(cfg, f"with_{field}")(**changes)
-        except TypeError as e:  # an unknown field name
-            raise ValueError(f"live args: field `{field}`: {e}") from e
+        known = {f.name for f in dataclasses.fields(getattr(cfg, field))}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ValueError(f"live args: field `{field}`: unknown {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+        if field == "ablation" and not all(isinstance(v, bool) for v in changes.values()):
+            raise ValueError(f"live args: field `ablation`: expected true / false values, got {changes!r}")
+        cfg = getattr(cfg, f"with_{field}")(**changes)
     return cfg
 
 

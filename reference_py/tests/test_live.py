@@ -66,8 +66,10 @@ def test_switch_and_ablation_overrides_reach_the_case():
     assert not torch.equal(residual["output.loss"], state["output.loss"])
     with pytest.raises(ValueError, match="field `switches`"):
         live.case({**args, "switches": {"no_such_switch": 1}}, {})
-    with pytest.raises(ValueError, match="field `ablation`"):
+    with pytest.raises(ValueError, match="field `ablation`: unknown hierarchy"):
         live.case({**args, "ablation": {"hierarchy": False}}, {})
+    with pytest.raises(ValueError, match="field `ablation`: expected true / false"):
+        live.case({**args, "ablation": {"hier": "no"}}, {})
     with pytest.raises(ConfigError, match="switches.prefix"):
         live.case({**args, "switches": {"prefix": "sideways"}}, {})
 

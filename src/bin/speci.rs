@@ -127,9 +127,9 @@ struct ParityArgs {
     #[arg(long, default_value = "flex")]
     device: String,
     /// The layers' implementation on flex: `ours` (speci-kernels) or `burn` (burn's own ops only,
-    /// the code path of the CUDA backend, checked on the CPU).
-    #[arg(long, default_value = "ours", value_parser = ["ours", "burn"])]
-    kernels: String,
+    /// the code path of the CUDA backend, checked on the CPU; reports get a `_burn_ops` suffix).
+    #[arg(long, value_enum, default_value_t = Kernels::Ours)]
+    kernels: Kernels,
     /// Seed of every case's weights and inputs.
     #[arg(long, default_value_t = 20261214)]
     seed: u64,
@@ -179,8 +179,8 @@ struct DemoArgs {
     /// The task text stored with each episode, the one the model embeds (switch
     /// `instruction_text`, §7.29): `filename` (the code's, derived from the BDDL file name) or
     /// `bddl` (the file's `(:language ...)` string).
-    #[arg(long, default_value = "filename", value_parser = parse_instruction_text)]
-    instruction_text: speci::config::InstructionText,
+    #[arg(long, value_enum, default_value_t = InstructionTextChoice::Filename)]
+    instruction_text: InstructionTextChoice,
     /// The new dataset's folder (must not exist).
     #[arg(long)]
     out: PathBuf,
@@ -232,8 +232,8 @@ struct BenchModelArgs {
     device: String,
     /// The layers' implementation on flex: `ours` (speci-kernels) or `burn` (burn's own ops
     /// only: what our kernels gain, against the same PyTorch run).
-    #[arg(long, default_value = "ours", value_parser = ["ours", "burn"])]
-    kernels: String,
+    #[arg(long, value_enum, default_value_t = Kernels::Ours)]
+    kernels: Kernels,
     /// Threads on each side (rayon pool for burn, torch.set_num_threads for PyTorch).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -242,9 +242,10 @@ struct BenchModelArgs {
     /// Measure only the Rust side (no embedded Python).
     #[arg(long)]
     no_torch: bool,
-    /// The report (written atomically).
-    #[arg(long, default_value = "reports/bench.md")]
-    out: PathBuf,
+    /// The report (written atomically; default reports/bench.md, with --kernels burn
+    /// reports/bench_burn_ops.md).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// A note printed under the report's header (e.g. what else ran on the machine).
     #[arg(long)]
     note: Vec<String>,
@@ -290,6 +291,41 @@ struct ExpertsArgs {
     /// for --backend mujoco, so one backend's table never overwrites the other's).
     #[arg(long)]
     out: Option<PathBuf>,
+}
+
+/// The layers' implementation on Flex (`--kernels`): ours, or burn's own ops only
+/// (`speci::model::device::set_burn_ops_only`, the CUDA backend's code path).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Kernels {
+    Ours,
+    Burn,
+}
+
+impl Kernels {
+    fn burn_ops_only(self) -> bool {
+        self == Kernels::Burn
+    }
+
+    /// Default report names of a burn-ops run end in this, so they never replace ours.
+    fn report_suffix(self) -> &'static str {
+        if self.burn_ops_only() { "_burn_ops" } else { "" }
+    }
+}
+
+/// Switch `instruction_text` (§7.29) on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum InstructionTextChoice {
+    Filename,
+    Bddl,
+}
+
+impl From<InstructionTextChoice> for speci::config::InstructionText {
+    fn from(c: InstructionTextChoice) -> Self {
+        match c {
+            InstructionTextChoice::Filename => speci::config::InstructionText::Filename,
+            InstructionTextChoice::Bddl => speci::config::InstructionText::Bddl,
+        }
+    }
 }
 
 /// `sim::robot::PalmModel` on the command line.
@@ -456,7 +492,7 @@ fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: 
 fn parity_golden(args: &ParityArgs) -> Result<()> {
     use speci::model::parity;
     let device = speci::model::device::parse(&args.device).map_err(anyhow::Error::msg)?;
-    speci::model::device::set_burn_ops_only(args.kernels == "burn");
+    speci::model::device::set_burn_ops_only(args.kernels.burn_ops_only());
     let dir = parity::default_golden_dir();
     let names = parity::golden_case_names(&dir)?;
     let bar = indicatif::ProgressBar::new(names.len() as u64)
@@ -468,9 +504,10 @@ fn parity_golden(args: &ParityArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let suffix = if args.kernels == "burn" { "_burn_ops" } else { "" };
+    let suffix = args.kernels.report_suffix();
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_golden_{}{suffix}.md", args.device.replace(':', "_"))));
-    let report = parity::golden_report(&command_line(), &args.device, &records, args.depth);
+    let device = if args.kernels.burn_ops_only() { format!("{} with burn's own ops only", args.device) } else { args.device.clone() };
+    let report = parity::golden_report(&command_line(), &device, &records, args.depth);
     finish_parity(&records, names.len(), args.depth, &report, &out)
 }
 
@@ -482,7 +519,7 @@ fn parity(args: ParityArgs) -> Result<()> {
         return parity_golden(&args);
     }
     anyhow::ensure!(args.device == "flex", "the live comparison runs on flex; another device needs --golden");
-    speci::model::device::set_burn_ops_only(args.kernels == "burn");
+    speci::model::device::set_burn_ops_only(args.kernels.burn_ops_only());
     if let Some(SeedList(seeds)) = &args.seeds {
         return parity_seeds(seeds, &args);
     }
@@ -493,7 +530,7 @@ fn parity(args: ParityArgs) -> Result<()> {
     bar.finish_and_clear();
     let torch = speci::python::torch_version()?;
     let report = parity::markdown_report(&command_line(), &torch, &records, args.depth);
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports/parity.md"));
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity{}.md", args.kernels.report_suffix())));
     finish_parity(&records, suite.len(), args.depth, &report, &out)
 }
 
@@ -526,7 +563,7 @@ fn parity_seeds(seeds: &[u64], args: &ParityArgs) -> Result<()> {
     bar.finish_and_clear();
     let torch = speci::python::torch_version()?;
     let report = parity::seeds_report(&command_line(), &torch, &runs);
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports/parity_seeds.md"));
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_seeds{}.md", args.kernels.report_suffix())));
     parity::write_atomic(&out, &report).with_context(|| format!("writing {}", out.display()))?;
     let failing: Vec<u64> = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).map(|r| r.seed).collect();
     println!("{} seeds x {cases} cases, {} seeds with a record out of tolerance {failing:?}; report: {}", runs.len(), failing.len(), out.display());
@@ -551,7 +588,6 @@ fn bench_model(args: BenchModelArgs) -> Result<()> {
 
 fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
     use speci::model::bench;
-    speci::model::device::set_burn_ops_only(args.kernels == "burn");
     let command = command_line();
     let mut results = Vec::new();
     for size in &args.size {
@@ -565,6 +601,7 @@ fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
         config.seed = args.seed;
         config.cases = args.cases.iter().map(|c| bench::Case::parse(c)).collect::<Result<_, _>>()?;
         config.device = args.device.clone();
+        config.burn_ops_only = args.kernels.burn_ops_only();
         let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", size, &args.variant, Ablation::default())
             .with_context(|| format!("resolving speci / {size} / {}", args.variant))?;
         let bar = indicatif::ProgressBar::new_spinner().with_prefix(size.clone());
@@ -577,8 +614,9 @@ fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
         print!("{}", result.section());
         results.push(result);
     }
-    bench::write_atomic(&args.out, &bench::render_report(&results, &command, &args.note))?;
-    println!("{}", args.out.display());
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/bench{}.md", args.kernels.report_suffix())));
+    bench::write_atomic(&out, &bench::render_report(&results, &command, &args.note))?;
+    println!("{}", out.display());
     Ok(())
 }
 
@@ -827,11 +865,6 @@ fn expert_episode(backend: SimBackend, config: speci::sim::env::EnvConfig, exper
 }
 
 /// `speci demo`: expert demonstrations into a new dataset; prints the seeds used.
-/// `filename` | `bddl`, the spellings of the config files.
-fn parse_instruction_text(s: &str) -> std::result::Result<speci::config::InstructionText, String> {
-    serde_json::from_value(serde_json::Value::String(s.to_owned())).map_err(|_| format!("expected `filename` or `bddl`, got `{s}`"))
-}
-
 fn demo(args: DemoArgs) -> Result<()> {
     use speci::sim::suites::{LiberoFiles, SuiteId};
     let suite: SuiteId = args.suite.parse()?;
@@ -840,7 +873,7 @@ fn demo(args: DemoArgs) -> Result<()> {
         Some(i) => vec![files.load_task(suite, i)?],
         None => files.load_suite(suite)?,
     };
-    let summary = speci::data::demo::record_demos(&args.out, &tasks, args.episodes, args.first_seed, args.size, args.max_seeds_per_demo, args.instruction_text)?;
+    let summary = speci::data::demo::record_demos(&args.out, &tasks, args.episodes, args.first_seed, args.size, args.max_seeds_per_demo, args.instruction_text.into())?;
     for (task, seeds) in &summary.recorded {
         println!("{task}: {} demonstrations, seeds {seeds:?}", seeds.len());
     }

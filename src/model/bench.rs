@@ -52,6 +52,8 @@ pub struct BenchConfig {
     /// The Rust side's device ([`crate::model::device::parse`]: `flex`, or `cuda` with the
     /// `cuda` feature); PyTorch always runs on the CPU.
     pub device: String,
+    /// Every layer on burn's own ops, also on Flex (`--kernels burn`: what our kernels gain).
+    pub burn_ops_only: bool,
 }
 
 impl BenchConfig {
@@ -64,7 +66,7 @@ impl BenchConfig {
             "quick" => (16, 3, 10),
             _ => (4, 2, 5),
         };
-        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0, cases: Case::ALL.to_vec(), device: "flex".into() }
+        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0, cases: Case::ALL.to_vec(), device: "flex".into(), burn_ops_only: false }
     }
 }
 
@@ -404,9 +406,9 @@ pub fn render_report(results: &[BenchResult], command: &str, notes: &[String]) -
     s
 }
 
-/// Issue 5's speed targets: a training step at least as fast as PyTorch's at the quick and paper
-/// sizes, batch-1 inference at least 3x; the ratios this run measured, and whether each is met.
+/// Issue 5's target for the training step at the quick and paper sizes: at least PyTorch's speed.
 pub const TRAIN_TARGET: f64 = 1.0;
+/// Issue 5's target for batch-1 inference: at least 3x PyTorch's speed.
 pub const INFERENCE_TARGET: f64 = 3.0;
 
 /// The summary table at the top of the report: one row per measured size and targeted case.
@@ -429,16 +431,12 @@ fn targets_table(results: &[BenchResult]) -> String {
     if rows.is_empty() {
         return String::new();
     }
-    let mut s = String::from("## Targets (issue 5)
-
-| size | case | target | this run | verdict |
-|---|---|---:|---:|---|
-");
+    let mut s = String::from("## Targets (issue 5)\n\n| size | case | target | this run | verdict |\n|---|---|---:|---:|---|\n");
     for row in rows {
         s.push_str(&row);
         s.push('\n');
     }
-    s.push('\n');
+    s.push_str("\nThe verdict is this run's: on a shared machine a ratio within a few percent of its target can land on either side from run to run (the notes say how far runs spread).\n\n");
     s
 }
 
@@ -453,7 +451,7 @@ impl BenchResult {
         let _ = writeln!(s, "| model | SPECI, `{}` variant, {} parameters |", c.variant, self.parameters);
         let _ = writeln!(s, "| batch (forward, train step) | B = {} x T = {} steps |", c.batch, self.steps);
         let _ = writeln!(s, "| repetitions | {} warm-up, {} timed (inference: {} steps each) |", c.warmup, c.reps, c.infer_steps);
-        let kernels = if crate::model::device::burn_ops_only() { " with burn's own ops only (`--kernels burn`)" } else { "" };
+        let kernels = if c.burn_ops_only { " with burn's own ops only (`--kernels burn`)" } else { "" };
         let _ = writeln!(s, "| Rust device | `{}`{kernels} |", c.device);
         let _ = writeln!(s, "| threads | {} on each side (burn Flex: the rayon pool the run is on; PyTorch: `torch.set_num_threads`), {} cores |", c.threads, self.cores);
         let load = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "unknown".into());
@@ -500,6 +498,7 @@ pub fn run(
     if config.cases.is_empty() {
         return Err(BenchError::Config("no case to measure: `cases` is empty".into()));
     }
+    crate::model::device::set_burn_ops_only(config.burn_ops_only);
     let start = Instant::now();
     let load_before = load_average();
     let (policy, table) = SpeciPolicy::init(cfg, config.seed, &Device::flex())?;

@@ -47,16 +47,17 @@ pub fn is_flex(device: &Device) -> bool {
     device.clone().without_autodiff() == Device::flex()
 }
 
-/// Process-wide: run every layer on burn's own ops, on Flex too. That is the code path the CUDA
-/// backend takes, so the golden suite can check it on a CPU (`speci parity --golden --kernels
-/// burn`, tests/golden_burn_ops.rs).
+/// Process-wide (see [`set_burn_ops_only`]).
 static BURN_OPS_ONLY: AtomicBool = AtomicBool::new(false);
 
-/// Which implementation the layers use on Flex: ours (the default) or burn's own ops only.
+/// Which implementation the layers use on Flex: ours (the default) or, with `on`, burn's own ops
+/// in every layer. That is the code path the CUDA backend takes, so the golden suite can check it
+/// on a CPU (`speci parity --golden --kernels burn`, tests/golden_burn_ops.rs).
 pub fn set_burn_ops_only(on: bool) {
     BURN_OPS_ONLY.store(on, Ordering::SeqCst);
 }
 
+/// Whether [`set_burn_ops_only`] is on.
 pub fn burn_ops_only() -> bool {
     BURN_OPS_ONLY.load(Ordering::SeqCst)
 }

@@ -284,7 +284,7 @@ mod tests {
         for variant in ["paper", "official"] {
             let cfg = ResolvedConfig::resolve(&crate::config::default_configs_dir(), "speci", "quick", variant, Ablation::default()).unwrap();
             let device = Device::flex();
-            let policy = SpeciPolicy::new(&VarBuilder::init(5, &device), &cfg).unwrap();
+            let policy = with_seed(&device, 5, || SpeciPolicy::new(&VarBuilder::init(5, &device), &cfg).unwrap());
             assert!(policy.action.as_ref().is_some_and(|a| a.layers.len() >= 2), "{variant}: the case needs an earlier layer");
             let s = &cfg.size;
             let tokens = with_seed(&device, 11, || Tensor::<4>::random([2, s.seq_len, 5, s.embed_size], Distribution::Normal(0.0, 1.0), &device));

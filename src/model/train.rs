@@ -210,7 +210,7 @@ mod tests {
     /// to the raw gradients.
     fn one_step(scale: f32) -> (f64, Vec<(Vec<f32>, Vec<f32>)>) {
         let device = Device::flex().autodiff();
-        let layer = Linear::new(&VarBuilder::init(3, &device).pp("lin"), 4, 3, true);
+        let layer = crate::model::state::with_seed(&device, 3, || Linear::new(&VarBuilder::init(3, &device).pp("lin"), 4, 3, true));
         let x = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, -2.0, 0.5, 3.0], [1, 4]), &device);
         let loss = layer.forward(x).sum() * scale;
         let grads = loss.backward();

@@ -287,10 +287,13 @@ mod tests {
     #[test]
     fn batch_norm_counts_training_batches_like_torch() {
         let device = Device::flex();
-        let vb = VarBuilder::init(3, &device);
-        let bn = BatchNorm2d::new(&vb.pp("bn"), 4);
-        let table = vb.finish().unwrap();
-        let x = Tensor::<4>::random([2, 4, 3, 3], burn::tensor::Distribution::Default, &device);
+        // Draws under the lock: other tests in this binary check seeded draws bit for bit.
+        let (bn, table, x) = crate::model::state::with_seed(&device, 3, || {
+            let vb = VarBuilder::init(3, &device);
+            let bn = BatchNorm2d::new(&vb.pp("bn"), 4);
+            let table = vb.finish().unwrap();
+            (bn, table, Tensor::<4>::random([2, 4, 3, 3], burn::tensor::Distribution::Default, &device))
+        });
         for _ in 0..2 {
             let _ = bn.forward(x.clone(), true);
         }
