@@ -21,14 +21,7 @@ fn tiny(policy: &str, variant: &str) -> ResolvedConfig {
 fn episode(cfg: &ResolvedConfig, steps: usize, device: &Device) -> (Vec<Observation>, Tensor<2>) {
     let s = &cfg.size;
     with_seed(device, 77, || {
-        let obs = (0..steps)
-            .map(|_| Observation {
-                agentview: Tensor::random([2, 1, 3, s.image_size, s.image_size], Distribution::Default, device),
-                eye_in_hand: Tensor::random([2, 1, 3, s.image_size, s.image_size], Distribution::Default, device),
-                joint_states: Tensor::random([2, 1, 7], Distribution::Normal(0.0, 1.0), device),
-                gripper_states: Tensor::random([2, 1, 2], Distribution::Normal(0.0, 1.0), device),
-            })
-            .collect();
+        let obs = (0..steps).map(|_| Observation::random(2, 1, s.image_size, device)).collect();
         (obs, Tensor::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), device))
     })
 }
@@ -88,12 +81,7 @@ fn the_training_loss_is_the_policys_own() {
     let (policy, table) = SpeciPolicy::init(&cfg, 4, &device).unwrap();
     let s = &cfg.size;
     let (obs, emb, actions) = with_seed(&device, 5, || {
-        let img = || Tensor::random([2, s.seq_len, 3, s.image_size, s.image_size], Distribution::Default, &device);
-        let obs = Observation {
-            agentview: img(), eye_in_hand: img(),
-            joint_states: Tensor::random([2, s.seq_len, 7], Distribution::Normal(0.0, 1.0), &device),
-            gripper_states: Tensor::random([2, s.seq_len, 2], Distribution::Normal(0.0, 1.0), &device),
-        };
+        let obs = Observation::random(2, s.seq_len, s.image_size, &device);
         (obs, Tensor::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), &device), Tensor::<3>::random([2, s.seq_len, 7], Distribution::Uniform(-0.9, 0.9), &device))
     });
     // Dropout is on in training mode: the same seeded section gives the same masks.

@@ -211,12 +211,7 @@ fn train_at_task(cfg: &ResolvedConfig, seed: u64, k: usize, membership: impl Fn(
     let s = &cfg.size;
     for step in 0..steps {
         let loss = with_seed(&device, seed ^ (0xBA7C4 + step as u64), || {
-            let img = || Tensor::<5>::random([2, s.seq_len, 3, s.image_size, s.image_size], Distribution::Default, &device);
-            let obs = Observation {
-                agentview: img(), eye_in_hand: img(),
-                joint_states: Tensor::random([2, s.seq_len, 7], Distribution::Normal(0.0, 1.0), &device),
-                gripper_states: Tensor::random([2, s.seq_len, 2], Distribution::Normal(0.0, 1.0), &device),
-            };
+            let obs = Observation::random(2, s.seq_len, s.image_size, &device);
             let emb = Tensor::<2>::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), &device);
             let actions = Tensor::<3>::random([2, s.seq_len, 7], Distribution::Uniform(-0.9, 0.9), &device);
             policy.loss(&policy.forward(&obs, emb, true), actions).0

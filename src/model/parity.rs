@@ -259,8 +259,13 @@ impl Case {
 
     /// Compare `actual` with the stored tensor `key`: max |a - e| <= tol * max(1, max |e|).
     pub fn check<const D: usize>(&mut self, key: &str, actual: Tensor<D>, tol: f64) -> Result<(), ParityError> {
+        self.check_as(key, key, actual, tol)
+    }
+
+    /// [`Case::check`] against the reference tensor `key`, recorded as `record`.
+    fn check_as<const D: usize>(&mut self, record: &str, key: &str, actual: Tensor<D>, tol: f64) -> Result<(), ParityError> {
         let got = HostTensor::f32(actual.dims().to_vec(), to_vec_f32(&actual));
-        self.check_host(key, &got, tol)
+        self.check_host_as(record, key, &got, tol)
     }
 
     pub fn check_host(&mut self, key: &str, got: &HostTensor, tol: f64) -> Result<(), ParityError> {
@@ -418,13 +423,19 @@ impl Case {
     }
 
     /// The case's three eval-mode control steps, checked against `output.act.<t>.{means,stds,logits}`.
-    pub fn check_act_steps(&mut self, mut step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>) -> Result<(), ParityError> {
+    pub fn check_act_steps(&mut self, step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>) -> Result<(), ParityError> {
+        self.act_steps_as("", step)
+    }
+
+    /// [`Case::check_act_steps`], each record's name followed by `suffix`.
+    fn act_steps_as(&mut self, suffix: &str, mut step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>) -> Result<(), ParityError> {
         let emb = self.constant::<2>("input.act.task_emb")?;
         for t in 0..3 {
             let p = step(&self.act_observation(t)?, emb.clone());
-            self.check(&format!("output.act.{t}.means"), p.means, FORWARD_TOL)?;
-            self.check(&format!("output.act.{t}.stds"), p.stds, FORWARD_TOL)?;
-            self.check(&format!("output.act.{t}.logits"), p.logits, FORWARD_TOL)?;
+            let key = |what: &str| format!("output.act.{t}.{what}");
+            self.check_as(&format!("{}{suffix}", key("means")), &key("means"), p.means, FORWARD_TOL)?;
+            self.check_as(&format!("{}{suffix}", key("stds")), &key("stds"), p.stds, FORWARD_TOL)?;
+            self.check_as(&format!("{}{suffix}", key("logits")), &key("logits"), p.logits, FORWARD_TOL)?;
         }
         Ok(())
     }
@@ -440,20 +451,11 @@ impl Case {
         let policy = build(&vb).map_err(|e| self.model_err(e))?;
         vb.finish().map_err(|e| self.model_err(e.into()))?;
         let mut memory = P::memory(&cfg);
+        // The observations are built on the case's device: the plain one for these steps.
         let autodiff = std::mem::replace(&mut self.device, plain);
-        let steps: Result<Vec<GmmParams<2, 3>>, ParityError> = self.constant::<2>("input.act.task_emb").and_then(|emb| {
-            (0..3).map(|t| Ok(policy.step_params(&mut memory, &self.act_observation(t)?, emb.clone()))).collect()
-        });
+        let checked = self.act_steps_as(" (plain)", |obs, emb| policy.step_params(&mut memory, obs, emb));
         self.device = autodiff;
-        let host = |t: Vec<usize>, v: Vec<f32>| HostTensor::f32(t, v);
-        for (t, p) in steps?.into_iter().enumerate() {
-            for (what, got) in [("means", host(p.means.dims().to_vec(), to_vec_f32(&p.means))), ("stds", host(p.stds.dims().to_vec(), to_vec_f32(&p.stds))),
-                                ("logits", host(p.logits.dims().to_vec(), to_vec_f32(&p.logits)))] {
-                let key = format!("output.act.{t}.{what}");
-                self.check_host_as(&format!("{key} (plain)"), &key, &got, FORWARD_TOL)?;
-            }
-        }
-        Ok(())
+        checked
     }
 
     /// The GMM outputs and the loss of a whole-model case (a baseline's loss is its NLL).

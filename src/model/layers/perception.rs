@@ -9,7 +9,7 @@ use super::resnet::ResnetEncoder;
 use crate::config::ResolvedConfig;
 use crate::model::state::VarBuilder;
 use burn::module::Module;
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Distribution, Tensor};
 
 /// Proprio modalities in token order, with their widths.
 pub const PROPRIO: [(&str, usize); 2] = [("joint_states", 7), ("gripper_states", 2)];
@@ -63,6 +63,21 @@ pub struct Observation {
     pub eye_in_hand: Tensor<5>,
     pub joint_states: Tensor<3>,
     pub gripper_states: Tensor<3>,
+}
+
+impl Observation {
+    /// A window of random observations from the device RNG (tests, property checks): images
+    /// U[0, 1) (B, T, 3, S, S), joint (B, T, 7) and gripper (B, T, 2) states N(0, 1), drawn in
+    /// that order. Draw inside `with_seed` for reproducible values.
+    pub fn random(batch: usize, steps: usize, image_size: usize, device: &Device) -> Self {
+        let image = || Tensor::random([batch, steps, 3, image_size, image_size], Distribution::Default, device);
+        Observation {
+            agentview: image(),
+            eye_in_hand: image(),
+            joint_states: Tensor::random([batch, steps, 7], Distribution::Normal(0.0, 1.0), device),
+            gripper_states: Tensor::random([batch, steps, 2], Distribution::Normal(0.0, 1.0), device),
+        }
+    }
 }
 
 /// The perception modules of a policy under the authors' policy-level names.
