@@ -105,7 +105,7 @@ proptest! {
     /// since the order of learning comes from the stages.
     #[test]
     fn relabelling_task_ids_changes_no_metric(seed in 0u64..1000, k in 1u32..=6, shift in 1u32..50) {
-        let mut rng = common::Rng::new(seed);
+        let mut rng = common::SplitMix64::new(seed);
         let info = common::synthetic_info(seed, "libero_goal", "er", "speci", "", 1);
         let run = common::synthetic_lifelong(&mut rng, info, k, 0.7);
         // A permutation of ids: reverse the order and move them far away from 0..k.

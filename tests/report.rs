@@ -23,11 +23,11 @@ fn font() -> PathBuf {
 
 /// A skill log for one synthetic SPECI PackNet run, after task 4 (Fig. 4's setting).
 fn skill_log(dir: &Path, run_id: &str) -> PathBuf {
-    let mut rng = common::Rng::new(3);
+    let mut rng = common::SplitMix64::new(3);
     let mut lines = Vec::new();
     for eval_task in 0..4 {
         for skill in 0..40 {
-            let count = (rng.unit() * 50.0) as u64;
+            let count = (rng.next_f64() * 50.0) as u64;
             lines.push(SkillSelection { run_id: run_id.into(), suite: "libero_goal".into(), after_task: 3, eval_task, skill, subset: skill / 10, count });
         }
     }

@@ -12,7 +12,7 @@ use std::process::Command;
 use std::time::Duration;
 
 fn small_runs(generator_seed: u64, n: usize) -> Vec<RunResults> {
-    let mut rng = common::Rng::new(generator_seed);
+    let mut rng = common::SplitMix64::new(generator_seed);
     (0..n)
         .map(|i| {
             let info = common::synthetic_info(generator_seed, "libero_object", "er", "speci", "", 100 + i as u64);
@@ -171,7 +171,7 @@ fn a_killed_writer_never_corrupts_the_table() {
     let base = small_runs(7, 2);
     ResultsTable::append(&path, &base).unwrap();
     let exe = std::env::current_exe().unwrap();
-    let mut rng = common::Rng::new(99);
+    let mut rng = common::SplitMix64::new(99);
     let mut killed_mid_write = 0;
     for _ in 0..6 {
         let mut child = Command::new(&exe)
@@ -180,7 +180,7 @@ fn a_killed_writer_never_corrupts_the_table() {
             .stdout(std::process::Stdio::null())
             .spawn()
             .unwrap();
-        std::thread::sleep(Duration::from_millis(300 + (rng.unit() * 900.0) as u64));
+        std::thread::sleep(Duration::from_millis(300 + (rng.next_f64() * 900.0) as u64));
         child.kill().unwrap(); // SIGKILL: no destructor, no cleanup, like a crash.
         child.wait().unwrap();
         let leftovers = std::fs::read_dir(dir.path())

@@ -41,14 +41,8 @@ impl FrameRenderer for DotRenderer {
 
 /// A fixed pseudo-random action sequence (SplitMix64), gripper toggling every 10 steps.
 fn actions(n: usize, seed: u64) -> Vec<[f64; 7]> {
-    let mut s = seed;
-    let mut next = move || {
-        s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = s;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    };
+    let mut rng = speci::util::rng::SplitMix64::new(seed);
+    let mut next = move || rng.next_f64() * 2.0 - 1.0;
     (0..n).map(|k| {
         let mut a = [0.0; 7];
         for x in a.iter_mut().take(6) {

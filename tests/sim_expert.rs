@@ -8,7 +8,7 @@ use speci::sim::expert::{grasp_for, plan, run_episode, ExpertConfig, NoiseConfig
 use speci::sim::interface::home_ee_pose;
 use speci::sim::predicates::WorldState;
 use speci::sim::primitives::{Motion, Observed, PrimitiveKind};
-use speci::sim::rng::SplitMix64;
+use speci::util::rng::SplitMix64;
 use speci::sim::scene::Scene;
 use speci::sim::suites::{LiberoFiles, SuiteId, Task};
 

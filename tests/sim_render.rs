@@ -6,8 +6,8 @@
 //! 40 tasks visible in agentview, PNG round trip; plus a timing print (not an assertion).
 
 use proptest::prelude::*;
-use speci::sim::cameras::{agentview, eye_in_hand, gripper_prims, inside_gripper, quat_to_mat, EYE_IN_HAND_OFFSET, MAX_FINGER_OPENING};
-use speci::sim::contact_sheet::{compose_sheet, initial_prims};
+use speci::report::contact_sheet::compose_sheet;
+use speci::sim::cameras::{agentview, eye_in_hand, gripper_prims, initial_prims, inside_gripper, quat_to_mat, EYE_IN_HAND_OFFSET, MAX_FINGER_OPENING};
 use speci::sim::interface::{home_ee_pose, CameraSpec, FrameRenderer, Image};
 use speci::sim::predicates::{Mat3, Pose, Vec3, IDENTITY};
 use speci::sim::render::{bench, look_at, write_png, RenderError, RenderOptions, Renderer};
@@ -505,7 +505,8 @@ fn png_round_trip_and_contact_sheet_layout() {
     let info = reader.next_frame(&mut buf).unwrap();
     assert_eq!((info.width, info.height, info.color_type), (5, 3, png::ColorType::Rgb));
     assert_eq!(&buf[..info.buffer_size()], &img.rgb[..]);
-    assert!(!dir.path().join("sub").join("x.png.tmp").exists());
+    let left: Vec<_> = std::fs::read_dir(dir.path().join("sub")).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("x.png")], "no temporary left beside the PNG");
     assert!(write_png(&Image::new(0, 0), &path).is_err());
 
     let frame = |v: u8| Image { height: 16, width: 16, rgb: vec![v; 16 * 16 * 3] };

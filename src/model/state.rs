@@ -7,6 +7,7 @@
 //! never stops at the first problem: [`VarBuilder::finish`] reports every missing, extra,
 //! mis-shaped and conflicting (aliased) tensor at once (architecture.md, "Parity contract"; issue 5 item 1).
 
+use crate::util::fs::write_atomic;
 use burn::module::Param;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use std::cell::RefCell;
@@ -147,14 +148,10 @@ impl StateDict {
     }
 
     /// Write as safetensors (f32 / i64 / u8 little-endian), readable by `safetensors.torch.load_file`.
-    /// Atomic: a temporary file next to `path`, then a rename, so a crash never leaves half a file.
+    /// Atomic ([`write_atomic`]), so a crash never leaves half a file.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         let bytes = self.to_safetensors_bytes()?;
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
-        std::fs::write(&tmp, bytes).map_err(|source| ModelError::Io { path: tmp.clone(), source })?;
-        std::fs::rename(&tmp, path).map_err(|source| ModelError::Io { path: path.to_owned(), source })
+        write_atomic(path, bytes).map_err(|e| ModelError::Write { path: path.to_owned(), message: e.to_string() })
     }
 
     /// The safetensors encoding `save` writes (readable by `safetensors.torch.load`).
@@ -408,6 +405,26 @@ impl ParamTable {
         }
         StateDict { tensors }
     }
+}
+
+/// Current parameter values of `module` by state-dict name (ids recorded in `table` when it was
+/// built), e.g. the parameters a training run left.
+pub fn named_values<M: burn::module::Module>(module: &M, table: &ParamTable) -> std::collections::HashMap<String, HostTensor> {
+    struct Named<'a> {
+        table: &'a ParamTable,
+        out: std::collections::HashMap<String, HostTensor>,
+    }
+    impl burn::module::ModuleVisitor for Named<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(name) = self.table.names.get(&param.id) {
+                let t = param.val();
+                self.out.insert(name.clone(), HostTensor::f32(t.dims().to_vec(), to_vec_f32(&t)));
+            }
+        }
+    }
+    let mut v = Named { table, out: std::collections::HashMap::new() };
+    module.visit(&mut v);
+    v.out
 }
 
 struct Builder {

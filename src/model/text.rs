@@ -18,7 +18,8 @@
 //!   normalisation (`F.normalize`, eps 1e-12).
 //!
 //! The 70 instruction texts' embeddings are cached in `data/task_embeddings.safetensors` (keyed by
-//! text, [`write_embedding_cache`] / [`load_embedding_cache`]) so tests and runs need no 90 MB model.
+//! text, [`write_embedding_cache`] / [`load_embedding_cache`]; the texts are listed by
+//! `data::task_embeddings::cache_texts`) so tests and runs need no 90 MB model.
 //! SPECI itself used CLIP ViT-B/32 and LIBERO BERT-base, neither obtainable offline here; any BERT
 //! directory (config.json, model.safetensors, vocab.txt) plugs in through [`TextEncoder::open`].
 
@@ -597,7 +598,7 @@ pub fn load_embedding_cache(path: &Path) -> Result<EmbeddingCache, TextError> {
 }
 
 /// Embed `texts` and write them keyed by text, with the reference's metadata (`encoder`, `sha256`,
-/// `pooling`, `max_tokens`, `count`); atomic (temporary file, then rename).
+/// `pooling`, `max_tokens`, `count`); atomic ([`crate::util::fs::write_atomic`]).
 pub fn write_embedding_cache<S: AsRef<str>>(encoder: &TextEncoder, texts: &[S], path: &Path) -> Result<EmbeddingCache, TextError> {
     let bar = indicatif::ProgressBar::new(texts.len() as u64).with_message("embedding");
     let mut embeddings = BTreeMap::new();
@@ -624,31 +625,7 @@ fn save_cache(cache: &EmbeddingCache, path: &Path) -> Result<(), TextError> {
         .map(|(k, b, n)| Ok(((*k).clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![*n], b).map_err(|e| format(e.to_string()))?)))
         .collect::<Result<Vec<_>, TextError>>()?;
     let metadata: HashMap<String, String> = cache.metadata.clone().into_iter().collect();
-    let write = |path: &Path, e: &dyn std::fmt::Display| TextError::Write { path: path.to_owned(), message: e.to_string() };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| write(dir, &e))?;
-    }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    safetensors::serialize_to_file(views, &Some(metadata), &tmp).map_err(|e| write(&tmp, &e))?;
-    std::fs::rename(&tmp, path).map_err(|e| write(path, &e))
-}
-
-/// The texts the cache holds, in the reference's order: the 40 file-name instructions in suite
-/// order, then every BDDL `(:language ...)` text that differs from them, sorted
-/// (`speci_ref.text.write_cache`).
-pub fn cache_texts(files: &crate::sim::suites::LiberoFiles) -> Result<Vec<String>, crate::sim::suites::TaskError> {
-    use crate::sim::suites::SuiteId;
-    let mut instructions = Vec::new();
-    let mut languages = std::collections::BTreeSet::new();
-    for suite in SuiteId::ALL {
-        for task in files.load_suite(suite)? {
-            instructions.push(task.instruction);
-            languages.insert(task.language);
-        }
-    }
-    let extra: Vec<String> = languages.into_iter().filter(|l| !instructions.contains(l)).collect();
-    instructions.extend(extra);
-    Ok(instructions)
+    let write = |e: &dyn std::fmt::Display| TextError::Write { path: path.to_owned(), message: e.to_string() };
+    let bytes = safetensors::serialize(views, &Some(metadata)).map_err(|e| write(&e))?;
+    crate::util::fs::write_atomic(path, bytes).map_err(|e| write(&e))
 }

@@ -14,11 +14,13 @@
 //!   appended; `stage`, `task`, `epoch`, `episodes`, `successes` null.
 //!
 //! `value` is `successes / episodes` for measured rows. Writes are atomic: the new table goes to a
-//! temporary file in the same directory, is synced, then renamed over the old one, under an
-//! exclusive lock on `<file>.lock`; re-appending a run id replaces that run's rows.
+//! temporary file in the same directory, is synced, then renamed over the old one
+//! ([`crate::util::fs::write_atomic`]), under an exclusive lock on `<file>.lock`; re-appending a
+//! run id replaces that run's rows.
 
 use super::ReportError;
 use crate::metrics::{self, CKk, LifelongEvals};
+use crate::util::fs::{parent_dir, temp_prefix, write_atomic};
 use polars::prelude::*;
 use std::collections::BTreeMap;
 use std::fs::{self, File};
@@ -338,7 +340,7 @@ impl ResultsTable {
             .df
             .vstack(&new.df)
             .map_err(|source| ReportError::Polars { context: "appending rows".into(), source })?;
-        write_atomic(path, merged.clone())?;
+        write_parquet(path, merged.clone())?;
         Ok(ResultsTable { df: merged })
     }
 
@@ -528,18 +530,6 @@ fn rows_to_frame(rows: &[Row]) -> PolarsResult<DataFrame> {
     DataFrame::new(rows.len(), columns)
 }
 
-fn parent_dir(path: &Path) -> PathBuf {
-    match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_owned(),
-        _ => PathBuf::from("."),
-    }
-}
-
-fn temp_prefix(path: &Path) -> String {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    format!(".{name}.tmp-")
-}
-
 /// Holds `<path>.lock` exclusively until dropped, so concurrent appenders do not lose rows.
 fn lock_exclusive(path: &Path) -> Result<File, ReportError> {
     let mut lock_path = path.as_os_str().to_owned();
@@ -566,21 +556,11 @@ fn remove_stale_temporaries(path: &Path) -> Result<(), ReportError> {
     Ok(())
 }
 
-fn write_atomic(path: &Path, mut df: DataFrame) -> Result<(), ReportError> {
-    let dir = parent_dir(path);
-    let tmp = dir.join(format!("{}{}", temp_prefix(path), std::process::id()));
-    let io = |p: &Path| {
-        let p = p.to_owned();
-        move |source| ReportError::Io { path: p, source }
-    };
-    let mut file = File::create(&tmp).map_err(io(&tmp))?;
-    ParquetWriter::new(&mut file)
+/// The table as parquet, written with [`crate::util::fs::write_atomic`].
+fn write_parquet(path: &Path, mut df: DataFrame) -> Result<(), ReportError> {
+    let mut bytes = Vec::new();
+    ParquetWriter::new(&mut bytes)
         .finish(&mut df)
-        .map_err(|source| ReportError::Polars { context: format!("writing {}", tmp.display()), source })?;
-    file.sync_all().map_err(io(&tmp))?;
-    drop(file);
-    fs::rename(&tmp, path).map_err(io(path))?;
-    // Make the rename itself durable; directories cannot be synced on every platform, hence `ok()`.
-    File::open(&dir).and_then(|d| d.sync_all()).ok();
-    Ok(())
+        .map_err(|source| ReportError::Polars { context: format!("writing {}", path.display()), source })?;
+    write_atomic(path, bytes).map_err(|source| ReportError::Io { path: path.to_owned(), source })
 }

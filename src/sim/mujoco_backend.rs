@@ -39,7 +39,8 @@ use super::env::{goal_holds, render_cameras, step_result, validate_action, Env, 
 use super::interface::{home_ee_pose, CameraSpec, FrameRenderer, Observation, ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT};
 use super::mjcf::{self, free_joint_name, is_fixture, MjcfError, GRIPPER};
 use super::predicates::{Mat3, Pose, Vec3, WorldState};
-use super::primitives::mat_mul;
+use super::robot::{GRIPPER_BODY, TRACKING_SLACK_POS, TRACKING_SLACK_ROT};
+use super::math::mat_mul;
 use super::scene::{joint_key, Layout, PlacedBody, Primitive, Scene, SceneError, VisualPrim};
 use super::suites::Task;
 use mujoco_rs::prelude::*;
@@ -47,9 +48,6 @@ use std::collections::{BTreeMap, BTreeSet};
 
 /// Physics steps per control step: (1 / CONTROL_HZ) / TIMESTEP = 25 (checked in the tests).
 pub const SUBSTEPS: usize = 25;
-/// How far (m, rad) the palm may trail its reference and still count as tracking it.
-pub const TRACKING_SLACK_POS: f64 = 0.01;
-pub const TRACKING_SLACK_ROT: f64 = 0.1;
 
 #[derive(Debug, thiserror::Error)]
 pub enum MujocoError {
@@ -487,7 +485,7 @@ impl Index {
                 joints.insert(key.clone(), qpos_of(&key)?);
             }
         }
-        let gripper_body = id(MjtObjBase::mjOBJ_BODY, "body", mjcf::GRIPPER_BODY)?;
+        let gripper_body = id(MjtObjBase::mjOBJ_BODY, "body", GRIPPER_BODY)?;
         let free = id(MjtObjBase::mjOBJ_JOINT, "joint", mjcf::GRIPPER_FREE_JOINT)?;
         let finger_qpos = [qpos_of(mjcf::FINGER_JOINTS[0])?, qpos_of(mjcf::FINGER_JOINTS[1])?];
         let finger_ctrl = [
@@ -599,7 +597,7 @@ pub fn axis_angle_of_quat(q: [f64; 4]) -> Vec3 {
 /// the `sim_mujoco` speed print report.
 pub fn control_steps_per_second(scene: &Scene, layout: &Layout, steps: usize, seed: u64) -> Result<f64, MujocoError> {
     let mut env = MujocoWorld::new(scene, layout)?;
-    let mut rng = super::rng::SplitMix64::new(seed);
+    let mut rng = crate::util::rng::SplitMix64::new(seed);
     let mut action = [0.0; ACTION_DIM];
     let start = std::time::Instant::now();
     for _ in 0..steps {

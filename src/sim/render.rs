@@ -811,32 +811,23 @@ fn ray_hits(c: &Caster, origin: Vec3, dir: Vec3) -> bool {
     near <= far && far > 0.0
 }
 
-/// Writes an image as an 8-bit RGB PNG, atomically (a temporary file renamed over `path`).
+/// Writes an image as an 8-bit RGB PNG, atomically ([`crate::util::fs::write_atomic`]).
 pub fn write_png(image: &Image, path: &Path) -> Result<(), RenderError> {
     let io = |message: String| RenderError::Io { path: path.to_owned(), message };
     if image.width == 0 || image.height == 0 || image.rgb.len() != image.width * image.height * 3 {
         return Err(io(format!("cannot encode a {}x{} image with {} bytes", image.width, image.height, image.rgb.len())));
     }
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| io(format!("creating {}: {e}", dir.display())))?;
-    }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let encode = || -> Result<(), String> {
-        let file = std::fs::File::create(&tmp).map_err(|e| format!("creating {}: {e}", tmp.display()))?;
-        let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), image.width as u32, image.height as u32);
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
-        writer.write_image_data(&image.rgb).map_err(|e| e.to_string())?;
-        writer.finish().map_err(|e| e.to_string())
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, image.width as u32, image.height as u32);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let encode = || -> Result<(), png::EncodingError> {
+        let mut writer = encoder.write_header()?;
+        writer.write_image_data(&image.rgb)?;
+        writer.finish()
     };
-    if let Err(message) = encode() {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(message));
-    }
-    std::fs::rename(&tmp, path).map_err(|e| io(format!("renaming {} into place: {e}", tmp.display())))
+    encode().map_err(|e| io(format!("encoding: {e}")))?;
+    crate::util::fs::write_atomic(path, bytes).map_err(|e| io(format!("writing: {e}")))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -937,8 +928,7 @@ fn thread_cpu_seconds() -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::cameras::{agentview, eye_in_hand};
-    use crate::sim::contact_sheet::initial_prims;
+    use crate::sim::cameras::{agentview, eye_in_hand, initial_prims};
     use crate::sim::interface::home_ee_pose;
     use crate::sim::scene::Scene;
     use crate::sim::suites::{LiberoFiles, SuiteId};

@@ -23,8 +23,8 @@
 
 use super::bddl::{Atom, PredicateKind};
 use super::predicates::{boxes_within, Articulation, ArticulationModel, BodyState, Mat3, Pose, SiteState, Vec3, WorldState};
-use super::primitives::mat_mul;
-use super::rng::{hash_name, SplitMix64};
+use super::math::mat_mul;
+use crate::util::rng::{hash_name, SplitMix64};
 use super::suites::{ProblemClass, Task};
 use std::collections::BTreeMap;
 

@@ -5,25 +5,8 @@
 use speci::report::paper::FULL_SPECI;
 use speci::report::table::{Measured, RunInfo, RunResults, SuccessRate};
 
-/// SplitMix64: a tiny, well-known PRNG, enough for reproducible test data.
-pub struct Rng(u64);
-
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Rng(seed)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
+/// The project's seeded generator, for reproducible test data.
+pub use speci::util::rng::SplitMix64;
 
 pub const SYNTHETIC_COMMIT: &str = "synthetic";
 
@@ -53,7 +36,7 @@ fn successes(rate: f64, episodes: u32) -> u32 {
 
 /// One synthetic lifelong run of `k` tasks: rising training curves (early-stopped at 95% like the
 /// code's rule, 3 evaluations after first reaching it), forgetting that depends on the algorithm.
-pub fn synthetic_lifelong(rng: &mut Rng, info: RunInfo, k: u32, skill: f64) -> RunResults {
+pub fn synthetic_lifelong(rng: &mut SplitMix64, info: RunInfo, k: u32, skill: f64) -> RunResults {
     let episodes = 20;
     let forget = match info.algorithm.as_str() {
         "sequential" => 0.35,
@@ -64,12 +47,12 @@ pub fn synthetic_lifelong(rng: &mut Rng, info: RunInfo, k: u32, skill: f64) -> R
     let mut diag = Vec::new();
     for stage in 0..k {
         let task = stage;
-        let top = (skill + 0.2 * (rng.unit() - 0.5)).clamp(0.05, 1.0);
-        let speed = 5.0 + 20.0 * rng.unit();
+        let top = (skill + 0.2 * (rng.next_f64() - 0.5)).clamp(0.05, 1.0);
+        let speed = 5.0 + 20.0 * rng.next_f64();
         let mut reached = None;
         for n in 0..=10u32 {
             let epoch = 5 * n;
-            let c = top * (1.0 - (-(epoch as f64) / speed).exp()) + 0.05 * rng.unit();
+            let c = top * (1.0 - (-(epoch as f64) / speed).exp()) + 0.05 * rng.next_f64();
             let s = successes(c, episodes);
             rates.push(SuccessRate { stage, task, measured: Measured::Curve { epoch }, episodes, successes: s });
             if reached.is_none() && s as f64 / episodes as f64 >= 0.95 {
@@ -79,10 +62,10 @@ pub fn synthetic_lifelong(rng: &mut Rng, info: RunInfo, k: u32, skill: f64) -> R
                 break;
             }
         }
-        diag.push((top - 0.05 * rng.unit()).clamp(0.0, 1.0));
+        diag.push((top - 0.05 * rng.next_f64()).clamp(0.0, 1.0));
         for j in 0..=stage {
             let age = (stage - j) as f64;
-            let c = diag[j as usize] * (1.0 - forget * age).max(0.0) + 0.05 * (rng.unit() - 0.5);
+            let c = diag[j as usize] * (1.0 - forget * age).max(0.0) + 0.05 * (rng.next_f64() - 0.5);
             rates.push(SuccessRate { stage, task: j, measured: Measured::EndOfTask, episodes, successes: successes(c, episodes) });
         }
     }
@@ -90,14 +73,14 @@ pub fn synthetic_lifelong(rng: &mut Rng, info: RunInfo, k: u32, skill: f64) -> R
 }
 
 /// One synthetic Multitask run: one stage, every task evaluated once.
-pub fn synthetic_multitask(rng: &mut Rng, info: RunInfo, k: u32, skill: f64) -> RunResults {
+pub fn synthetic_multitask(rng: &mut SplitMix64, info: RunInfo, k: u32, skill: f64) -> RunResults {
     let rates = (0..k)
         .map(|task| SuccessRate {
             stage: 0,
             task,
             measured: Measured::EndOfTask,
             episodes: 20,
-            successes: successes(skill + 0.1 + 0.1 * (rng.unit() - 0.5), 20),
+            successes: successes(skill + 0.1 + 0.1 * (rng.next_f64() - 0.5), 20),
         })
         .collect();
     RunResults { info, rates }
@@ -106,7 +89,7 @@ pub fn synthetic_multitask(rng: &mut Rng, info: RunInfo, k: u32, skill: f64) -> 
 /// A synthetic results set shaped like the paper's experiments, on two suites, 3 seeds each:
 /// Sequential / ER / PackNet / Multitask for every policy, and the Table III ablations.
 pub fn synthetic_results(generator_seed: u64, k: u32) -> Vec<RunResults> {
-    let mut rng = Rng::new(generator_seed);
+    let mut rng = SplitMix64::new(generator_seed);
     let policies = [("speci", FULL_SPECI, 0.8), ("resnet_t", "", 0.65), ("resnet_rnn", "", 0.35), ("vit_t", "", 0.6)];
     let mut runs = Vec::new();
     for suite in ["libero_object", "libero_goal"] {

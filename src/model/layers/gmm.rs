@@ -8,6 +8,7 @@
 
 use super::linear::Linear;
 use crate::model::state::{to_vec_f32, VarBuilder};
+use crate::util::rng::SplitMix64;
 use burn::module::Module;
 use burn::tensor::{activation, Tensor, TensorData};
 
@@ -89,33 +90,21 @@ pub fn gmm_nll(p: &GmmParams<3, 4>, action: Tensor<3>) -> Tensor<1> {
     gmm_log_prob(p, action).mean().neg()
 }
 
-/// A seeded source of the draws [`gmm_sample`] needs (PCG32: small, fast, and the same stream on
-/// every platform, so a rollout's actions are reproducible from its seed).
+/// A seeded source of the draws [`gmm_sample`] needs ([`SplitMix64`]: the same stream on every
+/// platform, so a rollout's actions are reproducible from its seed).
 #[derive(Debug, Clone)]
-pub struct ActionSampler(rand_pcg::Pcg32);
+pub struct ActionSampler(SplitMix64);
 
 impl ActionSampler {
     pub fn new(seed: u64) -> Self {
-        ActionSampler(<rand_pcg::Pcg32 as rand_core::SeedableRng>::seed_from_u64(seed))
-    }
-
-    /// Uniform in [0, 1) with 53 random bits.
-    fn uniform(&mut self) -> f64 {
-        (rand_core::RngCore::next_u64(&mut self.0) >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box-Muller, one value per pair of uniforms: no state carried over).
-    fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform(); // (0, 1]: the log is finite
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        ActionSampler(SplitMix64::new(seed))
     }
 
     /// An index drawn with probabilities softmax(logits).
     fn mode(&mut self, logits: &[f32]) -> usize {
         let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
         let weights: Vec<f64> = logits.iter().map(|&l| (l as f64 - max).exp()).collect();
-        let mut u = self.uniform() * weights.iter().sum::<f64>();
+        let mut u = self.0.next_f64() * weights.iter().sum::<f64>();
         for (k, w) in weights.iter().enumerate() {
             if u < *w {
                 return k;
@@ -138,7 +127,7 @@ pub fn gmm_sample(p: &GmmParams<2, 3>, sampler: &mut ActionSampler) -> Tensor<2>
         let mode = sampler.mode(&logits[row * k..(row + 1) * k]);
         let at = (row * k + mode) * a;
         for d in 0..a {
-            actions.push((means[at + d] as f64 + stds[at + d] as f64 * sampler.normal()) as f32);
+            actions.push((means[at + d] as f64 + stds[at + d] as f64 * sampler.0.normal()) as f32);
         }
     }
     Tensor::from_data(TensorData::new(actions, [b, a]), &p.means.device())

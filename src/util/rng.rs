@@ -1,5 +1,6 @@
-//! A small seeded random number generator (SplitMix64, Steele, Lea & Flood 2014), written out
-//! so that scene layouts depend on the seed alone and never on a crate's version.
+//! The seeded random number generator of the project (SplitMix64, Steele, Lea & Flood 2014),
+//! written out so that scene layouts, expert noise, sampled actions and benchmark inputs depend on
+//! the seed alone and never on a crate's version.
 
 /// SplitMix64: 64 bits of state, passes BigCrush, and every seed gives a distinct stream.
 #[derive(Debug, Clone)]
@@ -23,6 +24,19 @@ impl SplitMix64 {
     /// Uniform in [0, 1), from the top 53 bits.
     pub fn next_f64(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Uniform in [0, 1), from the top 24 bits (every value exact in f32).
+    pub fn next_f32(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// Standard normal (Box-Muller, one value per pair of uniforms: no state carried over). The
+    /// first uniform is taken in (0, 1], so its log is finite.
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.next_f64();
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
     /// Uniform in [lo, hi] (returns `lo` when the interval is empty or a point).
@@ -66,5 +80,19 @@ mod tests {
             assert!(r.index(3) < 3);
         }
         assert_eq!(r.uniform(1.0, 1.0), 1.0);
+    }
+
+    /// Normals: finite (the log's argument is never 0), mean ~0 and variance ~1 over many draws;
+    /// the f32 uniform stays in [0, 1).
+    #[test]
+    fn normals_have_unit_moments_and_f32_uniforms_stay_below_one() {
+        let mut r = SplitMix64::new(11);
+        let n = 20_000;
+        let xs: Vec<f64> = (0..n).map(|_| r.normal()).collect();
+        assert!(xs.iter().all(|x| x.is_finite()));
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean}, variance {var}");
+        assert!((0..1000).all(|_| (0.0..1.0).contains(&r.next_f32())));
     }
 }
