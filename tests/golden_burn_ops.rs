@@ -4,7 +4,7 @@
 //! process-wide.
 
 use burn::tensor::Device;
-use speci::model::parity::{default_golden_dir, golden_case_names, run_golden};
+use speci::verify::parity::golden::{default_golden_dir, golden_case_names, run_golden};
 
 /// Turns burn's-ops-only on for its lifetime, and off again even when an assertion fails.
 struct BurnOpsOnly;

@@ -1,7 +1,7 @@
 //! Golden parity of the model's building blocks: every module case in golden/ (forward outputs
 //! and the gradients of loss = sum(output * cotangent) w.r.t. every parameter and input),
 //! computed by burn (Flex backend, autodiff) against the PyTorch reference. No Python needed.
-//! The Rust side of each case is in src/model/parity.rs (shared with live parity).
+//! The Rust side of each case is in src/verify/parity/cases.rs (shared with live parity).
 //!
 //! Tolerances (f32, architecture.md "Parity contract"): forward max-abs <= 1e-5 and gradients
 //! <= 1e-4, both at unit scale (the bound is tol x max(1, max |expected|), so a tensor of

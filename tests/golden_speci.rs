@@ -2,7 +2,7 @@
 //! expansions): the training loss, the hooked outputs of every stage, the selection weights, the
 //! gradients of the loss w.r.t. every parameter and the low-dimensional inputs, BatchNorm
 //! statistics after the training forward, and three eval-mode control steps through the latent
-//! queue (src/model/parity.rs, `speci_model`).
+//! queue (src/verify/parity/cases.rs, `speci_model`).
 //!
 //! Tolerances as in golden_layers.rs (forward 1e-5, gradients 1e-4, at unit scale).
 

@@ -1,6 +1,6 @@
 //! Golden parity of training: 20 AdamW steps (the reference's settings, lr 1e-3) of the whole tiny
 //! SPECI from the golden initial state, alternating two batches; per-step loss and pre-clipping
-//! gradient norm, and the final values of four tracked parameters (src/model/parity.rs, `train`).
+//! gradient norm, and the final values of four tracked parameters (src/verify/parity/cases.rs, `train`).
 //!
 //! Tolerances: loss and gradient norm <= 1e-4 relative per step (issue 5, item 3). Final
 //! parameters: 1e-4 at unit scale, the gradient bound, since each step moves a parameter by an
@@ -18,10 +18,11 @@ mod golden_support;
 
 use golden_support::{case_config, case_field, check_golden, Case};
 use speci::model::codebook::slot_window;
-use speci::model::parity::{named_values, training_batch};
 use speci::model::speci::SpeciPolicy;
+use speci::model::state::named_values;
 use speci::model::train::{AdamW, AdamWConfig, Membership};
 use speci::model::VarBuilder;
+use speci::verify::parity::cases::training_batch;
 
 fn train_case(variant: &str, tasks: usize) {
     let name = format!("train_{variant}_task{tasks}");

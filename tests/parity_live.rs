@@ -1,11 +1,11 @@
 //! Live parity through pyo3 (issue 5 item 3): Rust builds each reference case in the embedded
 //! PyTorch (`reference_py/speci_ref/live.py`) for shapes, seeds, batch sizes, tasks learned so
 //! far and top-C drawn by proptest, runs the same inputs through the Rust module, and compares
-//! outputs and all gradients (src/model/parity.rs); SPECI also under every Table III ablation and
+//! outputs and all gradients (src/verify/parity/); SPECI also under every Table III ablation and
 //! the switch values no preset uses. Also: Rust-drawn weights loaded strictly by the reference,
 //! and 20 AdamW steps of the whole tiny SPECI in both variants.
 //!
-//! Tolerances (stated once, in src/model/parity.rs, the same for every layer): forward max-abs
+//! Tolerances (stated once, in src/verify/parity/mod.rs, the same for every layer): forward max-abs
 //! <= 1e-5 and gradients <= 1e-4 at unit scale; training loss and grad norm <= 1e-4 relative per
 //! step, a record that misses PyTorch's f32 run judged against its float64 run (`ExactCheck`);
 //! masks exact. Few proptest cases (CI budget); `speci parity` runs the full set.
@@ -13,15 +13,17 @@
 
 use proptest::prelude::*;
 use serde_json::{json, Value};
-use speci::model::parity::{live_case, live_rust_init_case, run, Case};
 use speci::model::StateDict;
+use speci::verify::parity::case::Case;
+use speci::verify::parity::cases::run;
+use speci::verify::parity::live::{live_case, live_rust_init_case};
 
 fn config(cases: u32) -> ProptestConfig {
     ProptestConfig { cases, failure_persistence: None, max_shrink_iters: 8, ..ProptestConfig::default() }
 }
 
 /// Build, compare, and fail the test (as a proptest failure) on any out-of-tolerance tensor.
-fn check(case: Result<Case, speci::model::parity::ParityError>) -> Result<(), TestCaseError> {
+fn check(case: Result<Case, speci::verify::parity::ParityError>) -> Result<(), TestCaseError> {
     let mut case = case.map_err(|e| TestCaseError::fail(e.to_string()))?;
     run(&mut case).map_err(|e| TestCaseError::fail(e.to_string()))?;
     let worst = case.records.iter().map(|r| r.max_abs).fold(0.0, f64::max);

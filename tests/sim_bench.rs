@@ -1,6 +1,6 @@
-//! `speci bench sim` (src/sim/bench.rs): every compiled-in backend is measured with and without
+//! `speci bench sim` (src/verify/sim_bench.rs): every compiled-in backend is measured with and without
 //! cameras on the same task, and the report lists each measurement.
-use speci::sim::bench::{markdown, survey};
+use speci::verify::sim_bench::{markdown, survey};
 use speci::sim::suites::{LiberoFiles, SuiteId};
 
 #[test]

@@ -379,7 +379,7 @@ def _train(policy, batches: list[dict], dtype: torch.dtype) -> dict[str, torch.T
 def _exact_run(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
     """The same steps in float64 (tensors created inside the model too): the exact trajectory
     up to f64 rounding, rounded to f32 for storage. It arbitrates the training comparison
-    (src/model/parity.rs, `Case::check_training_series` / `check_training_tensor`): 20 Adam steps
+    (src/verify/parity/case.rs, `Case::check_training_series` / `check_training_tensor`): 20 Adam steps
     amplify f32 rounding wherever a gradient element is mostly cancellation (Adam divides by
     sqrt(v)), so at some seeds PyTorch's own f32 run is 1e-4..1e-3 off this one (stem conv
     weights; the official gradient norm)."""

@@ -1,6 +1,6 @@
 """Live parity: the cases of :mod:`speci_ref.golden`, built on demand for drawn shapes and seeds.
 
-Rust calls :func:`case` through pyo3 (``src/python.rs``, ``src/model/parity.rs``) with a JSON-like
+Rust calls :func:`case` through pyo3 (``src/verify/python.rs``, ``src/verify/parity/live.rs``) with a JSON-like
 ``args`` dict and a dict of tensors; it gets back the case's tensors, named exactly as in the golden
 files (``input.*``, ``param.*``, ``output.*``, ``input.cotangent.*``, ``grad.*``), and its metadata
 (resolved config, the args). ``args["kind"]`` picks the case:

@@ -136,7 +136,7 @@ struct ParityArgs {
     /// Run the full live set at each of these seeds instead (`1-20,312315`) and write a sweep
     /// report (default reports/parity_seeds.md): per seed the records out of tolerance, and how
     /// often each f32 run left the float64 one in the training cases.
-    #[arg(long, value_parser = |t: &str| speci::model::parity::parse_seeds(t).map(SeedList), conflicts_with_all = ["seed", "golden"])]
+    #[arg(long, value_parser = |t: &str| speci::verify::parity::live::parse_seeds(t).map(SeedList), conflicts_with_all = ["seed", "golden"])]
     seeds: Option<SeedList>,
     /// Layers are module paths cut to this many components.
     #[arg(long, default_value_t = 3)]
@@ -473,15 +473,15 @@ fn report(args: ReportArgs) -> Result<()> {
 }
 
 /// Print the per-layer table of `records`, write `report` to `out`, fail when any is out of tolerance.
-fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: usize, report: &str, out: &std::path::Path) -> Result<()> {
-    use speci::model::parity;
-    let rows = parity::layer_rows(records, depth);
+fn finish_parity(records: &[speci::verify::parity::Record], cases: usize, depth: usize, report: &str, out: &std::path::Path) -> Result<()> {
+    use speci::verify::parity::report;
+    let rows = report::layer_rows(records, depth);
     println!("{:<26} {:<52} {:>4} {:>10} {:>10} {:>9}  pass", "case", "layer", "n", "max abs", "max rel", "tolerance");
     for r in &rows {
         println!("{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}", r.case, r.layer, r.tensors, r.max_abs, r.max_rel, r.tolerance,
             r.verdict());
     }
-    parity::write_atomic(out, report).with_context(|| format!("writing {}", out.display()))?;
+    speci::util::fs::write_atomic(out, report).with_context(|| format!("writing {}", out.display()))?;
     let failed = records.iter().filter(|r| !r.pass).count();
     println!("{} tensors in {cases} cases, {failed} out of tolerance; report: {}", records.len(), out.display());
     anyhow::ensure!(failed == 0, "{failed} tensors out of tolerance (see {})", out.display());
@@ -490,31 +490,31 @@ fn finish_parity(records: &[speci::model::parity::Record], cases: usize, depth: 
 
 /// `speci parity --golden`: every golden case on `--device`, against the stored tensors.
 fn parity_golden(args: &ParityArgs) -> Result<()> {
-    use speci::model::parity;
+    use speci::verify::parity::{golden, report};
     let device = speci::model::device::parse(&args.device).map_err(anyhow::Error::msg)?;
     speci::model::device::set_burn_ops_only(args.kernels.burn_ops_only());
-    let dir = parity::default_golden_dir();
-    let names = parity::golden_case_names(&dir)?;
+    let dir = golden::default_golden_dir();
+    let names = golden::golden_case_names(&dir)?;
     let bar = indicatif::ProgressBar::new(names.len() as u64)
         .with_style(indicatif::ProgressStyle::with_template("golden parity {bar:30} {pos}/{len} {msg}")?);
     let mut records = Vec::new();
     for name in &names {
         bar.set_message(name.clone());
-        records.extend(parity::run_golden(&dir, name, &device).with_context(|| format!("golden case `{name}` on {}", args.device))?);
+        records.extend(golden::run_golden(&dir, name, &device).with_context(|| format!("golden case `{name}` on {}", args.device))?);
         bar.inc(1);
     }
     bar.finish_and_clear();
     let suffix = args.kernels.report_suffix();
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_golden_{}{suffix}.md", args.device.replace(':', "_"))));
     let device = if args.kernels.burn_ops_only() { format!("{} with burn's own ops only", args.device) } else { args.device.clone() };
-    let report = parity::golden_report(&command_line(), &device, &records, args.depth);
+    let report = report::golden_report(&command_line(), &device, &records, args.depth);
     finish_parity(&records, names.len(), args.depth, &report, &out)
 }
 
 /// `speci parity`: the full live set, one progress bar, the per-layer table, the report.
 #[cfg(feature = "python")]
 fn parity(args: ParityArgs) -> Result<()> {
-    use speci::model::parity;
+    use speci::verify::parity::{live, report};
     if args.golden {
         return parity_golden(&args);
     }
@@ -523,13 +523,13 @@ fn parity(args: ParityArgs) -> Result<()> {
     if let Some(SeedList(seeds)) = &args.seeds {
         return parity_seeds(seeds, &args);
     }
-    let suite = parity::live_suite(args.seed, false);
+    let suite = live::live_suite(args.seed, false);
     let bar = indicatif::ProgressBar::new(suite.len() as u64)
         .with_style(indicatif::ProgressStyle::with_template("parity {bar:30} {pos}/{len} {msg}")?);
     let records = run_suite(&suite, &bar, "")?;
     bar.finish_and_clear();
-    let torch = speci::python::torch_version()?;
-    let report = parity::markdown_report(&command_line(), &torch, &records, args.depth);
+    let torch = speci::verify::python::torch_version()?;
+    let report = report::markdown_report(&command_line(), &torch, &records, args.depth);
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity{}.md", args.kernels.report_suffix())));
     finish_parity(&records, suite.len(), args.depth, &report, &out)
 }
@@ -537,12 +537,12 @@ fn parity(args: ParityArgs) -> Result<()> {
 /// Every case of `suite` through the embedded reference, `bar` advancing per case (its message
 /// `label` and the case's name).
 #[cfg(feature = "python")]
-fn run_suite(suite: &[speci::model::parity::LiveSpec], bar: &indicatif::ProgressBar, label: &str) -> Result<Vec<speci::model::parity::Record>> {
+fn run_suite(suite: &[speci::verify::parity::live::LiveSpec], bar: &indicatif::ProgressBar, label: &str) -> Result<Vec<speci::verify::parity::Record>> {
     let mut records = Vec::new();
     for spec in suite {
         bar.set_message(format!("{label}{}", spec.name));
         let at = if label.is_empty() { String::new() } else { format!(" at {}", label.trim_end()) };
-        records.extend(speci::model::parity::run_live(spec).with_context(|| format!("live parity case `{}`{at}", spec.name))?);
+        records.extend(speci::verify::parity::live::run_live(spec).with_context(|| format!("live parity case `{}`{at}", spec.name))?);
         bar.inc(1);
     }
     Ok(records)
@@ -551,20 +551,20 @@ fn run_suite(suite: &[speci::model::parity::LiveSpec], bar: &indicatif::Progress
 /// `speci parity --seeds`: the live set at every seed, one progress bar, the sweep report.
 #[cfg(feature = "python")]
 fn parity_seeds(seeds: &[u64], args: &ParityArgs) -> Result<()> {
-    use speci::model::parity;
-    let cases = parity::live_suite(0, true).len();
+    use speci::verify::parity::{live, report};
+    let cases = live::live_suite(0, true).len();
     let bar = indicatif::ProgressBar::new((seeds.len() * cases) as u64)
         .with_style(indicatif::ProgressStyle::with_template("parity sweep {bar:30} {pos}/{len} {msg}")?);
     let mut runs = Vec::new();
     for &seed in seeds {
-        let records = run_suite(&parity::live_suite(seed, true), &bar, &format!("seed {seed} "))?;
-        runs.push(parity::SeedRun { seed, records });
+        let records = run_suite(&live::live_suite(seed, true), &bar, &format!("seed {seed} "))?;
+        runs.push(report::SeedRun { seed, records });
     }
     bar.finish_and_clear();
-    let torch = speci::python::torch_version()?;
-    let report = parity::seeds_report(&command_line(), &torch, &runs);
+    let torch = speci::verify::python::torch_version()?;
+    let report = report::seeds_report(&command_line(), &torch, &runs);
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_seeds{}.md", args.kernels.report_suffix())));
-    parity::write_atomic(&out, &report).with_context(|| format!("writing {}", out.display()))?;
+    speci::util::fs::write_atomic(&out, &report).with_context(|| format!("writing {}", out.display()))?;
     let failing: Vec<u64> = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).map(|r| r.seed).collect();
     println!("{} seeds x {cases} cases, {} seeds with a record out of tolerance {failing:?}; report: {}", runs.len(), failing.len(), out.display());
     anyhow::ensure!(failing.is_empty(), "seeds {failing:?} have records out of tolerance (see {})", out.display());
@@ -587,7 +587,7 @@ fn bench_model(args: BenchModelArgs) -> Result<()> {
 }
 
 fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
-    use speci::model::bench;
+    use speci::verify::model_bench as bench;
     let command = command_line();
     let mut results = Vec::new();
     for size in &args.size {
@@ -615,25 +615,25 @@ fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
         results.push(result);
     }
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/bench{}.md", args.kernels.report_suffix())));
-    bench::write_atomic(&out, &bench::render_report(&results, &command, &args.note))?;
+    speci::util::fs::write_atomic(&out, bench::render_report(&results, &command, &args.note)).with_context(|| format!("writing {}", out.display()))?;
     println!("{}", out.display());
     Ok(())
 }
 
 #[cfg(feature = "python")]
-fn bench_torch_side(no_torch: bool, bench: &speci::model::bench::BenchConfig, cfg: &ResolvedConfig, state: &speci::model::StateDict, inputs: &speci::model::bench::BenchInputs)
-    -> std::result::Result<(Box<dyn speci::model::bench::Contender>, String), String> {
+fn bench_torch_side(no_torch: bool, bench: &speci::verify::model_bench::BenchConfig, cfg: &ResolvedConfig, state: &speci::model::StateDict, inputs: &speci::verify::model_bench::BenchInputs)
+    -> std::result::Result<(Box<dyn speci::verify::model_bench::Contender>, String), String> {
     if no_torch {
         return Err("`--no-torch`".into());
     }
-    let side = speci::model::bench::TorchContender::new(bench, cfg, state, inputs).map_err(|e| e.to_string())?;
+    let side = speci::verify::model_bench::TorchContender::new(bench, cfg, state, inputs).map_err(|e| e.to_string())?;
     let version = side.version.clone();
     Ok((Box::new(side), version))
 }
 
 #[cfg(not(feature = "python"))]
-fn bench_torch_side(_: bool, _: &speci::model::bench::BenchConfig, _: &ResolvedConfig, _: &speci::model::StateDict, _: &speci::model::bench::BenchInputs)
-    -> std::result::Result<(Box<dyn speci::model::bench::Contender>, String), String> {
+fn bench_torch_side(_: bool, _: &speci::verify::model_bench::BenchConfig, _: &ResolvedConfig, _: &speci::model::StateDict, _: &speci::verify::model_bench::BenchInputs)
+    -> std::result::Result<(Box<dyn speci::verify::model_bench::Contender>, String), String> {
     Err("built without the `python` feature (build through scripts/cargo.sh)".into())
 }
 
@@ -682,7 +682,8 @@ fn dataset(root: &std::path::Path, names: &str, verify: bool) -> Result<()> {
 /// `speci render`: both camera frames of one task's initial layout, or the contact sheet.
 fn render_frames(args: RenderArgs) -> Result<()> {
     use speci::sim::cameras::{agentview, eye_in_hand};
-    use speci::sim::contact_sheet::{initial_prims, render_initial};
+    use speci::sim::cameras::initial_prims;
+    use speci::sim::initial_view::render_initial;
     use speci::sim::interface::home_ee_pose;
     use speci::sim::render::{bench, write_png, RenderOptions, Renderer, MAX_IMAGE_SIDE};
     use speci::sim::scene::Scene;
@@ -740,7 +741,7 @@ fn embed(args: EmbedArgs) -> Result<()> {
     if args.write_cache {
         let path = args.cache.unwrap_or_else(text::default_cache_path);
         let files = speci::sim::suites::LiberoFiles::locate()?;
-        let texts = text::cache_texts(&files).with_context(|| format!("reading the instructions from {}", files.root.display()))?;
+        let texts = speci::data::task_embeddings::cache_texts(&files).with_context(|| format!("reading the instructions from {}", files.root.display()))?;
         let start = std::time::Instant::now();
         let cache = text::write_embedding_cache(&encoder, &texts, &path).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} ({} texts, {:.2} s)", path.display(), cache.embeddings.len(), start.elapsed().as_secs_f64());
@@ -750,7 +751,8 @@ fn embed(args: EmbedArgs) -> Result<()> {
 
 /// The contact sheet: every task's first agentview frame, one row per suite.
 fn write_contact_sheet(files: &speci::sim::suites::LiberoFiles, renderer: &mut speci::sim::render::Renderer, seed: u64, size: usize, font: &std::path::Path, out: &std::path::Path) -> Result<()> {
-    use speci::sim::contact_sheet::{compose_sheet, render_initial};
+    use speci::report::contact_sheet::compose_sheet;
+    use speci::sim::initial_view::render_initial;
     use speci::sim::suites::SuiteId;
     let bar = indicatif::ProgressBar::new(SuiteId::ALL.len() as u64 * 10).with_style(
         indicatif::ProgressStyle::with_template("{msg:>18} [{bar:40}] {pos}/{len} tasks").expect("static template").progress_chars("=> "),
@@ -890,8 +892,8 @@ fn bench_sim(args: BenchSimArgs) -> Result<()> {
     rayon::ThreadPoolBuilder::new().num_threads(1).build_global().ok();
     let files = LiberoFiles::locate()?;
     let tasks = SuiteId::ALL.iter().map(|&s| files.load_task(s, 0)).collect::<Result<Vec<_>, _>>()?;
-    let rows = speci::sim::bench::survey(&tasks, args.seed, args.steps, args.size, args.repeats)?;
-    let md = speci::sim::bench::markdown(&rows, args.size, &command_line());
+    let rows = speci::verify::sim_bench::survey(&tasks, args.seed, args.steps, args.size, args.repeats)?;
+    let md = speci::verify::sim_bench::markdown(&rows, args.size, &command_line());
     print!("{md}");
     speci::sim::expert::write_atomic(&args.out, &md).with_context(|| format!("writing {}", args.out.display()))?;
     println!("{}", args.out.display());

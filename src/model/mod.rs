@@ -11,20 +11,18 @@
 //!   actions sampled from the GMM head);
 //! * [`layers`]: what they share (perception, decoders, attention, GMM head, ResNet trunk);
 //! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-12), [`topk`] (torch's tie-breaking);
-//! * [`bench`]: `speci bench model`, Rust against PyTorch in one process;
 //! * [`device`]: the backend by name (`flex`, `cuda` with the `cuda` feature);
 //! * [`train`]: AdamW as torch computes it, global-norm clipping, exact freezing;
 //! * [`state`]: state dicts, the builder, seeded sections;
 //! * [`text`]: the frozen text encoder (BERT WordPiece + all-MiniLM-L6-v2) and the embedding cache.
 //!
-//! Parity with `reference_py` is tested against golden/ in tests/golden_*.rs.
+//! Parity with `reference_py` is checked by [`crate::verify::parity`] (golden/ in tests/golden_*.rs,
+//! live cases in tests/parity_live.rs).
 
-pub mod bench;
 pub mod codebook;
 pub mod device;
 pub mod layers;
 pub mod mode_approx;
-pub mod parity;
 pub mod policy;
 pub mod resnet_rnn;
 pub mod resnet_t;

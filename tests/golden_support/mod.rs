@@ -1,11 +1,12 @@
 //! Golden cases (`golden/<case>.safetensors`, written by `reference_py/speci_ref/golden.py`) for
-//! the integration tests. The comparison itself lives in the library (src/model/parity.rs), shared
+//! the integration tests. The comparison itself lives in the library (src/verify/parity/), shared
 //! with the live pyo3 tests and `speci parity`; this module opens cases, runs them and fails the
 //! test on any tensor out of tolerance.
 #![allow(dead_code)]
 
 use burn::tensor::Tensor;
-use speci::model::parity::{self, Case as ParityCase};
+use speci::verify::parity::case::Case as ParityCase;
+use speci::verify::parity::cases;
 use speci::model::state::IntoAny;
 use std::ops::{Deref, DerefMut};
 use std::path::PathBuf;
@@ -15,7 +16,7 @@ pub fn golden_dir() -> PathBuf {
 }
 
 #[allow(unused_imports)]
-pub use speci::model::parity::{FORWARD_TOL, GRAD_TOL};
+pub use speci::verify::parity::{FORWARD_TOL, GRAD_TOL};
 
 /// A golden case with panicking accessors (tests want a failure, not a `Result`).
 pub struct Case {
@@ -91,7 +92,7 @@ impl Case {
 /// any tensor out of tolerance.
 pub fn check_golden(name: &str) -> Case {
     let mut case = Case::open(name);
-    parity::run(&mut case.inner).unwrap_or_else(|e| panic!("{e}"));
+    cases::run(&mut case.inner).unwrap_or_else(|e| panic!("{e}"));
     let (mut fwd, mut grad) = (0.0f64, 0.0f64);
     for r in &case.records {
         println!("{:<28} {:<60} {:>10.3e} <= {:.1e}", r.case, r.name, r.max_abs, r.bound);

@@ -1,7 +1,7 @@
 //! The embedded PyTorch reference (feature `python`): start the interpreter once, make the venv's
 //! packages and `reference_py` importable, and move tensors between Rust and torch.
 //!
-//! Used by live parity (`tests/parity_live.rs`, `speci parity`, src/model/parity.rs) and by
+//! Used by live parity (`tests/parity_live.rs`, `speci parity`, src/verify/parity/) and by
 //! same-process Rust-vs-PyTorch timing. Two embedding gotchas (research/data_scope.md §5):
 //!
 //! 1. libpython must be the interpreter the venv was made from: `scripts/cargo.sh` puts its

@@ -1,14 +1,14 @@
-//! `speci bench sim` (issue 3 item 10): control steps per second, one thread, for the first
+//! `speci bench sim`: control steps per second, one thread, for the first
 //! task of every suite, with and without both cameras, for Rapier and (feature `mujoco`) for
 //! MuJoCo. Every backend gets the same seeded random-walk action (all axes and the gripper
 //! moving, pulled back toward the home pose so the hand stays over the workspace), so the
 //! numbers compare like with like. Scene building and the first reset are not timed.
 
-use super::env::{Env, EnvConfig, RapierEnv};
-use super::interface::{home_ee_pose, Observation, ACTION_DIM};
-use super::render::{RenderOptions, Renderer};
-use super::rng::SplitMix64;
-use super::suites::Task;
+use crate::sim::env::{Env, EnvConfig, RapierEnv};
+use crate::sim::interface::{home_ee_pose, FrameRenderer, Observation, ACTION_DIM};
+use crate::sim::render::{RenderOptions, Renderer};
+use crate::sim::suites::Task;
+use crate::util::rng::SplitMix64;
 use std::time::Instant;
 
 /// One measurement: backend, cameras on or off, control steps per second of wall time and
@@ -79,9 +79,9 @@ fn timed_walk<E: Env>(env: &mut E, mut obs: Observation, task: &Task, seed: u64,
 }
 
 /// The renderer and settings for `cameras` (image size) or none.
-fn setup(cameras: Option<usize>) -> anyhow::Result<(EnvConfig, Option<Box<dyn super::interface::FrameRenderer>>)> {
+fn setup(cameras: Option<usize>) -> anyhow::Result<(EnvConfig, Option<Box<dyn FrameRenderer>>)> {
     let renderer = match cameras {
-        Some(_) => Some(Box::new(Renderer::new(RenderOptions::default())?) as Box<dyn super::interface::FrameRenderer>),
+        Some(_) => Some(Box::new(Renderer::new(RenderOptions::default())?) as Box<dyn FrameRenderer>),
         None => None,
     };
     Ok((EnvConfig { image_size: cameras.unwrap_or(0), max_steps: usize::MAX, ..EnvConfig::default() }, renderer))
@@ -99,7 +99,7 @@ pub fn rapier_rate(task: &Task, seed: u64, steps: usize, cameras: Option<usize>)
 /// actions, observations built the same way (cameras drawn by our renderer from MuJoCo's poses).
 #[cfg(feature = "mujoco")]
 pub fn mujoco_rate(task: &Task, seed: u64, steps: usize, cameras: Option<usize>) -> anyhow::Result<SimRate> {
-    use super::mujoco_backend::MujocoEnv;
+    use crate::sim::mujoco_backend::MujocoEnv;
     let (config, renderer) = setup(cameras)?;
     let mut env = MujocoEnv::for_task(task, seed)?.with_renderer(config, renderer);
     let obs = env.reset(task, seed)?;
@@ -137,7 +137,7 @@ pub fn survey(tasks: &[Task], seed: u64, steps: usize, image_size: usize, repeat
 /// The survey as a Markdown table, with the command that produced it.
 pub fn markdown(rows: &[SimRate], image_size: usize, command: &str) -> String {
     let mut out = format!(
-        "# Simulator speed\n\nMade by `{command}` (src/sim/bench.rs). One thread, the best of the repeats; \
+        "# Simulator speed\n\nMade by `{command}` (src/verify/sim_bench.rs). One thread, the best of the repeats; \
          control steps (20 Hz, 25 physics steps of 2 ms) per second of wall time and per second of \
          the thread's CPU time (per core: on a shared machine the wall clock also counts time the \
          host took away); cameras = both {image_size}x{image_size} views drawn by \

@@ -1,4 +1,4 @@
-"""The PyTorch side of `speci bench model` (src/model/bench.rs), run inside the Rust process.
+"""The PyTorch side of `speci bench model` (src/verify/model_bench.rs), run inside the Rust process.
 
 `ModelBench(args, tensors)` builds the reference policy for `args` (size, variant, seed), loads the
 Rust policy's initial state dict (`param.*`, strict) and keeps the shared inputs; each case method

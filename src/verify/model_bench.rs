@@ -1,5 +1,5 @@
 //! `speci bench model`: the speed of the Rust SPECI against the PyTorch reference, measured in the
-//! same process (issue 5, item 5).
+//! same process.
 //!
 //! Three cases, with the same config, seed, weights and inputs on both sides:
 //!
@@ -24,9 +24,11 @@ use crate::model::speci::{LatentQueue, SpeciPolicy};
 use crate::model::state::{HostTensor, StateDict};
 use crate::model::train::{AdamW, AdamWConfig, Membership};
 use crate::model::ParamTable;
+use crate::util::rng::SplitMix64;
+#[cfg(feature = "python")]
+use crate::verify::python;
 use burn::tensor::{Device, Tensor, TensorData};
 use std::fmt::Write as _;
-use std::path::Path;
 use std::time::Instant;
 
 /// What one benchmark run measures.
@@ -119,8 +121,6 @@ pub enum BenchError {
     Config(String),
     #[error("bench: model: {0}")]
     Model(#[from] crate::model::ModelError),
-    #[error("bench: writing {path}: {source}")]
-    Io { path: std::path::PathBuf, source: std::io::Error },
     #[error("bench: PyTorch side: {0}")]
     Torch(String),
 }
@@ -135,51 +135,26 @@ pub struct BenchInputs {
     pub tensors: StateDict,
 }
 
-/// splitmix64: a small, seedable generator, so both sides get the same inputs without an RNG crate.
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1) with 24 random bits.
-    fn uniform(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-
-    /// Standard normal (Box-Muller, one value per pair of draws).
-    fn normal(&mut self) -> f32 {
-        let u1 = (self.uniform() as f64).max(1e-12);
-        let u2 = self.uniform() as f64;
-        ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
-    }
-}
-
 impl BenchInputs {
     pub fn draw(cfg: &ResolvedConfig, batch: usize, seed: u64) -> Self {
         let s = &cfg.size;
         let (b, t, img) = (batch, s.seq_len, s.image_size);
-        let mut rng = SplitMix(seed ^ 0x5EED_BE4C);
+        let mut rng = SplitMix64::new(seed ^ 0x5EED_BE4C);
         let mut tensors = StateDict::default();
         let mut put = |name: &str, shape: Vec<usize>, f: &mut dyn FnMut() -> f32| {
             let n = shape.iter().product();
             tensors.tensors.insert(name.to_owned(), HostTensor::f32(shape, (0..n).map(|_| f()).collect()));
         };
-        let pixel = |r: &mut SplitMix| (r.next_u64() % 256) as f32 / 255.0;
+        let pixel = |r: &mut SplitMix64| (r.next_u64() % 256) as f32 / 255.0;
         for (prefix, lead) in [("", vec![b, t]), ("step.", vec![1])] {
             let shape = |rest: &[usize]| lead.iter().chain(rest).copied().collect::<Vec<_>>();
             put(&format!("{prefix}agentview_rgb"), shape(&[3, img, img]), &mut || pixel(&mut rng));
             put(&format!("{prefix}eye_in_hand_rgb"), shape(&[3, img, img]), &mut || pixel(&mut rng));
-            put(&format!("{prefix}joint_states"), shape(&[7]), &mut || rng.normal());
-            put(&format!("{prefix}gripper_states"), shape(&[2]), &mut || rng.normal());
-            put(&format!("{prefix}task_emb"), vec![lead[0], s.text_dim], &mut || rng.normal());
+            put(&format!("{prefix}joint_states"), shape(&[7]), &mut || rng.normal() as f32);
+            put(&format!("{prefix}gripper_states"), shape(&[2]), &mut || rng.normal() as f32);
+            put(&format!("{prefix}task_emb"), vec![lead[0], s.text_dim], &mut || rng.normal() as f32);
         }
-        put("actions", vec![b, t, 7], &mut || (2.0 * rng.uniform() - 1.0) * 0.999);
+        put("actions", vec![b, t, 7], &mut || (2.0 * rng.next_f32() - 1.0) * 0.999);
         BenchInputs { tensors }
     }
 
@@ -391,7 +366,7 @@ fn ms(x: Option<f64>) -> String {
 pub fn render_report(results: &[BenchResult], command: &str, notes: &[String]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Speed: Rust SPECI against the PyTorch reference\n");
-    let _ = writeln!(s, "Made by `{command}` (src/model/bench.rs). Same process, same config, seed, weights and inputs on both");
+    let _ = writeln!(s, "Made by `{command}` (src/verify/model_bench.rs). Same process, same config, seed, weights and inputs on both");
     let _ = writeln!(s, "sides; untimed warm-up, then interleaved repetitions (Rust and PyTorch alternate which goes first);");
     let _ = writeln!(s, "medians; **ratio = PyTorch median / Rust median** (> 1: Rust is faster). Forward: training-mode forward");
     let _ = writeln!(s, "and loss without gradient recording; train step: forward, backward, clipping, AdamW; inference: one");
@@ -471,17 +446,6 @@ impl BenchResult {
         let _ = writeln!(s);
         out
     }
-}
-
-/// Write `text` to `path` atomically (a temporary file in the same folder, then a rename).
-pub fn write_atomic(path: &Path, text: &str) -> Result<(), BenchError> {
-    let io = |source| BenchError::Io { path: path.to_owned(), source };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
-    }
-    let tmp = path.with_extension("md.tmp");
-    std::fs::write(&tmp, text).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
 }
 
 /// Build both sides and measure. `torch` builds the PyTorch side from the config, the initial
@@ -587,8 +551,8 @@ mod tests {
     }
 }
 
-/// The PyTorch side (feature `python`): `bench_reference.py`'s `ModelBench` in the embedded
-/// interpreter (src/python.rs), built from the same state dict and inputs.
+/// The PyTorch side (feature `python`): `model_bench_reference.py`'s `ModelBench` in the embedded
+/// interpreter ([`crate::verify::python`]), built from the same state dict and inputs.
 #[cfg(feature = "python")]
 pub struct TorchContender {
     bench: pyo3::Py<pyo3::PyAny>,
@@ -598,15 +562,15 @@ pub struct TorchContender {
 
 #[cfg(feature = "python")]
 impl TorchContender {
-    const SOURCE: &'static str = include_str!("bench_reference.py");
+    const SOURCE: &'static str = include_str!("model_bench_reference.py");
 
     pub fn new(bench: &BenchConfig, cfg: &ResolvedConfig, state: &StateDict, inputs: &BenchInputs) -> Result<Self, BenchError> {
         use pyo3::prelude::*;
-        let torch_err = |e: crate::python::PythonError| BenchError::Torch(e.to_string());
-        crate::python::with_python(|py| {
-            let code = std::ffi::CString::new(Self::SOURCE).expect("no NUL in bench_reference.py");
-            let module = pyo3::types::PyModule::from_code(py, &code, c"bench_reference.py", c"speci_bench_reference")
-                .map_err(|e| crate::python::PythonError::from_py(py, "bench_reference.py", e))?;
+        let torch_err = |e: python::PythonError| BenchError::Torch(e.to_string());
+        python::with_python(|py| {
+            let code = std::ffi::CString::new(Self::SOURCE).expect("no NUL in model_bench_reference.py");
+            let module = pyo3::types::PyModule::from_code(py, &code, c"model_bench_reference.py", c"speci_bench_reference")
+                .map_err(|e| python::PythonError::from_py(py, "model_bench_reference.py", e))?;
             let mut tensors = StateDict::default();
             for (k, v) in &state.tensors {
                 tensors.tensors.insert(format!("param.{k}"), v.clone());
@@ -614,18 +578,18 @@ impl TorchContender {
             for (k, v) in &inputs.tensors.tensors {
                 tensors.tensors.insert(format!("input.{k}"), v.clone());
             }
-            let py_tensors = crate::python::to_torch(py, &tensors)?;
+            let py_tensors = python::to_torch(py, &tensors)?;
             let args = pyo3::types::PyDict::new(py);
-            let set = |k: &str, v: Bound<'_, PyAny>| args.set_item(k, v).map_err(|e| crate::python::PythonError::from_py(py, "bench args", e));
+            let set = |k: &str, v: Bound<'_, PyAny>| args.set_item(k, v).map_err(|e| python::PythonError::from_py(py, "bench args", e));
             set("size", cfg.size.size.clone().into_pyobject(py).expect("a str converts").into_any())?;
             set("variant", cfg.variant.clone().into_pyobject(py).expect("a str converts").into_any())?;
             set("seed", bench.seed.into_pyobject(py).expect("an int converts").into_any())?;
             set("threads", bench.threads.into_pyobject(py).expect("an int converts").into_any())?;
             let bench = module.getattr("ModelBench")
                 .and_then(|c| c.call1((args, py_tensors)))
-                .map_err(|e| crate::python::PythonError::from_py(py, "ModelBench(...)", e))?;
+                .map_err(|e| python::PythonError::from_py(py, "ModelBench(...)", e))?;
             let version: String = module.getattr("version").and_then(|f| f.call0()).and_then(|v| v.extract())
-                .map_err(|e| crate::python::PythonError::from_py(py, "torch.__version__", e))?;
+                .map_err(|e| python::PythonError::from_py(py, "torch.__version__", e))?;
             Ok(TorchContender { bench: bench.unbind(), version })
         })
         .map_err(torch_err)
@@ -645,9 +609,9 @@ impl Contender for TorchContender {
             Case::Inference => "inference",
         };
         use pyo3::prelude::*;
-        let (elapsed, value): (f64, f64) = crate::python::with_python(|py| {
+        let (elapsed, value): (f64, f64) = python::with_python(|py| {
             self.bench.bind(py).call_method0(method).and_then(|r| r.extract())
-                .map_err(|e| crate::python::PythonError::from_py(py, format!("ModelBench.{method}"), e))
+                .map_err(|e| python::PythonError::from_py(py, format!("ModelBench.{method}"), e))
         })
         .map_err(|e| BenchError::Torch(e.to_string()))?;
         if !value.is_finite() {
