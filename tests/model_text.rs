@@ -116,7 +116,7 @@ fn embeddings_of_the_tricky_texts_equal_the_reference() {
 fn rebuilt_cache_has_the_reference_keys_metadata_and_values() {
     let committed = text::load_embedding_cache(&text::default_cache_path()).unwrap();
     let files = speci::sim::suites::LiberoFiles::locate().unwrap();
-    let texts = text::cache_texts(&files).unwrap();
+    let texts = speci::data::task_embeddings::cache_texts(&files).unwrap();
     assert_eq!(texts.len(), 70);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("task_embeddings.safetensors");

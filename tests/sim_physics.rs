@@ -8,7 +8,7 @@ use speci::sim::env::{Env, EnvConfig, RapierEnv};
 use speci::sim::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
 use speci::sim::physics::{PhysicsConfig, SimWorld};
 use speci::sim::predicates::{Pose, Vec3};
-use speci::sim::primitives::{mat_mul, rotation_exp, rotation_log, transpose};
+use speci::sim::math::{mat_mul, rotation_exp, rotation_log, transpose};
 use speci::sim::robot::{Gripper, GripperConfig};
 use speci::sim::scene::{model_for, Layout, PlacedBody, Scene};
 use speci::sim::suites::{LiberoFiles, SuiteId, Task};

@@ -18,7 +18,7 @@
 pub use super::reader::{DatasetReader, Episode, EpisodeMeta};
 pub use super::writer::{DatasetWriter, EpisodeSummary};
 use super::{DataError, Result};
-use crate::sim::interface::{Image, ACTION_DIM, CONTROL_HZ};
+use crate::sim::interface::{Image, ACTION_DIM, CONTROL_HZ, JOINT_DIM};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -32,8 +32,6 @@ pub const DATA_FILE_SIZE_MB: f64 = 100.0;
 pub const VIDEO_FILE_SIZE_MB: f64 = 200.0;
 /// `observation.state`: end-effector position (3) and axis-angle (3), gripper fingers (2).
 pub const STATE_DIM: usize = 8;
-/// Robot joint positions (LIBERO `joint_states`).
-pub const JOINT_DIM: usize = 7;
 pub const DATA_PATH: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
 pub const EPISODES_PATH: &str = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
 /// The five columns lerobot adds to every dataset.

@@ -10,6 +10,7 @@
 //!   feature-name mapping ([`lerobot::FeatureNames`]).
 //! - [`stats`] computes `stats.json` the way lerobot's `compute_stats.py` lays it out.
 //! - [`record`] drives a writer from any step source, with a progress bar (`speci demo`).
+//! - [`task_embeddings`]: the texts of the task-embedding cache, read from LIBERO's BDDL files.
 //!
 //! Parquet goes through polars' own Arrow layer (`polars-arrow`, `polars-parquet`) rather than
 //! polars DataFrames, so that every column has the exact Arrow type `datasets` expects and
@@ -21,9 +22,17 @@ mod parquet_io;
 mod reader;
 pub mod record;
 pub mod stats;
+pub mod task_embeddings;
 mod writer;
 
 use std::path::PathBuf;
+
+// The model's action and proprio widths are the simulator's. Model and sim may not import each
+// other (docs/architecture.md), so each keeps its own constant and they are held equal here, in
+// the first layer that sees both: the build fails if one changes alone.
+const _: () = assert!(crate::model::speci::ACTION_DIM == crate::sim::interface::ACTION_DIM);
+const _: () = assert!(crate::model::layers::perception::PROPRIO[0].1 == crate::sim::interface::JOINT_DIM);
+const _: () = assert!(crate::model::layers::perception::PROPRIO[1].1 == crate::sim::interface::GRIPPER_DIM);
 
 /// Everything that can go wrong reading or writing a dataset. Messages name the file, the field
 /// and what was expected.

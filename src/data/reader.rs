@@ -4,11 +4,11 @@
 //! expected dtype and shape, and that the episode index agrees with the data files. Errors name
 //! the file, the field and what was expected.
 
-use super::lerobot::{decode_png, format_path, FeatureNames, JOINT_DIM, STATE_DIM};
+use super::lerobot::{decode_png, format_path, FeatureNames, STATE_DIM};
 use super::parquet_io::{footer_metadata, read_parquet, Table};
 use super::writer::PANDAS_INDEX;
 use super::{DataError, Result};
-use crate::sim::interface::{Image, Observation, ACTION_DIM};
+use crate::sim::interface::{Image, Observation, ACTION_DIM, JOINT_DIM};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -7,13 +7,13 @@
 //! removed by the next [`DatasetWriter::create`] next to it once its process is gone.
 
 use super::lerobot::{
-    encode_png, format_path, next_file, DatasetSpec, CHUNK_SIZE, CODEBASE_VERSION, DATA_PATH, EPISODES_PATH, JOINT_DIM,
-    STATE_DIM, VIDEO_FILE_SIZE_MB,
+    encode_png, format_path, next_file, DatasetSpec, CHUNK_SIZE, CODEBASE_VERSION, DATA_PATH, EPISODES_PATH, STATE_DIM,
+    VIDEO_FILE_SIZE_MB,
 };
 use super::parquet_io::{write_parquet, Column};
 use super::stats::{ImageStats, VectorStats};
 use super::{DataError, Result};
-use crate::sim::interface::{Image, Observation, ACTION_DIM};
+use crate::sim::interface::{Image, Observation, ACTION_DIM, JOINT_DIM};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 

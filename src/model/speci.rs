@@ -20,7 +20,8 @@ use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 /// Tokens per step: [lang, joint, gripper, agentview, eye_in_hand].
 pub const TOKENS_PER_STEP: usize = 5;
-/// Action dimension (LIBERO: 6-DoF end-effector delta + gripper).
+/// Action dimension (LIBERO: 6-DoF end-effector delta + gripper): the simulator's action, which
+/// the model may not import (`data` checks that the two agree).
 pub const ACTION_DIM: usize = 7;
 /// Base of the sinusoidal position encoding (§2.5: 10, not 10000).
 pub const PE_BASE: f64 = 10.0;

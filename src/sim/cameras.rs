@@ -1,4 +1,5 @@
-//! The benchmark's two cameras and the stand-in gripper both of them see (issue 3 item 4).
+//! The benchmark's two cameras, the stand-in gripper both of them see, and everything they see
+//! at the start of an episode ([`initial_prims`]).
 //!
 //! - `agentview`: LIBERO's fixed camera, pose copied per problem class from
 //!   `libero/libero/envs/problems/libero_*_manipulation.py::_setup_camera` (MuJoCo quaternion
@@ -15,9 +16,9 @@
 //! The end-effector frame (`interface::home_ee_pose`): origin at the grasp point between the
 //! fingertips, +z the approach direction, fingers opening along +-y.
 
-use super::interface::CameraSpec;
+use super::interface::{home_ee_pose, CameraSpec};
 use super::predicates::{Mat3, Pose, Vec3};
-use super::scene::{compose, Primitive, VisualPrim};
+use super::scene::{compose, Primitive, Scene, SceneError, VisualPrim};
 use super::suites::ProblemClass;
 
 /// MuJoCo's default vertical field of view, which LIBERO's agentview keeps.
@@ -86,6 +87,16 @@ pub fn gripper_prims(ee: &Pose, opening: f64) -> Vec<VisualPrim> {
             colour,
         })
         .collect()
+}
+
+/// Everything drawn for a task's initial layout (`seed`): workspace, bodies, open gripper at
+/// the home pose.
+pub fn initial_prims(scene: &Scene, seed: u64) -> Result<Vec<VisualPrim>, SceneError> {
+    let layout = scene.sample_layout(seed)?;
+    let mut prims = scene.workspace.prims();
+    prims.extend(scene.visual_prims(&layout));
+    prims.extend(gripper_prims(&home_ee_pose(&scene.workspace), MAX_FINGER_OPENING));
+    Ok(prims)
 }
 
 /// Whether a world point lies inside the gripper stand-in (for checking camera placement).

@@ -1,5 +1,5 @@
 //! The agent-facing interface of the benchmark, shared by the physics backends, the renderer,
-//! the scripted experts and the dataset writer (issue 3 item 3). It follows LIBERO's defaults
+//! the scripted experts and the dataset writer. It follows LIBERO's defaults
 //! (robosuite `OSC_POSE` controller at 20 Hz, `libero/libero/envs/env_wrapper.py`):
 //!
 //! - action: 7-D in [-1, 1]: delta position (3), delta axis-angle rotation (3), gripper
@@ -21,8 +21,12 @@ pub const DEFAULT_IMAGE_SIZE: usize = 128;
 pub const MAX_DELTA_POS: f64 = 0.05;
 /// Largest end-effector rotation per control step (radians), at |action| = 1.
 pub const MAX_DELTA_ROT: f64 = 0.5;
-/// Length of an action vector.
+/// Length of an action vector (the model's `ACTION_DIM` too: `data` checks they agree).
 pub const ACTION_DIM: usize = 7;
+/// Robot joint positions in an observation (LIBERO's Panda `joint_states`).
+pub const JOINT_DIM: usize = 7;
+/// Gripper finger positions in an observation (`gripper_states`).
+pub const GRIPPER_DIM: usize = 2;
 
 /// An RGB image, row-major from the top-left pixel, 3 bytes per pixel.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -43,8 +47,8 @@ impl Image {
 pub struct Observation {
     pub agentview_rgb: Image,
     pub eye_in_hand_rgb: Image,
-    pub joint_states: [f64; 7],
-    pub gripper_states: [f64; 2],
+    pub joint_states: [f64; JOINT_DIM],
+    pub gripper_states: [f64; GRIPPER_DIM],
     pub ee_states: [f64; 6],
 }
 

@@ -31,6 +31,7 @@
 
 use super::interface::home_ee_pose;
 use super::predicates::{ArticulationModel, Mat3, Pose, Vec3};
+use super::robot::GRIPPER_BODY;
 use super::scene::{joint_key, JointKind, Layout, Model, Primitive, Rgb, Scene, VisualPrim};
 use super::suites::ProblemClass;
 use std::fmt::Write;
@@ -46,8 +47,8 @@ pub const FRICTION: f64 = 1.0;
 /// geoms' frictions by their maximum, so objects slide on the table with [`FRICTION`].
 pub const WORKSPACE_FRICTION: f64 = 0.6;
 
-/// Body and joint names of the gripper in the exported model.
-pub const GRIPPER_BODY: &str = "gripper";
+/// Joint and finger names of the gripper in the exported model; its body is [`GRIPPER_BODY`], the
+/// Rapier gripper's name, so both backends' world states name it alike.
 pub const GRIPPER_FREE_JOINT: &str = "gripper/free";
 pub const FINGER_BODIES: [&str; 2] = ["gripper/finger_left", "gripper/finger_right"];
 pub const FINGER_JOINTS: [&str; 2] = ["gripper/finger_left", "gripper/finger_right"];

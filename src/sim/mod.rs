@@ -1,27 +1,32 @@
-//! speci-sim: a LIBERO-like benchmark (issue 3). The simulator is a pipeline, one stage per
-//! module (architecture.md):
+//! speci-sim: a LIBERO-like benchmark. The simulator is a pipeline, one stage per module
+//! (docs/architecture.md):
 //!
 //! BDDL file ([`bddl`]) -> task registry ([`suites`]) -> scene description ([`scene`])
 //! -> physics ([`physics`], or MuJoCo: [`mjcf`]) -> controller ([`robot`], [`arm`]) -> renderer ([`render`], [`cameras`])
 //! -> success predicates ([`predicates`]); [`env`] runs the pipeline as LIBERO's env API.
-//! [`interface`] is the action/observation/camera contract between those stages.
+//! [`interface`] is the action/observation/camera contract between those stages, [`math`] the
+//! vector and rotation helpers they share; [`primitives`] and [`expert`] are the scripted
+//! experts, [`initial_view`] what `speci render` draws.
 
 pub mod arm;
 pub mod bddl;
-pub mod bench;
 pub mod cameras;
-pub mod contact_sheet;
 pub mod env;
+pub mod initial_view;
 pub mod interface;
+pub mod math;
 pub mod mjcf;
 #[cfg(feature = "mujoco")]
 pub mod mujoco_backend;
 pub mod physics;
 pub mod predicates;
 pub mod render;
-pub mod rng;
 pub mod robot;
 pub mod scene;
 pub mod suites;
 pub mod expert;
 pub mod primitives;
+
+/// The seeded generator under the name the experts' skills (expert.rs) import it by; it is
+/// [`crate::util::rng`], not a second generator.
+pub use crate::util::rng;

@@ -33,11 +33,8 @@
 use super::bddl::{Atom, PredicateKind};
 use std::collections::{BTreeMap, BTreeSet};
 
-pub type Vec3 = [f64; 3];
-/// Row-major rotation matrix, world-from-local.
-pub type Mat3 = [[f64; 3]; 3];
-
-pub const IDENTITY: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+/// The vector and rotation types, also under this module's name, which most stages import them by.
+pub use super::math::{Mat3, Vec3, IDENTITY};
 
 /// `On A B` between bodies: largest x/y distance of the origins (`check_ontop`).
 pub const ON_OBJECT_XY_TOLERANCE: f64 = 0.03;
@@ -411,7 +408,7 @@ mod tests {
             direction in proptest::array::uniform3(-1.0f64..1.0), scale in 0.3f64..1.3, tolerance in -0.01f64..0.15,
         ) {
             // Centres around the cull's boundary: the spheres' reach times 0.3 to 1.3.
-            let rot = |w: Vec3| crate::sim::primitives::rotation_exp(w);
+            let rot = |w: Vec3| crate::sim::math::rotation_exp(w);
             let norm = |v: Vec3| dot(v, v).sqrt();
             let reach = norm(ha) + norm(hb) + tolerance.max(0.0);
             let d = direction.map(|x| x / norm(direction).max(1e-9) * reach * scale);

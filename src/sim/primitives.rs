@@ -1,4 +1,4 @@
-//! Motion primitives of the scripted experts (issue 3 item 6): small closed-loop controllers
+//! Motion primitives of the scripted experts: small closed-loop controllers
 //! that turn the observed end-effector pose, finger opening and object poses into LIBERO's 7-D
 //! `OSC_POSE` action ([`super::interface`]).
 //!
@@ -14,7 +14,12 @@
 //! units, 1 = [`MAX_DELTA_POS`] per step) and the rotation capped at [`MAX_DELTA_ROT`].
 
 use super::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
-use super::predicates::{Mat3, Pose, Vec3, WorldState};
+use super::predicates::{Pose, WorldState};
+
+/// The vector and rotation helpers, also under this module's name: the experts' skills
+/// (expert.rs) import them from here.
+pub use super::math::{add, mat_mul, mat_vec, norm, rotation_exp, rotation_log, sub, transpose};
+use super::math::{Mat3, Vec3};
 
 /// The hand orientation at yaw 0: pointing straight down, fingers sliding along world y
 /// (`interface::home_ee_pose`).
@@ -318,35 +323,7 @@ pub fn servo_to(ee: &Pose, to: &Waypoint, speed: f64, gripper: f64) -> [f64; 7] 
 }
 
 // ---------------------------------------------------------------------------------------------
-// Geometry
-
-pub fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-pub fn add(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-pub fn norm(a: Vec3) -> f64 {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-}
-
-pub fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
-}
-
-/// The product written out: this crate builds at opt-level 1, where an iterator sum per entry
-/// cost a fifth of the arm's inverse kinematics (the same sums, in the same order).
-#[inline]
-pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let row = |i: usize| [0, 1, 2].map(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]);
-    [row(0), row(1), row(2)]
-}
-
-pub fn transpose(m: &Mat3) -> Mat3 {
-    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
-}
+// Hand orientation
 
 pub fn rot_z(yaw: f64) -> Mat3 {
     let (s, c) = yaw.sin_cos();
@@ -398,43 +375,6 @@ pub fn yaw_for_finger_axis(dir: [f64; 2], current: f64) -> f64 {
 pub fn yaw_distance(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(std::f64::consts::TAU);
     d.min(std::f64::consts::TAU - d)
-}
-
-/// The rotation vector (axis times angle in [0, pi]) of a rotation matrix.
-pub fn rotation_log(r: &Mat3) -> Vec3 {
-    let cos = ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0);
-    let angle = cos.acos();
-    let vee = [r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]];
-    if angle < 1e-9 {
-        return [0.0; 3];
-    }
-    let s = angle.sin();
-    if s > 1e-6 {
-        return vee.map(|v| v * angle / (2.0 * s));
-    }
-    // Near pi: the axis from the diagonal (largest component first), sign from the vee part.
-    let d = [r[0][0], r[1][1], r[2][2]];
-    let i = (0..3).max_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap_or(0);
-    let mut axis = [0.0; 3];
-    axis[i] = ((d[i] + 1.0) / 2.0).max(0.0).sqrt();
-    for j in 0..3 {
-        if j != i {
-            axis[j] = (r[i][j] + r[j][i]) / (4.0 * axis[i]);
-        }
-    }
-    axis.map(|a| a * angle)
-}
-
-/// Rodrigues' formula: the rotation of a rotation vector.
-pub fn rotation_exp(w: Vec3) -> Mat3 {
-    let angle = norm(w);
-    if angle < 1e-12 {
-        return super::predicates::IDENTITY;
-    }
-    let [x, y, z] = w.map(|v| v / angle);
-    let (s, c) = angle.sin_cos();
-    let t = 1.0 - c;
-    [[t * x * x + c, t * x * y - s * z, t * x * z + s * y], [t * x * y + s * z, t * y * y + c, t * y * z - s * x], [t * x * z - s * y, t * y * z + s * x, t * z * z + c]]
 }
 
 #[cfg(test)]

@@ -46,7 +46,7 @@
 use super::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
 use super::physics::{axis_angle_mat, from_rapier, inverse, mat_vec, to_rapier, SimWorld, GRIPPER_GROUP, SUBSTEPS_PER_CONTROL};
 use super::predicates::{Pose, Vec3};
-use super::primitives::{mat_mul, rotation_log};
+use super::math::{mat_mul, rotation_log};
 use super::scene::{compose, Primitive};
 use rapier3d::math::Vector;
 use rapier3d::prelude::*;
@@ -411,8 +411,8 @@ impl Gripper {
     }
 }
 
-/// How far (m, rad) the servoed palm may trail its reference and still count as tracking it
-/// (the MuJoCo backend's `TRACKING_SLACK_POS` / `_ROT`).
+/// How far (m, rad) the servoed palm may trail its reference and still count as tracking it, in
+/// both physics backends (the MuJoCo backend uses these too).
 pub const TRACKING_SLACK_POS: f64 = 0.01;
 pub const TRACKING_SLACK_ROT: f64 = 0.1;
 

@@ -11,7 +11,8 @@ use crate::model::state::VarBuilder;
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 
-/// Proprio modalities in token order, with their widths.
+/// Proprio modalities in token order, with their widths (the simulator's observation widths:
+/// `data` checks that they agree).
 pub const PROPRIO: [(&str, usize); 2] = [("joint_states", 7), ("gripper_states", 2)];
 
 /// The code's `MLPEncoder` with num_layers = 1 (`language_encoder.projection.0`).

@@ -1,12 +1,10 @@
-//! What `speci render` draws: a task's initial layout from both cameras, with the gripper at
-//! `interface::home_ee_pose`, open; and the contact sheet, one agentview frame per task of
-//! the four suites in a grid labelled by suite (rows) and task index (columns).
+//! The contact sheet of `speci render --contact-sheet`: one agentview frame per task of the four
+//! suites (each drawn by [`crate::sim::initial_view::render_initial`]) in a grid labelled by suite
+//! (rows) and task index (columns).
 
-use super::cameras::{agentview, eye_in_hand, gripper_prims, MAX_FINGER_OPENING};
-use super::interface::{home_ee_pose, FrameRenderer, Image};
-use super::render::Renderer;
-use super::scene::{Scene, SceneError, VisualPrim};
-use super::suites::Task;
+use super::ReportError;
+use crate::sim::interface::Image;
+use crate::sim::scene::SceneError;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -21,45 +19,17 @@ pub enum SheetError {
     #[error(transparent)]
     Scene(#[from] SceneError),
     #[error(transparent)]
-    Report(#[from] crate::report::ReportError),
+    Report(#[from] ReportError),
     #[error("contact sheet: {0}")]
     Draw(String),
     #[error("contact sheet: row {row} has a {got_h}x{got_w} frame, expected {want}x{want}")]
     FrameSize { row: String, got_h: usize, got_w: usize, want: usize },
 }
 
-/// Both camera frames of one scene.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TaskFrames {
-    pub agentview: Image,
-    pub eye_in_hand: Image,
-}
-
-/// Everything drawn for a task's initial layout (`seed`): workspace, bodies, open gripper at
-/// the home pose.
-pub fn initial_prims(scene: &Scene, seed: u64) -> Result<Vec<VisualPrim>, SceneError> {
-    let layout = scene.sample_layout(seed)?;
-    let mut prims = scene.workspace.prims();
-    prims.extend(scene.visual_prims(&layout));
-    prims.extend(gripper_prims(&home_ee_pose(&scene.workspace), MAX_FINGER_OPENING));
-    Ok(prims)
-}
-
-/// A task's initial layout from both cameras at `size` x `size`.
-pub fn render_initial(task: &Task, seed: u64, size: usize, renderer: &mut Renderer) -> Result<TaskFrames, SceneError> {
-    let scene = Scene::for_task(task)?;
-    let prims = initial_prims(&scene, seed)?;
-    let ee = home_ee_pose(&scene.workspace);
-    Ok(TaskFrames {
-        agentview: renderer.render(&prims, &agentview(task.problem_class, size)),
-        eye_in_hand: renderer.render(&prims, &eye_in_hand(&ee, size)),
-    })
-}
-
 /// A grid of square frames: one row per `(label, frames)`, columns headed "task 0", "task 1",
-/// ...; text in the TrueType font at `font` (see `report::plots::use_font`).
+/// ...; text in the TrueType font at `font` (see [`super::plots::use_font`]).
 pub fn compose_sheet(rows: &[(String, Vec<Image>)], size: usize, font: &Path) -> Result<Image, SheetError> {
-    crate::report::plots::use_font(font)?;
+    super::plots::use_font(font)?;
     for (label, frames) in rows {
         if let Some(f) = frames.iter().find(|f| f.height != size || f.width != size) {
             return Err(SheetError::FrameSize { row: label.clone(), got_h: f.height, got_w: f.width, want: size });
