@@ -360,6 +360,15 @@ enum SimBackend {
     Mujoco,
 }
 
+impl From<SimBackend> for speci::sim::expert::survey::Backend {
+    fn from(b: SimBackend) -> Self {
+        match b {
+            SimBackend::Rapier => speci::sim::expert::survey::Backend::Rapier,
+            SimBackend::Mujoco => speci::sim::expert::survey::Backend::Mujoco,
+        }
+    }
+}
+
 /// reference_spec.md §6.2: c_kk of NBT as the paper defines it or as the authors' code computes it.
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum NbtDefinition {
@@ -773,11 +782,13 @@ fn write_contact_sheet(files: &speci::sim::suites::LiberoFiles, renderer: &mut s
     Ok(())
 }
 
-/// `speci experts`: every (task, seed) episode in parallel, then the per-task table.
+/// `speci experts`: the survey of every (task, seed) episode (`sim::expert::survey`), then
+/// the per-task table.
 fn experts(args: ExpertsArgs) -> Result<()> {
-    use rayon::prelude::*;
+    use speci::report::experts::{table_csv, table_markdown};
     use speci::sim::env::EnvConfig;
-    use speci::sim::expert::{table_csv, table_markdown, write_atomic, TaskSuccess};
+    use speci::sim::expert::survey::{self, SurveyConfig};
+    use speci::sim::expert::{write_atomic, ExpertConfig};
     use speci::sim::suites::{LiberoFiles, SuiteId};
     let suites = if args.suite == "all" { SuiteId::ALL.to_vec() } else { vec![args.suite.parse::<SuiteId>()?] };
     let files = LiberoFiles::locate()?;
@@ -788,52 +799,22 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     }
     anyhow::ensure!(!tasks.is_empty(), "--task {:?}: no such task (expected 0-9)", args.task);
     let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
-    let mut config = EnvConfig::default();
-    config.gripper.attach_on_grasp = args.attach;
-    config.gripper.palm = args.palm.into();
-    config.physics.articulation_extra_iterations = args.articulation_extra_iterations;
+    let mut env = EnvConfig::default();
+    env.gripper.attach_on_grasp = args.attach;
+    env.gripper.palm = args.palm.into();
+    env.physics.articulation_extra_iterations = args.articulation_extra_iterations;
     anyhow::ensure!(!(args.attach && args.backend == SimBackend::Mujoco), "--attach: the attach-on-grasp rule exists only in the Rapier backend");
-    let expert_config = speci::sim::expert::ExpertConfig { max_replans: args.max_replans, ..Default::default() };
+    let config = SurveyConfig { backend: args.backend.into(), env, expert: ExpertConfig { max_replans: args.max_replans, ..Default::default() } };
     if args.trace {
         anyhow::ensure!(tasks.len() == 1, "--trace: expected one task (--suite S --task N), got {}", tasks.len());
         for &seed in &seeds {
             println!("== {} task {} seed {seed}: {}", tasks[0].suite, tasks[0].index, tasks[0].instruction);
-            let demo = expert_episode(args.backend, config, expert_config, &tasks[0], seed, true)?;
+            let demo = survey::episode(&config, &tasks[0], seed, Some(&mut std::io::stdout().lock()))?;
             println!("== {} after {} steps, {} replans{}", if demo.success { "success" } else { "failure" }, demo.steps, demo.replans, demo.failure.map(|f| format!(": {f}")).unwrap_or_default());
         }
         return Ok(());
     }
-    let jobs: Vec<(usize, u64)> = (0..tasks.len()).flat_map(|t| seeds.iter().map(move |&s| (t, s))).collect();
-    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes [{elapsed_precise} < {eta_precise}] {msg}")?);
-    let outcomes: Vec<Result<(usize, u64, speci::sim::expert::Demo)>> = jobs
-        .par_iter()
-        .map(|&(t, seed)| {
-            let task = &tasks[t];
-            let demo = expert_episode(args.backend, config, expert_config, task, seed, false).with_context(|| format!("{} task {} seed {seed}", task.suite, task.index))?;
-            bar.inc(1);
-            Ok((t, seed, demo))
-        })
-        .collect();
-    bar.finish();
-    let mut rows: Vec<TaskSuccess> = tasks
-        .iter()
-        .map(|t| TaskSuccess { suite: t.suite.to_string(), index: t.index, task: t.instruction.clone(), episodes: 0, successes: 0, replanned: 0, mean_steps: 0.0, failures: vec![] })
-        .collect();
-    for outcome in outcomes {
-        let (t, seed, demo) = outcome?;
-        let row = &mut rows[t];
-        row.episodes += 1;
-        row.successes += demo.success as usize;
-        row.replanned += (demo.success && demo.replans > 0) as usize;
-        row.mean_steps += demo.steps as f64;
-        if let Some(why) = demo.failure {
-            row.failures.push(format!("seed {seed}: {why}"));
-        }
-    }
-    for row in &mut rows {
-        row.mean_steps /= row.episodes.max(1) as f64;
-    }
+    let rows = survey::run(&tasks, &seeds, &config)?;
     let md = table_markdown(&rows, &command_line());
     print!("{md}");
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(if args.backend == SimBackend::Mujoco { "reports/experts_mujoco" } else { "reports/experts" }));
@@ -842,26 +823,6 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     write_atomic(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
     println!("{}\n{}", csv_path.display(), md_path.display());
     Ok(())
-}
-
-/// One scripted-expert episode of `task` at `seed` in `backend`, without cameras; with
-/// `trace`, the episode's trace goes to stdout.
-fn expert_episode(backend: SimBackend, config: speci::sim::env::EnvConfig, expert: speci::sim::expert::ExpertConfig, task: &speci::sim::suites::Task, seed: u64, trace: bool) -> Result<speci::sim::expert::Demo> {
-    use speci::sim::expert::{run_episode, trace_episode};
-    let run = |env: &mut dyn speci::sim::env::Env| {
-        if trace {
-            trace_episode(env, task, seed, expert, &mut std::io::stdout().lock())
-        } else {
-            run_episode(env, task, seed, expert, |_, _, _| {})
-        }
-    };
-    match backend {
-        SimBackend::Rapier => Ok(run(&mut speci::sim::env::RapierEnv::new(config, None))?),
-        #[cfg(feature = "mujoco")]
-        SimBackend::Mujoco => Ok(run(&mut speci::sim::mujoco_backend::MujocoEnv::for_task(task, seed)?.with_renderer(config, None))?),
-        #[cfg(not(feature = "mujoco"))]
-        SimBackend::Mujoco => anyhow::bail!("--backend mujoco: this build has no MuJoCo (build with --features mujoco, as scripts/cargo.sh does)"),
-    }
 }
 
 /// `speci demo`: expert demonstrations into a new dataset; prints the seeds used.

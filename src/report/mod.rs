@@ -4,6 +4,7 @@
 //! * [`table`]: the results table (polars, parquet), appended by runs, aggregated over seeds.
 //! * [`paper`]: the paper's numbers (`data/paper_tables.csv`) and the layout of its tables.
 //! * [`skill_usage`]: the log of skill selections behind Fig. 4 (JSON lines).
+//! * [`experts`]: the scripted experts' success table (`speci experts`), CSV and Markdown.
 //! * [`plots`]: Fig. 3 (per-task success over the sequence), Fig. 4 (skill usage), Fig. 5 (FWT / AUC
 //!   against the upper bounds), as PNG and SVG.
 //! * [`render`]: the report's content, and its LaTeX tables;
@@ -12,6 +13,7 @@
 //! Entry point: [`render::write_report`], behind `speci report`.
 
 pub mod document;
+pub mod experts;
 pub mod paper;
 pub mod plots;
 pub mod render;

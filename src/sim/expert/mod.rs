@@ -32,7 +32,7 @@
 //! - `rollout`: the [`Expert`] stepping through its plan, replanning for unmet goal atoms, and
 //!   episodes of it in an environment ([`run_episode`], [`trace_episode`]);
 //! - `trace`: one line per primitive change ([`trace_line`], `speci experts --trace`);
-//! - `table`: the success table of many episodes ([`TaskSuccess`]).
+//! - [`survey`]: every (task, seed) episode of a list, aggregated per task ([`TaskSuccess`]).
 
 mod articulated;
 mod geometry;
@@ -42,13 +42,13 @@ mod pick_place;
 mod planner;
 mod push;
 mod rollout;
-mod table;
+pub mod survey;
 mod trace;
 
 pub use grasp::{grasp_candidates, grasp_for, Grasp, MAX_PINCH_WIDTH};
 pub use planner::{plan, plan_atoms};
 pub use rollout::{ee_pose_of, run_episode, trace_episode, Demo, Expert, RolloutError};
-pub use table::{table_csv, table_markdown, TaskSuccess};
+pub use survey::TaskSuccess;
 pub use trace::trace_line;
 
 use crate::sim::bddl::Atom;

@@ -144,6 +144,9 @@ pub enum RolloutError {
     Env(#[from] EnvError),
     #[error(transparent)]
     Expert(#[from] ExpertError),
+    /// The MuJoCo backend asked of a build without the `mujoco` feature.
+    #[error("this build has no MuJoCo (build with --features mujoco, as scripts/cargo.sh does)")]
+    NoMujoco,
 }
 
 /// One expert episode.

@@ -1,26 +1,12 @@
-//! The experts' success table (`speci experts`): one row per task, as CSV and Markdown.
+//! The scripted experts' success table (`speci experts`, reports/experts/): one row per task
+//! of a survey (`sim::expert::survey`), as CSV and as Markdown with a total line and the
+//! failed episodes.
 
-/// One row of the expert table: a task's successes over its seeds.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct TaskSuccess {
-    pub suite: String,
-    pub index: usize,
-    pub task: String,
-    pub episodes: usize,
-    pub successes: usize,
-    /// Successful episodes that needed a plan made again (a second try at a skill).
-    pub replanned: usize,
-    /// Mean episode length (control steps) over all episodes.
-    pub mean_steps: f64,
-    /// `seed: where it ended` for each failed episode.
-    pub failures: Vec<String>,
-}
+use crate::sim::expert::TaskSuccess;
 
-impl TaskSuccess {
-    pub fn rate(&self) -> f64 {
-        if self.episodes == 0 { 0.0 } else { self.successes as f64 / self.episodes as f64 }
-    }
-}
+/// The per-task success rate the experts are held to (the simulator's target: every task at
+/// 98% or more); the total line counts the tasks below it.
+const TARGET_RATE: f64 = 0.98;
 
 /// The table as CSV (one row per task, failures `;`-separated).
 pub fn table_csv(rows: &[TaskSuccess]) -> String {
@@ -40,8 +26,8 @@ pub fn table_markdown(rows: &[TaskSuccess], command: &str) -> String {
     }
     let (s, n): (usize, usize) = rows.iter().fold((0, 0), |(s, n), r| (s + r.successes, n + r.episodes));
     let replanned: usize = rows.iter().map(|r| r.replanned).sum();
-    let below = rows.iter().filter(|r| r.rate() < 0.98).count();
-    out += &format!("\nTotal: {s}/{n} ({:.1}%), {replanned} of them replanned; tasks below 98%: {below} of {}.\n", 100.0 * s as f64 / n.max(1) as f64, rows.len());
+    let below = rows.iter().filter(|r| r.rate() < TARGET_RATE).count();
+    out += &format!("\nTotal: {s}/{n} ({:.1}%), {replanned} of them replanned; tasks below {:.0}%: {below} of {}.\n", 100.0 * s as f64 / n.max(1) as f64, 100.0 * TARGET_RATE, rows.len());
     let failed: Vec<&TaskSuccess> = rows.iter().filter(|r| !r.failures.is_empty()).collect();
     if !failed.is_empty() {
         out += "\n## Failed episodes\n\n";
