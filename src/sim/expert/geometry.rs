@@ -18,7 +18,7 @@ pub(super) const PADS_BELOW_TCP: f64 = 0.006;
 /// Half height of the palm box (m; 5.6 cm tall).
 const PALM_HALF_HEIGHT: f64 = 0.028;
 /// Half extents of the palm box checked for collisions (m): `robot.rs`'s palm (2 x 9 x 2.8 cm)
-/// with a 5 mm margin each way, for the servo's tracking lag.
+/// with a 5 mm margin each way.
 const PALM_BOX_HALF: Vec3 = [0.025, 0.095, 0.033];
 /// Half size (m; across and along the finger axis) of the column over a grasp that the palm
 /// needs clear: its 2 x 9 cm half footprint and 1 cm to spare.
@@ -32,9 +32,9 @@ const PALM_RELEASE_GAP: f64 = 0.004;
 const PAD_HALF_WIDTH: f64 = 0.01;
 /// A finger pad's half thickness along the finger axis (m; 1.2 cm thick).
 const PAD_HALF_THICKNESS: f64 = 0.006;
-/// How far an open pad's outer face reaches from the TCP along the finger axis (m): the 4 cm
-/// opening of each finger plus the pad's half thickness.
-const PAD_OPEN_REACH: f64 = 0.04 + 0.006;
+/// Distance (m) along the finger axis from the TCP to an open pad's centre: its inner face at
+/// the 4 cm opening of each finger, plus its half thickness.
+const OPEN_PAD_CENTRE: f64 = 0.04 + 0.006;
 /// Half height of a vertical column (m): taller than anything in a scene, so a column is every
 /// height over its footprint.
 const COLUMN_HALF_HEIGHT: f64 = 1e3;
@@ -203,7 +203,7 @@ pub(super) fn fingers_clear(parts: &[PartBox], object: &str, g: &Grasp, shift: V
     let pad_bottom = g.point[2] + shift[2] - PADS_BELOW_TCP;
     // The pad's footprint: its centre's distance from the TCP and its half size along the
     // finger axis (the whole stroke, or the open pad alone).
-    let (centre, half_along) = if sweep { ((PAD_OPEN_REACH + PAD_HALF_THICKNESS) / 2.0, (PAD_OPEN_REACH + PAD_HALF_THICKNESS) / 2.0) } else { (PAD_OPEN_REACH, PAD_HALF_THICKNESS) };
+    let (centre, half_along) = if sweep { ((OPEN_PAD_CENTRE + PAD_HALF_THICKNESS) / 2.0, (OPEN_PAD_CENTRE + PAD_HALF_THICKNESS) / 2.0) } else { (OPEN_PAD_CENTRE, PAD_HALF_THICKNESS) };
     [1.0, -1.0].iter().all(|side| {
         let at = [g.point[0] + shift[0] + g.finger_axis[0] * side * centre, g.point[1] + shift[1] + g.finger_axis[1] * side * centre];
         highest_under(parts, at, [PAD_HALF_WIDTH, half_along], yaw, &[object], false).is_none_or(|top| top < pad_bottom)

@@ -5,9 +5,7 @@
 //! lower, release, retreat. Into the microwave the skill ends instead with the object hanging
 //! in front of the opening (`microwave.rs` takes it in).
 
-use super::geometry::{
-    extent_radius, fingers_clear, highest_under, horizontal, lowest_release_under_palm, palm_clear, part_boxes, scene_top, top_of, bottom_of, yaw_of, PartBox,
-};
+use super::geometry::{bottom_of, extent_radius, fingers_clear, highest_under, horizontal, lowest_release_under_palm, palm_clear, part_boxes, scene_top, top_of, yaw_of, PartBox};
 use super::grasp::{grasp_candidates, grasp_clear, preference, shifted_grasps, turned_grasps, Grasp, TOWARD_ROBOT};
 use super::microwave::{hang_before_opening, microwave_path_top, MICROWAVE_CARRY_CLEARANCE};
 use super::planner::drawer_holding;
@@ -45,8 +43,7 @@ const MIN_DRAWER_SLIDE: f64 = 0.005;
 /// ([`ON_OBJECT_XY_TOLERANCE`]), keeping half of it for where the object lands.
 const ON_BODY_JITTER: f64 = 0.5;
 /// In or on a region, the place point varies within the region's half size less this
-/// fraction of the object's radius (the object may overhang the region by the rest: the
-/// goal reads its origin).
+/// fraction of the object's radius (the object may overhang the region's edge by the rest).
 const REGION_FOOTPRINT: f64 = 0.6;
 /// Two objects into one region stand at least this fraction of its half size out from its
 /// centre, one each side (two moka pots on a burner).
@@ -56,7 +53,7 @@ const SIDE_BY_SIDE_GAP: f64 = 0.01;
 /// Jitter of a side-by-side place point along the axis they share (m).
 const SIDE_BY_SIDE_JITTER: f64 = 0.01;
 /// Into a region, parts whose top is up to this far (m) above the region's top still count as
-/// under it (a floor whose top face is the region's top).
+/// under it.
 const CEILING_SLACK: f64 = 0.005;
 /// The support under a place point is the highest part under this fraction of the object's
 /// half footprint (its edges may overhang a support's edge).

@@ -12,13 +12,11 @@ use crate::sim::bddl::{Atom, PredicateKind};
 use crate::sim::predicates::{ArticulationModel, BodyState, SiteState, WorldState};
 use crate::sim::primitives::yaw_for_finger_axis;
 
-/// The radii (m) of the rings searched for a free table spot, nearest first: out to 25 cm, as
-/// far as a put-down may move an object out of the way.
+/// The radii (m) of the rings searched for a free table spot, nearest first.
 const FREE_SPOT_RADII: [f64; 5] = [0.10, 0.14, 0.18, 0.22, 0.25];
 /// Directions tried on each ring of the free-spot search (a full turn in this many steps).
 const FREE_SPOT_DIRECTIONS: usize = 16;
-/// How far inside the table's edges a free spot must be (m): what is put down there stays
-/// within the arm's reach and the cameras' view.
+/// How far inside the table's edges a free spot must be (m).
 const TABLE_EDGE_MARGIN: f64 = 0.12;
 /// Gap (m) around an object's footprint at a free spot in which nothing may stand.
 const FREE_SPOT_GAP: f64 = 0.02;

@@ -9,9 +9,9 @@ use crate::sim::predicates::{BodyState, Pose, WorldState};
 use crate::sim::primitives::{hand_yaw, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, CLOSE};
 use crate::sim::scene::compose;
 
-/// How far behind the body's edge the fingertips come down (m).
+/// How far behind the body's edge (its radius) the fingertips come down (m).
 const START_BEHIND: f64 = 0.02;
-/// How far short of the target the fingertips stop (m; the body, pushed, slides on a little).
+/// How far short of the target, past the body's radius, the fingertips stop (m).
 const STOP_SHORT: f64 = 0.01;
 /// The hand's turns from across a push tried, in units of [`TURN_UNIT`] (across first, then
 /// each way in growing steps, up to along the push).
