@@ -790,7 +790,7 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     use speci::report::experts::{table_csv, table_markdown};
     use speci::sim::env::EnvConfig;
     use speci::sim::expert::survey::{self, SurveyConfig};
-    use speci::sim::expert::{write_atomic, ExpertConfig};
+    use speci::sim::expert::ExpertConfig;
     use speci::sim::suites::{LiberoFiles, SuiteId};
     let suites = if args.suite == "all" { SuiteId::ALL.to_vec() } else { vec![args.suite.parse::<SuiteId>()?] };
     let files = LiberoFiles::locate()?;
@@ -821,8 +821,8 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     print!("{md}");
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(if args.backend == SimBackend::Mujoco { "reports/experts_mujoco" } else { "reports/experts" }));
     let (csv_path, md_path) = (out.join("experts.csv"), out.join("experts.md"));
-    write_atomic(&csv_path, &table_csv(&rows)).with_context(|| format!("writing {}", csv_path.display()))?;
-    write_atomic(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
+    speci::util::fs::write_atomic(&csv_path, &table_csv(&rows)).with_context(|| format!("writing {}", csv_path.display()))?;
+    speci::util::fs::write_atomic(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
     println!("{}\n{}", csv_path.display(), md_path.display());
     Ok(())
 }
@@ -856,7 +856,7 @@ fn bench_sim(args: BenchSimArgs) -> Result<()> {
     let rows = speci::verify::sim_bench::survey(&tasks, args.seed, args.steps, args.size, args.repeats)?;
     let md = speci::verify::sim_bench::markdown(&rows, args.size, &command_line());
     print!("{md}");
-    speci::sim::expert::write_atomic(&args.out, &md).with_context(|| format!("writing {}", args.out.display()))?;
+    speci::util::fs::write_atomic(&args.out, &md).with_context(|| format!("writing {}", args.out.display()))?;
     println!("{}", args.out.display());
     Ok(())
 }

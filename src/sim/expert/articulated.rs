@@ -4,7 +4,8 @@
 //! Each motion that moves a joint stops as soon as the joint is where the skill wants it.
 
 use super::geometry::{half_extents, horizontal, link_pose};
-use super::{wp, Draw, ExpertError, PlanContext};
+use super::context::{wp, Draw, PlanContext};
+use super::ExpertError;
 use crate::sim::predicates::{Pose, Vec3, WorldState};
 use crate::sim::primitives::{hand_pointing, hand_yaw, mat_vec, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, StopWhen, Waypoint, CLOSE, FINGER_OPENING_PER_STEP, HOLD, OPEN};
 use crate::sim::scene::{compose, joint_key, JointKind};

@@ -6,7 +6,7 @@
 //! 4 cm by 18 cm; finger pads 2 cm wide, 1.2 cm thick, reaching 6 mm past the TCP).
 
 use super::grasp::Grasp;
-use super::PlanContext;
+use super::context::PlanContext;
 use crate::sim::predicates::{boxes_within, BodyState, Pose, Vec3, WorldState};
 use crate::sim::primitives::{mat_vec, rotation_exp, yaw_for_finger_axis};
 use crate::sim::scene::{compose, joint_key, JointKind, JointSpec, Model, Primitive};

@@ -11,7 +11,8 @@
 use super::geometry::{bottom_of, dot2, extent_radius, half_extents, highest_under, horizontal, lowest_over, palm_hits, part_boxes, scene_top, top_of, wrap_angle, PartBox, PADS_BELOW_TCP};
 use super::grasp::Grasp;
 use super::pick_place::{place_point, PickPlan, CARRY_CLEARANCE, RELEASE_DROP};
-use super::{wp, Draw, ExpertError, PlaceTarget, PlanContext};
+use super::context::{wp, Draw, PlanContext};
+use super::{ExpertError, PlaceTarget};
 use crate::sim::predicates::{BodyState, SiteState, Vec3};
 use crate::sim::primitives::{add, hand_pointing, hand_yaw, mat_vec, norm, sub, transpose, Motion, Observed, PathMotion, PrimitiveKind::*, Waypoint, CLOSE, OPEN};
 use crate::sim::scene::Model;

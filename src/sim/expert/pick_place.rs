@@ -9,7 +9,8 @@ use super::geometry::{bottom_of, extent_radius, fingers_clear, highest_under, ho
 use super::grasp::{grasp_candidates, grasp_clear, preference, shifted_grasps, turned_grasps, Grasp, TOWARD_ROBOT};
 use super::microwave::{hang_before_opening, microwave_path_top, MICROWAVE_CARRY_CLEARANCE};
 use super::planner::drawer_holding;
-use super::{wp, Draw, ExpertError, PlaceTarget, PlanContext};
+use super::context::{wp, Draw, PlanContext};
+use super::{ExpertError, PlaceTarget};
 use crate::sim::predicates::{BodyState, Pose, SiteState, Vec3, WorldState, ON_OBJECT_XY_TOLERANCE};
 use crate::sim::primitives::{hand_yaw, mat_mul, mat_vec, sub, transpose, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, Waypoint, CLOSE, OPEN};
 use crate::sim::scene::{compose, Model};

@@ -4,7 +4,8 @@
 //! the straight push.
 
 use super::geometry::{highest_under, horizontal, palm_hits, part_boxes, PartBox, PADS_BELOW_TCP};
-use super::{wp, Draw, ExpertError, PlaceTarget, PlanContext};
+use super::context::{wp, Draw, PlanContext};
+use super::{ExpertError, PlaceTarget};
 use crate::sim::predicates::{BodyState, Pose, WorldState};
 use crate::sim::primitives::{hand_yaw, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, CLOSE};
 use crate::sim::scene::compose;

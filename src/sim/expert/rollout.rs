@@ -6,7 +6,8 @@
 
 use super::planner::{plan, plan_atoms};
 use super::trace::{skill_label, trace_line};
-use super::{Draw, ExpertConfig, ExpertError, PlanContext, Skill};
+use super::context::{Draw, PlanContext};
+use super::{ExpertConfig, ExpertError, Skill};
 use crate::sim::bddl::Atom;
 use crate::sim::env::{Env, EnvError, StepResult};
 use crate::sim::interface::Observation;
