@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 POLICIES = ("speci", "resnet_t", "resnet_rnn", "vit_t")
-SIZES = ("tiny", "quick", "paper")
+SIZES = ("tiny", "quick", "cpu", "paper")
 VARIANTS = ("paper", "official")
 
 CONFIGS_DIR = Path(os.environ.get("SPECI_CONFIGS", Path(__file__).resolve().parents[2] / "configs"))

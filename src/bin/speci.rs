@@ -91,6 +91,138 @@ enum Command {
     Demo(DemoArgs),
     /// Run the scripted experts on every task over seeds and report their success table.
     Experts(ExpertsArgs),
+    /// Train a policy on a suite's tasks in order with a lifelong algorithm, evaluating it in the
+    /// simulator; resumable (`--resume`), results into the run directory (and `--results`).
+    Train(TrainArgs),
+    /// Roll out a run's latest checkpoint on one of its tasks; prints the success rate with its
+    /// 95% Wilson interval.
+    Eval(EvalArgs),
+}
+
+/// The benchmark's suites on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "snake_case")]
+enum SuiteChoice {
+    LiberoObject,
+    LiberoGoal,
+    LiberoSpatial,
+    Libero10,
+}
+
+impl SuiteChoice {
+    fn id(self) -> &'static str {
+        match self {
+            SuiteChoice::LiberoObject => "libero_object",
+            SuiteChoice::LiberoGoal => "libero_goal",
+            SuiteChoice::LiberoSpatial => "libero_spatial",
+            SuiteChoice::Libero10 => "libero_10",
+        }
+    }
+}
+
+/// The policies on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "snake_case")]
+enum PolicyChoice {
+    Speci,
+    ResnetT,
+    ResnetRnn,
+    VitT,
+}
+
+impl PolicyChoice {
+    fn id(self) -> &'static str {
+        match self {
+            PolicyChoice::Speci => "speci",
+            PolicyChoice::ResnetT => "resnet_t",
+            PolicyChoice::ResnetRnn => "resnet_rnn",
+            PolicyChoice::VitT => "vit_t",
+        }
+    }
+}
+
+/// Table III's ablations: SPECI with one module removed.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum AblationChoice {
+    /// Every module (the full SPECI).
+    Full,
+    /// Without mode approximation.
+    NoModeApprox,
+    /// Without the skill codebook.
+    NoCodebook,
+    /// Without the hierarchy (one decoder).
+    NoHier,
+}
+
+impl AblationChoice {
+    fn ablation(self) -> Ablation {
+        let mut a = Ablation::default();
+        match self {
+            AblationChoice::Full => {}
+            AblationChoice::NoModeApprox => a.mode_approx = false,
+            AblationChoice::NoCodebook => a.codebook = false,
+            AblationChoice::NoHier => a.hier = false,
+        }
+        a
+    }
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    #[arg(long, value_enum)]
+    suite: SuiteChoice,
+    #[arg(long, value_enum, default_value_t = PolicyChoice::Speci)]
+    policy: PolicyChoice,
+    #[arg(long, value_enum, default_value_t = speci::lifelong::algorithms::AlgoKind::Er)]
+    algo: speci::lifelong::algorithms::AlgoKind,
+    /// The model variant (configs/variants/): `paper` or `official`.
+    #[arg(long, default_value = "paper", value_parser = ["paper", "official"])]
+    variant: String,
+    /// SPECI with one Table III module removed.
+    #[arg(long, value_enum, default_value_t = AblationChoice::Full)]
+    ablation: AblationChoice,
+    /// The protocol (configs/protocols/): paper, cpu or smoke.
+    #[arg(long, default_value = "cpu", value_parser = ["paper", "cpu", "smoke"])]
+    protocol: String,
+    /// The run's seed (default: the variant's first seed, 5407).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Train only these task positions of the suite, in this order (e.g. `3` for single-task
+    /// behaviour cloning; default all ten).
+    #[arg(long, value_delimiter = ',')]
+    tasks: Option<Vec<usize>>,
+    /// The run directory (default: <cache>/runs/<run id>, cache = $SPECI_CACHE or ~/.cache/speci-rs).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in --out from its last checkpoint (a fresh start if there is none).
+    #[arg(long)]
+    resume: bool,
+    /// Also append the run's results to this results table.
+    #[arg(long)]
+    results: Option<PathBuf>,
+    /// Worker threads (training and the simulators; default: every core).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Directory holding model/, variants/ and protocols/ (default: the repository's configs/).
+    #[arg(long)]
+    configs: Option<PathBuf>,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// A run directory (run.json and checkpoint.safetensors), as `speci train --out` made it.
+    run: PathBuf,
+    /// The task's position in the run's task order.
+    #[arg(long)]
+    task: usize,
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// Seed of the action sampler.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(clap::Args)]
@@ -443,6 +575,8 @@ fn main() -> Result<()> {
         Command::Render(args) => render_frames(args)?,
         Command::Demo(args) => demo(args)?,
         Command::Experts(args) => experts(args)?,
+        Command::Train(args) => train(args)?,
+        Command::Eval(args) => eval(args)?,
     }
     Ok(())
 }
@@ -884,6 +1018,65 @@ fn demo(args: DemoArgs) -> Result<()> {
     }
     println!("{}", summary.root.display());
     Ok(())
+}
+
+/// `speci train`: resolve the run, then hand it to the lifelong engine.
+fn train(args: TrainArgs) -> Result<()> {
+    use speci::lifelong::{protocol::Protocol, run};
+    init_logging();
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
+    }
+    let dir = args.configs.unwrap_or_else(default_configs_dir);
+    let protocol = Protocol::load(&dir, &args.protocol)?;
+    let ablation = args.ablation.ablation();
+    anyhow::ensure!(args.policy == PolicyChoice::Speci || args.ablation == AblationChoice::Full, "--ablation applies to --policy speci only");
+    let config = ResolvedConfig::resolve(&dir, args.policy.id(), &protocol.size, &args.variant, ablation)
+        .with_context(|| format!("resolving {} / {} / {} from {}", args.policy.id(), protocol.size, args.variant, dir.display()))?;
+    let seed = args.seed.unwrap_or(config.lifelong.seeds[0]);
+    let tasks = args.tasks.unwrap_or_else(|| (0..10).collect());
+    anyhow::ensure!(!tasks.is_empty(), "--tasks: expected at least one task position");
+    let spec = run::RunSpec { suite: args.suite.id().into(), algo: args.algo, ablation, tasks, seed, protocol, config };
+    let out = args.out.unwrap_or_else(|| speci::lifelong::demos::cache_dir().join("runs").join(spec.run_id()));
+    let opts = run::TrainOptions { resume: args.resume, results: args.results, max_boundaries: None, command: command_line(), quiet: args.quiet };
+    let summary = run::train(spec, &out, &opts)?.expect("runs to the end");
+    print_summary(&summary);
+    Ok(())
+}
+
+fn print_summary(summary: &speci::lifelong::run::RunSummary) {
+    println!("run {} in {}", summary.run_id, summary.dir.display());
+    for r in &summary.results.rates {
+        if r.measured == speci::report::table::Measured::EndOfTask {
+            let (p, lo, hi) = speci::lifelong::eval::wilson_interval(r.successes as usize, r.episodes as usize);
+            println!("  after stage {} task {}: {}/{} = {p:.2} [{lo:.2}, {hi:.2}]", r.stage, r.task, r.successes, r.episodes);
+        }
+    }
+    if let Ok(metrics) = summary.results.derived_metrics() {
+        for m in metrics {
+            println!("  {} ({}): {:.3}", m.metric, m.definition, m.value);
+        }
+    }
+    let t = &summary.log.timing;
+    println!("  time: data {:.0} s, training {:.0} s ({} windows), evaluation {:.0} s policy + {:.0} s simulator ({} env steps)",
+        t.data_s, t.train_s, t.train_windows, t.eval_policy_s, t.eval_env_s, t.env_steps);
+    println!("  {}", summary.dir.join("results.parquet").display());
+}
+
+/// `speci eval`: one task of a run's checkpoint, with the 95% Wilson interval.
+fn eval(args: EvalArgs) -> Result<()> {
+    init_logging();
+    let s = speci::lifelong::run::evaluate_checkpoint(&args.run, args.task, args.episodes, args.seed)?;
+    let k = s.episodes.iter().filter(|e| e.success).count();
+    let (p, lo, hi) = speci::lifelong::eval::wilson_interval(k, s.episodes.len());
+    println!("{} task {} ({}): {k}/{} = {p:.3}, 95% Wilson interval [{lo:.3}, {hi:.3}]", s.run_id, args.task, s.task.instruction, s.episodes.len());
+    Ok(())
+}
+
+/// tracing to stderr at the level `SPECI_LOG` names (error, warn, info, debug, trace; default info).
+fn init_logging() {
+    let level = std::env::var("SPECI_LOG").ok().and_then(|l| l.parse::<tracing::Level>().ok()).unwrap_or(tracing::Level::INFO);
+    let _ = tracing_subscriber::fmt().with_max_level(level).with_writer(std::io::stderr).try_init();
 }
 
 /// `speci bench sim`: the simulator speed survey.

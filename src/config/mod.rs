@@ -113,7 +113,7 @@ pub struct ResolvedConfig {
 
 /// Policies the project implements (one file each under `model/`).
 pub const POLICIES: [&str; 4] = ["speci", "resnet_t", "resnet_rnn", "vit_t"];
-pub const SIZES: [&str; 3] = ["tiny", "quick", "paper"];
+pub const SIZES: [&str; 4] = ["tiny", "quick", "cpu", "paper"];
 pub const VARIANTS: [&str; 2] = ["paper", "official"];
 
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {

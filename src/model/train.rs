@@ -10,7 +10,7 @@
 //! optimizer, and its never-zeroed gradients still accumulate and count in the clipping norm, as
 //! in the authors' code.
 
-use crate::model::state::ParamTable;
+use crate::model::state::{HostData, HostTensor, ParamTable, StateDict};
 use burn::module::{ModuleMapper, Param, ParamId};
 use burn::tensor::{Gradients, Tensor};
 use std::ops::Range;
@@ -24,11 +24,13 @@ pub struct AdamWConfig {
     pub beta2: f64,
     pub eps: f64,
     pub weight_decay: f64,
+    /// Global L2 norm the gradients are clipped to before the update.
+    pub clip_norm: f64,
 }
 
 impl Default for AdamWConfig {
     fn default() -> Self {
-        AdamWConfig { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 1e-4 }
+        AdamWConfig { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 1e-4, clip_norm: CLIP_NORM }
     }
 }
 
@@ -100,6 +102,12 @@ impl AdamW {
     /// One step on `module`: gradients from `grads`, clipped by the global norm at `CLIP_NORM`.
     /// Returns the module with updated parameters and the norm before clipping.
     pub fn step<M: burn::module::Module>(&mut self, module: M, grads: &Gradients) -> (M, f64) {
+        self.step_edited(module, grads, &mut |_, g| g)
+    }
+
+    /// [`step`](Self::step) with each clipped gradient passed through `edit` before the update
+    /// (PackNet zeroes the gradients of weights other tasks own, after clipping, as its code does).
+    pub fn step_edited<M: burn::module::Module>(&mut self, module: M, grads: &Gradients, edit: &mut dyn FnMut(ParamId, Tensor<1>) -> Tensor<1>) -> (M, f64) {
         let mut collect = Collect { grads, found: HashMap::new() };
         module.visit(&mut collect);
         let mut fresh = collect.found;
@@ -111,12 +119,76 @@ impl AdamW {
             }
         }
         let norm = global_norm(fresh.values().chain(self.stale.values()));
-        let coef = (CLIP_NORM / (norm + 1e-6)).min(1.0);
+        let coef = (self.config.clip_norm / (norm + 1e-6)).min(1.0);
         for g in fresh.values_mut().chain(self.stale.values_mut()) {
             *g = g.clone() * coef;
         }
+        for (id, g) in fresh.iter_mut() {
+            *g = edit(*id, g.clone());
+        }
         let mut update = Update { opt: self, grads: fresh };
         (module.map(&mut update), norm)
+    }
+
+    /// The optimiser's state by parameter name (`step.NAME` i64, `exp_avg.NAME`,
+    /// `exp_avg_sq.NAME`, `stale.NAME` for accumulated gradients outside it), for a checkpoint
+    /// that resumes bit-identically: ids change when a module is rebuilt, names do not.
+    pub fn export_state(&self, table: &ParamTable) -> StateDict {
+        let mut out = StateDict::default();
+        let host = |t: &Tensor<1>| HostTensor::f32(t.dims().to_vec(), crate::model::state::to_vec_f32(t));
+        for (id, name) in &table.names {
+            if let Some(step) = self.steps.get(id) {
+                out.tensors.insert(format!("step.{name}"), HostTensor { shape: vec![], data: HostData::I64(vec![*step as i64]) });
+            }
+            if let Some((m, v)) = self.moments.get(id) {
+                out.tensors.insert(format!("exp_avg.{name}"), host(m));
+                out.tensors.insert(format!("exp_avg_sq.{name}"), host(v));
+            }
+            if let Some(g) = self.stale.get(id) {
+                out.tensors.insert(format!("stale.{name}"), host(g));
+            }
+        }
+        out
+    }
+
+    /// Restore [`export_state`](Self::export_state)'s output onto the parameters of `table`
+    /// (a module rebuilt from the same checkpoint) on `device`. Unknown names are an error.
+    pub fn import_state(&mut self, state: &StateDict, table: &ParamTable, device: &burn::tensor::Device) -> Result<(), crate::model::ModelError> {
+        let ids: HashMap<&str, ParamId> = table.names.iter().map(|(id, n)| (n.as_str(), *id)).collect();
+        let (mut steps, mut moments, mut stale) = (HashMap::new(), HashMap::new(), HashMap::new());
+        let mut pending: HashMap<ParamId, (Option<Tensor<1>>, Option<Tensor<1>>)> = HashMap::new();
+        for (key, t) in &state.tensors {
+            let (kind, name) = key.split_once('.').ok_or_else(|| bad_state(key))?;
+            let id = *ids.get(name).ok_or_else(|| bad_state(key))?;
+            match (kind, &t.data) {
+                ("step", HostData::I64(v)) if v.len() == 1 => {
+                    steps.insert(id, v[0] as i32);
+                }
+                ("exp_avg" | "exp_avg_sq" | "stale", HostData::F32(v)) => {
+                    let tensor = Tensor::<1>::from_data(burn::tensor::TensorData::new(v.clone(), [v.len()]), device);
+                    match kind {
+                        "exp_avg" => pending.entry(id).or_default().0 = Some(tensor),
+                        "exp_avg_sq" => pending.entry(id).or_default().1 = Some(tensor),
+                        _ => {
+                            stale.insert(id, tensor);
+                        }
+                    }
+                }
+                _ => return Err(bad_state(key)),
+            }
+        }
+        for (id, pair) in pending {
+            match pair {
+                (Some(m), Some(v)) => {
+                    moments.insert(id, (m, v));
+                }
+                _ => return Err(bad_state(&format!("the moments of {}", table.names[&id]))),
+            }
+        }
+        self.steps = steps;
+        self.moments = moments;
+        self.stale = stale;
+        Ok(())
     }
 
     /// torch's `_single_tensor_adamw` for one parameter, in its operation order.
@@ -136,6 +208,10 @@ impl AdamW {
         self.moments.insert(id, (m, v));
         p
     }
+}
+
+fn bad_state(key: &str) -> crate::model::ModelError {
+    crate::model::ModelError::Invalid { what: "optimizer state".into(), message: format!("entry `{key}` does not name a parameter of this model") }
 }
 
 fn global_norm<'a>(grads: impl Iterator<Item = &'a Tensor<1>>) -> f64 {

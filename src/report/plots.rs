@@ -298,3 +298,44 @@ fn draw_skills<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &SkillPl
     let labels: Vec<String> = subsets.iter().map(|s| format!("subset of task {}", s + 1)).collect();
     draw_legend(&legend, labels.iter().zip(&subsets).map(|(l, s)| (l.as_str(), *s as usize)))
 }
+
+/// A run's learning curves: training loss and success rate against the run's epoch count, one
+/// line per stage (written by `speci train` into its run directory).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurvePlot {
+    pub title: String,
+    pub loss: Vec<Line>,
+    pub success: Vec<Line>,
+}
+
+/// The learning curves, written to `dir` as `<stem>.png` / `.svg`.
+pub fn curve_figure(dir: &Path, stem: &str, plot: &CurvePlot) -> Result<Figure, ReportError> {
+    both_formats(dir, stem, (900, 620), plot)
+}
+
+impl Draw for CurvePlot {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let (top, body) = root.split_vertically(36);
+        top.titled(&self.title, (FAMILY, 16))?;
+        let (upper, lower) = body.split_vertically(body.dim_in_pixel().1 as i32 / 2);
+        let x_max = self.loss.iter().chain(&self.success).flat_map(|l| l.points.iter().map(|p| p.0)).fold(1.0f64, f64::max);
+        let losses: Vec<f64> = self.loss.iter().flat_map(|l| l.points.iter().map(|p| p.1)).filter(|y| y.is_finite()).collect();
+        let (lo, hi) = losses.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &y| (a.min(y), b.max(y)));
+        let (lo, hi) = if lo.is_finite() && hi > lo { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) } else { (lo.min(0.0) - 1.0, hi.max(0.0) + 1.0) };
+        for (area, lines, y_range, label) in [(&upper, &self.loss, lo..hi, "training loss"), (&lower, &self.success, -0.02..1.02, "success rate")] {
+            let mut chart = ChartBuilder::on(area)
+                .margin(8)
+                .x_label_area_size(28)
+                .y_label_area_size(50)
+                .build_cartesian_2d(0f64..x_max, y_range)?;
+            chart.configure_mesh().x_desc("epoch (all stages)").y_desc(label).label_style((FAMILY, 11)).draw()?;
+            for line in lines {
+                let c = colour(line.colour);
+                chart.draw_series(LineSeries::new(line.points.iter().copied(), c.stroke_width(2)))?;
+                chart.draw_series(line.points.iter().map(|&p| Circle::new(p, 2, c.filled())))?;
+            }
+        }
+        Ok(())
+    }
+}

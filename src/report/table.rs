@@ -9,6 +9,8 @@
 //!   the task learned at `stage` (c[i][j][e], paper Sec. IV-A "Metrics").
 //! * `kind = "end_of_task"`: the fresh evaluation of `task` after stage `stage` ended (`epoch` null;
 //!   reference_spec.md §5.5). A Multitask run has one stage, 0, evaluated on every task.
+//! * `kind = "post_prune"`: PackNet / TSP, success on the stage's task after `epoch` epochs of
+//!   fine-tuning after pruning (kept for the record; no metric reads it).
 //! * `kind = "metric"`: `metric` (FWT, NBT, AUC, or SR for Multitask) under `definition` (`paper`:
 //!   c_kk = curve max; `code`: c_kk re-evaluated), computed by [`crate::metrics`] when the run is
 //!   appended; `stage`, `task`, `epoch`, `episodes`, `successes` null.
@@ -63,6 +65,9 @@ pub enum Measured {
     Curve { epoch: u32 },
     /// After the stage ended (best checkpoint reloaded, `end_task` done).
     EndOfTask,
+    /// PackNet / TSP: during the fine-tuning after pruning, after `epoch` epochs of it (not used
+    /// by the metrics, §4.3).
+    PostPrune { epoch: u32 },
 }
 
 /// One measured success rate: `successes` out of `episodes` rollouts.
@@ -173,6 +178,7 @@ impl RunResults {
                         return Err(self.invalid(format!("stage {} task {}: two end-of-task rows", r.stage, r.task)));
                     }
                 }
+                Measured::PostPrune { .. } => {}
             }
         }
         let n_stages = curves.len() as u32;
@@ -265,6 +271,7 @@ impl ResultsTable {
                 let kind = match r.measured {
                     Measured::Curve { .. } => "curve",
                     Measured::EndOfTask => "end_of_task",
+                    Measured::PostPrune { .. } => "post_prune",
                 };
                 let value = run.rate(r)?;
                 rows.push(Row { info: &run.info, kind, rate: Some(*r), metric: None, definition: None, value });
@@ -405,6 +412,7 @@ impl ResultsTable {
             let measured = match kind.get(i) {
                 Some("curve") => Measured::Curve { epoch: epoch.get(i).unwrap_or_default() },
                 Some("end_of_task") => Measured::EndOfTask,
+                Some("post_prune") => Measured::PostPrune { epoch: epoch.get(i).unwrap_or_default() },
                 _ => continue,
             };
             run.rates.push(SuccessRate {
@@ -509,7 +517,7 @@ fn rows_to_frame(rows: &[Row]) -> PolarsResult<DataFrame> {
             "stage" => rate.map(|x| x.stage),
             "task" => rate.map(|x| x.task),
             "epoch" => rate.and_then(|x| match x.measured {
-                Measured::Curve { epoch } => Some(epoch),
+                Measured::Curve { epoch } | Measured::PostPrune { epoch } => Some(epoch),
                 Measured::EndOfTask => None,
             }),
             "episodes" => rate.map(|x| x.episodes),

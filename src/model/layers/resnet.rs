@@ -78,6 +78,25 @@ pub struct BatchNorm2d {
 
 pub const BATCH_NORM_MOMENTUM: f64 = 0.1;
 
+thread_local! {
+    /// Set by [`with_frozen_statistics`].
+    static FROZEN_STATISTICS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Run `f` with every BatchNorm in eval mode even in a training forward (running statistics,
+/// no updates) while dropout stays in training mode: PackNet's `observe` puts the BN and LN
+/// modules in eval mode (reference_spec.md §4.3, §7.27). Scoped to this thread.
+pub fn with_frozen_statistics<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            FROZEN_STATISTICS.with(|c| c.set(self.0));
+        }
+    }
+    let _restore = Restore(FROZEN_STATISTICS.with(|c| c.replace(true)));
+    f()
+}
+
 impl BatchNorm2d {
     pub fn new(vb: &VarBuilder, c: usize) -> Self {
         let running_mean = vb.running("running_mean", [c], |d| Tensor::zeros([c], d));
@@ -87,7 +106,7 @@ impl BatchNorm2d {
     }
 
     pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
-        if !train {
+        if !train || FROZEN_STATISTICS.with(|f| f.get()) {
             let (mean, var) = (self.running_mean.value_sync(), self.running_var.value_sync());
             return super::batch_norm::batch_norm_eval(x, self.weight.val(), self.bias.val(), mean, var, BATCH_NORM_EPS);
         }

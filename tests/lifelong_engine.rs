@@ -1,0 +1,104 @@
+//! The lifelong engine end to end at the `smoke` protocol: every algorithm with every policy in
+//! both variants trains and evaluates; an interrupted run resumed from its checkpoint ends with
+//! results bit-identical to an uninterrupted one; a resume with another configuration and bad
+//! input are refused with clear errors.
+
+use speci::config::{default_configs_dir, Ablation, ResolvedConfig};
+use speci::lifelong::algorithms::AlgoKind;
+use speci::lifelong::protocol::Protocol;
+use speci::lifelong::run::{train, RunSpec, TrainOptions};
+use speci::report::table::Measured;
+use std::path::Path;
+
+fn spec(policy: &str, variant: &str, algo: AlgoKind, tasks: Vec<usize>) -> RunSpec {
+    let dir = default_configs_dir();
+    let protocol = Protocol::load(&dir, "smoke").unwrap();
+    let config = ResolvedConfig::resolve(&dir, policy, &protocol.size, variant, Ablation::default()).unwrap();
+    RunSpec { suite: "libero_object".into(), algo, ablation: Ablation::default(), tasks, seed: 7, protocol, config }
+}
+
+fn quiet() -> TrainOptions {
+    TrainOptions { quiet: true, command: "test".into(), ..Default::default() }
+}
+
+/// The rows a finished run left in its results shard, as comparable text.
+fn results_of(dir: &Path) -> String {
+    let table = speci::report::table::ResultsTable::read(&dir.join("results.parquet")).unwrap();
+    let runs = table.runs().unwrap();
+    let mut text = format!("{:?}", runs.iter().map(|r| &r.rates).collect::<Vec<_>>());
+    text.push_str(&std::fs::read_to_string(dir.join("episodes.jsonl")).unwrap());
+    text
+}
+
+#[test]
+fn every_algorithm_runs_with_speci_in_both_variants() {
+    for variant in ["paper", "official"] {
+        for algo in [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask] {
+            let out = tempfile::tempdir().unwrap();
+            let summary = train(spec("speci", variant, algo, vec![0, 1]), out.path(), &quiet()).unwrap().unwrap();
+            let r = &summary.results;
+            let ends = r.rates.iter().filter(|x| x.measured == Measured::EndOfTask).count();
+            let expected_ends = if algo == AlgoKind::Multitask { 2 } else { 3 };
+            assert_eq!(ends, expected_ends, "{variant} {algo:?}: end-of-task rows");
+            assert!(r.rates.iter().any(|x| matches!(x.measured, Measured::Curve { epoch: 0 })), "{variant} {algo:?}: zero-shot point");
+            let post = r.rates.iter().any(|x| matches!(x.measured, Measured::PostPrune { .. }));
+            assert_eq!(post, matches!(algo, AlgoKind::Packnet | AlgoKind::Tsp), "{variant} {algo:?}: post-prune rows");
+            let metrics = r.derived_metrics().unwrap();
+            assert!(metrics.iter().all(|m| m.value.is_finite()), "{variant} {algo:?}: {metrics:?}");
+            assert!(out.path().join("curves.png").is_file());
+        }
+    }
+}
+
+#[test]
+fn every_policy_runs_under_every_algorithm() {
+    for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
+        for algo in [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask] {
+            let out = tempfile::tempdir().unwrap();
+            let summary = train(spec(policy, "paper", algo, vec![0, 1]), out.path(), &quiet()).unwrap_or_else(|e| panic!("{policy} {algo:?}: {e}")).unwrap();
+            assert!(summary.results.derived_metrics().is_ok(), "{policy} {algo:?}");
+        }
+    }
+}
+
+/// A run stopped at every few epoch boundaries and resumed ends exactly as one run straight
+/// through: same success rows, same episodes.
+#[test]
+fn interrupted_and_resumed_runs_are_bit_identical() {
+    for algo in [AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Ewc] {
+        let straight = tempfile::tempdir().unwrap();
+        train(spec("speci", "paper", algo, vec![0, 1]), straight.path(), &quiet()).unwrap().unwrap();
+        let pieces = tempfile::tempdir().unwrap();
+        let mut opts = TrainOptions { max_boundaries: Some(2), ..quiet() };
+        let mut rounds = 0;
+        while train(spec("speci", "paper", algo, vec![0, 1]), pieces.path(), &opts).unwrap().is_none() {
+            opts.resume = true;
+            rounds += 1;
+            assert!(rounds < 50, "the run never finishes");
+        }
+        assert!(rounds >= 2, "{algo:?}: the run was interrupted");
+        assert_eq!(results_of(straight.path()), results_of(pieces.path()), "{algo:?}");
+    }
+}
+
+#[test]
+fn a_resume_with_another_configuration_is_refused_naming_the_fields() {
+    let out = tempfile::tempdir().unwrap();
+    let opts = TrainOptions { max_boundaries: Some(1), ..quiet() };
+    assert!(train(spec("speci", "paper", AlgoKind::Er, vec![0]), out.path(), &opts).unwrap().is_none());
+    let mut other = spec("speci", "paper", AlgoKind::Er, vec![0]);
+    other.seed = 8;
+    other.protocol.train.lr = 2e-4;
+    let err = train(other, out.path(), &TrainOptions { resume: true, ..opts.clone() }).unwrap_err().to_string();
+    assert!(err.contains("seed") && err.contains("protocol.train.lr"), "{err}");
+    let err = train(spec("speci", "paper", AlgoKind::Er, vec![0]), out.path(), &opts).unwrap_err().to_string();
+    assert!(err.contains("--resume"), "{err}");
+}
+
+#[test]
+fn a_task_outside_the_suite_is_refused_before_any_work() {
+    let out = tempfile::tempdir().unwrap();
+    let err = train(spec("speci", "paper", AlgoKind::Er, vec![0, 12]), out.path(), &quiet()).unwrap_err().to_string();
+    assert!(err.contains("--tasks 12") && err.contains("0-9"), "{err}");
+    assert!(!out.path().join("run.json").exists(), "nothing written");
+}
