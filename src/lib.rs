@@ -5,9 +5,8 @@
 //! bottom, then [`config`]; [`model`], [`sim`] and [`metrics`]; [`data`] and [`report`]; [`verify`].
 
 pub mod config;
-pub mod lifelong;
-pub mod util;
 pub mod data;
+pub mod lifelong;
 pub mod metrics;
 pub mod model;
 pub mod report;

@@ -26,8 +26,8 @@ const LAYERS: &[(&str, usize)] = &[
     ("metrics", 2),
     ("data", 3),
     ("report", 3),
-    ("verify", 4),
-    ("lifelong", 5),
+    ("lifelong", 4),
+    ("verify", 5),
     ("bin", 6),
 ];
 

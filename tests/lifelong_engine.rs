@@ -102,3 +102,43 @@ fn a_task_outside_the_suite_is_refused_before_any_work() {
     assert!(err.contains("--tasks 12") && err.contains("0-9"), "{err}");
     assert!(!out.path().join("run.json").exists(), "nothing written");
 }
+
+/// `speci train` killed with SIGKILL at random moments, several times, then `--resume`d to the
+/// end: its results are those of a run that was never interrupted.
+#[test]
+fn kill_9_and_resume_gives_the_uninterrupted_results() {
+    let bin = env!("CARGO_BIN_EXE_speci");
+    let args = |out: &Path| -> Vec<String> {
+        ["train", "--suite", "libero_object", "--algo", "tsp", "--protocol", "smoke", "--tasks", "0,1", "--seed", "11", "--quiet", "--out"]
+            .iter().map(|s| s.to_string()).chain([out.display().to_string()]).collect()
+    };
+    let straight = tempfile::tempdir().unwrap();
+    let status = std::process::Command::new(bin).args(args(straight.path())).stderr(std::process::Stdio::null()).status().unwrap();
+    assert!(status.success());
+    let killed = tempfile::tempdir().unwrap();
+    let mut rng = speci::util::rng::SplitMix64::new(3);
+    let mut kills = 0;
+    for round in 0..40 {
+        let mut cmd = std::process::Command::new(bin);
+        cmd.args(args(killed.path())).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+        if round > 0 {
+            cmd.arg("--resume");
+        }
+        let mut child = cmd.spawn().unwrap();
+        let wait_ms = 1500 + (rng.next_f64() * 4000.0) as u64;
+        std::thread::sleep(std::time::Duration::from_millis(wait_ms));
+        if child.try_wait().unwrap().is_some_and(|s| s.success()) {
+            break;
+        }
+        if kills < 4 {
+            child.kill().unwrap(); // SIGKILL
+            child.wait().unwrap();
+            kills += 1;
+        } else {
+            assert!(child.wait().unwrap().success());
+            break;
+        }
+    }
+    assert!(kills >= 2, "the run was killed at least twice ({kills})");
+    assert_eq!(results_of(straight.path()), results_of(killed.path()));
+}

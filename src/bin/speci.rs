@@ -181,8 +181,8 @@ struct TrainArgs {
     /// SPECI with one Table III module removed.
     #[arg(long, value_enum, default_value_t = AblationChoice::Full)]
     ablation: AblationChoice,
-    /// The protocol (configs/protocols/): paper, cpu or smoke.
-    #[arg(long, default_value = "cpu", value_parser = ["paper", "cpu", "smoke"])]
+    /// The protocol: paper, cpu or smoke (configs/protocols/), or the path of a protocol file.
+    #[arg(long, default_value = "cpu")]
     protocol: String,
     /// The run's seed (default: the variant's first seed, 5407).
     #[arg(long)]
@@ -223,6 +223,10 @@ struct EvalArgs {
     /// Seed of the action sampler.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Instead of rollouts: feed this many of the task's training demonstrations through the
+    /// control steps and print the error of the actions against the recorded ones.
+    #[arg(long)]
+    open_loop: Option<usize>,
 }
 
 #[derive(clap::Args)]
@@ -1028,7 +1032,7 @@ fn train(args: TrainArgs) -> Result<()> {
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
     }
     let dir = args.configs.unwrap_or_else(default_configs_dir);
-    let protocol = Protocol::load(&dir, &args.protocol)?;
+    let protocol = if args.protocol.ends_with(".toml") { Protocol::from_file(std::path::Path::new(&args.protocol))? } else { Protocol::load(&dir, &args.protocol)? };
     let ablation = args.ablation.ablation();
     anyhow::ensure!(args.policy == PolicyChoice::Speci || args.ablation == AblationChoice::Full, "--ablation applies to --policy speci only");
     let config = ResolvedConfig::resolve(&dir, args.policy.id(), &protocol.size, &args.variant, ablation)
@@ -1066,6 +1070,14 @@ fn print_summary(summary: &speci::lifelong::run::RunSummary) {
 /// `speci eval`: one task of a run's checkpoint, with the 95% Wilson interval.
 fn eval(args: EvalArgs) -> Result<()> {
     init_logging();
+    if let Some(n) = args.open_loop {
+        let rows = speci::lifelong::run::open_loop_check(&args.run, args.task, n, args.seed)?;
+        println!("demo  mean |a - a_demo| per dimension (dx dy dz droll dpitch dyaw gripper)   gripper sign agrees");
+        for (i, (err, agree)) in rows.iter().enumerate() {
+            println!("{i:>4}  {}   {agree:.3}", err.iter().map(|e| format!("{e:.3}")).collect::<Vec<_>>().join(" "));
+        }
+        return Ok(());
+    }
     let s = speci::lifelong::run::evaluate_checkpoint(&args.run, args.task, args.episodes, args.seed)?;
     let k = s.episodes.iter().filter(|e| e.success).count();
     let (p, lo, hi) = speci::lifelong::eval::wilson_interval(k, s.episodes.len());

@@ -28,8 +28,8 @@ pub trait Trainable: Policy + Module + Sized + 'static {
     /// A policy from a state dict saved while learning `task`.
     fn load(state: StateDict, cfg: &ResolvedConfig, task: usize, device: &Device) -> Result<(Self, ParamTable), ModelError>;
     /// Task boundary: SPECI grows its codebook by M skills (Gram-Schmidt against the earlier
-    /// ones, fresh directions from the device RNG) and points its task-specific factors at `task`.
-    fn begin_task(&mut self, _task: usize, _device: &Device) -> Result<(), ModelError> {
+    /// ones, fresh directions from `draw`) and points its task-specific factors at `task`.
+    fn begin_task(&mut self, _task: usize, _draw: &mut dyn FnMut(usize) -> Vec<f32>) -> Result<(), ModelError> {
         Ok(())
     }
 }
@@ -55,10 +55,9 @@ impl Trainable for SpeciPolicy {
     fn load(state: StateDict, cfg: &ResolvedConfig, task: usize, device: &Device) -> Result<(Self, ParamTable), ModelError> {
         SpeciPolicy::load(state, cfg, task, device)
     }
-    fn begin_task(&mut self, task: usize, device: &Device) -> Result<(), ModelError> {
+    fn begin_task(&mut self, task: usize, draw: &mut dyn FnMut(usize) -> Vec<f32>) -> Result<(), ModelError> {
         if task > 0 {
             if let Some(cb) = &mut self.prompt {
-                let draw = |d: usize| to_vec_f32(&Tensor::<1>::random([d], Distribution::Normal(0.0, 1.0), device));
                 cb.expand(task, draw).map_err(|e| ModelError::Invalid { what: "codebook expansion".into(), message: e.to_string() })?;
             }
         }
@@ -151,6 +150,8 @@ pub trait Learner {
     fn task(&self) -> usize;
     /// Move to `task` (see [`Trainable::begin_task`]); draws are seeded by `seed`.
     fn begin_task(&mut self, task: usize, seed: u64) -> Result<(), LifelongError>;
+    /// The normal draws the last `begin_task` consumed, in order (differential checks).
+    fn codebook_draws(&self) -> &[f32];
     /// Which parameters an optimiser for the current task owns, and which rows it must leave
     /// bit-identical (earlier codebook rows, other tasks' factors). `optimize_prompts` is the
     /// variant's switch, or true where the code rebuilds its optimiser after the prompts.
@@ -185,6 +186,7 @@ struct PolicyLearner<P: Trainable> {
     policy: Option<P>,
     table: ParamTable,
     task: usize,
+    codebook_draws: Vec<f32>,
 }
 
 /// A fresh learner for `cfg.policy` drawn from `seed` on the autodiff version of `device`.
@@ -192,7 +194,7 @@ pub fn new_learner(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<B
     let device = device.clone().autodiff();
     fn make<P: Trainable>(cfg: &ResolvedConfig, seed: u64, device: Device) -> Result<Box<dyn Learner>, LifelongError> {
         let (policy, table) = P::init(cfg, seed, &device).map_err(LifelongError::Model)?;
-        Ok(Box::new(PolicyLearner { cfg: cfg.clone(), device, policy: Some(policy), table, task: 0 }))
+        Ok(Box::new(PolicyLearner { cfg: cfg.clone(), device, policy: Some(policy), table, task: 0, codebook_draws: Vec::new() }))
     }
     match cfg.policy.as_str() {
         "speci" => make::<SpeciPolicy>(cfg, seed, device),
@@ -279,9 +281,20 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
     fn begin_task(&mut self, task: usize, seed: u64) -> Result<(), LifelongError> {
         let device = self.device.clone();
         let policy = self.policy.as_mut().expect("policy present");
-        with_seed(&device, seed, || policy.begin_task(task, &device)).map_err(LifelongError::Model)?;
+        let mut drawn = Vec::new();
+        let mut draw = |d: usize| {
+            let v = to_vec_f32(&Tensor::<1>::random([d], Distribution::Normal(0.0, 1.0), &device));
+            drawn.extend_from_slice(&v);
+            v
+        };
+        with_seed(&device, seed, || policy.begin_task(task, &mut draw)).map_err(LifelongError::Model)?;
+        self.codebook_draws = drawn;
         self.task = task;
         Ok(())
+    }
+
+    fn codebook_draws(&self) -> &[f32] {
+        &self.codebook_draws
     }
 
     fn membership(&self, optimize_prompts: bool) -> Membership {

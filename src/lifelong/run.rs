@@ -213,11 +213,12 @@ fn build_trainer<'a>(spec: &'a RunSpec, data: &'a SuiteData, opts: &TrainOptions
         stages: stage_plan(spec.algo, data.tasks.len()),
         learner,
         algorithm,
-        evaluator,
+        scorer: super::trainer::Scorer::Simulator(evaluator),
         optimizer: None,
         best_state: None,
         progress: Progress::new(),
         progress_bar: bar,
+        window_log: None,
     })
 }
 
@@ -430,4 +431,56 @@ pub fn evaluate_checkpoint(dir: &Path, position: usize, episodes: usize, seed: u
     let mut evaluator = Evaluator::new(&protocol, spec.config.size.image_size)?;
     let records = evaluator.evaluate(policy.as_mut(), &task, emb, seed)?;
     Ok(EvalSummary { run_id: manifest.run_id, task, episodes: records })
+}
+
+/// Open-loop check of a checkpoint on its own demonstrations: each demonstration's observations
+/// go through the rollout path (the same control steps as an evaluation, memory included) and the
+/// sampled actions are compared with the recorded ones. Returns per demonstration the mean
+/// absolute error of each action dimension and the fraction of steps whose gripper sign agrees.
+pub fn open_loop_check(dir: &Path, position: usize, demos: usize, seed: u64) -> Result<Vec<([f64; 7], f64)>, LifelongError> {
+    let manifest_path = dir.join("run.json");
+    let text = std::fs::read_to_string(&manifest_path).map_err(|e| LifelongError::io(&manifest_path, e))?;
+    let manifest: Manifest = serde_json::from_str(&text).map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", manifest_path.display())))?;
+    let spec = &manifest.spec;
+    let &suite_task = spec.tasks.get(position).ok_or_else(|| LifelongError::Config(format!("--task {position}: not a position of the run")))?;
+    let tasks = suite_tasks(&spec.suite, &[suite_task])?;
+    let data = load_data(spec, &tasks)?;
+    let path = dir.join("checkpoint.safetensors");
+    let bytes = std::fs::read(&path).map_err(|e| LifelongError::io(&path, e))?;
+    let dict = StateDict::from_safetensors_bytes(&bytes, &path).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
+    let ckpt_task: usize = header.metadata().as_ref().and_then(|m| m.get("task")).and_then(|t| t.parse().ok()).unwrap_or(0);
+    let mut learner = new_learner(&spec.config, spec.seed, &burn::tensor::Device::flex())?;
+    learner.set_task(ckpt_task);
+    learner.set_state(section(&dict, "model"))?;
+    let model_task = if spec.algo == AlgoKind::Multitask { 0 } else { position };
+    let mut policy = learner.rollout(learner.state(), model_task)?;
+    let td = &data.tasks[0];
+    let side = data.image_size;
+    let device = burn::tensor::Device::flex();
+    let emb = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(td.embedding.clone(), [1, td.embedding.len()]), &device);
+    let mut sampler = crate::model::layers::ActionSampler::new(seed);
+    let mut out = Vec::new();
+    for demo in td.demos.iter().take(demos) {
+        policy.reset();
+        let (mut err, mut agree) = ([0f64; 7], 0usize);
+        let frame = side * side * 3;
+        for t in 0..demo.len {
+            let image = |buf: &[u8]| crate::sim::interface::Image { height: side, width: side, rgb: buf[t * frame..(t + 1) * frame].to_vec() };
+            let obs = crate::sim::interface::Observation {
+                agentview_rgb: image(&demo.agentview),
+                eye_in_hand_rgb: image(&demo.eye_in_hand),
+                joint_states: demo.joint_states[t].map(|x| x as f64),
+                gripper_states: demo.gripper_states[t].map(|x| x as f64),
+                ee_states: [0.0; 6],
+            };
+            let a = policy.act(&super::eval::to_model_obs(&[obs], side, &device), emb.clone(), &mut sampler)[0];
+            for d in 0..7 {
+                err[d] += (a[d] - demo.actions[t][d]).abs() as f64;
+            }
+            agree += ((a[6] > 0.0) == (demo.actions[t][6] > 0.0)) as usize;
+        }
+        out.push((err.map(|e| e / demo.len as f64), agree as f64 / demo.len as f64));
+    }
+    Ok(out)
 }

@@ -170,6 +170,13 @@ pub fn early_stop(rule: EarlyStop, threshold: f64, best: f64, success: f64, last
 /// The main phase's early-stopping threshold (§5.3).
 pub const MAIN_STOP_THRESHOLD: f64 = 0.95;
 
+/// How the loop measures success: rollouts in the simulator, or (differential checks, tests of
+/// the loop itself) a given sequence of success counts, one per evaluation, cycled.
+pub enum Scorer {
+    Simulator(Evaluator),
+    Scripted { successes: Vec<usize>, next: usize },
+}
+
 /// What the loop runs on.
 pub struct Trainer<'a> {
     pub protocol: &'a Protocol,
@@ -179,13 +186,15 @@ pub struct Trainer<'a> {
     pub stages: Vec<Stage>,
     pub learner: Box<dyn Learner>,
     pub algorithm: Box<dyn Algorithm>,
-    pub evaluator: Evaluator,
+    pub scorer: Scorer,
     pub optimizer: Option<AdamW>,
     /// The best weights of the current phase.
     pub best_state: Option<StateDict>,
     pub progress: Progress,
     /// Called after every epoch boundary with the trainer (checkpointing, plots).
     pub progress_bar: indicatif::ProgressBar,
+    /// When set, every step's windows are appended here (differential checks).
+    pub window_log: Option<Vec<Vec<WindowRef>>>,
 }
 
 impl<'a> Trainer<'a> {
@@ -290,6 +299,9 @@ impl<'a> Trainer<'a> {
                     }
                 }
                 let batch = assemble(self.data, &batch_windows, seq_len, augment.map(|a| (a, &mut augment_rng)), &device);
+                if let Some(log) = self.window_log.as_mut() {
+                    log.push(batch_windows.clone());
+                }
                 let stats = self.learner.train_step(&batch, &mut opt, &rule);
                 sum += stats.loss;
                 steps += 1;
@@ -348,11 +360,20 @@ impl<'a> Trainer<'a> {
     }
 
     fn rollout(&mut self, state: StateDict, model_task: usize, task: usize, seed: u64) -> Result<Vec<EpisodeRecord>, LifelongError> {
+        let evaluator = match &mut self.scorer {
+            Scorer::Simulator(e) => e,
+            Scorer::Scripted { successes, next } => {
+                let k = successes[*next % successes.len()];
+                *next += 1;
+                let n = self.protocol.eval.episodes;
+                return Ok((0..n).map(|i| EpisodeRecord { seed: i as u64, success: i < k, steps: 1 }).collect());
+            }
+        };
         let mut policy = self.learner.rollout(state, model_task)?;
         let td = &self.data.tasks[task];
-        let before = self.evaluator.timing;
-        let records = self.evaluator.evaluate(policy.as_mut(), &td.task, &td.embedding, seed)?;
-        let after = self.evaluator.timing;
+        let before = evaluator.timing;
+        let records = evaluator.evaluate(policy.as_mut(), &td.task, &td.embedding, seed)?;
+        let after = evaluator.timing;
         let t = &mut self.progress.log.timing;
         t.eval_policy_s += after.policy_s - before.policy_s;
         t.eval_env_s += after.env_s - before.env_s;
