@@ -164,7 +164,11 @@ impl LifelongEvals {
                 let c_kk = self.c_kk(k, definition);
                 let drops: f64 = later(k).map(|c_qk| c_kk - c_qk).sum();
                 // The last task has no later tasks: the paper's 0/0 is read as 0 (§6.1).
-                if k + 1 == k_total { 0.0 } else { drops / (k_total - k - 1) as f64 }
+                if k + 1 == k_total {
+                    0.0
+                } else {
+                    drops / (k_total - k - 1) as f64
+                }
             })
             .collect();
         let auc = (0..k_total).map(|k| (fwt[k] + later(k).sum::<f64>()) / (k_total - k) as f64).collect();

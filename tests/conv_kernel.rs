@@ -36,13 +36,21 @@ fn fast_conv_matches_burns_conv_forward_and_backward() {
             (
                 Tensor::<4>::random([n, ci, h, w], Distribution::Normal(0.0, 1.0), &device),
                 Tensor::<4>::random([co, ci, k, k], Distribution::Normal(0.0, 1.0), &device),
-                Tensor::<4>::random([n, co, (h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1], Distribution::Normal(0.0, 1.0), &device),
+                Tensor::<4>::random(
+                    [n, co, (h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1],
+                    Distribution::Normal(0.0, 1.0),
+                    &device,
+                ),
             )
         });
         let options = ConvOptions::new([s, s], [p, p], [1, 1], 1);
         let run = |fast: bool| {
             let (x, wt) = (x.clone().detach().require_grad(), wt.clone().detach().require_grad());
-            let y = if fast { conv2d(x.clone(), wt.clone(), None, options.clone()) } else { module::conv2d(x.clone(), wt.clone(), None, options.clone()) };
+            let y = if fast {
+                conv2d(x.clone(), wt.clone(), None, options.clone())
+            } else {
+                module::conv2d(x.clone(), wt.clone(), None, options.clone())
+            };
             let grads = (y.clone() * cot.clone()).sum().backward();
             (y, x.grad(&grads).unwrap(), wt.grad(&grads).unwrap())
         };
@@ -60,9 +68,19 @@ fn fast_conv_matches_burns_conv_forward_and_backward() {
 #[test]
 fn fast_conv_without_autodiff_matches_burns_forward() {
     let device = Device::flex();
-    for (case, &(n, ci, h, w, co, k, s, p)) in [(2usize, 3usize, 10usize, 10usize, 4usize, 7usize, 2usize, 3usize), (1, 64, 16, 16, 8, 3, 1, 1), (2, 64, 17, 15, 5, 3, 1, 1)].iter().enumerate() {
+    for (case, &(n, ci, h, w, co, k, s, p)) in [
+        (2usize, 3usize, 10usize, 10usize, 4usize, 7usize, 2usize, 3usize),
+        (1, 64, 16, 16, 8, 3, 1, 1),
+        (2, 64, 17, 15, 5, 3, 1, 1),
+    ]
+    .iter()
+    .enumerate()
+    {
         let (x, wt) = with_seed(&device, 7 + case as u64, || {
-            (Tensor::<4>::random([n, ci, h, w], Distribution::Default, &device), Tensor::<4>::random([co, ci, k, k], Distribution::Default, &device))
+            (
+                Tensor::<4>::random([n, ci, h, w], Distribution::Default, &device),
+                Tensor::<4>::random([co, ci, k, k], Distribution::Default, &device),
+            )
         });
         let options = ConvOptions::new([s, s], [p, p], [1, 1], 1);
         let a = conv2d(x.clone(), wt.clone(), None, options.clone());
@@ -89,7 +107,11 @@ fn fused_batch_norm_matches_burns_batch_norm() {
             )
         });
         let run = |fast: bool| {
-            let (x, g, b) = (x.clone().detach().require_grad(), gamma.clone().detach().require_grad(), beta.clone().detach().require_grad());
+            let (x, g, b) = (
+                x.clone().detach().require_grad(),
+                gamma.clone().detach().require_grad(),
+                beta.clone().detach().require_grad(),
+            );
             let (y, mean, var) = if fast {
                 batch_norm_train(x.clone(), g.clone(), b.clone(), 1e-5)
             } else {
@@ -98,7 +120,8 @@ fn fused_batch_norm_matches_burns_batch_norm() {
             };
             let grads = (y.clone() * cot.clone()).sum().backward();
             let stats = Tensor::cat(vec![mean, var], 0).reshape([1, 1, 1, 2 * c]);
-            let (dg, db) = (g.grad(&grads).unwrap().reshape([1, 1, 1, c]), b.grad(&grads).unwrap().reshape([1, 1, 1, c]));
+            let (dg, db) =
+                (g.grad(&grads).unwrap().reshape([1, 1, 1, c]), b.grad(&grads).unwrap().reshape([1, 1, 1, c]));
             (y, stats, x.grad(&grads).unwrap(), dg, db)
         };
         let (y0, s0, dx0, dg0, db0) = run(false);
@@ -108,7 +131,10 @@ fn fused_batch_norm_matches_burns_batch_norm() {
             assert!(err <= 1e-5 * scale, "case {case} {what}: max |diff| {err} at scale {scale}");
         }
         for (what, a, b) in [("dx", dx1, dx0), ("dgamma", dg1, dg0), ("dbeta", db1, db0)] {
-            let (a, b) = (Tensor::<4>::from_data(a.into_data(), &Device::flex()), Tensor::<4>::from_data(b.into_data(), &Device::flex()));
+            let (a, b) = (
+                Tensor::<4>::from_data(a.into_data(), &Device::flex()),
+                Tensor::<4>::from_data(b.into_data(), &Device::flex()),
+            );
             let (err, scale) = max_abs_diff(&a, &b);
             assert!(err <= 1e-4 * scale, "case {case} {what}: max |diff| {err} at scale {scale}");
         }
@@ -130,7 +156,15 @@ fn fast_max_pool_matches_burns_forward_and_backward() {
     use burn::tensor::ops::MaxPoolOptions;
     use speci::model::layers::max_pool::max_pool2d;
     let device = Device::flex().autodiff();
-    for (case, &(n, c, h, w, k, s, p)) in [(2usize, 3usize, 8usize, 8usize, 3usize, 2usize, 1usize), (1, 2, 7, 9, 3, 2, 1), (2, 2, 6, 5, 2, 2, 0), (1, 4, 5, 5, 3, 1, 1)].iter().enumerate() {
+    for (case, &(n, c, h, w, k, s, p)) in [
+        (2usize, 3usize, 8usize, 8usize, 3usize, 2usize, 1usize),
+        (1, 2, 7, 9, 3, 2, 1),
+        (2, 2, 6, 5, 2, 2, 0),
+        (1, 4, 5, 5, 3, 1, 1),
+    ]
+    .iter()
+    .enumerate()
+    {
         let (x, cot) = with_seed(&device, 300 + case as u64, || {
             let x = Tensor::<4>::random([n, c, h, w], Distribution::Normal(0.0, 1.0), &device);
             let out = |size: usize| (size + 2 * p - k) / s + 1;
@@ -138,7 +172,11 @@ fn fast_max_pool_matches_burns_forward_and_backward() {
         });
         let run = |fast: bool| {
             let x = x.clone().detach().require_grad();
-            let y = if fast { max_pool2d(x.clone(), k, s, p) } else { module::max_pool2d(x.clone(), MaxPoolOptions::new([k, k]).with_stride([s, s]).with_padding([p, p])) };
+            let y = if fast {
+                max_pool2d(x.clone(), k, s, p)
+            } else {
+                module::max_pool2d(x.clone(), MaxPoolOptions::new([k, k]).with_stride([s, s]).with_padding([p, p]))
+            };
             let grads = (y.clone() * cot.clone()).sum().backward();
             (y, x.grad(&grads).unwrap())
         };

@@ -26,7 +26,9 @@ impl Drop for BurnOpsOnly {
 fn every_golden_case_passes_on_burns_own_ops() {
     let dir = default_golden_dir();
     // The switch changes what runs: our kernels and burn's sum in other orders.
-    let errors = |name: &str| -> Vec<u64> { run_golden(&dir, name, &Device::flex()).unwrap().iter().map(|r| r.max_abs.to_bits()).collect() };
+    let errors = |name: &str| -> Vec<u64> {
+        run_golden(&dir, name, &Device::flex()).unwrap().iter().map(|r| r.max_abs.to_bits()).collect()
+    };
     let ours = errors("speci_paper_task1");
     let _burn_ops = BurnOpsOnly::on();
     assert_ne!(errors("speci_paper_task1"), ours, "burn's own ops gave our kernels' bits");
@@ -37,7 +39,12 @@ fn every_golden_case_passes_on_burns_own_ops() {
     for name in &names {
         let records = run_golden(&dir, name, &Device::flex()).unwrap_or_else(|e| panic!("{name}: {e}"));
         tensors += records.len();
-        failures.extend(records.iter().filter(|r| !r.pass).map(|r| format!("{name}/{}: {:.3e} > {:.3e}", r.name, r.max_abs, r.bound)));
+        failures.extend(
+            records
+                .iter()
+                .filter(|r| !r.pass)
+                .map(|r| format!("{name}/{}: {:.3e} > {:.3e}", r.name, r.max_abs, r.bound)),
+        );
     }
     println!("{} cases, {tensors} tensors on burn's own ops", names.len());
     assert!(failures.is_empty(), "{failures:#?}");

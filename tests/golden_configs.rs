@@ -37,7 +37,11 @@ fn golden_manifest_lists_existing_files() {
         let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
         for group in case["tensors"].as_object().unwrap().values() {
             for tensor in group.as_array().unwrap() {
-                assert!(header.get(tensor.as_str().unwrap()).is_some(), "{name}: {tensor} missing from {}", file.display());
+                assert!(
+                    header.get(tensor.as_str().unwrap()).is_some(),
+                    "{name}: {tensor} missing from {}",
+                    file.display()
+                );
             }
         }
     }

@@ -74,7 +74,10 @@ fn strip(text: &str) -> String {
                     i += 1;
                 }
             }
-        } else if (c[i] == 'r' || (c[i] == 'b' && at(i + 1) == 'r')) && !is_ident(at(i.wrapping_sub(1))) && raw_string_start(&c, i).is_some() {
+        } else if (c[i] == 'r' || (c[i] == 'b' && at(i + 1) == 'r'))
+            && !is_ident(at(i.wrapping_sub(1)))
+            && raw_string_start(&c, i).is_some()
+        {
             let (hashes, body) = raw_string_start(&c, i).expect("checked");
             for &ch in &c[i..body] {
                 blank(&mut out, ch);
@@ -214,7 +217,11 @@ impl SourceFile {
 
     /// The top-level module the file belongs to (`bin` for the binaries; none for lib.rs).
     fn top(&self) -> Option<&str> {
-        if self.krate.starts_with("bin:") { Some("bin") } else { self.module.first().map(String::as_str) }
+        if self.krate.starts_with("bin:") {
+            Some("bin")
+        } else {
+            self.module.first().map(String::as_str)
+        }
     }
 }
 
@@ -257,7 +264,8 @@ fn named_paths(file: &SourceFile, children: &BTreeSet<Vec<String>>) -> Vec<Named
                 let public = is_public(&toks[..i]);
                 for (tree, line, alias) in use_tree_paths(&toks[i + 1..end]) {
                     if let Some(mut named) = resolve(file, &here, &tree, line, children) {
-                        named.reexport = public.then(|| alias.unwrap_or_else(|| tree.last().cloned().unwrap_or_default()));
+                        named.reexport =
+                            public.then(|| alias.unwrap_or_else(|| tree.last().cloned().unwrap_or_default()));
                         out.push(named);
                     }
                 }
@@ -365,7 +373,13 @@ fn use_tree_paths(toks: &[(Tok, usize)]) -> Vec<UsePath> {
 
 /// `segments` as named in `file` (inside module `here`) -> an absolute path, when it is one of
 /// the crate's own (or, from a binary, the library's).
-fn resolve(file: &SourceFile, here: &[String], segments: &[String], line: usize, children: &BTreeSet<Vec<String>>) -> Option<Named> {
+fn resolve(
+    file: &SourceFile,
+    here: &[String],
+    segments: &[String],
+    line: usize,
+    children: &BTreeSet<Vec<String>>,
+) -> Option<Named> {
     let (krate, base, rest) = match segments[0].as_str() {
         "crate" => (file.krate.clone(), Vec::new(), &segments[1..]),
         "speci" if file.krate != "lib" => ("lib".to_owned(), Vec::new(), &segments[1..]),
@@ -375,7 +389,9 @@ fn resolve(file: &SourceFile, here: &[String], segments: &[String], line: usize,
             let base = here[..here.len().checked_sub(ups)?].to_vec();
             (file.krate.clone(), base, &segments[ups..])
         }
-        child if children.contains(&[here, &[child.to_owned()]].concat()) => (file.krate.clone(), here.to_vec(), segments),
+        child if children.contains(&[here, &[child.to_owned()]].concat()) => {
+            (file.krate.clone(), here.to_vec(), segments)
+        }
         _ => return None,
     };
     Some(Named { krate, segments: base.into_iter().chain(rest.iter().cloned()).collect(), line, reexport: None })
@@ -394,13 +410,20 @@ struct Findings {
 /// Check `sources` (path relative to the repository, text).
 fn check(sources: &[(String, String)]) -> Findings {
     let files: Vec<SourceFile> = sources.iter().filter_map(|(p, t)| SourceFile::new(p, t.clone())).collect();
-    let by_module: BTreeMap<(String, Vec<String>), usize> = files.iter().enumerate().map(|(i, f)| ((f.krate.clone(), f.module.clone()), i)).collect();
-    let named: Vec<Vec<Named>> = files.iter().map(|file| {
-        let children: BTreeSet<Vec<String>> = by_module.keys().filter(|(k, _)| *k == file.krate).map(|(_, m)| m.clone()).collect();
-        named_paths(file, &children)
-    }).collect();
+    let by_module: BTreeMap<(String, Vec<String>), usize> =
+        files.iter().enumerate().map(|(i, f)| ((f.krate.clone(), f.module.clone()), i)).collect();
+    let named: Vec<Vec<Named>> = files
+        .iter()
+        .map(|file| {
+            let children: BTreeSet<Vec<String>> =
+                by_module.keys().filter(|(k, _)| *k == file.krate).map(|(_, m)| m.clone()).collect();
+            named_paths(file, &children)
+        })
+        .collect();
     // (file, name) -> the path that file re-exports under that name.
-    let reexports: BTreeMap<(usize, String), &Named> = named.iter().enumerate()
+    let reexports: BTreeMap<(usize, String), &Named> = named
+        .iter()
+        .enumerate()
         .flat_map(|(i, paths)| paths.iter().filter_map(move |n| n.reexport.clone().map(|name| ((i, name), n))))
         .collect();
     let modules = Modules { by_module: &by_module, reexports: &reexports };
@@ -429,8 +452,13 @@ fn check(sources: &[(String, String)]) -> Findings {
         }
     }
     for cycle in cycles(&edges) {
-        let steps: Vec<String> = cycle.windows(2).map(|w| format!("{}:{}", files[w[0]].path, edges[w[0]][&w[1]])).collect();
-        findings.cycles.push(format!("cycle rule (each step: a file and the line of its import of the next): {} -> {}", steps.join(" -> "), files[cycle[0]].path));
+        let steps: Vec<String> =
+            cycle.windows(2).map(|w| format!("{}:{}", files[w[0]].path, edges[w[0]][&w[1]])).collect();
+        findings.cycles.push(format!(
+            "cycle rule (each step: a file and the line of its import of the next): {} -> {}",
+            steps.join(" -> "),
+            files[cycle[0]].path
+        ));
     }
     findings
 }
@@ -455,7 +483,8 @@ impl Modules<'_> {
     /// The file that defines what `segments` names: the file of its longest module prefix, or,
     /// when that file re-exports the next segment, the file the re-export points at.
     fn defining_file(&self, krate: &str, segments: &[String], depth: usize) -> Option<usize> {
-        let (n, &file) = (0..=segments.len()).rev()
+        let (n, &file) = (0..=segments.len())
+            .rev()
             .find_map(|n| self.by_module.get(&(krate.to_owned(), segments[..n].to_vec())).map(|f| (n, f)))?;
         match segments.get(n).and_then(|next| self.reexports.get(&(file, next.clone()))) {
             Some(target) if depth < 8 => {
@@ -488,7 +517,8 @@ fn cycles(edges: &[BTreeMap<usize, usize>]) -> Vec<Vec<usize>> {
         if done.contains(&v) || !reachable[v].contains(&v) {
             continue;
         }
-        let component: BTreeSet<usize> = (0..n).filter(|&w| reachable[v].contains(&w) && reachable[w].contains(&v)).collect();
+        let component: BTreeSet<usize> =
+            (0..n).filter(|&w| reachable[v].contains(&w) && reachable[w].contains(&v)).collect();
         done.extend(component.iter().copied());
         out.push(shortest_cycle(edges, v, &component));
     }
@@ -537,14 +567,19 @@ fn no_module_imports_its_own_layer_or_above_and_no_folder_has_a_cycle() {
     let mut paths = Vec::new();
     rust_files(&root.join("src"), &mut paths);
     paths.sort();
-    let sources: Vec<(String, String)> = paths.iter()
+    let sources: Vec<(String, String)> = paths
+        .iter()
         .map(|p| (p.strip_prefix(root).unwrap().to_string_lossy().into_owned(), std::fs::read_to_string(p).unwrap()))
         .collect();
     assert!(sources.len() > 50, "read {} files", sources.len());
     let findings = check(&sources);
     println!("{} files: {} upward imports, {} cycles", sources.len(), findings.upward.len(), findings.cycles.len());
     let all: Vec<&String> = findings.upward.iter().chain(&findings.cycles).collect();
-    assert!(all.is_empty(), "the layers of docs/architecture.md do not hold:\n{}", all.iter().map(|s| s.as_str()).collect::<Vec<_>>().join("\n"));
+    assert!(
+        all.is_empty(),
+        "the layers of docs/architecture.md do not hold:\n{}",
+        all.iter().map(|s| s.as_str()).collect::<Vec<_>>().join("\n")
+    );
 }
 
 /// The check can fail: a model file using sim (the same layer), a sim file using report (above),
@@ -571,7 +606,10 @@ fn an_upward_import_and_a_cycle_are_reported() {
     ]);
     assert_eq!(findings.cycles.len(), 1, "{:?}", findings.cycles);
     let cycle = &findings.cycles[0];
-    assert!(cycle.contains("src/sim/a.rs:1") && cycle.contains("src/sim/c.rs:2") && cycle.ends_with("-> src/sim/a.rs"), "{cycle}");
+    assert!(
+        cycle.contains("src/sim/a.rs:1") && cycle.contains("src/sim/c.rs:2") && cycle.ends_with("-> src/sim/a.rs"),
+        "{cycle}"
+    );
     // Without the way back from c to a, the ring is gone.
     let mut acyclic = sources.clone();
     acyclic[7].1 = "pub fn h() {}\n".into();
@@ -585,9 +623,15 @@ fn comments_strings_and_chars_are_blanked_and_lines_kept() {
     assert!(!code.contains(['b', 'c', 'd', 'f', 'g', 'h', 'i', 'j', 'k']), "{code:?}");
     assert!(code.contains('a') && code.contains('e') && code.contains("'l") && code.contains('{'), "{code:?}");
     let paths = use_tree_paths(&tokens("crate::sim::{self, a::{B, C as D}, e::*};"));
-    let names: Vec<String> = paths.iter().map(|(p, _, alias)| format!("{}{}", p.join("::"), alias.as_ref().map_or(String::new(), |a| format!(" as {a}")))).collect();
+    let names: Vec<String> = paths
+        .iter()
+        .map(|(p, _, alias)| {
+            format!("{}{}", p.join("::"), alias.as_ref().map_or(String::new(), |a| format!(" as {a}")))
+        })
+        .collect();
     assert_eq!(names, vec!["crate::sim", "crate::sim::a::B", "crate::sim::a::C as D", "crate::sim::e as *"]);
     let toks = tokens("pub(crate) use x; use y; pub use z;");
-    let at: Vec<usize> = toks.iter().enumerate().filter(|(_, t)| t.0 == Tok::Ident("use".into())).map(|(i, _)| i).collect();
+    let at: Vec<usize> =
+        toks.iter().enumerate().filter(|(_, t)| t.0 == Tok::Ident("use".into())).map(|(i, _)| i).collect();
     assert_eq!(at.iter().map(|&i| is_public(&toks[..i])).collect::<Vec<_>>(), vec![true, false, true]);
 }

@@ -33,14 +33,19 @@ fn results_of(dir: &Path) -> String {
 #[test]
 fn every_algorithm_runs_with_speci_in_both_variants() {
     for variant in ["paper", "official"] {
-        for algo in [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask] {
+        for algo in
+            [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask]
+        {
             let out = tempfile::tempdir().unwrap();
             let summary = train(spec("speci", variant, algo, vec![0, 1]), out.path(), &quiet()).unwrap().unwrap();
             let r = &summary.results;
             let ends = r.rates.iter().filter(|x| x.measured == Measured::EndOfTask).count();
             let expected_ends = if algo == AlgoKind::Multitask { 2 } else { 3 };
             assert_eq!(ends, expected_ends, "{variant} {algo:?}: end-of-task rows");
-            assert!(r.rates.iter().any(|x| matches!(x.measured, Measured::Curve { epoch: 0 })), "{variant} {algo:?}: zero-shot point");
+            assert!(
+                r.rates.iter().any(|x| matches!(x.measured, Measured::Curve { epoch: 0 })),
+                "{variant} {algo:?}: zero-shot point"
+            );
             let post = r.rates.iter().any(|x| matches!(x.measured, Measured::PostPrune { .. }));
             assert_eq!(post, matches!(algo, AlgoKind::Packnet | AlgoKind::Tsp), "{variant} {algo:?}: post-prune rows");
             let metrics = r.derived_metrics().unwrap();
@@ -53,9 +58,13 @@ fn every_algorithm_runs_with_speci_in_both_variants() {
 #[test]
 fn every_policy_runs_under_every_algorithm() {
     for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
-        for algo in [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask] {
+        for algo in
+            [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask]
+        {
             let out = tempfile::tempdir().unwrap();
-            let summary = train(spec(policy, "paper", algo, vec![0, 1]), out.path(), &quiet()).unwrap_or_else(|e| panic!("{policy} {algo:?}: {e}")).unwrap();
+            let summary = train(spec(policy, "paper", algo, vec![0, 1]), out.path(), &quiet())
+                .unwrap_or_else(|e| panic!("{policy} {algo:?}: {e}"))
+                .unwrap();
             assert!(summary.results.derived_metrics().is_ok(), "{policy} {algo:?}");
         }
     }
@@ -109,11 +118,32 @@ fn a_task_outside_the_suite_is_refused_before_any_work() {
 fn kill_9_and_resume_gives_the_uninterrupted_results() {
     let bin = env!("CARGO_BIN_EXE_speci");
     let args = |out: &Path| -> Vec<String> {
-        ["train", "--suite", "libero_object", "--algo", "tsp", "--protocol", "smoke", "--tasks", "0,1", "--seed", "11", "--quiet", "--out"]
-            .iter().map(|s| s.to_string()).chain([out.display().to_string()]).collect()
+        [
+            "train",
+            "--suite",
+            "libero_object",
+            "--algo",
+            "tsp",
+            "--protocol",
+            "smoke",
+            "--tasks",
+            "0,1",
+            "--seed",
+            "11",
+            "--quiet",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .collect()
     };
     let straight = tempfile::tempdir().unwrap();
-    let status = std::process::Command::new(bin).args(args(straight.path())).stderr(std::process::Stdio::null()).status().unwrap();
+    let status = std::process::Command::new(bin)
+        .args(args(straight.path()))
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
     assert!(status.success());
     let killed = tempfile::tempdir().unwrap();
     let mut rng = speci::util::rng::SplitMix64::new(3);

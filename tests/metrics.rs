@@ -150,15 +150,28 @@ fn worked_example_through_run_rows() {
     for (stage, curve) in curves.iter().enumerate() {
         for (n, &c) in curve.iter().enumerate() {
             let measured = Measured::Curve { epoch: 5 * n as u32 };
-            rates.push(SuccessRate { stage: stage as u32, task: stage as u32, measured, episodes: 20, successes: to_successes(c) });
+            rates.push(SuccessRate {
+                stage: stage as u32,
+                task: stage as u32,
+                measured,
+                episodes: 20,
+                successes: to_successes(c),
+            });
         }
         for (task, &c) in ends[stage].iter().enumerate() {
             let measured = Measured::EndOfTask;
-            rates.push(SuccessRate { stage: stage as u32, task: task as u32, measured, episodes: 20, successes: to_successes(c) });
+            rates.push(SuccessRate {
+                stage: stage as u32,
+                task: task as u32,
+                measured,
+                episodes: 20,
+                successes: to_successes(c),
+            });
         }
     }
     let run = RunResults { info: common::synthetic_info(0, "libero_goal", "er", "speci", "", 1), rates };
-    let got: Vec<(&str, &str, f64)> = run.derived_metrics().unwrap().iter().map(|m| (m.metric, m.definition, m.value)).collect();
+    let got: Vec<(&str, &str, f64)> =
+        run.derived_metrics().unwrap().iter().map(|m| (m.metric, m.definition, m.value)).collect();
     let want = [
         ("FWT", "paper", 0.6773),
         ("NBT", "paper", 0.1083),

@@ -41,7 +41,8 @@ fn reference_checkpoints_load_and_give_the_reference_eval_outputs() {
             let cfg = case_config(&name);
             let state = reference_state_after_forward(&case);
             assert_eq!(checkpoint_variant(&state), Some(variant));
-            let (policy, _) = SpeciPolicy::load(state, &cfg, tasks, &case.device).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let (policy, _) =
+                SpeciPolicy::load(state, &cfg, tasks, &case.device).unwrap_or_else(|e| panic!("{name}: {e}"));
             let mut queue = LatentQueue::new(cfg.size.seq_len, cfg.switches.queue_padding);
             case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb));
             let worst = case.lines.iter().map(|l| l.1).fold(0.0, f64::max);
@@ -69,13 +70,19 @@ struct RustCheckpoint {
 /// `python -m speci_ref.checkpoint`: PyTorch loads each checkpoint strictly and re-runs its forward.
 fn pytorch_check(checkpoints: &[RustCheckpoint]) -> String {
     let mut cmd = std::process::Command::new(venv_python());
-    cmd.args(["-m", "speci_ref.checkpoint", "--tol", &FORWARD_TOL.to_string()]).current_dir(repo().join("reference_py"));
+    cmd.args(["-m", "speci_ref.checkpoint", "--tol", &FORWARD_TOL.to_string()])
+        .current_dir(repo().join("reference_py"));
     for c in checkpoints {
         cmd.arg("--case").arg(&c.config).arg(&c.state).arg(&c.io).arg(c.tasks.to_string());
     }
     let out = cmd.output().unwrap_or_else(|e| panic!("{}: {e} (run `make setup`)", venv_python().display()));
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(out.status.success(), "PyTorch check failed ({}):\n{stdout}\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "PyTorch check failed ({}):\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     stdout
 }
 
@@ -98,17 +105,25 @@ fn rust_checkpoints_load_in_pytorch_and_give_the_same_outputs() {
         let (trained, _) = opt.step(policy, &loss.backward());
 
         let path = |ext: &str| dir.path().join(format!("{variant}.{ext}"));
-        let c = RustCheckpoint { config: path("json"), state: path("safetensors"), io: path("io.safetensors"), tasks: 1 };
+        let c =
+            RustCheckpoint { config: path("json"), state: path("safetensors"), io: path("io.safetensors"), tasks: 1 };
         std::fs::write(&c.config, cfg.to_json()).unwrap();
         table.export(&trained).save(&c.state).unwrap();
         let head = trained.forward(&obs, emb.clone(), false).head;
         let io = StateDict {
             tensors: [
-                ("input.agentview_rgb", host(&obs.agentview)), ("input.eye_in_hand_rgb", host(&obs.eye_in_hand)),
-                ("input.joint_states", host(&obs.joint_states)), ("input.gripper_states", host(&obs.gripper_states)),
-                ("input.task_emb", host(&emb)), ("output.means", host(&head.means)), ("output.stds", host(&head.stds)),
+                ("input.agentview_rgb", host(&obs.agentview)),
+                ("input.eye_in_hand_rgb", host(&obs.eye_in_hand)),
+                ("input.joint_states", host(&obs.joint_states)),
+                ("input.gripper_states", host(&obs.gripper_states)),
+                ("input.task_emb", host(&emb)),
+                ("output.means", host(&head.means)),
+                ("output.stds", host(&head.stds)),
                 ("output.logits", host(&head.logits)),
-            ].into_iter().map(|(k, v)| (k.to_owned(), v)).collect(),
+            ]
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v))
+            .collect(),
         };
         io.save(&c.io).unwrap();
         checkpoints.push(c);
@@ -122,7 +137,8 @@ fn rust_checkpoints_load_in_pytorch_and_give_the_same_outputs() {
 fn authors_state() -> StateDict {
     let path = repo().join("reference_py/tests/data/authors_speci_state_dict.json");
     let shapes: std::collections::BTreeMap<String, Vec<usize>> =
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap())
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
     let mut uniform = move || {
         x ^= x << 13;
@@ -130,17 +146,20 @@ fn authors_state() -> StateDict {
         x ^= x << 17;
         (x >> 40) as f32 / (1u64 << 24) as f32
     };
-    let tensors = shapes.into_iter().map(|(name, shape)| {
-        let n = shape.iter().product::<usize>();
-        let t = if name.ends_with("num_batches_tracked") {
-            HostTensor { shape, data: HostData::I64(vec![7]) }
-        } else if name.ends_with("running_var") {
-            HostTensor::f32(shape, (0..n).map(|_| 0.5 + uniform()).collect())
-        } else {
-            HostTensor::f32(shape, (0..n).map(|_| 0.1 * (uniform() - 0.5)).collect())
-        };
-        (name, t)
-    }).collect();
+    let tensors = shapes
+        .into_iter()
+        .map(|(name, shape)| {
+            let n = shape.iter().product::<usize>();
+            let t = if name.ends_with("num_batches_tracked") {
+                HostTensor { shape, data: HostData::I64(vec![7]) }
+            } else if name.ends_with("running_var") {
+                HostTensor::f32(shape, (0..n).map(|_| 0.5 + uniform()).collect())
+            } else {
+                HostTensor::f32(shape, (0..n).map(|_| 0.1 * (uniform() - 0.5)).collect())
+            };
+            (name, t)
+        })
+        .collect();
     let mut state = StateDict { tensors };
     // The authors' `proprio_mlp` attribute is a second name of `encoders.1` (one tensor in torch).
     let aliases: Vec<String> = state.tensors.keys().filter(|k| k.starts_with(PROPRIO_ALIAS)).cloned().collect();
@@ -157,7 +176,8 @@ const PROPRIO_ALIAS: &str = "extra_encoder.proprio_mlp.";
 /// The names whose tensors differ between two state dicts (missing, extra, other shape or bits);
 /// empty when they are equal. (Printing 24M floats on failure would take minutes.)
 fn differences(a: &StateDict, b: &StateDict) -> Vec<String> {
-    let mut out: Vec<String> = a.tensors.keys().filter(|k| !b.tensors.contains_key(*k)).map(|k| format!("only left: {k}")).collect();
+    let mut out: Vec<String> =
+        a.tensors.keys().filter(|k| !b.tensors.contains_key(*k)).map(|k| format!("only left: {k}")).collect();
     out.extend(b.tensors.keys().filter(|k| !a.tensors.contains_key(*k)).map(|k| format!("only right: {k}")));
     for (k, x) in &a.tensors {
         match b.tensors.get(k) {
@@ -171,7 +191,9 @@ fn differences(a: &StateDict, b: &StateDict) -> Vec<String> {
 
 /// Paper size with the authors' CLIP text width (512), in `variant`.
 fn authors_config(variant: &str) -> ResolvedConfig {
-    let mut cfg = ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "paper", variant, Ablation::default()).unwrap();
+    let mut cfg =
+        ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "paper", variant, Ablation::default())
+            .unwrap();
     cfg.size.text_dim = 512;
     cfg
 }
@@ -192,8 +214,10 @@ fn official_variant_loads_the_authors_state_dict_unchanged_and_runs() {
     let s = &cfg.size;
     let image = || Tensor::<5>::full([1, 1, 3, s.image_size, s.image_size], 0.5, &device);
     let obs = Observation {
-        agentview: image(), eye_in_hand: image(),
-        joint_states: Tensor::zeros([1, 1, 7], &device), gripper_states: Tensor::zeros([1, 1, 2], &device),
+        agentview: image(),
+        eye_in_hand: image(),
+        joint_states: Tensor::zeros([1, 1, 7], &device),
+        gripper_states: Tensor::zeros([1, 1, 2], &device),
     };
     let mut queue = LatentQueue::new(s.seq_len, cfg.switches.queue_padding);
     let p = policy.step(&mut queue, &obs, Tensor::ones([1, 512], &device));
@@ -207,11 +231,13 @@ fn official_variant_loads_the_authors_state_dict_unchanged_and_runs() {
     let obs_t = Observation {
         agentview: Tensor::<5>::full([1, 1, 3, s.image_size, s.image_size], 0.5, &tracked),
         eye_in_hand: Tensor::<5>::full([1, 1, 3, s.image_size, s.image_size], 0.5, &tracked),
-        joint_states: Tensor::zeros([1, 1, 7], &tracked), gripper_states: Tensor::zeros([1, 1, 2], &tracked),
+        joint_states: Tensor::zeros([1, 1, 7], &tracked),
+        gripper_states: Tensor::zeros([1, 1, 2], &tracked),
     };
     let mut queue_t = LatentQueue::new(s.seq_len, cfg.switches.queue_padding);
     let q = policy_t.step(&mut queue_t, &obs_t, Tensor::ones([1, 512], &tracked));
-    let values = |g: &speci::model::layers::GmmParams<2, 3>| [to_vec_f32(&g.means), to_vec_f32(&g.stds), to_vec_f32(&g.logits)];
+    let values =
+        |g: &speci::model::layers::GmmParams<2, 3>| [to_vec_f32(&g.means), to_vec_f32(&g.stds), to_vec_f32(&g.logits)];
     for ((what, a), b) in ["means", "stds", "logits"].into_iter().zip(values(&p)).zip(values(&q)) {
         let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
         let err = a.iter().zip(&b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
@@ -258,8 +284,11 @@ fn a_broken_authors_state_dict_lists_every_bad_tensor() {
             assert_eq!(problems.mismatched, vec![(head.to_owned(), want.clone(), vec![3, 5])]);
             assert!(problems.conflicting.is_empty());
             let text = problems.to_string();
-            for line in ["missing    CP_U.weight: expected shape [16, 384]", "extra      stray.weight",
-                         &format!("mis-shaped {head}: expected shape {want:?}, found [3, 5]")] {
+            for line in [
+                "missing    CP_U.weight: expected shape [16, 384]",
+                "extra      stray.weight",
+                &format!("mis-shaped {head}: expected shape {want:?}, found [3, 5]"),
+            ] {
                 assert!(text.contains(line), "error text lacks `{line}`:\n{text}");
             }
         }
@@ -276,9 +305,21 @@ fn an_alias_with_other_values_than_its_tensor_is_refused() {
     values[0] += 1.0;
     match SpeciPolicy::load(state, &authors_config("official"), 0, &Device::flex()) {
         Err(ModelError::Load(problems)) => {
-            assert_eq!(problems.conflicting, vec![(alias.clone(), "extra_encoder.encoders.1.0.bias".to_owned())], "{problems}");
-            assert!(problems.missing.is_empty() && problems.extra.is_empty() && problems.mismatched.is_empty(), "{problems}");
-            assert!(problems.to_string().contains(&format!("conflicting {alias}: other values than extra_encoder.encoders.1.0.bias")), "{problems}");
+            assert_eq!(
+                problems.conflicting,
+                vec![(alias.clone(), "extra_encoder.encoders.1.0.bias".to_owned())],
+                "{problems}"
+            );
+            assert!(
+                problems.missing.is_empty() && problems.extra.is_empty() && problems.mismatched.is_empty(),
+                "{problems}"
+            );
+            assert!(
+                problems
+                    .to_string()
+                    .contains(&format!("conflicting {alias}: other values than extra_encoder.encoders.1.0.bias")),
+                "{problems}"
+            );
         }
         Err(other) => panic!("expected a load error naming the alias, got {other}"),
         Ok(_) => panic!("a state dict whose alias disagrees with its tensor must not load"),

@@ -14,7 +14,8 @@ use speci::model::state::{to_vec_f32, with_seed, VarBuilder};
 use speci::model::vit_t::VitTPolicy;
 
 fn tiny(policy: &str, variant: &str) -> ResolvedConfig {
-    ResolvedConfig::resolve(&speci::config::default_configs_dir(), policy, "tiny", variant, Ablation::default()).unwrap()
+    ResolvedConfig::resolve(&speci::config::default_configs_dir(), policy, "tiny", variant, Ablation::default())
+        .unwrap()
 }
 
 /// `steps` control-step observations (B = 2, one time step each) and a task embedding.
@@ -27,13 +28,22 @@ fn episode(cfg: &ResolvedConfig, steps: usize, device: &Device) -> (Vec<Observat
 }
 
 /// The actions of one episode, from a fresh sampler seeded `seed`, through `memory`.
-fn rollout<P: Policy>(policy: &P, memory: &mut P::Memory, episode: &(Vec<Observation>, Tensor<2>), seed: u64) -> Vec<Vec<f32>> {
+fn rollout<P: Policy>(
+    policy: &P,
+    memory: &mut P::Memory,
+    episode: &(Vec<Observation>, Tensor<2>),
+    seed: u64,
+) -> Vec<Vec<f32>> {
     let mut sampler = ActionSampler::new(seed);
-    episode.0.iter().map(|obs| {
-        let action = policy.act(memory, obs, episode.1.clone(), &mut sampler);
-        assert_eq!(action.dims(), [2, 7]);
-        to_vec_f32(&action)
-    }).collect()
+    episode
+        .0
+        .iter()
+        .map(|obs| {
+            let action = policy.act(memory, obs, episode.1.clone(), &mut sampler);
+            assert_eq!(action.dims(), [2, 7]);
+            to_vec_f32(&action)
+        })
+        .collect()
 }
 
 fn check_policy<P: Policy>(name: &str, policy: &P, cfg: &ResolvedConfig, device: &Device) {
@@ -63,13 +73,28 @@ fn every_policy_acts_reproducibly_and_resets() {
     }
     let cfg = tiny("resnet_t", "paper");
     // Built under the RNG lock, as SpeciPolicy::init builds: the other test checks seeded dropout bit for bit.
-    check_policy("resnet_t", &with_seed(&device, 3, || ResnetTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap(), &cfg, &device);
+    check_policy(
+        "resnet_t",
+        &with_seed(&device, 3, || ResnetTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap(),
+        &cfg,
+        &device,
+    );
     let cfg = tiny("vit_t", "paper");
-    check_policy("vit_t", &with_seed(&device, 3, || VitTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap(), &cfg, &device);
+    check_policy(
+        "vit_t",
+        &with_seed(&device, 3, || VitTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap(),
+        &cfg,
+        &device,
+    );
     // The code's ResNet-RNN restarts its LSTM at every step; with `rnn_stateful_eval` it carries it.
     let mut cfg = tiny("resnet_rnn", "paper");
     cfg.switches.rnn_stateful_eval = true;
-    check_policy("resnet_rnn (stateful)", &with_seed(&device, 3, || ResnetRnnPolicy::new(&VarBuilder::init(3, &device), &cfg)), &cfg, &device);
+    check_policy(
+        "resnet_rnn (stateful)",
+        &with_seed(&device, 3, || ResnetRnnPolicy::new(&VarBuilder::init(3, &device), &cfg)),
+        &cfg,
+        &device,
+    );
 }
 
 /// The training loss through the trait is the policy's own (NLL + prompt loss for SPECI) and
@@ -82,12 +107,20 @@ fn the_training_loss_is_the_policys_own() {
     let s = &cfg.size;
     let (obs, emb, actions) = with_seed(&device, 5, || {
         let obs = Observation::random(2, s.seq_len, s.image_size, &device);
-        (obs, Tensor::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), &device), Tensor::<3>::random([2, s.seq_len, 7], Distribution::Uniform(-0.9, 0.9), &device))
+        (
+            obs,
+            Tensor::random([2, s.text_dim], Distribution::Normal(0.0, 1.0), &device),
+            Tensor::<3>::random([2, s.seq_len, 7], Distribution::Uniform(-0.9, 0.9), &device),
+        )
     });
     // Dropout is on in training mode: the same seeded section gives the same masks.
     let via_trait = with_seed(&device, 6, || policy.training_loss(&obs, emb.clone(), actions.clone()));
     let direct = with_seed(&device, 6, || policy.loss(&policy.forward(&obs, emb.clone(), true), actions.clone()).0);
     assert_eq!(to_vec_f32(&via_trait), to_vec_f32(&direct));
     let grads = table.grads(&policy, &via_trait.backward());
-    assert!(grads.contains_key("prompt.e_k_0") && grads.contains_key("policy_head.logits_layer.weight"), "{:?}", grads.keys().take(5).collect::<Vec<_>>());
+    assert!(
+        grads.contains_key("prompt.e_k_0") && grads.contains_key("policy_head.logits_layer.weight"),
+        "{:?}",
+        grads.keys().take(5).collect::<Vec<_>>()
+    );
 }

@@ -4,7 +4,7 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use proptest::prelude::*;
-use speci::config::{ResolvedConfig, Ablation};
+use speci::config::{Ablation, ResolvedConfig};
 use speci::model::codebook::{gram_schmidt, select_top_c};
 use speci::model::layers::{AttentionDims, FeedForward, ModeApproxFeedForward, PromptAttention, SelfAttention};
 use speci::model::mode_approx::{BranchSlices, ModeApprox};
@@ -33,30 +33,37 @@ fn householder_q(cols: &[Vec<f64>]) -> Vec<Vec<f64>> {
         }
         reflectors.push(v);
     }
-    (0..n).map(|j| {
-        let mut e = vec![0.0; m];
-        e[j] = 1.0;
-        for (k, v) in reflectors.iter().enumerate().rev() {
-            let d = dot(v, &e[k..]);
-            e[k..].iter_mut().zip(v).for_each(|(c, vi)| *c -= 2.0 * d * vi);
-        }
-        if r[j][j] < 0.0 {
-            e.iter_mut().for_each(|c| *c = -*c);
-        }
-        e
-    }).collect()
+    (0..n)
+        .map(|j| {
+            let mut e = vec![0.0; m];
+            e[j] = 1.0;
+            for (k, v) in reflectors.iter().enumerate().rev() {
+                let d = dot(v, &e[k..]);
+                e[k..].iter_mut().zip(v).for_each(|(c, vi)| *c -= 2.0 * d * vi);
+            }
+            if r[j][j] < 0.0 {
+                e.iter_mut().for_each(|c| *c = -*c);
+            }
+            e
+        })
+        .collect()
 }
 
 /// `rows` x `cols` Gaussian-ish values from a seed (proptest shrinks the seed, not the values).
 fn random_matrix(rows: usize, cols: usize, seed: u64) -> Vec<f32> {
     let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-    (0..rows * cols).map(|_| {
-        // sum of 4 uniforms, centred: close enough to normal for well-conditioned draws
-        (0..4).map(|_| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        }).sum::<f32>() - 2.0
-    }).collect()
+    (0..rows * cols)
+        .map(|_| {
+            // sum of 4 uniforms, centred: close enough to normal for well-conditioned draws
+            (0..4)
+                .map(|_| {
+                    state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    (state >> 40) as f32 / (1u64 << 24) as f32
+                })
+                .sum::<f32>()
+                - 2.0
+        })
+        .collect()
 }
 
 /// Orthonormal rows [0, start) from Householder, then [start, n) free.
@@ -161,7 +168,14 @@ proptest! {
 }
 
 fn tiny(ma_form: &str, task_specific: bool) -> ResolvedConfig {
-    let mut cfg = ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "tiny", "official", Ablation::default()).unwrap();
+    let mut cfg = ResolvedConfig::resolve(
+        &speci::config::default_configs_dir(),
+        "speci",
+        "tiny",
+        "official",
+        Ablation::default(),
+    )
+    .unwrap();
     cfg.switches.ma_form = serde_json::from_value(serde_json::json!(ma_form)).unwrap();
     cfg.switches.ma_task_specific = task_specific;
     cfg
@@ -222,7 +236,10 @@ proptest! {
 }
 
 /// A ModeApprox (and one attention factor) with every tensor random, V included.
-fn random_mode_approx(cfg: &ResolvedConfig, seed: u64) -> (ModeApprox, speci::model::mode_approx::TaskTensor<2, 3>, StateDict) {
+fn random_mode_approx(
+    cfg: &ResolvedConfig,
+    seed: u64,
+) -> (ModeApprox, speci::model::mode_approx::TaskTensor<2, 3>, StateDict) {
     let device = Device::flex();
     let vb = VarBuilder::init(seed, &device);
     let ma = ModeApprox::new(&vb, cfg);

@@ -5,18 +5,19 @@ mod golden_support;
 
 use burn::tensor::{Device, Distribution, Tensor};
 use golden_support::{case_config, Case};
-use speci::model::layers::perception::Observation;
-use speci::model::state::{named_values, HostTensor};
-use speci::model::train::{AdamW, AdamWConfig, Membership};
 use proptest::prelude::*;
 use speci::config::{Ablation, ResolvedConfig};
 use speci::model::codebook::slot_window;
+use speci::model::layers::perception::Observation;
 use speci::model::speci::{checkpoint_variant, SpeciPolicy};
+use speci::model::state::{named_values, HostTensor};
 use speci::model::state::{to_vec_f32, with_seed};
+use speci::model::train::{AdamW, AdamWConfig, Membership};
 use speci::model::ModelError;
 
 fn tiny(variant: &str) -> ResolvedConfig {
-    ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "tiny", variant, Ablation::default()).unwrap()
+    ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "tiny", variant, Ablation::default())
+        .unwrap()
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f64 {
@@ -143,7 +144,14 @@ fn exported_state_dict_round_trips_bit_for_bit() {
 /// `official` variant at `paper` size has exactly the authors' module sizes.
 #[test]
 fn official_paper_size_has_the_authors_parameter_counts() {
-    let cfg = ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "paper", "official", Ablation::default()).unwrap();
+    let cfg = ResolvedConfig::resolve(
+        &speci::config::default_configs_dir(),
+        "speci",
+        "paper",
+        "official",
+        Ablation::default(),
+    )
+    .unwrap();
     let (_, table) = SpeciPolicy::init(&cfg, 0, &Device::flex()).unwrap();
     let count = |pred: &dyn Fn(&str) -> bool| -> usize {
         table.params.iter().filter(|(n, _)| pred(n)).map(|(_, t)| t.shape().iter().product::<usize>()).sum()
@@ -160,7 +168,14 @@ fn official_paper_size_has_the_authors_parameter_counts() {
 #[test]
 fn quick_size_trains_with_dropout_on() {
     for variant in ["paper", "official"] {
-        let cfg = ResolvedConfig::resolve(&speci::config::default_configs_dir(), "speci", "quick", variant, Ablation::default()).unwrap();
+        let cfg = ResolvedConfig::resolve(
+            &speci::config::default_configs_dir(),
+            "speci",
+            "quick",
+            variant,
+            Ablation::default(),
+        )
+        .unwrap();
         let device = Device::flex().autodiff();
         let (policy, table) = SpeciPolicy::init(&cfg, 1, &device).unwrap();
         let s = &cfg.size;
@@ -168,12 +183,22 @@ fn quick_size_trains_with_dropout_on() {
         // The device RNG is process-wide: draw inputs and dropout masks inside a seeded section so
         // the other tests' seeded builds stay reproducible.
         let (loss, value) = with_seed(&device, 2, || {
-            let rand = |shape: [usize; 3]| burn::tensor::Tensor::<3>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-            let image = || burn::tensor::Tensor::<5>::random([b, t, 3, img, img], burn::tensor::Distribution::Default, &device);
-            let obs = speci::model::layers::perception::Observation {
-                agentview: image(), eye_in_hand: image(), joint_states: rand([b, t, 7]), gripper_states: rand([b, t, 2]),
+            let rand = |shape: [usize; 3]| {
+                burn::tensor::Tensor::<3>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), &device)
             };
-            let emb = burn::tensor::Tensor::<2>::random([b, s.text_dim], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let image =
+                || burn::tensor::Tensor::<5>::random([b, t, 3, img, img], burn::tensor::Distribution::Default, &device);
+            let obs = speci::model::layers::perception::Observation {
+                agentview: image(),
+                eye_in_hand: image(),
+                joint_states: rand([b, t, 7]),
+                gripper_states: rand([b, t, 2]),
+            };
+            let emb = burn::tensor::Tensor::<2>::random(
+                [b, s.text_dim],
+                burn::tensor::Distribution::Normal(0.0, 1.0),
+                &device,
+            );
             let out = policy.forward(&obs, emb, true);
             assert_eq!(out.head.means.dims(), [b, t, s.gmm_modes, 7]);
             let (loss, _) = policy.loss(&out, rand([b, t, 7]).tanh());
@@ -195,17 +220,26 @@ fn quick_size_trains_with_dropout_on() {
 
 /// `steps` AdamW steps (lr 1e-2, weight decay 0.1, so the decay moves every trainable value) of
 /// SPECI at task `k` on random batches, under `membership`; the named values before and after.
-fn train_at_task(cfg: &ResolvedConfig, seed: u64, k: usize, membership: impl Fn(&speci::model::ParamTable, usize) -> Membership, steps: usize)
-    -> (std::collections::HashMap<String, HostTensor>, std::collections::HashMap<String, HostTensor>) {
+fn train_at_task(
+    cfg: &ResolvedConfig,
+    seed: u64,
+    k: usize,
+    membership: impl Fn(&speci::model::ParamTable, usize) -> Membership,
+    steps: usize,
+) -> (std::collections::HashMap<String, HostTensor>, std::collections::HashMap<String, HostTensor>) {
     let device = Device::flex().autodiff();
     let (mut policy, table) = SpeciPolicy::init(cfg, seed, &device).unwrap();
     for task in 1..=k {
         let cb = policy.prompt.as_mut().unwrap();
-        with_seed(&device, seed + task as u64, || cb.expand(task, |d| to_vec_f32(&Tensor::<1>::random([d], Distribution::Normal(0.0, 1.0), &device)))).unwrap();
+        with_seed(&device, seed + task as u64, || {
+            cb.expand(task, |d| to_vec_f32(&Tensor::<1>::random([d], Distribution::Normal(0.0, 1.0), &device)))
+        })
+        .unwrap();
     }
     policy.set_task(k).unwrap();
     let frozen = slot_window(cfg.switches.prompt_task_count, k, cfg.size.skills_per_task, true).frozen;
-    let mut opt = AdamW::new(AdamWConfig { lr: 1e-2, weight_decay: 0.1, ..AdamWConfig::default() }, membership(&table, frozen));
+    let mut opt =
+        AdamW::new(AdamWConfig { lr: 1e-2, weight_decay: 0.1, ..AdamWConfig::default() }, membership(&table, frozen));
     let before = named_values(&policy, &table);
     let s = &cfg.size;
     for step in 0..steps {
@@ -224,7 +258,9 @@ fn train_at_task(cfg: &ResolvedConfig, seed: u64, k: usize, membership: impl Fn(
 fn row_bits(t: &HostTensor, from: usize, to: usize) -> Vec<Vec<u32>> {
     let values = t.to_f32();
     let width = values.len() / t.shape[0];
-    (from..to.min(t.shape[0])).map(|r| values[r * width..(r + 1) * width].iter().map(|v| v.to_bits()).collect()).collect()
+    (from..to.min(t.shape[0]))
+        .map(|r| values[r * width..(r + 1) * width].iter().map(|v| v.to_bits()).collect())
+        .collect()
 }
 
 fn is_task_factor(name: &str) -> bool {

@@ -30,8 +30,11 @@ fn load_reports_every_missing_extra_and_misshaped_tensor() {
     assert_eq!(err.extra, vec![("stray.weight".to_owned(), vec![1])]);
     assert_eq!(err.mismatched, vec![("output_layer.0.bias".to_owned(), vec![8], vec![3])]);
     let text = err.to_string();
-    for needle in ["missing    qkv.weight: expected shape [24, 8]", "extra      stray.weight: found shape [1]",
-                   "mis-shaped output_layer.0.bias: expected shape [8], found [3]"] {
+    for needle in [
+        "missing    qkv.weight: expected shape [24, 8]",
+        "extra      stray.weight: found shape [1]",
+        "mis-shaped output_layer.0.bias: expected shape [8], found [3]",
+    ] {
         assert!(text.contains(needle), "error text lacks `{needle}`:\n{text}");
     }
 }

@@ -64,14 +64,22 @@ fn token_ids_equal_the_reference_for_every_cached_and_tricky_text() {
             wrong.push(format!("{:?}\n  rust   {ids:?}\n  python {:?}", case.text, case.ids));
         }
     }
-    assert!(wrong.is_empty(), "{} of {} texts tokenised differently:\n{}", wrong.len(),
-        fx.cached.len() + fx.tricky.len(), wrong.join("\n"));
+    assert!(
+        wrong.is_empty(),
+        "{} of {} texts tokenised differently:\n{}",
+        wrong.len(),
+        fx.cached.len() + fx.tricky.len(),
+        wrong.join("\n")
+    );
 }
 
 /// research/data_scope.md §4, measured independently with transformers and with the `tokenizers` crate.
 #[test]
 fn token_ids_of_the_scoping_note() {
-    assert_eq!(tokenizer().tokenize("open the top drawer of the cabinet"), [101, 2330, 1996, 2327, 13065, 1997, 1996, 5239, 102]);
+    assert_eq!(
+        tokenizer().tokenize("open the top drawer of the cabinet"),
+        [101, 2330, 1996, 2327, 13065, 1997, 1996, 5239, 102]
+    );
 }
 
 proptest! {
@@ -127,7 +135,9 @@ fn rebuilt_cache_has_the_reference_keys_metadata_and_values() {
     assert_eq!(rebuilt, written, "the file holds what was written");
     assert!(rebuilt.embeddings.keys().eq(committed.embeddings.keys()), "same keys as the reference's cache");
     assert_eq!(rebuilt.metadata, committed.metadata);
-    let worst = committed.embeddings.iter()
+    let worst = committed
+        .embeddings
+        .iter()
         .map(|(t, e)| (max_abs(&rebuilt.embeddings[t], e), t.as_str()))
         .fold((0.0f32, ""), |a, b| if b.0 > a.0 { b } else { a });
     println!("cache: max |rust - python| = {:.3e} ({:?})", worst.0, worst.1);
@@ -166,7 +176,12 @@ fn either_instruction_text_has_an_embedding_for_every_task() {
     for suite in SuiteId::ALL {
         for task in files.load_suite(suite).unwrap() {
             for which in [InstructionText::Filename, InstructionText::Bddl] {
-                assert!(cache.embeddings.contains_key(task.model_text(which)), "{}: no embedding for {which:?} text {:?}", task.name, task.model_text(which));
+                assert!(
+                    cache.embeddings.contains_key(task.model_text(which)),
+                    "{}: no embedding for {which:?} text {:?}",
+                    task.name,
+                    task.model_text(which)
+                );
             }
             assert_eq!(task.model_text(InstructionText::Filename), task.instruction);
             differ += usize::from(task.model_text(InstructionText::Bddl) != task.instruction);

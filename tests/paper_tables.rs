@@ -89,7 +89,11 @@ fn parse_tex() -> Vec<PaperCell> {
         for line in env.lines().map(str::trim) {
             if line.contains("\\multicolumn{3}{c}{\\textbf{LIBERO-") {
                 block += 1;
-                suites = line.split("\\textbf{").filter(|s| s.starts_with("LIBERO-")).map(|s| suite_id(s.split('}').next().unwrap())).collect();
+                suites = line
+                    .split("\\textbf{")
+                    .filter(|s| s.starts_with("LIBERO-"))
+                    .map(|s| suite_id(s.split('}').next().unwrap()))
+                    .collect();
                 continue;
             }
             if line.starts_with("\\multirow") {
@@ -116,7 +120,17 @@ fn parse_tex() -> Vec<PaperCell> {
                 let n = numbers(v);
                 assert_eq!(n.len(), 2, "cell {v}");
                 let metric = ["FWT", "NBT", "AUC"][i % 3];
-                cells.push(cell(table, block, suites[i / 3], algorithm, row, metric, n[0], n[1], v.contains("\\textbf")));
+                cells.push(cell(
+                    table,
+                    block,
+                    suites[i / 3],
+                    algorithm,
+                    row,
+                    metric,
+                    n[0],
+                    n[1],
+                    v.contains("\\textbf"),
+                ));
             }
         }
     }
@@ -124,7 +138,17 @@ fn parse_tex() -> Vec<PaperCell> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn cell(table: &str, block: u32, suite: &str, algorithm: &str, row: &str, metric: &str, mean: f64, std: f64, bold: bool) -> PaperCell {
+fn cell(
+    table: &str,
+    block: u32,
+    suite: &str,
+    algorithm: &str,
+    row: &str,
+    metric: &str,
+    mean: f64,
+    std: f64,
+    bold: bool,
+) -> PaperCell {
     PaperCell {
         table: table.into(),
         block,
@@ -156,7 +180,8 @@ fn latex_copy_is_verbatim_from_the_paper() {
         println!("SKIPPED: {} is not here; data/paper_tables.tex was still checked against the CSV", paper.display());
         return;
     };
-    let tables: Vec<&str> = TEX.split("\\begin{table*}").skip(1).map(|t| t.split("\\end{table*}").next().unwrap()).collect();
+    let tables: Vec<&str> =
+        TEX.split("\\begin{table*}").skip(1).map(|t| t.split("\\end{table*}").next().unwrap()).collect();
     assert_eq!(tables.len(), 3);
     for (i, t) in tables.iter().enumerate() {
         assert!(source.contains(t), "table {} of data/paper_tables.tex is not verbatim in {}", i + 1, paper.display());

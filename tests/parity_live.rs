@@ -28,8 +28,11 @@ fn check(case: Result<Case, speci::verify::parity::ParityError>) -> Result<(), T
     run(&mut case).map_err(|e| TestCaseError::fail(e.to_string()))?;
     let worst = case.records.iter().map(|r| r.max_abs).fold(0.0, f64::max);
     println!("{:<28} {} tensors, worst max-abs {worst:.2e}", case.name, case.records.len());
-    let failures: Vec<String> = case.failures().iter()
-        .map(|r| format!("{}: max abs {:.3e} > bound {:.3e}", r.name, r.max_abs, r.bound)).collect();
+    let failures: Vec<String> = case
+        .failures()
+        .iter()
+        .map(|r| format!("{}: max abs {:.3e} > bound {:.3e}", r.name, r.max_abs, r.bound))
+        .collect();
     prop_assert!(failures.is_empty(), "case {} ({}): {failures:?}", case.name, case.params);
     Ok(())
 }
@@ -168,7 +171,11 @@ fn twenty_adamw_steps_match_reference() {
         let args = json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": 11, "batch": 2});
         let mut case = live_case(&format!("train_{variant}_task{tasks}"), &args, &StateDict::default()).unwrap();
         run(&mut case).unwrap();
-        assert_eq!(case.records.iter().filter(|r| r.exact.is_some()).count(), 6, "{variant}: every training record has its float64 check");
+        assert_eq!(
+            case.records.iter().filter(|r| r.exact.is_some()).count(),
+            6,
+            "{variant}: every training record has its float64 check"
+        );
         let failures: Vec<String> = case.failures().iter().map(|r| format!("{}: {r:?}", r.name)).collect();
         assert!(failures.is_empty(), "{variant}: {failures:?}");
     }
@@ -206,5 +213,6 @@ fn resnet_inputs_near_a_relu_kink_are_redrawn() {
 /// 5.5e-2). The kink check now also redraws such near-ties.
 #[test]
 fn resnet_inputs_near_a_max_pool_tie_are_redrawn() {
-    live("resnet_encoder", json!({"kind": "resnet_encoder", "seed": 255723, "batch": 3, "size": size(32, 4, 3)})).unwrap();
+    live("resnet_encoder", json!({"kind": "resnet_encoder", "seed": 255723, "batch": 3, "size": size(32, 4, 3)}))
+        .unwrap();
 }

@@ -28,7 +28,15 @@ fn skill_log(dir: &Path, run_id: &str) -> PathBuf {
     for eval_task in 0..4 {
         for skill in 0..40 {
             let count = (rng.next_f64() * 50.0) as u64;
-            lines.push(SkillSelection { run_id: run_id.into(), suite: "libero_goal".into(), after_task: 3, eval_task, skill, subset: skill / 10, count });
+            lines.push(SkillSelection {
+                run_id: run_id.into(),
+                suite: "libero_goal".into(),
+                after_task: 3,
+                eval_task,
+                skill,
+                subset: skill / 10,
+                count,
+            });
         }
     }
     let path = dir.join("skills.jsonl");
@@ -39,8 +47,15 @@ fn skill_log(dir: &Path, run_id: &str) -> PathBuf {
 fn render(out: &Path, table_dir: &Path) -> (ResultsTable, ReportOptions) {
     let results = table_dir.join("results.parquet");
     let runs = common::synthetic_results(42, 10);
-    let table = if results.exists() { ResultsTable::read(&results).unwrap() } else { ResultsTable::append(&results, &runs).unwrap() };
-    let packnet_speci = runs.iter().find(|r| r.info.suite == "libero_goal" && r.info.algorithm == "packnet" && r.info.policy == "speci").unwrap();
+    let table = if results.exists() {
+        ResultsTable::read(&results).unwrap()
+    } else {
+        ResultsTable::append(&results, &runs).unwrap()
+    };
+    let packnet_speci = runs
+        .iter()
+        .find(|r| r.info.suite == "libero_goal" && r.info.algorithm == "packnet" && r.info.policy == "speci")
+        .unwrap();
     let opts = ReportOptions {
         results,
         out_dir: out.to_owned(),
@@ -66,7 +81,10 @@ fn synthetic_report_has_every_part_and_says_what_it_is() {
     let (_, opts) = render(&out, dir.path());
     let md = read(&out.join("report.md"));
     assert!(md.contains(BENCHMARK) && md.contains(NOTE), "header");
-    assert!(md.contains("SYNTHETIC: tests/common/mod.rs generator seed 42"), "runs are labelled synthetic in the provenance");
+    assert!(
+        md.contains("SYNTHETIC: tests/common/mod.rs generator seed 42"),
+        "runs are labelled synthetic in the provenance"
+    );
     // BUDS and LOTUS are not implemented; LIBERO-SPATIAL / LONG have no synthetic runs.
     let buds = md.lines().find(|l| l.contains("| BUDS |")).unwrap();
     assert!(buds.contains("not run (0.52 ± 0.02)"), "{buds}");
@@ -86,7 +104,12 @@ fn synthetic_report_has_every_part_and_says_what_it_is() {
     let tex = read(&out.join("table_I_paper_tiny.tex"));
     assert!(tex.contains("\\textbf{"), "best of ours is bold");
     let figures = out.join("figures");
-    for stem in ["fig3_paper_tiny_er_libero_object", "fig3_paper_tiny_packnet_libero_goal", "fig5_paper_tiny_packnet", "fig4_synthetic-libero_goal-packnet-speci-hier_codebook_mode_approx-s5407_after4"] {
+    for stem in [
+        "fig3_paper_tiny_er_libero_object",
+        "fig3_paper_tiny_packnet_libero_goal",
+        "fig5_paper_tiny_packnet",
+        "fig4_synthetic-libero_goal-packnet-speci-hier_codebook_mode_approx-s5407_after4",
+    ] {
         let png = std::fs::read(figures.join(format!("{stem}.png"))).unwrap_or_else(|e| panic!("{stem}.png: {e}"));
         assert_eq!(&png[1..4], b"PNG", "{stem}");
         assert!(read(&figures.join(format!("{stem}.svg"))).starts_with("<svg"), "{stem}");
@@ -119,7 +142,11 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).unwrap() {
         let p = e.unwrap().path();
-        if p.is_dir() { out.extend(walk(&p)) } else { out.push(p) }
+        if p.is_dir() {
+            out.extend(walk(&p))
+        } else {
+            out.push(p)
+        }
     }
     out
 }
@@ -163,11 +190,15 @@ fn speci_report_command_writes_the_report() {
     let listed = String::from_utf8_lossy(&run.stdout);
     assert!(listed.lines().count() > 10 && listed.contains("report.html"), "{listed}");
     let md = read(&out.join("report.md"));
-    let command = format!("speci report --results {} --out {} --nbt code --note '{NOTE}'", results.display(), out.display());
+    let command =
+        format!("speci report --results {} --out {} --nbt code --note '{NOTE}'", results.display(), out.display());
     assert!(md.contains(&command), "the header gives the command that made the report");
     assert!(md.contains("code definition"));
 
-    let missing = Command::new(env!("CARGO_BIN_EXE_speci")).args(["report", "--results", "/nonexistent/r.parquet"]).output().unwrap();
+    let missing = Command::new(env!("CARGO_BIN_EXE_speci"))
+        .args(["report", "--results", "/nonexistent/r.parquet"])
+        .output()
+        .unwrap();
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/r.parquet"));
 }
@@ -214,7 +245,8 @@ fn load_in_chromium(page: &Path, extra: &[String]) -> Result<(String, Vec<String
     }
     let output = waiter.join().map_err(|_| "waiter panicked".to_owned())?.map_err(|e| e.to_string())?;
     let stderr = String::from_utf8_lossy(&output.stderr);
-    let console = stderr.lines().filter(|l| l.contains(":CONSOLE") || l.contains("Uncaught")).map(str::to_owned).collect();
+    let console =
+        stderr.lines().filter(|l| l.contains(":CONSOLE") || l.contains("Uncaught")).map(str::to_owned).collect();
     Ok((String::from_utf8_lossy(&output.stdout).into_owned(), console))
 }
 
@@ -231,7 +263,10 @@ fn html_report_loads_in_headless_chromium_without_console_errors() {
             return;
         }
     };
-    assert!(control.iter().any(|l| l.contains("speci-control")) && control.iter().any(|l| l.contains("Uncaught")), "console capture does not work: {control:?}");
+    assert!(
+        control.iter().any(|l| l.contains("speci-control")) && control.iter().any(|l| l.contains("Uncaught")),
+        "console capture does not work: {control:?}"
+    );
 
     let out = dir.path().join("report");
     render(&out, dir.path());
@@ -240,7 +275,11 @@ fn html_report_loads_in_headless_chromium_without_console_errors() {
     assert!(console.is_empty(), "console messages: {console:#?}");
     assert!(dom.contains("<h1>speci-rs") && dom.contains("<svg"), "DOM after load: {} bytes", dom.len());
     let shot = dir.path().join("shot.png");
-    let (_, console) = load_in_chromium(&page, &[format!("--screenshot={}", shot.display()), "--window-size=1400,2400".into(), "--hide-scrollbars".into()]).unwrap();
+    let (_, console) = load_in_chromium(
+        &page,
+        &[format!("--screenshot={}", shot.display()), "--window-size=1400,2400".into(), "--hide-scrollbars".into()],
+    )
+    .unwrap();
     assert!(console.is_empty(), "console messages: {console:#?}");
     assert_eq!(&std::fs::read(&shot).unwrap()[1..4], b"PNG");
 }
@@ -257,7 +296,10 @@ fn write_synthetic_report() {
     render(&out, &out);
     let shot = root.join("reports/synthetic_report_screenshot.png");
     let page = out.join("report.html");
-    match load_in_chromium(&page, &[format!("--screenshot={}", shot.display()), "--window-size=1400,2600".into(), "--hide-scrollbars".into()]) {
+    match load_in_chromium(
+        &page,
+        &[format!("--screenshot={}", shot.display()), "--window-size=1400,2600".into(), "--hide-scrollbars".into()],
+    ) {
         Ok((_, console)) => assert!(console.is_empty(), "{console:#?}"),
         Err(why) => println!("no screenshot: {why}"),
     }

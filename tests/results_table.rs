@@ -75,7 +75,14 @@ fn aggregation_over_seeds_is_mean_std_and_n() {
     for a in &agg {
         let values: Vec<f64> = runs
             .iter()
-            .map(|r| r.derived_metrics().unwrap().into_iter().find(|m| m.metric == a.metric && m.definition == a.definition).unwrap().value)
+            .map(|r| {
+                r.derived_metrics()
+                    .unwrap()
+                    .into_iter()
+                    .find(|m| m.metric == a.metric && m.definition == a.definition)
+                    .unwrap()
+                    .value
+            })
             .collect();
         let mean = values.iter().sum::<f64>() / 3.0;
         let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 2.0;
@@ -101,7 +108,13 @@ fn bad_runs_and_files_get_clear_errors() {
     assert!(err.contains("stage 2: no end-of-task evaluation of task 0"), "{err}");
 
     let mut runs = small_runs(5, 1);
-    runs[0].rates.push(SuccessRate { stage: 0, task: 0, measured: Measured::Curve { epoch: 7 }, episodes: 20, successes: 1 });
+    runs[0].rates.push(SuccessRate {
+        stage: 0,
+        task: 0,
+        measured: Measured::Curve { epoch: 7 },
+        episodes: 20,
+        successes: 1,
+    });
     assert!(ResultsTable::from_runs(&runs).unwrap_err().to_string().contains("epoch 7: off the grid"));
 
     let twice = [small_runs(5, 1), small_runs(5, 1)].concat();
@@ -115,7 +128,9 @@ fn bad_runs_and_files_get_clear_errors() {
     df.with_column(seeds).unwrap();
     ParquetWriter::new(std::fs::File::create(&path).unwrap()).finish(&mut df).unwrap();
     match ResultsTable::read(&path) {
-        Err(ReportError::Schema { column, expected, .. }) => assert_eq!((column.as_str(), expected.as_str()), ("seed", "u64")),
+        Err(ReportError::Schema { column, expected, .. }) => {
+            assert_eq!((column.as_str(), expected.as_str()), ("seed", "u64"))
+        }
         other => panic!("expected a schema error, got {other:?}"),
     }
     // A file that is not parquet at all.

@@ -68,7 +68,8 @@ fn apply(bytes: &mut Vec<u8>, m: &Mutation) {
         }
         Mutation::Truncate { at } => bytes.truncate(at % n),
         Mutation::DeleteParen { nth } => {
-            let parens: Vec<usize> = bytes.iter().enumerate().filter(|(_, b)| **b == b'(' || **b == b')').map(|(i, _)| i).collect();
+            let parens: Vec<usize> =
+                bytes.iter().enumerate().filter(|(_, b)| **b == b'(' || **b == b')').map(|(i, _)| i).collect();
             if !parens.is_empty() {
                 bytes.remove(parens[nth % parens.len()]);
             }

@@ -1,7 +1,7 @@
 //! `speci bench sim` (src/verify/sim_bench.rs): every compiled-in backend is measured with and without
 //! cameras on the same task, and the report lists each measurement.
-use speci::verify::sim_bench::{markdown, survey};
 use speci::sim::suites::{LiberoFiles, SuiteId};
+use speci::verify::sim_bench::{markdown, survey};
 
 #[test]
 fn survey_measures_each_backend_with_and_without_cameras() {

@@ -182,7 +182,15 @@ fn free_space_actions_move_both_grippers_alike() {
     let mut worst = (0.0_f64, 0.0_f64);
     for k in 0..40 {
         let t = k as f64 * 0.25;
-        let a = [0.6 * t.sin(), 0.5 * t.cos(), 0.3 * (0.5 * t).sin(), 0.2 * t.cos(), -0.15 * t.sin(), 0.3 * (0.7 * t).sin(), -1.0];
+        let a = [
+            0.6 * t.sin(),
+            0.5 * t.cos(),
+            0.3 * (0.5 * t).sin(),
+            0.2 * t.cos(),
+            -0.15 * t.sin(),
+            0.3 * (0.7 * t).sin(),
+            -1.0,
+        ];
         m.act(&a);
         r.act(&a);
         let (em, er) = (m.ee(), r.ee());
@@ -228,7 +236,10 @@ fn drawer_rests_at_the_stop(rapier: impl Fn(&Scene, &Layout) -> Rapier) {
         let (pm, qm) = push_drawer(&mut MujocoEnv::new(&scene, &layout).unwrap(), &scene, &layout, overdrive);
         let (pr, qr) = push_drawer(&mut rapier(&scene, &layout), &scene, &layout, overdrive);
         println!("drawer (aim {overdrive} m past the stop): pushed MuJoCo {pm:.5}, Rapier {pr:.5}; released MuJoCo {qm:.5}, Rapier {qr:.5}; limit {upper}");
-        assert!((qm - upper).abs() < 0.0005 && (qr - upper).abs() < 0.0005, "overdrive {overdrive}: MuJoCo {qm}, Rapier {qr}");
+        assert!(
+            (qm - upper).abs() < 0.0005 && (qr - upper).abs() < 0.0005,
+            "overdrive {overdrive}: MuJoCo {qm}, Rapier {qr}"
+        );
     }
 }
 
@@ -292,7 +303,12 @@ fn scripted_expert_succeeds_in_both_backends() {
         let envs: [(&str, &mut dyn Env); 2] = [("Rapier", &mut rapier), ("MuJoCo", &mut mujoco)];
         for (backend, env) in envs {
             let demo = run_episode(env, &task, 0, ExpertConfig::default(), |_, _, _| {}).unwrap();
-            println!("{suite} {index} {backend}: success {} in {} steps {}", demo.success, demo.steps, demo.failure.as_deref().unwrap_or(""));
+            println!(
+                "{suite} {index} {backend}: success {} in {} steps {}",
+                demo.success,
+                demo.steps,
+                demo.failure.as_deref().unwrap_or("")
+            );
             if !demo.success {
                 failures.push(format!("{suite} {index} {backend}: {:?}", demo.failure));
             }

@@ -43,16 +43,17 @@ impl FrameRenderer for DotRenderer {
 fn actions(n: usize, seed: u64) -> Vec<[f64; 7]> {
     let mut rng = speci::util::rng::SplitMix64::new(seed);
     let mut next = move || rng.next_f64() * 2.0 - 1.0;
-    (0..n).map(|k| {
-        let mut a = [0.0; 7];
-        for x in a.iter_mut().take(6) {
-            *x = next();
-        }
-        a[2] = a[2].min(0.3) - 0.2; // drift down toward the objects
-        a[6] = if (k / 10) % 2 == 0 { -1.0 } else { 1.0 };
-        a
-    })
-    .collect()
+    (0..n)
+        .map(|k| {
+            let mut a = [0.0; 7];
+            for x in a.iter_mut().take(6) {
+                *x = next();
+            }
+            a[2] = a[2].min(0.3) - 0.2; // drift down toward the objects
+            a[6] = if (k / 10) % 2 == 0 { -1.0 } else { 1.0 };
+            a
+        })
+        .collect()
 }
 
 #[test]
@@ -142,8 +143,16 @@ fn observation_fields_follow_libero() {
     let home = home_ee_pose(&env.episode().unwrap().scene.workspace);
     assert_eq!(&obs.ee_states[..3], &home.pos[..]);
     // Pointing down: a half turn about x, axis-angle (pi, 0, 0).
-    assert!((obs.ee_states[3] - std::f64::consts::PI).abs() < 1e-6 && obs.ee_states[4].abs() < 1e-6, "{:?}", obs.ee_states);
-    assert!((obs.gripper_states[0] - 0.04).abs() < 1e-3 && (obs.gripper_states[1] + 0.04).abs() < 1e-3, "{:?}", obs.gripper_states);
+    assert!(
+        (obs.ee_states[3] - std::f64::consts::PI).abs() < 1e-6 && obs.ee_states[4].abs() < 1e-6,
+        "{:?}",
+        obs.ee_states
+    );
+    assert!(
+        (obs.gripper_states[0] - 0.04).abs() < 1e-3 && (obs.gripper_states[1] + 0.04).abs() < 1e-3,
+        "{:?}",
+        obs.gripper_states
+    );
     assert_eq!(obs.agentview_rgb.rgb.len(), 0, "no renderer, no images");
     // Closing on nothing: 8 control steps take the fingers from open to shut.
     let mut last = obs;
@@ -185,7 +194,8 @@ fn panda_ik_reproduces_forward_kinematics() {
             (sol, err) = ik.solve(&target);
         }
         let reached = tcp_in_world(&base, &sol);
-        let rot_err: f64 = (0..3).map(|i| (0..3).map(|j| (reached.rot[i][j] - target.rot[i][j]).abs()).sum::<f64>()).sum();
+        let rot_err: f64 =
+            (0..3).map(|i| (0..3).map(|j| (reached.rot[i][j] - target.rot[i][j]).abs()).sum::<f64>()).sum();
         assert!(err < 1e-4 && rot_err < 1e-3, "case {k}: position error {err}, rotation error {rot_err}");
         for i in 0..7 {
             assert!(sol[i] >= JOINT_LIMITS[i][0] && sol[i] <= JOINT_LIMITS[i][1]);
@@ -195,7 +205,9 @@ fn panda_ik_reproduces_forward_kinematics() {
 
 #[test]
 fn joint_states_track_the_end_effector() {
-    for (suite, index) in [(SuiteId::LiberoObject, 0), (SuiteId::LiberoGoal, 0), (SuiteId::Libero10, 0), (SuiteId::Libero10, 5)] {
+    for (suite, index) in
+        [(SuiteId::LiberoObject, 0), (SuiteId::LiberoGoal, 0), (SuiteId::Libero10, 0), (SuiteId::Libero10, 5)]
+    {
         let t = task(suite, index);
         let mut env = RapierEnv::new(EnvConfig::default(), None);
         let obs = env.reset(&t, 0).unwrap();
@@ -222,7 +234,10 @@ fn joint_states_track_the_end_effector() {
             step_change = step_change.max((0..7).map(|i| (r.obs.joint_states[i] - prev[i]).abs()).fold(0.0, f64::max));
             prev = r.obs.joint_states;
         }
-        println!("{suite} {index}: IK position error <= {:.2e} m, largest joint change per step {step_change:.3} rad", worst);
+        println!(
+            "{suite} {index}: IK position error <= {:.2e} m, largest joint change per step {step_change:.3} rad",
+            worst
+        );
         // Franka's joint velocity limits let the arm lag the floating hand, which may move
         // 0.9 m/s in any direction, by up to ~1.5 cm in poses close to the base (measured:
         // 3e-5 m on the main table, 3.6 mm on the floor, 14 mm at the living-room table).
@@ -233,7 +248,9 @@ fn joint_states_track_the_end_effector() {
 
 #[test]
 fn agentview_looks_at_the_workspace() {
-    for class in [ProblemClass::Floor, ProblemClass::Tabletop, ProblemClass::LivingRoomTabletop, ProblemClass::StudyTabletop] {
+    for class in
+        [ProblemClass::Floor, ProblemClass::Tabletop, ProblemClass::LivingRoomTabletop, ProblemClass::StudyTabletop]
+    {
         let cam = agentview_camera(class, 128);
         let look = cam.pose.axis(2).map(|x| -x);
         assert!(look[0] < -0.3 && look[2] < -0.3, "{class:?}: looks along {look:?}");
@@ -253,5 +270,9 @@ fn throughput_physics_only() {
         env.step(a).unwrap();
     }
     let s = start.elapsed().as_secs_f64();
-    println!("throughput: {:.0} control steps/s ({:.0} physics steps/s), physics only, libero_spatial 0, wall clock", 100.0 / s, 2500.0 / s);
+    println!(
+        "throughput: {:.0} control steps/s ({:.0} physics steps/s), physics only, libero_spatial 0, wall clock",
+        100.0 / s,
+        2500.0 / s
+    );
 }

@@ -8,9 +8,9 @@ use speci::sim::expert::{grasp_for, plan, run_episode, ExpertConfig, NoiseConfig
 use speci::sim::interface::home_ee_pose;
 use speci::sim::predicates::WorldState;
 use speci::sim::primitives::{Motion, Observed, PrimitiveKind};
-use speci::util::rng::SplitMix64;
 use speci::sim::scene::Scene;
 use speci::sim::suites::{LiberoFiles, SuiteId, Task};
+use speci::util::rng::SplitMix64;
 
 fn files() -> LiberoFiles {
     LiberoFiles::locate().unwrap_or_else(|e| panic!("{e}\n(run `make setup`)"))
@@ -39,7 +39,9 @@ fn plan_of(suite: SuiteId, index: usize) -> (Vec<Skill>, Vec<Vec<PrimitiveKind>>
     let mut rng = SplitMix64::new(1);
     let mut kinds = Vec::new();
     for skill in &skills {
-        let motions = skill.plan_motions(&ctx, &obs, &mut rng, NoiseConfig::default(), 0.8).unwrap_or_else(|e| panic!("{suite} {index}: {e}"));
+        let motions = skill
+            .plan_motions(&ctx, &obs, &mut rng, NoiseConfig::default(), 0.8)
+            .unwrap_or_else(|e| panic!("{suite} {index}: {e}"));
         let got: Vec<PrimitiveKind> = motions.iter().map(Motion::kind).collect();
         assert_eq!(got, skill.kinds(&ctx), "{suite} {index}: {skill:?}");
         kinds.push(got);
@@ -57,23 +59,41 @@ fn s(x: &str) -> String {
 #[test]
 fn in_a_container_is_a_pick_and_place() {
     let (skills, kinds) = plan_of(SuiteId::LiberoObject, 0);
-    assert_eq!(skills, [Skill::PickPlace { object: s("alphabet_soup_1"), target: PlaceTarget::InRegion(s("basket_1_contain_region")) }]);
+    assert_eq!(
+        skills,
+        [Skill::PickPlace {
+            object: s("alphabet_soup_1"),
+            target: PlaceTarget::InRegion(s("basket_1_contain_region"))
+        }]
+    );
     assert_eq!(kinds, [PICK_PLACE.to_vec()]);
 }
 
 #[test]
 fn on_a_body_and_on_a_region_are_picks_and_places() {
     let (skills, _) = plan_of(SuiteId::LiberoGoal, 6);
-    assert_eq!(skills, [Skill::PickPlace { object: s("cream_cheese_1"), target: PlaceTarget::OnBody(s("akita_black_bowl_1")) }]);
+    assert_eq!(
+        skills,
+        [Skill::PickPlace { object: s("cream_cheese_1"), target: PlaceTarget::OnBody(s("akita_black_bowl_1")) }]
+    );
     let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 1);
-    assert_eq!(skills, [Skill::PickPlace { object: s("akita_black_bowl_1"), target: PlaceTarget::OnRegion(s("flat_stove_1_cook_region")) }]);
+    assert_eq!(
+        skills,
+        [Skill::PickPlace {
+            object: s("akita_black_bowl_1"),
+            target: PlaceTarget::OnRegion(s("flat_stove_1_cook_region"))
+        }]
+    );
     assert_eq!(kinds, [PICK_PLACE.to_vec()]);
 }
 
 #[test]
 fn a_plate_too_wide_to_pinch_is_pushed() {
     let (skills, kinds) = plan_of(SuiteId::LiberoGoal, 5);
-    assert_eq!(skills, [Skill::PushTo { object: s("plate_1"), target: PlaceTarget::OnRegion(s("main_table_stove_front_region")) }]);
+    assert_eq!(
+        skills,
+        [Skill::PushTo { object: s("plate_1"), target: PlaceTarget::OnRegion(s("main_table_stove_front_region")) }]
+    );
     assert_eq!(kinds, [vec![Reach, Descend, Push, Retreat]]);
 }
 
@@ -95,7 +115,10 @@ fn in_a_closed_drawer_opens_it_first_moving_a_blocked_bowl_aside() {
     let scene = Scene::for_task(&t).unwrap();
     let ctx = PlanContext { task: &t, scene: &scene };
     let open = Skill::OpenDrawer { region: s("wooden_cabinet_1_top_region") };
-    let put = Skill::PickPlace { object: s("akita_black_bowl_1"), target: PlaceTarget::InRegion(s("wooden_cabinet_1_top_region")) };
+    let put = Skill::PickPlace {
+        object: s("akita_black_bowl_1"),
+        target: PlaceTarget::InRegion(s("wooden_cabinet_1_top_region")),
+    };
     let (mut staged, mut direct) = (Vec::new(), Vec::new());
     for seed in 0..12 {
         let world = scene.world_state(&scene.sample_layout(seed).unwrap(), 0.001);
@@ -112,13 +135,19 @@ fn in_a_closed_drawer_opens_it_first_moving_a_blocked_bowl_aside() {
                 let moved = (xy[0] - bowl[0]).hypot(xy[1] - bowl[1]);
                 assert!((0.09..=0.26).contains(&moved), "seed {seed}: staged {moved} m away");
                 let ws = &scene.workspace;
-                assert!((0..2).all(|i| (xy[i] - ws.offset[i]).abs() < ws.size[i] / 2.0 - 0.1), "seed {seed}: {xy:?} off the table");
+                assert!(
+                    (0..2).all(|i| (xy[i] - ws.offset[i]).abs() < ws.size[i] / 2.0 - 0.1),
+                    "seed {seed}: {xy:?} off the table"
+                );
                 staged.push(seed);
             }
             other => panic!("seed {seed}: unexpected plan {other:?}"),
         }
     }
-    assert!(!staged.is_empty() && !direct.is_empty(), "staged {staged:?}, direct {direct:?}: expected layouts of both kinds");
+    assert!(
+        !staged.is_empty() && !direct.is_empty(),
+        "staged {staged:?}, direct {direct:?}: expected layouts of both kinds"
+    );
     let mut env = RapierEnv::new(EnvConfig::default(), None);
     let demo = run_episode(&mut env, &t, staged[0], ExpertConfig::default(), |_, _, _| {}).unwrap();
     assert!(demo.success, "seed {}: {:?}", staged[0], demo.failure);
@@ -131,7 +160,10 @@ fn close_comes_after_putting_things_in() {
     assert_eq!(
         skills,
         [
-            Skill::PickPlace { object: s("akita_black_bowl_1"), target: PlaceTarget::InRegion(s("white_cabinet_1_bottom_region")) },
+            Skill::PickPlace {
+                object: s("akita_black_bowl_1"),
+                target: PlaceTarget::InRegion(s("white_cabinet_1_bottom_region"))
+            },
             Skill::CloseDrawer { region: s("white_cabinet_1_bottom_region") },
         ]
     );
@@ -140,7 +172,10 @@ fn close_comes_after_putting_things_in() {
     assert_eq!(
         skills,
         [
-            Skill::PickPlace { object: s("white_yellow_mug_1"), target: PlaceTarget::InRegion(s("microwave_1_heating_region")) },
+            Skill::PickPlace {
+                object: s("white_yellow_mug_1"),
+                target: PlaceTarget::InRegion(s("microwave_1_heating_region"))
+            },
             Skill::Insert { object: s("white_yellow_mug_1"), region: s("microwave_1_heating_region") },
             Skill::CloseDoor { body: s("microwave_1") },
         ]
@@ -206,7 +241,11 @@ fn grasps_fit_the_fingers() {
                     continue;
                 };
                 let b = &world.bodies[name];
-                assert!(g.point[2] > b.pose.pos[2] && g.point[2] < b.pose.pos[2] + b.local_max[2], "{name}: grasp height {:?}", g.point);
+                assert!(
+                    g.point[2] > b.pose.pos[2] && g.point[2] < b.pose.pos[2] + b.local_max[2],
+                    "{name}: grasp height {:?}",
+                    g.point
+                );
                 let n = g.finger_axis[0].hypot(g.finger_axis[1]);
                 assert!((n - 1.0).abs() < 1e-9);
             }
@@ -236,7 +275,8 @@ fn experts_solve_a_sample_of_tasks_in_physics() {
     let mut failed = Vec::new();
     for (suite, index) in sample {
         let t = task(suite, index);
-        let demo = run_episode(&mut env, &t, 0, ExpertConfig::default(), |_, _, _| {}).unwrap_or_else(|e| panic!("{suite} {index}: {e}"));
+        let demo = run_episode(&mut env, &t, 0, ExpertConfig::default(), |_, _, _| {})
+            .unwrap_or_else(|e| panic!("{suite} {index}: {e}"));
         println!("{suite} {index}: success {} in {} steps", demo.success, demo.steps);
         if !demo.success {
             failed.push(format!("{suite} {index}: {:?}", demo.failure));
@@ -272,7 +312,10 @@ fn noise_free_demos_repeat_and_stay_in_the_action_box() {
     let b = run_episode(&mut env, &t, 0, config, |_, _, _| {}).unwrap();
     assert_eq!(a, b);
     assert!(a.success, "{:?}", a.failure);
-    assert!(a.actions.iter().all(|x| x.iter().all(|v| v.abs() <= 1.0 + 1e-12)), "actions stay in [-1, 1] without noise");
+    assert!(
+        a.actions.iter().all(|x| x.iter().all(|v| v.abs() <= 1.0 + 1e-12)),
+        "actions stay in [-1, 1] without noise"
+    );
 }
 
 /// Drives an expert against a world that never changes (no physics) until it gives up; the

@@ -17,12 +17,12 @@
 #![cfg(feature = "mujoco")]
 
 use speci::sim::bddl::Problem;
+use speci::sim::env::{Env, EnvConfig, EnvError, RapierEnv, VecEnv};
 use speci::sim::interface::{home_ee_pose, ACTION_DIM, CONTROL_HZ, MAX_DELTA_POS, MAX_DELTA_ROT};
 use speci::sim::mjcf::{self, gripper_prims, scene_mjcf, GRIPPER, TIMESTEP};
-use speci::sim::env::{Env, EnvConfig, EnvError, RapierEnv, VecEnv};
 use speci::sim::mujoco_backend::{axis_angle_of, control_steps_per_second, MujocoEnv, MujocoWorld, SUBSTEPS};
-use speci::sim::render::{RenderOptions, Renderer};
 use speci::sim::predicates::{Pose, Vec3};
+use speci::sim::render::{RenderOptions, Renderer};
 use speci::sim::scene::{compose, Layout, Primitive, Scene, VisualPrim};
 use speci::sim::suites::{LiberoFiles, SuiteId, Task};
 use std::path::PathBuf;
@@ -47,7 +47,8 @@ fn custom_task(regions: &str, fixtures: &str, objects: &str, init: &str, goal: &
           (:init {init}) (:goal (And {goal})))"
     );
     let problem = Problem::parse(&text, "test.bddl").unwrap_or_else(|e| panic!("{e}"));
-    Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, PathBuf::from("test.bddl")).unwrap_or_else(|e| panic!("{e}"))
+    Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, PathBuf::from("test.bddl"))
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// One milk carton (5.3 x 5.3 x 13.1 cm box) at the table centre.
@@ -106,7 +107,9 @@ fn same_pose(a: &Pose, b: &Pose, tol: f64) -> bool {
 fn same_shape(a: &Primitive, b: &Primitive) -> bool {
     match (a, b) {
         (Primitive::Box { half: x }, Primitive::Box { half: y }) => dist(*x, *y) < 1e-8,
-        (Primitive::Cylinder { radius: r, half_height: h }, Primitive::Cylinder { radius: s, half_height: k }) => (r - s).abs() < 1e-8 && (h - k).abs() < 1e-8,
+        (Primitive::Cylinder { radius: r, half_height: h }, Primitive::Cylinder { radius: s, half_height: k }) => {
+            (r - s).abs() < 1e-8 && (h - k).abs() < 1e-8
+        }
         _ => false,
     }
 }
@@ -153,7 +156,12 @@ fn every_task_exports_deterministically_and_compiles() {
         let got = env.visual_prims();
         assert_eq!(got.len(), expected.len(), "{label}: geom count");
         for e in &expected {
-            let found = got.iter().any(|g| g.body == e.body && same_shape(&g.primitive, &e.primitive) && g.colour == e.colour && same_pose(&g.pose, &e.pose, 1e-6));
+            let found = got.iter().any(|g| {
+                g.body == e.body
+                    && same_shape(&g.primitive, &e.primitive)
+                    && g.colour == e.colour
+                    && same_pose(&g.pose, &e.pose, 1e-6)
+            });
             assert!(found, "{label}: no MuJoCo geom for {e:?}");
         }
 
@@ -194,8 +202,15 @@ fn cameras_and_observation_follow_the_interface() {
     let home = home_ee_pose(&scene.workspace);
     assert!(dist([obs.ee_states[0], obs.ee_states[1], obs.ee_states[2]], home.pos) < 1e-9);
     // Home points straight down: half a turn about x.
-    assert!(dist([obs.ee_states[3], obs.ee_states[4], obs.ee_states[5]], [std::f64::consts::PI, 0.0, 0.0]) < 1e-9, "{:?}", obs.ee_states);
-    assert!((obs.gripper_states[0] - GRIPPER.finger_travel).abs() < 1e-9 && (obs.gripper_states[1] + GRIPPER.finger_travel).abs() < 1e-9);
+    assert!(
+        dist([obs.ee_states[3], obs.ee_states[4], obs.ee_states[5]], [std::f64::consts::PI, 0.0, 0.0]) < 1e-9,
+        "{:?}",
+        obs.ee_states
+    );
+    assert!(
+        (obs.gripper_states[0] - GRIPPER.finger_travel).abs() < 1e-9
+            && (obs.gripper_states[1] + GRIPPER.finger_travel).abs() < 1e-9
+    );
     // A small turn either way about z keeps the axis-angle continuous (no sign flip).
     let mut last = obs.ee_states;
     for yaw in [0.2, -0.2, -0.2, 0.2] {
@@ -227,7 +242,10 @@ fn drop_box_in_mujoco(scene: &Scene, layout: &Layout) -> (f64, f64, f64) {
         env.step(&zero_action(-1.0)).unwrap();
     }
     let pose = env.world_state().bodies["milk_1"].pose;
-    let tilt = (0..3).flat_map(|i| (0..3).map(move |j| (i, j))).map(|(i, j)| (pose.rot[i][j] - if i == j { 1.0 } else { 0.0 }).abs()).fold(0.0, f64::max);
+    let tilt = (0..3)
+        .flat_map(|i| (0..3).map(move |j| (i, j)))
+        .map(|(i, j)| (pose.rot[i][j] - if i == j { 1.0 } else { 0.0 }).abs())
+        .fold(0.0, f64::max);
     (pose.pos[2], tilt, (pose.pos[2] - last).abs() * CONTROL_HZ)
 }
 
@@ -326,9 +344,15 @@ fn pushed_drawer_slides_along_its_joint_and_stops_at_the_limit() {
     let mass = model.body_mass()[drawer];
     let yield_bound = GRIPPER.palm_force * 0.05 * 0.95 * 0.02 * 0.02 / mass;
     let settled = &pushing[pushing.len() - 10..];
-    println!("drawer: q {q0:.4} -> {:.5} while pushed with {} N (limit {upper}, peak {peak:.5}, bound {yield_bound:.5})", settled[9], GRIPPER.palm_force);
+    println!(
+        "drawer: q {q0:.4} -> {:.5} while pushed with {} N (limit {upper}, peak {peak:.5}, bound {yield_bound:.5})",
+        settled[9], GRIPPER.palm_force
+    );
     for &q in settled {
-        assert!(q > upper - 0.0005 && q < upper + yield_bound + 0.0005, "pushed drawer at {q}, limit {upper}, yield bound {yield_bound}");
+        assert!(
+            q > upper - 0.0005 && q < upper + yield_bound + 0.0005,
+            "pushed drawer at {q}, limit {upper}, yield bound {yield_bound}"
+        );
     }
     // Released, it stays at the stop (within 0.5 mm) and the goal `Close` holds.
     let back = at([0.0033, -0.0762 + upper - 0.05, poke_z]);
@@ -339,7 +363,10 @@ fn pushed_drawer_slides_along_its_joint_and_stops_at_the_limit() {
     assert!(w.satisfies(&scene.task.goal).unwrap(), "the drawer is not Close at q = {q}");
     // The drawer's region moved along the joint only: same x and height in the cabinet frame.
     let local = cabinet.to_local(w.sites["wooden_cabinet_1_top_region"].pose.pos);
-    assert!((local[0] - 0.0033).abs() < 1e-6 && (local[2] - region_z).abs() < 1e-6 && (local[1] - 0.0113 - q).abs() < 1e-6, "{local:?}");
+    assert!(
+        (local[0] - 0.0033).abs() < 1e-6 && (local[2] - region_z).abs() < 1e-6 && (local[1] - 0.0113 - q).abs() < 1e-6,
+        "{local:?}"
+    );
 }
 
 #[test]
@@ -373,7 +400,12 @@ fn scripted_grasp_lifts_the_box() {
     let w = env.world_state();
     let box_pos = w.bodies["milk_1"].pose.pos;
     let ee = env.ee_pose().pos;
-    println!("grasp: box lifted {:.4} m, offset to the grasp point {:.4} m, drift over 2 s hold {:.2} mm", box_pos[2] - milk[2], dist([ee[0], ee[1], ee[2] - grip_depth], box_pos), dist(box_pos, before_hold) * 1e3);
+    println!(
+        "grasp: box lifted {:.4} m, offset to the grasp point {:.4} m, drift over 2 s hold {:.2} mm",
+        box_pos[2] - milk[2],
+        dist([ee[0], ee[1], ee[2] - grip_depth], box_pos),
+        dist(box_pos, before_hold) * 1e3
+    );
     assert!(box_pos[2] - milk[2] > 0.18, "the box rose only {:.3} m", box_pos[2] - milk[2]);
     assert!(dist([ee[0], ee[1], ee[2] - grip_depth], box_pos) < 0.02, "the box slipped in the fingers");
     assert!(dist(box_pos, before_hold) < 0.003, "the box drifts while held");
@@ -425,7 +457,11 @@ fn prints_control_steps_per_second_on_a_real_task() {
     let files = LiberoFiles::locate().unwrap();
     let task = files.load_task(SuiteId::Libero10, 0).unwrap();
     let (wall, cpu) = measure(&task, 100);
-    println!("MuJoCo {}: {wall:.0} control steps/s wall, {} per CPU-second ({SUBSTEPS} physics steps each), no cameras", task.name, per_cpu(cpu));
+    println!(
+        "MuJoCo {}: {wall:.0} control steps/s wall, {} per CPU-second ({SUBSTEPS} physics steps each), no cameras",
+        task.name,
+        per_cpu(cpu)
+    );
     assert!(wall.is_finite() && wall > 0.0);
 }
 
@@ -467,19 +503,34 @@ fn env_observes_like_the_rapier_env_and_checks_actions_the_same_way() {
     // Both cameras are drawn, and see the same scene: most pixels agree.
     for (a, b) in [(&om.agentview_rgb, &or.agentview_rgb), (&om.eye_in_hand_rgb, &or.eye_in_hand_rgb)] {
         assert_eq!((a.height, a.width, b.height, b.width), (32, 32, 32, 32));
-        let same = a.rgb.chunks(3).zip(b.rgb.chunks(3)).filter(|(p, q)| p.iter().zip(q.iter()).all(|(x, y)| x.abs_diff(*y) <= 8)).count();
+        let same = a
+            .rgb
+            .chunks(3)
+            .zip(b.rgb.chunks(3))
+            .filter(|(p, q)| p.iter().zip(q.iter()).all(|(x, y)| x.abs_diff(*y) <= 8))
+            .count();
         assert!(same as f64 > 0.9 * 32.0 * 32.0, "only {same} of 1024 pixels agree");
     }
     assert!(om.agentview_rgb.rgb.iter().any(|&v| v != om.agentview_rgb.rgb[0]), "a blank agentview image");
     // The same errors as the Rapier env, before anything moves.
     assert_eq!(m.step(&[0.0; 6]).unwrap_err(), EnvError::ActionLength { got: 6 });
-    assert!(matches!(m.step(&[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]), Err(EnvError::ActionNotFinite { index: 2, .. })));
-    assert!(matches!(m.step(&[0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0]), Err(EnvError::ActionNotFinite { index: 3, .. })));
+    assert!(matches!(
+        m.step(&[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]),
+        Err(EnvError::ActionNotFinite { index: 2, .. })
+    ));
+    assert!(matches!(
+        m.step(&[0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0]),
+        Err(EnvError::ActionNotFinite { index: 3, .. })
+    ));
     assert_eq!(m.episode_steps(), 0);
     // `done` (timed out, not successful) at the horizon, as in Rapier.
     for k in 0..4 {
         let (a, b) = (m.step(&wiggle(k)).unwrap(), r.step(&wiggle(k)).unwrap());
-        assert_eq!((a.done, a.success, a.info.step, a.info.timed_out), (b.done, b.success, b.info.step, b.info.timed_out), "step {k}");
+        assert_eq!(
+            (a.done, a.success, a.info.step, a.info.timed_out),
+            (b.done, b.success, b.info.step, b.info.timed_out),
+            "step {k}"
+        );
         assert!(a.info.ik_error < 0.01 && a.info.attached.is_none(), "{:?}", a.info);
     }
     // The attach-on-grasp rule is Rapier's only.
@@ -513,7 +564,9 @@ fn env_same_task_seed_and_actions_give_bit_identical_observations() {
     assert!(a == episode(&mut fresh, 3), "a new env differs");
     assert!(a != episode(&mut fresh, 4), "another seed gives the same episode");
     // In lockstep, each member of a VecEnv gives what it gives alone.
-    let mut batch = VecEnv::new((0..2).map(|_| MujocoEnv::for_task(&other, 0).unwrap().with_renderer(config, renderer())).collect());
+    let mut batch = VecEnv::new(
+        (0..2).map(|_| MujocoEnv::for_task(&other, 0).unwrap().with_renderer(config, renderer())).collect(),
+    );
     let first = batch.reset(&[task.clone(), task.clone()], &[3, 4]).unwrap();
     assert!(first[0].as_ref().unwrap() == &a[0]);
     for k in 0..12 {

@@ -6,9 +6,9 @@
 use speci::sim::bddl::PredicateKind;
 use speci::sim::env::{Env, EnvConfig, RapierEnv};
 use speci::sim::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
+use speci::sim::math::{mat_mul, rotation_exp, rotation_log, transpose};
 use speci::sim::physics::{PhysicsConfig, SimWorld};
 use speci::sim::predicates::{Pose, Vec3};
-use speci::sim::math::{mat_mul, rotation_exp, rotation_log, transpose};
 use speci::sim::robot::{Gripper, GripperConfig};
 use speci::sim::scene::{model_for, Layout, PlacedBody, Scene};
 use speci::sim::suites::{LiberoFiles, SuiteId, Task};
@@ -34,11 +34,20 @@ struct Rig {
 }
 
 impl Rig {
-    fn new(task: &Task, bodies: &[(&str, &str, Pose)], joints: &[(&str, f64)], start: Vec3, config: GripperConfig) -> Rig {
+    fn new(
+        task: &Task,
+        bodies: &[(&str, &str, Pose)],
+        joints: &[(&str, f64)],
+        start: Vec3,
+        config: GripperConfig,
+    ) -> Rig {
         let mut scene = Scene::for_task(task).unwrap();
         scene.models = bodies.iter().map(|(n, c, _)| (n.to_string(), model_for(c).unwrap())).collect();
         let layout = Layout {
-            bodies: bodies.iter().map(|(n, _, p)| (n.to_string(), PlacedBody { name: n.to_string(), pose: *p, support: String::new() })).collect(),
+            bodies: bodies
+                .iter()
+                .map(|(n, _, p)| (n.to_string(), PlacedBody { name: n.to_string(), pose: *p, support: String::new() }))
+                .collect(),
             joints: joints.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
         };
         let mut world = SimWorld::build(&scene, &layout, PhysicsConfig::default()).unwrap();
@@ -148,7 +157,13 @@ fn every_task_settles_where_it_was_placed() {
                 assert!(d < 0.005, "{suite} {}: joint {key} moved {d:.4} while settling", t.index);
             }
             println!("settle {suite} {:>2}: largest drift {:.2} mm ({})", t.index, task_worst.0 * 1e3, task_worst.1);
-            assert!(task_worst.0 < 0.01, "{suite} {}: {} moved {:.1} mm in 1 s of no-op", t.index, task_worst.1, task_worst.0 * 1e3);
+            assert!(
+                task_worst.0 < 0.01,
+                "{suite} {}: {} moved {:.1} mm in 1 s of no-op",
+                t.index,
+                task_worst.1,
+                task_worst.0 * 1e3
+            );
             // The init predicates still hold on the settled physics state.
             let state = env.world_state().unwrap();
             for atom in &t.init {
@@ -201,7 +216,13 @@ fn pushes_a_plate_flat_along_the_table() {
     // to pinch, so LIBERO's plate task (libero_goal 5) pushes it.
     let t = task(SuiteId::LiberoGoal, 5);
     let surface = Scene::for_task(&t).unwrap().workspace.offset[2];
-    let mut rig = Rig::new(&t, &[("plate_1", "plate", Pose::at([0.0, 0.0, surface]))], &[], [-0.12, 0.0, surface + 0.1], GripperConfig::default());
+    let mut rig = Rig::new(
+        &t,
+        &[("plate_1", "plate", Pose::at([0.0, 0.0, surface]))],
+        &[],
+        [-0.12, 0.0, surface + 0.1],
+        GripperConfig::default(),
+    );
     rig.drive([-0.12, 0.0, surface + 0.02], 1.0, 0.0, 15);
     rig.drive([0.05, 0.0, surface + 0.02], 1.0, 0.0, 25);
     let p = rig.pos("plate_1");
@@ -217,15 +238,29 @@ fn drawer_opens_and_closes_by_its_handle() {
     let surface = Scene::for_task(&t).unwrap().workspace.offset[2];
     let cab = "wooden_cabinet_1";
     let key = "wooden_cabinet_1/middle_level";
-    let mut rig = Rig::new(&t, &[(cab, "wooden_cabinet", Pose::at([0.0, 0.0, surface]))], &[("wooden_cabinet_1/top_level", 0.0025), (key, 0.0025), ("wooden_cabinet_1/bottom_level", 0.0025)], [0.0, -0.2, surface + 0.3], GripperConfig::default());
+    let mut rig = Rig::new(
+        &t,
+        &[(cab, "wooden_cabinet", Pose::at([0.0, 0.0, surface]))],
+        &[("wooden_cabinet_1/top_level", 0.0025), (key, 0.0025), ("wooden_cabinet_1/bottom_level", 0.0025)],
+        [0.0, -0.2, surface + 0.3],
+        GripperConfig::default(),
+    );
     assert!((rig.joint(key) - 0.0025).abs() < 1e-4);
     // The handle: 8 cm wide, 1.6 cm deep, 1.2 cm tall at y = -0.085, z = 0.1169, 3 mm in
     // front of the drawer's face. The hand turns horizontal (approach +y, fingers vertical)
     // and pinches it top and bottom, so opening the fingers does not push the drawer back.
     let handle = [0.0033, -0.085, surface + 0.1169];
     let state = |r: &Rig| r.world.world_state(&r.scene);
-    let goal_open = speci::sim::bddl::Atom { kind: PredicateKind::Open, args: vec!["wooden_cabinet_1_middle_region".into()], pos: Default::default() };
-    let goal_close = speci::sim::bddl::Atom { kind: PredicateKind::Close, args: vec!["wooden_cabinet_1_middle_region".into()], pos: Default::default() };
+    let goal_open = speci::sim::bddl::Atom {
+        kind: PredicateKind::Open,
+        args: vec!["wooden_cabinet_1_middle_region".into()],
+        pos: Default::default(),
+    };
+    let goal_close = speci::sim::bddl::Atom {
+        kind: PredicateKind::Close,
+        args: vec!["wooden_cabinet_1_middle_region".into()],
+        pos: Default::default(),
+    };
     assert!(state(&rig).holds(&goal_close).unwrap());
     let front = [handle[0], handle[1] - 0.08, handle[2]];
     // Turned far enough out that the 18 cm palm, along world y while pointing down, clears
@@ -264,7 +299,13 @@ fn microwave_door_opens_and_closes() {
     let surface = Scene::for_task(&t).unwrap().workspace.offset[2];
     let mw = "microwave_1";
     let key = "microwave_1/microjoint";
-    let mut rig = Rig::new(&t, &[(mw, "microwave", Pose::at([0.0, 0.0, surface]))], &[(key, -0.0025)], [0.2, -0.3, surface + 0.3], GripperConfig::default());
+    let mut rig = Rig::new(
+        &t,
+        &[(mw, "microwave", Pose::at([0.0, 0.0, surface]))],
+        &[(key, -0.0025)],
+        [0.2, -0.3, surface + 0.3],
+        GripperConfig::default(),
+    );
     let open = speci::sim::bddl::Atom { kind: PredicateKind::Open, args: vec![mw.into()], pos: Default::default() };
     let close = speci::sim::bddl::Atom { kind: PredicateKind::Close, args: vec![mw.into()], pos: Default::default() };
     assert!(rig.world.world_state(&rig.scene).holds(&close).unwrap());
@@ -292,7 +333,8 @@ fn microwave_door_opens_and_closes() {
     // closed fingers (1.2 cm either side of the TCP) end on the closed door's face (y = -0.112).
     let p = rig.gripper.ee_pose().pos;
     rig.drive([p[0], p[1], z + 0.15], 1.0, 0.0, 6);
-    let outer = |a: f64, rr: f64| [hinge[0] + rr * a.cos() + 0.04 * a.sin(), hinge[1] + rr * a.sin() - 0.04 * a.cos(), z];
+    let outer =
+        |a: f64, rr: f64| [hinge[0] + rr * a.cos() + 0.04 * a.sin(), hinge[1] + rr * a.sin() - 0.04 * a.cos(), z];
     let start = outer(a0 + opened - 0.1, r - 0.03);
     rig.drive([start[0], start[1], z + 0.15], 1.0, 0.0, 10);
     rig.drive(start, 1.0, 0.0, 8);
@@ -311,9 +353,23 @@ fn stove_knob_turns_on_by_twisting_its_grip() {
     let t = task(SuiteId::LiberoGoal, 7);
     let surface = Scene::for_task(&t).unwrap().workspace.offset[2];
     let key = "flat_stove_1/button";
-    let mut rig = Rig::new(&t, &[("flat_stove_1", "flat_stove", Pose::at([0.0, 0.0, surface]))], &[(key, -0.0025)], [0.0, 0.0, surface + 0.2], GripperConfig::default());
-    let on = speci::sim::bddl::Atom { kind: PredicateKind::TurnOn, args: vec!["flat_stove_1".into()], pos: Default::default() };
-    let off = speci::sim::bddl::Atom { kind: PredicateKind::TurnOff, args: vec!["flat_stove_1".into()], pos: Default::default() };
+    let mut rig = Rig::new(
+        &t,
+        &[("flat_stove_1", "flat_stove", Pose::at([0.0, 0.0, surface]))],
+        &[(key, -0.0025)],
+        [0.0, 0.0, surface + 0.2],
+        GripperConfig::default(),
+    );
+    let on = speci::sim::bddl::Atom {
+        kind: PredicateKind::TurnOn,
+        args: vec!["flat_stove_1".into()],
+        pos: Default::default(),
+    };
+    let off = speci::sim::bddl::Atom {
+        kind: PredicateKind::TurnOff,
+        args: vec!["flat_stove_1".into()],
+        pos: Default::default(),
+    };
     assert!(rig.world.world_state(&rig.scene).holds(&off).unwrap());
     // The grip bar (1.2 cm x 6 cm x 1.6 cm) runs along y; turn the hand 90 degrees so the
     // fingers close across it, pinch, and twist by +1 rad (positive = on).
@@ -321,7 +377,18 @@ fn stove_knob_turns_on_by_twisting_its_grip() {
     rig.drive([0.0, 0.0, grip_z + 0.08], -1.0, 0.0, 8);
     for _ in 0..4 {
         let p = rig.gripper.ee_pose().pos;
-        rig.gripper.control_step(&mut rig.world, &[0.0, 0.0, ((grip_z + 0.08 - p[2]) / MAX_DELTA_POS).clamp(-1.0, 1.0), 0.0, 0.0, std::f64::consts::FRAC_PI_2 / 4.0 / 0.5, -1.0]);
+        rig.gripper.control_step(
+            &mut rig.world,
+            &[
+                0.0,
+                0.0,
+                ((grip_z + 0.08 - p[2]) / MAX_DELTA_POS).clamp(-1.0, 1.0),
+                0.0,
+                0.0,
+                std::f64::consts::FRAC_PI_2 / 4.0 / 0.5,
+                -1.0,
+            ],
+        );
     }
     rig.drive([0.0, 0.0, grip_z], -1.0, 0.0, 10);
     rig.drive([0.0, 0.0, grip_z], 1.0, 0.0, 10);

@@ -7,7 +7,10 @@
 
 use proptest::prelude::*;
 use speci::report::contact_sheet::compose_sheet;
-use speci::sim::cameras::{agentview, eye_in_hand, gripper_prims, initial_prims, inside_gripper, quat_to_mat, EYE_IN_HAND_OFFSET, MAX_FINGER_OPENING};
+use speci::sim::cameras::{
+    agentview, eye_in_hand, gripper_prims, initial_prims, inside_gripper, quat_to_mat, EYE_IN_HAND_OFFSET,
+    MAX_FINGER_OPENING,
+};
 use speci::sim::interface::{home_ee_pose, CameraSpec, FrameRenderer, Image};
 use speci::sim::predicates::{Mat3, Pose, Vec3, IDENTITY};
 use speci::sim::render::{bench, look_at, write_png, RenderError, RenderOptions, Renderer};
@@ -26,7 +29,12 @@ fn boxed(body: &str, pos: Vec3, rot: Mat3, half: Vec3, colour: Rgb) -> VisualPri
 }
 
 fn cylinder(body: &str, pos: Vec3, rot: Mat3, radius: f64, half_height: f64, colour: Rgb) -> VisualPrim {
-    VisualPrim { body: body.into(), primitive: Primitive::Cylinder { radius, half_height }, pose: Pose { pos, rot }, colour }
+    VisualPrim {
+        body: body.into(),
+        primitive: Primitive::Cylinder { radius, half_height },
+        pose: Pose { pos, rot },
+        colour,
+    }
 }
 
 /// A camera at the origin looking along world -z (identity rotation), square.
@@ -210,13 +218,20 @@ fn shadows_darken_what_is_under_a_lifted_box_only_when_asked() {
         boxed("ground", [0.0, 0.0, -0.05], IDENTITY, [1.0, 1.0, 0.05], [200, 200, 200]),
         boxed("lid", [0.0, 0.0, 0.5], IDENTITY, [0.1, 0.1, 0.01], RED),
     ];
-    let render = |shadows| Renderer::new(RenderOptions { light_dir: light, shadows, ..RenderOptions::default() }).unwrap().try_render(&prims, &cam).unwrap();
+    let render = |shadows| {
+        Renderer::new(RenderOptions { light_dir: light, shadows, ..RenderOptions::default() })
+            .unwrap()
+            .try_render(&prims, &cam)
+            .unwrap()
+    };
     let (plain, shadowed) = (render(false), render(true));
     let mut r = renderer();
     r.try_render(&prims, &cam).unwrap();
     let seg = r.last_segmentation();
     // Ground pixels under the lid (|x|, |y| < 0.1 at z = 0) are darker with shadows only.
-    let darker: usize = (0..64 * 64).filter(|&k| seg[k] == Some(0) && pixel(&shadowed, k % 64, k / 64) != pixel(&plain, k % 64, k / 64)).count();
+    let darker: usize = (0..64 * 64)
+        .filter(|&k| seg[k] == Some(0) && pixel(&shadowed, k % 64, k / 64) != pixel(&plain, k % 64, k / 64))
+        .count();
     assert!(darker > 10, "{darker} shadowed ground pixels");
     let dark_value = (200.0 * RenderOptions::default().ambient).round() as u8;
     for k in (0..64 * 64).filter(|&k| seg[k] == Some(0)) {
@@ -333,7 +348,9 @@ fn reference_hit(p: &VisualPrim, o: Vec3, d: Vec3, grow: f64, radius_scale: f64)
     let ld = to_local(d);
     let (half, radius) = match p.primitive {
         Primitive::Box { half } => (half.map(|h| h + grow), None),
-        Primitive::Cylinder { radius, half_height } => ([f64::INFINITY, f64::INFINITY, half_height + grow], Some(radius * radius_scale)),
+        Primitive::Cylinder { radius, half_height } => {
+            ([f64::INFINITY, f64::INFINITY, half_height + grow], Some(radius * radius_scale))
+        }
     };
     let (mut near, mut far) = (0.0f64, f64::INFINITY);
     for a in 0..3 {

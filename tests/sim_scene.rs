@@ -87,7 +87,10 @@ fn check_layout(scene: &Scene, layout: &speci::sim::scene::Layout, label: &str) 
         let Some(region) = task.region(&atom.args[1]).filter(|r| r.target == scene.workspace.name) else { continue };
         let p = layout.bodies[&atom.args[0]].pose.pos;
         let (x, y) = (p[0] - scene.workspace.offset[0], p[1] - scene.workspace.offset[1]);
-        let inside = region.ranges.iter().any(|r| r.x_min - 1e-9 <= x && x <= r.x_max + 1e-9 && r.y_min - 1e-9 <= y && y <= r.y_max + 1e-9);
+        let inside = region
+            .ranges
+            .iter()
+            .any(|r| r.x_min - 1e-9 <= x && x <= r.x_max + 1e-9 && r.y_min - 1e-9 <= y && y <= r.y_max + 1e-9);
         assert!(inside, "{label}: {atom} placed at ({x}, {y})");
         assert!((p[2] - scene.workspace.offset[2]).abs() < 1e-9, "{label}: {atom} not on the surface");
     }

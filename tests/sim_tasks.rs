@@ -14,62 +14,71 @@ fn files() -> LiberoFiles {
 
 fn all_tasks() -> Vec<Task> {
     let files = files();
-    SuiteId::ALL
-        .into_iter()
-        .flat_map(|s| files.load_suite(s).unwrap_or_else(|e| panic!("loading {s}: {e}")))
-        .collect()
+    SuiteId::ALL.into_iter().flat_map(|s| files.load_suite(s).unwrap_or_else(|e| panic!("loading {s}: {e}"))).collect()
 }
 
 /// reference_spec.md section 8: the model instruction of every task, in training order.
 const SPEC_INSTRUCTIONS: [(&str, [&str; 10]); 4] = [
-    ("libero_object", [
-        "pick up the alphabet soup and place it in the basket",
-        "pick up the cream cheese and place it in the basket",
-        "pick up the salad dressing and place it in the basket",
-        "pick up the bbq sauce and place it in the basket",
-        "pick up the ketchup and place it in the basket",
-        "pick up the tomato sauce and place it in the basket",
-        "pick up the butter and place it in the basket",
-        "pick up the milk and place it in the basket",
-        "pick up the chocolate pudding and place it in the basket",
-        "pick up the orange juice and place it in the basket",
-    ]),
-    ("libero_goal", [
-        "open the middle drawer of the cabinet",
-        "put the bowl on the stove",
-        "put the wine bottle on top of the cabinet",
-        "open the top drawer and put the bowl inside",
-        "put the bowl on top of the cabinet",
-        "push the plate to the front of the stove",
-        "put the cream cheese in the bowl",
-        "turn on the stove",
-        "put the bowl on the plate",
-        "put the wine bottle on the rack",
-    ]),
-    ("libero_spatial", [
-        "pick up the black bowl between the plate and the ramekin and place it on the plate",
-        "pick up the black bowl next to the ramekin and place it on the plate",
-        "pick up the black bowl from table center and place it on the plate",
-        "pick up the black bowl on the cookie box and place it on the plate",
-        "pick up the black bowl in the top drawer of the wooden cabinet and place it on the plate",
-        "pick up the black bowl on the ramekin and place it on the plate",
-        "pick up the black bowl next to the cookie box and place it on the plate",
-        "pick up the black bowl on the stove and place it on the plate",
-        "pick up the black bowl next to the plate and place it on the plate",
-        "pick up the black bowl on the wooden cabinet and place it on the plate",
-    ]),
-    ("libero_10", [
-        "put both the alphabet soup and the tomato sauce in the basket",
-        "put both the cream cheese box and the butter in the basket",
-        "turn on the stove and put the moka pot on it",
-        "put the black bowl in the bottom drawer of the cabinet and close it",
-        "put the white mug on the left plate and put the yellow and white mug on the right plate",
-        "pick up the book and place it in the back compartment of the caddy",
-        "put the white mug on the plate and put the chocolate pudding to the right of the plate",
-        "put both the alphabet soup and the cream cheese box in the basket",
-        "put both moka pots on the stove",
-        "put the yellow and white mug in the microwave and close it",
-    ]),
+    (
+        "libero_object",
+        [
+            "pick up the alphabet soup and place it in the basket",
+            "pick up the cream cheese and place it in the basket",
+            "pick up the salad dressing and place it in the basket",
+            "pick up the bbq sauce and place it in the basket",
+            "pick up the ketchup and place it in the basket",
+            "pick up the tomato sauce and place it in the basket",
+            "pick up the butter and place it in the basket",
+            "pick up the milk and place it in the basket",
+            "pick up the chocolate pudding and place it in the basket",
+            "pick up the orange juice and place it in the basket",
+        ],
+    ),
+    (
+        "libero_goal",
+        [
+            "open the middle drawer of the cabinet",
+            "put the bowl on the stove",
+            "put the wine bottle on top of the cabinet",
+            "open the top drawer and put the bowl inside",
+            "put the bowl on top of the cabinet",
+            "push the plate to the front of the stove",
+            "put the cream cheese in the bowl",
+            "turn on the stove",
+            "put the bowl on the plate",
+            "put the wine bottle on the rack",
+        ],
+    ),
+    (
+        "libero_spatial",
+        [
+            "pick up the black bowl between the plate and the ramekin and place it on the plate",
+            "pick up the black bowl next to the ramekin and place it on the plate",
+            "pick up the black bowl from table center and place it on the plate",
+            "pick up the black bowl on the cookie box and place it on the plate",
+            "pick up the black bowl in the top drawer of the wooden cabinet and place it on the plate",
+            "pick up the black bowl on the ramekin and place it on the plate",
+            "pick up the black bowl next to the cookie box and place it on the plate",
+            "pick up the black bowl on the stove and place it on the plate",
+            "pick up the black bowl next to the plate and place it on the plate",
+            "pick up the black bowl on the wooden cabinet and place it on the plate",
+        ],
+    ),
+    (
+        "libero_10",
+        [
+            "put both the alphabet soup and the tomato sauce in the basket",
+            "put both the cream cheese box and the butter in the basket",
+            "turn on the stove and put the moka pot on it",
+            "put the black bowl in the bottom drawer of the cabinet and close it",
+            "put the white mug on the left plate and put the yellow and white mug on the right plate",
+            "pick up the book and place it in the back compartment of the caddy",
+            "put the white mug on the plate and put the chocolate pudding to the right of the plate",
+            "put both the alphabet soup and the cream cheese box in the basket",
+            "put both moka pots on the stove",
+            "put the yellow and white mug in the microwave and close it",
+        ],
+    ),
 ];
 
 /// reference_spec.md section 8: the complete goal of every task.
@@ -107,12 +116,28 @@ const SPEC_GOALS: [(&str, usize, &[&str]); 40] = [
     ("libero_10", 0, &["(In alphabet_soup_1 basket_1_contain_region)", "(In tomato_sauce_1 basket_1_contain_region)"]),
     ("libero_10", 1, &["(In cream_cheese_1 basket_1_contain_region)", "(In butter_1 basket_1_contain_region)"]),
     ("libero_10", 2, &["(Turnon flat_stove_1)", "(On moka_pot_1 flat_stove_1_cook_region)"]),
-    ("libero_10", 3, &["(Close white_cabinet_1_bottom_region)", "(In akita_black_bowl_1 white_cabinet_1_bottom_region)"]),
+    (
+        "libero_10",
+        3,
+        &["(Close white_cabinet_1_bottom_region)", "(In akita_black_bowl_1 white_cabinet_1_bottom_region)"],
+    ),
     ("libero_10", 4, &["(On porcelain_mug_1 plate_1)", "(On white_yellow_mug_1 plate_2)"]),
     ("libero_10", 5, &["(In black_book_1 desk_caddy_1_back_contain_region)"]),
-    ("libero_10", 6, &["(On porcelain_mug_1 plate_1)", "(On chocolate_pudding_1 living_room_table_plate_right_region)"]),
+    (
+        "libero_10",
+        6,
+        &["(On porcelain_mug_1 plate_1)", "(On chocolate_pudding_1 living_room_table_plate_right_region)"],
+    ),
     ("libero_10", 7, &["(In alphabet_soup_1 basket_1_contain_region)", "(In cream_cheese_1 basket_1_contain_region)"]),
-    ("libero_10", 8, &["(On moka_pot_1 flat_stove_1_cook_region)", "(On moka_pot_2 flat_stove_1_cook_region)", "(Turnon flat_stove_1)"]),
+    (
+        "libero_10",
+        8,
+        &[
+            "(On moka_pot_1 flat_stove_1_cook_region)",
+            "(On moka_pot_2 flat_stove_1_cook_region)",
+            "(Turnon flat_stove_1)",
+        ],
+    ),
     ("libero_10", 9, &["(In white_yellow_mug_1 microwave_1_heating_region)", "(Close microwave_1)"]),
 ];
 
@@ -150,7 +175,12 @@ fn tasks_have_the_spec_problem_classes_and_scene_contents() {
             assert_eq!(t.problem_class, class, "{} {}", t.suite, t.index);
         }
         assert_eq!(t.entity_kind(t.problem_class.workspace()), Some(EntityKind::Workspace), "{} {}", t.suite, t.index);
-        assert!(t.placements().count() >= t.objects.len(), "{} {}: every object gets an initial placement", t.suite, t.index);
+        assert!(
+            t.placements().count() >= t.objects.len(),
+            "{} {}: every object gets an initial placement",
+            t.suite,
+            t.index
+        );
     }
     let goal0 = task(SuiteId::LiberoGoal, 0);
     let names = |d: &[speci::sim::bddl::Declared]| d.iter().map(|d| d.name.clone()).collect::<Vec<_>>();
@@ -180,7 +210,9 @@ fn registry_order_matches_libero_suite_task_map() {
     let path = files().root.join("benchmark").join("libero_suite_task_map.py");
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e} (run `make setup`)", path.display()));
     for suite in SuiteId::ALL {
-        let start = text.find(&format!("\"{}\": [", suite.name())).unwrap_or_else(|| panic!("{suite} not in {}", path.display()));
+        let start = text
+            .find(&format!("\"{}\": [", suite.name()))
+            .unwrap_or_else(|| panic!("{suite} not in {}", path.display()));
         let block = &text[start..start + text[start..].find(']').unwrap()];
         let names: Vec<&str> = block.split('"').skip(3).step_by(2).collect();
         assert_eq!(names, suite.task_names(), "{suite}");
@@ -207,7 +239,16 @@ fn every_libero_bddl_file_parses() {
 #[test]
 fn goal_predicates_used_by_the_40_tasks() {
     let used: BTreeSet<PredicateKind> = all_tasks().iter().flat_map(|t| t.goal.iter().map(|a| a.kind)).collect();
-    assert_eq!(used, BTreeSet::from([PredicateKind::On, PredicateKind::In, PredicateKind::Open, PredicateKind::Close, PredicateKind::TurnOn]));
+    assert_eq!(
+        used,
+        BTreeSet::from([
+            PredicateKind::On,
+            PredicateKind::In,
+            PredicateKind::Open,
+            PredicateKind::Close,
+            PredicateKind::TurnOn
+        ])
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -223,11 +264,13 @@ fn world_for(task: &Task) -> WorldState {
     let mut w = WorldState::default();
     let workspace = task.problem_class.workspace();
     for (i, d) in task.objects.iter().chain(&task.fixtures).filter(|d| d.name != workspace).enumerate() {
-        let half = if task.entity_kind(&d.name) == Some(EntityKind::Fixture) { [0.2, 0.2, 0.2] } else { [0.03, 0.03, 0.04] };
+        let half =
+            if task.entity_kind(&d.name) == Some(EntityKind::Fixture) { [0.2, 0.2, 0.2] } else { [0.03, 0.03, 0.04] };
         let pos = [3.0 + 0.6 * i as f64, 2.0, TABLE_TOP + half[2]];
         w.bodies.insert(d.name.clone(), BodyState::centred(Pose::at(pos), half));
         if let Some(model) = ArticulationModel::for_category(&d.category) {
-            let joints = if model == ArticulationModel::CabinetDrawers { vec![] } else { vec![format!("{}_joint", d.name)] };
+            let joints =
+                if model == ArticulationModel::CabinetDrawers { vec![] } else { vec![format!("{}_joint", d.name)] };
             w.articulations.insert(d.name.clone(), Articulation { model, joints });
         }
     }
@@ -249,10 +292,14 @@ fn world_for(task: &Task) -> WorldState {
             }
         }
         let top = [target.pose.pos[0], target.pose.pos[1], target.pose.pos[2] + target.local_max[2]];
-        w.sites.insert(full, SiteState { pose: Pose::at(top), half_size: [0.1, 0.1, 0.02], parent: Some(r.target.clone()), joints });
+        w.sites.insert(
+            full,
+            SiteState { pose: Pose::at(top), half_size: [0.1, 0.1, 0.02], parent: Some(r.target.clone()), joints },
+        );
     }
     for art in w.articulations.values() {
-        let rest = if art.model == ArticulationModel::StoveKnob { PredicateKind::TurnOff } else { PredicateKind::Close };
+        let rest =
+            if art.model == ArticulationModel::StoveKnob { PredicateKind::TurnOff } else { PredicateKind::Close };
         for j in &art.joints {
             w.joints.insert(j.clone(), art.model.typical(rest).unwrap());
         }
@@ -279,7 +326,10 @@ fn make_true(w: &mut WorldState, atom: &Atom) {
                 ([site.pose.pos[0], site.pose.pos[1], site.pose.pos[2] + lift], site.parent.clone())
             } else {
                 let base = &w.bodies[support];
-                ([base.pose.pos[0], base.pose.pos[1], base.pose.pos[2] + base.local_max[2] + half[2]], Some(support.clone()))
+                (
+                    [base.pose.pos[0], base.pose.pos[1], base.pose.pos[2] + base.local_max[2] + half[2]],
+                    Some(support.clone()),
+                )
             };
             w.bodies.get_mut(&what).unwrap().pose.pos = pos;
             if let Some(p) = parent {
@@ -315,7 +365,10 @@ fn every_goal_holds_on_a_constructed_state_and_fails_when_perturbed() {
     for task in all_tasks() {
         let label = format!("{} task {} ({})", task.suite, task.index, task.instruction);
         let mut w = world_for(&task);
-        assert!(!w.satisfies(&task.goal).unwrap_or_else(|e| panic!("{label}: {e}")), "{label}: satisfied before acting");
+        assert!(
+            !w.satisfies(&task.goal).unwrap_or_else(|e| panic!("{label}: {e}")),
+            "{label}: satisfied before acting"
+        );
         for atom in &task.goal {
             make_true(&mut w, atom);
         }

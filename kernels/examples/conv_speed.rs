@@ -30,8 +30,20 @@ fn run_all() {
     raw();
     // (n, c_in, h = w, c_out, kernel, stride, pad): the convolutions of the quick trunk (one
     // camera, B = 16 x T = 10 images), then of the paper trunk (B = 4 x T = 10).
-    let quick = [(160usize, 3usize, 64usize, 32usize, 7usize, 2usize, 3usize), (160, 32, 16, 32, 3, 1, 1), (160, 32, 16, 64, 3, 2, 1), (160, 32, 16, 64, 1, 2, 0), (160, 64, 8, 64, 3, 1, 1)];
-    let paper = [(40, 3, 128, 64, 7, 2, 3), (40, 64, 32, 64, 3, 1, 1), (40, 64, 32, 128, 3, 2, 1), (40, 64, 32, 128, 1, 2, 0), (40, 128, 16, 128, 3, 1, 1)];
+    let quick = [
+        (160usize, 3usize, 64usize, 32usize, 7usize, 2usize, 3usize),
+        (160, 32, 16, 32, 3, 1, 1),
+        (160, 32, 16, 64, 3, 2, 1),
+        (160, 32, 16, 64, 1, 2, 0),
+        (160, 64, 8, 64, 3, 1, 1),
+    ];
+    let paper = [
+        (40, 3, 128, 64, 7, 2, 3),
+        (40, 64, 32, 64, 3, 1, 1),
+        (40, 64, 32, 128, 3, 2, 1),
+        (40, 64, 32, 128, 1, 2, 0),
+        (40, 128, 16, 128, 3, 1, 1),
+    ];
     let batch1 = [(1, 32, 16, 32, 3, 1, 1), (1, 64, 32, 64, 3, 1, 1), (1, 128, 16, 128, 3, 1, 1)];
     let extra: &[(usize, usize, usize, usize, usize, usize, usize)] = if runs("winograd") { &batch1 } else { &[] };
     for (n, ci, h, co, k, s, p) in quick.into_iter().chain(paper).chain(extra.iter().copied()) {

@@ -34,7 +34,11 @@ pub(crate) fn exp_neg(z: f32) -> f32 {
     const TWO_23: f32 = 8_388_608.0;
     let biased = (n + (TWO_23 + 127.0)).to_bits().wrapping_sub(TWO_23.to_bits());
     let value = e * f32::from_bits(biased << 23);
-    if underflow { 0.0 } else { value }
+    if underflow {
+        0.0
+    } else {
+        value
+    }
 }
 
 /// (Φ(x), exp(-x²/2)) for the forward and the derivative.
@@ -131,7 +135,8 @@ mod tests {
     }
 
     fn gelu_grad64(x: f64) -> f64 {
-        0.5 * (1.0 + erf64(x / std::f64::consts::SQRT_2)) + x * (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt()
+        0.5 * (1.0 + erf64(x / std::f64::consts::SQRT_2))
+            + x * (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt()
     }
 
     fn grid() -> Vec<f32> {

@@ -66,20 +66,28 @@ fn planes(x: &[f32], n: usize, c: usize, plane: usize, ch: usize) -> impl Iterat
 /// Per-channel batch mean and biased variance (two passes, f64), rounded to f32 once.
 pub fn batch_stats(x: &[f32], n: usize, c: usize, plane: usize) -> (Vec<f32>, Vec<f32>) {
     let m = (n * plane).max(1) as f64;
-    (0..c).into_par_iter().map(|ch| {
-        let mean = planes(x, n, c, plane, ch).map(sum).sum::<f64>() / m;
-        let var = planes(x, n, c, plane, ch).map(|p| sum_sq_dev(p, mean)).sum::<f64>() / m;
-        (mean as f32, var as f32)
-    }).unzip()
+    (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let mean = planes(x, n, c, plane, ch).map(sum).sum::<f64>() / m;
+            let var = planes(x, n, c, plane, ch).map(|p| sum_sq_dev(p, mean)).sum::<f64>() / m;
+            (mean as f32, var as f32)
+        })
+        .unzip()
 }
 
 /// Per-channel (alpha, shift) of `y = x * alpha + shift` for statistics `mean`, `var`.
 pub fn affine(gamma: &[f32], beta: &[f32], mean: &[f32], var: &[f32], eps: f64) -> (Vec<f32>, Vec<f32>) {
-    gamma.iter().zip(beta).zip(mean.iter().zip(var)).map(|((&g, &b), (&mu, &v))| {
-        let inv_std = 1.0 / (v as f64 + eps).sqrt();
-        let alpha = g as f64 * inv_std;
-        (alpha as f32, (b as f64 - mu as f64 * alpha) as f32)
-    }).unzip()
+    gamma
+        .iter()
+        .zip(beta)
+        .zip(mean.iter().zip(var))
+        .map(|((&g, &b), (&mu, &v))| {
+            let inv_std = 1.0 / (v as f64 + eps).sqrt();
+            let alpha = g as f64 * inv_std;
+            (alpha as f32, (b as f64 - mu as f64 * alpha) as f32)
+        })
+        .unzip()
 }
 
 /// y = x * alpha[ch] + shift[ch], per plane.
@@ -95,7 +103,15 @@ pub fn apply(x: &[f32], c: usize, plane: usize, alpha: &[f32], shift: &[f32]) ->
 }
 
 /// Training-mode forward: (y, batch mean, biased batch variance).
-pub fn train_forward(x: &[f32], n: usize, c: usize, plane: usize, gamma: &[f32], beta: &[f32], eps: f64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+pub fn train_forward(
+    x: &[f32],
+    n: usize,
+    c: usize,
+    plane: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f64,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let (mean, var) = batch_stats(x, n, c, plane);
     let (alpha, shift) = affine(gamma, beta, &mean, &var, eps);
     (apply(x, c, plane, &alpha, &shift), mean, var)
@@ -104,8 +120,17 @@ pub fn train_forward(x: &[f32], n: usize, c: usize, plane: usize, gamma: &[f32],
 /// Gradients of the training-mode forward: (dx, dgamma, dbeta), given the batch statistics it
 /// returned and the output gradient `dy` (same layout as `x`).
 #[allow(clippy::too_many_arguments)]
-pub fn train_backward(x: &[f32], dy: &[f32], n: usize, c: usize, plane: usize, gamma: &[f32], mean: &[f32], var: &[f32], eps: f64)
-    -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+pub fn train_backward(
+    x: &[f32],
+    dy: &[f32],
+    n: usize,
+    c: usize,
+    plane: usize,
+    gamma: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    eps: f64,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let mut dx = dy.to_vec();
     let (dgamma, dbeta) = train_backward_in_place(x, &mut dx, n, c, plane, gamma, mean, var, eps);
     (dx, dgamma, dbeta)
@@ -114,24 +139,39 @@ pub fn train_backward(x: &[f32], dy: &[f32], n: usize, c: usize, plane: usize, g
 /// [`train_backward`] writing dx over `dy` (the same bits): the autodiff node owns the output
 /// gradient, so the input gradient needs no buffer of its own.
 #[allow(clippy::too_many_arguments)]
-pub fn train_backward_in_place(x: &[f32], dy: &mut [f32], n: usize, c: usize, plane: usize, gamma: &[f32], mean: &[f32], var: &[f32], eps: f64)
-    -> (Vec<f32>, Vec<f32>) {
+pub fn train_backward_in_place(
+    x: &[f32],
+    dy: &mut [f32],
+    n: usize,
+    c: usize,
+    plane: usize,
+    gamma: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    eps: f64,
+) -> (Vec<f32>, Vec<f32>) {
     let m = (n * plane).max(1) as f64;
     // Per channel: Σ dy and Σ (x - mean) dy.
     let dy_read: &[f32] = dy;
-    let sums: Vec<(f64, f64)> = (0..c).into_par_iter().map(|ch| {
-        let mu = mean[ch] as f64;
-        planes(x, n, c, plane, ch).zip(planes(dy_read, n, c, plane, ch))
-            .map(|(a, g)| sum_and_dot(a, g, mu))
-            .fold((0.0, 0.0), |acc, v| (acc.0 + v.0, acc.1 + v.1))
-    }).collect();
+    let sums: Vec<(f64, f64)> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let mu = mean[ch] as f64;
+            planes(x, n, c, plane, ch)
+                .zip(planes(dy_read, n, c, plane, ch))
+                .map(|(a, g)| sum_and_dot(a, g, mu))
+                .fold((0.0, 0.0), |acc, v| (acc.0 + v.0, acc.1 + v.1))
+        })
+        .collect();
     // dx = (dy - grad_mean - (x - mean) k) * gamma inv_std, k = dot inv_std^2 / M.
-    let coef: Vec<[f32; 4]> = (0..c).map(|ch| {
-        let inv_std = 1.0 / (var[ch] as f64 + eps).sqrt();
-        let (s, dot) = sums[ch];
-        let k = dot * inv_std * inv_std / m;
-        [mean[ch], k as f32, (s / m) as f32, (gamma[ch] as f64 * inv_std) as f32]
-    }).collect();
+    let coef: Vec<[f32; 4]> = (0..c)
+        .map(|ch| {
+            let inv_std = 1.0 / (var[ch] as f64 + eps).sqrt();
+            let (s, dot) = sums[ch];
+            let k = dot * inv_std * inv_std / m;
+            [mean[ch], k as f32, (s / m) as f32, (gamma[ch] as f64 * inv_std) as f32]
+        })
+        .collect();
     let p = plane.max(1);
     dy.par_chunks_mut(p).zip(x.par_chunks(p)).enumerate().for_each(|(idx, (g, a))| {
         let [mu, k, grad_mean, scale] = coef[idx % c];
@@ -150,16 +190,26 @@ mod tests {
 
     fn data(len: usize, seed: u32) -> Vec<f32> {
         let mut s = seed.wrapping_mul(2654435761).max(1);
-        (0..len).map(|_| {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            (s % 2000) as f32 / 1000.0 - 0.7
-        }).collect()
+        (0..len)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s % 2000) as f32 / 1000.0 - 0.7
+            })
+            .collect()
     }
 
     /// The straightforward formulas in f64 (what the kernel must reproduce to f32 rounding).
-    fn naive(x: &[f32], n: usize, c: usize, plane: usize, gamma: &[f32], beta: &[f32], eps: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    fn naive(
+        x: &[f32],
+        n: usize,
+        c: usize,
+        plane: usize,
+        gamma: &[f32],
+        beta: &[f32],
+        eps: f64,
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let idx = |b: usize, ch: usize, p: usize| (b * c + ch) * plane + p;
         let m = (n * plane) as f64;
         let mut mean = vec![0.0; c];
@@ -216,12 +266,24 @@ mod tests {
         let h = 1e-3f32;
         let fd = |f: &dyn Fn(f32) -> f64| (f(h) - f(-h)) / (2.0 * h as f64);
         for i in [0, 7, 13, 29] {
-            let num = fd(&|d| { let mut xp = x.clone(); xp[i] += d; loss(&xp, &gamma, &beta) });
+            let num = fd(&|d| {
+                let mut xp = x.clone();
+                xp[i] += d;
+                loss(&xp, &gamma, &beta)
+            });
             assert!((dx[i] as f64 - num).abs() < 2e-3, "dx[{i}] {} vs {num}", dx[i]);
         }
         for ch in 0..c {
-            let ng = fd(&|d| { let mut g = gamma.clone(); g[ch] += d; loss(&x, &g, &beta) });
-            let nb = fd(&|d| { let mut b = beta.clone(); b[ch] += d; loss(&x, &gamma, &b) });
+            let ng = fd(&|d| {
+                let mut g = gamma.clone();
+                g[ch] += d;
+                loss(&x, &g, &beta)
+            });
+            let nb = fd(&|d| {
+                let mut b = beta.clone();
+                b[ch] += d;
+                loss(&x, &gamma, &b)
+            });
             assert!((dgamma[ch] as f64 - ng).abs() < 2e-3, "dgamma[{ch}] {} vs {ng}", dgamma[ch]);
             assert!((dbeta[ch] as f64 - nb).abs() < 2e-3, "dbeta[{ch}] {} vs {nb}", dbeta[ch]);
         }

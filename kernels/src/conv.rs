@@ -27,7 +27,17 @@ impl Geometry {
     /// The output size follows from the input, kernel, stride and padding (`None` when the
     /// kernel does not fit the padded input or a stride is 0).
     #[allow(clippy::too_many_arguments)]
-    pub fn new(n: usize, c_in: usize, h: usize, w: usize, c_out: usize, kh: usize, kw: usize, stride: [usize; 2], pad: [usize; 2]) -> Option<Self> {
+    pub fn new(
+        n: usize,
+        c_in: usize,
+        h: usize,
+        w: usize,
+        c_out: usize,
+        kh: usize,
+        kw: usize,
+        stride: [usize; 2],
+        pad: [usize; 2],
+    ) -> Option<Self> {
         let out = |size: usize, k: usize, i: usize| -> Option<usize> {
             if stride[i] == 0 || size + 2 * pad[i] < k {
                 return None;
@@ -84,8 +94,13 @@ impl Planes {
     pub fn new(g: &Geometry) -> Self {
         let rows = g.ho + (g.kh - 1) / g.stride[0];
         let plane = rows * g.wo;
-        let index = |ci: usize, i: usize, j: usize| (((i % g.stride[0]) * g.kw + j) * g.c_in + ci) * plane + (i / g.stride[0]) * g.wo;
-        let taps = (0..g.c_in).flat_map(|ci| (0..g.kh).flat_map(move |i| (0..g.kw).map(move |j| (ci, i, j)))).map(|(ci, i, j)| index(ci, i, j)).collect();
+        let index = |ci: usize, i: usize, j: usize| {
+            (((i % g.stride[0]) * g.kw + j) * g.c_in + ci) * plane + (i / g.stride[0]) * g.wo
+        };
+        let taps = (0..g.c_in)
+            .flat_map(|ci| (0..g.kh).flat_map(move |i| (0..g.kw).map(move |j| (ci, i, j))))
+            .map(|(ci, i, j)| index(ci, i, j))
+            .collect();
         Planes { rows, plane, len: g.stride[0] * g.kw * g.c_in * plane + NR, taps: RowTable::new(taps) }
     }
 
@@ -227,7 +242,9 @@ impl PaddedRow {
             // Phase q's entry i is padded column q + s·i, input column q + s·i - pad.
             let first = self.pad.saturating_sub(q).div_ceil(self.stride);
             let phase = &mut self.buffer[q * self.phase_len + first..(q + 1) * self.phase_len];
-            for (d, &v) in phase.iter_mut().zip(row.iter().skip(q + first * self.stride - self.pad).step_by(self.stride)) {
+            for (d, &v) in
+                phase.iter_mut().zip(row.iter().skip(q + first * self.stride - self.pad).step_by(self.stride))
+            {
                 *d = v;
             }
         }
@@ -253,7 +270,9 @@ pub(crate) struct Phases {
 
 impl Phases {
     pub(crate) fn new(width: usize, stride: usize) -> Self {
-        let starts = (0..stride).scan(0, |at, q| Some(std::mem::replace(at, *at + width.saturating_sub(q).div_ceil(stride)))).collect();
+        let starts = (0..stride)
+            .scan(0, |at, q| Some(std::mem::replace(at, *at + width.saturating_sub(q).div_ceil(stride))))
+            .collect();
         Phases { stride, starts, buffer: vec![0.0; width] }
     }
 
@@ -367,7 +386,8 @@ fn transposed(w: &[f32], g: &Geometry) -> Option<(Geometry, Vec<f32>)> {
         for ci in 0..g.c_in {
             for i in 0..g.kh {
                 for j in 0..g.kw {
-                    w_t[((ci * g.c_out + co) * g.kh + g.kh - 1 - i) * g.kw + g.kw - 1 - j] = w[((co * g.c_in + ci) * g.kh + i) * g.kw + j];
+                    w_t[((ci * g.c_out + co) * g.kh + g.kh - 1 - i) * g.kw + g.kw - 1 - j] =
+                        w[((co * g.c_in + ci) * g.kh + i) * g.kw + j];
                 }
             }
         }
@@ -430,7 +450,10 @@ const WEIGHT_GRAD_GROUP_FLOATS: usize = 1 << 18;
 /// partial group repeat the last one and are dropped.
 pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
     let (k, l, image) = (g.ckk(), g.positions(), g.c_in * g.h * g.w);
-    assert!(x.len() == g.n * image && dy.len() == g.n * g.c_out * l, "conv2d_weight_grad: x or dy does not match {g:?}");
+    assert!(
+        x.len() == g.n * image && dy.len() == g.n * g.c_out * l,
+        "conv2d_weight_grad: x or dy does not match {g:?}"
+    );
     let (planes, channel_groups) = (Planes::new(g), g.c_out.div_ceil(DC));
     let group = (WEIGHT_GRAD_GROUP_FLOATS / (planes.len + g.c_out * l)).clamp(1, g.n.max(1));
     // acc[t·channel_groups + c]: taps tDR.., channels cDC..
@@ -438,7 +461,11 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
     let mut values = vec![0.0f32; group * planes.len];
     for n0 in (0..g.n).step_by(group) {
         let nb = group.min(g.n - n0);
-        values.par_chunks_mut(planes.len).take(nb).enumerate().for_each(|(i, v)| planes.fill(g, &x[(n0 + i) * image..][..image], v));
+        values
+            .par_chunks_mut(planes.len)
+            .take(nb)
+            .enumerate()
+            .for_each(|(i, v)| planes.fill(g, &x[(n0 + i) * image..][..image], v));
         let dy_group = &dy[n0 * g.c_out * l..(n0 + nb) * g.c_out * l];
         for l0 in (0..l).step_by(WEIGHT_GRAD_POSITIONS) {
             let width = WEIGHT_GRAD_POSITIONS.min(l - l0);
@@ -450,11 +477,18 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &Geometry) -> Vec<f32> {
                 let step = (DOT_L1_FLOATS / (DR * width)).clamp(1, nb);
                 for i0 in (0..nb).step_by(step) {
                     let images = step.min(nb - i0);
-                    let offsets = std::array::from_fn(|r| planes.taps.offset((t * DR + r).min(k - 1)) + l0 + i0 * planes.len);
+                    let offsets =
+                        std::array::from_fn(|r| planes.taps.offset((t * DR + r).min(k - 1)) + l0 + i0 * planes.len);
                     let a = gemm::DotRows { data: &values, offsets, stride: planes.len };
                     for (c, lanes) in acc_t.iter_mut().enumerate() {
                         let offsets = std::array::from_fn(|q| (i0 * g.c_out + (c * DC + q).min(g.c_out - 1)) * l + l0);
-                        gemm::dot_tile(width, images, a, gemm::DotRows { data: dy_group, offsets, stride: g.c_out * l }, lanes);
+                        gemm::dot_tile(
+                            width,
+                            images,
+                            a,
+                            gemm::DotRows { data: dy_group, offsets, stride: g.c_out * l },
+                            lanes,
+                        );
                     }
                 }
             });
@@ -485,7 +519,8 @@ mod tests {
 
     /// y, dx and dW by the definition of the convolution, one product at a time (f64 sums).
     fn naive(x: &[f32], w: &[f32], dy: &[f32], g: &Geometry) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let (mut y, mut dx, mut dw) = (vec![0.0f64; g.n * g.c_out * g.positions()], vec![0.0f64; x.len()], vec![0.0f64; w.len()]);
+        let (mut y, mut dx, mut dw) =
+            (vec![0.0f64; g.n * g.c_out * g.positions()], vec![0.0f64; x.len()], vec![0.0f64; w.len()]);
         for b in 0..g.n {
             for co in 0..g.c_out {
                 for oh in 0..g.ho {
@@ -494,7 +529,10 @@ mod tests {
                         for ci in 0..g.c_in {
                             for i in 0..g.kh {
                                 for j in 0..g.kw {
-                                    let (ih, iw) = ((oh * g.stride[0] + i) as isize - g.pad[0] as isize, (ow * g.stride[1] + j) as isize - g.pad[1] as isize);
+                                    let (ih, iw) = (
+                                        (oh * g.stride[0] + i) as isize - g.pad[0] as isize,
+                                        (ow * g.stride[1] + j) as isize - g.pad[1] as isize,
+                                    );
                                     if ih < 0 || iw < 0 || ih >= g.h as isize || iw >= g.w as isize {
                                         continue;
                                     }
@@ -518,8 +556,15 @@ mod tests {
     /// bit for bit; the fold is the fill's adjoint (integer values: the sums are exact).
     #[test]
     fn planes_hold_the_shifted_image_and_fold_is_their_adjoint() {
-        let shapes = [(1, 2, 5, 7, 3, 3, [1, 1], [1, 1]), (1, 3, 9, 11, 7, 7, [2, 2], [3, 3]), (1, 2, 6, 7, 3, 3, [2, 2], [2, 2]),
-            (1, 2, 7, 7, 2, 3, [3, 1], [0, 2]), (1, 3, 9, 8, 3, 2, [1, 2], [1, 0]), (1, 4, 7, 9, 1, 1, [2, 2], [0, 0]), (1, 2, 16, 16, 3, 3, [1, 1], [1, 1])];
+        let shapes = [
+            (1, 2, 5, 7, 3, 3, [1, 1], [1, 1]),
+            (1, 3, 9, 11, 7, 7, [2, 2], [3, 3]),
+            (1, 2, 6, 7, 3, 3, [2, 2], [2, 2]),
+            (1, 2, 7, 7, 2, 3, [3, 1], [0, 2]),
+            (1, 3, 9, 8, 3, 2, [1, 2], [1, 0]),
+            (1, 4, 7, 9, 1, 1, [2, 2], [0, 0]),
+            (1, 2, 16, 16, 3, 3, [1, 1], [1, 1]),
+        ];
         for (case, &(n, ci, h, w, kh, kw, s, p)) in shapes.iter().enumerate() {
             let g = Geometry::new(n, ci, h, w, 1, kh, kw, s, p).unwrap();
             let planes = Planes::new(&g);
@@ -531,7 +576,10 @@ mod tests {
                     for j in 0..kw {
                         let run = planes.taps.offset((c * kh + i) * kw + j);
                         for (l, &got) in out[run..][..g.positions()].iter().enumerate() {
-                            let (ih, iw) = ((l / g.wo * s[0] + i) as isize - p[0] as isize, (l % g.wo * s[1] + j) as isize - p[1] as isize);
+                            let (ih, iw) = (
+                                (l / g.wo * s[0] + i) as isize - p[0] as isize,
+                                (l % g.wo * s[1] + j) as isize - p[1] as isize,
+                            );
                             let inside = ih >= 0 && iw >= 0 && (ih as usize) < h && (iw as usize) < w;
                             let want = if inside { x[(c * h + ih as usize) * w + iw as usize] } else { 0.0 };
                             assert_eq!(got.to_bits(), want.to_bits(), "case {case} tap ({c}, {i}, {j}) position {l}");
@@ -570,13 +618,24 @@ mod tests {
         ];
         for (case, &(n, ci, h, w, co, kh, kw, s, p)) in shapes.iter().enumerate() {
             let g = Geometry::new(n, ci, h, w, co, kh, kw, s, p).unwrap();
-            let (x, wt, dy) = (values(n * ci * h * w, 3 * case as u64), values(co * g.ckk(), 3 * case as u64 + 1), values(n * co * g.positions(), 3 * case as u64 + 2));
+            let (x, wt, dy) = (
+                values(n * ci * h * w, 3 * case as u64),
+                values(co * g.ckk(), 3 * case as u64 + 1),
+                values(n * co * g.positions(), 3 * case as u64 + 2),
+            );
             let (y0, dx0, dw0) = naive(&x, &wt, &dy, &g);
-            let checks = [("y", conv2d_forward(&x, &wt, &g), y0), ("dx", conv2d_input_grad(&wt, &dy, &g), dx0), ("dw", conv2d_weight_grad(&x, &dy, &g), dw0)];
+            let checks = [
+                ("y", conv2d_forward(&x, &wt, &g), y0),
+                ("dx", conv2d_input_grad(&wt, &dy, &g), dx0),
+                ("dw", conv2d_weight_grad(&x, &dy, &g), dw0),
+            ];
             for (what, got, want) in checks {
                 assert_eq!(got.len(), want.len(), "case {case} {what}");
                 for (a, b) in got.iter().zip(&want) {
-                    assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()) * (g.ckk().max(g.positions() * n) as f32).sqrt(), "case {case} {what}: {a} vs {b}");
+                    assert!(
+                        (a - b).abs() <= 1e-5 * (1.0 + b.abs()) * (g.ckk().max(g.positions() * n) as f32).sqrt(),
+                        "case {case} {what}: {a} vs {b}"
+                    );
                 }
             }
         }

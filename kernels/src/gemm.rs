@@ -56,10 +56,29 @@ pub fn tile(kc: usize, a: &[f32], b: &[f32], rows: &RowTable, base: usize, c: &m
 /// they were): the last panel of a matrix whose rows are not a multiple of MR (32 channels are
 /// five panels and two rows) skips the products of its zero rows. Same sums as [`tile`].
 #[allow(clippy::too_many_arguments)]
-pub fn tile_rows(live: usize, kc: usize, a: &[f32], b: &[f32], rows: &RowTable, base: usize, c: &mut [f32; MR * NR], accumulate: bool) {
+pub fn tile_rows(
+    live: usize,
+    kc: usize,
+    a: &[f32],
+    b: &[f32],
+    rows: &RowTable,
+    base: usize,
+    c: &mut [f32; MR * NR],
+    accumulate: bool,
+) {
     assert!((1..=MR).contains(&live), "gemm::tile_rows: {live} rows, expected 1..={MR}");
-    assert!(a.len() >= kc * MR && kc <= rows.len(), "gemm::tile: {kc} inner steps, A panel {} values, {} B rows", a.len(), rows.len());
-    assert!(kc == 0 || base + rows.max + NR <= b.len(), "gemm::tile: B rows reach {}, B holds {}", base + rows.max + NR, b.len());
+    assert!(
+        a.len() >= kc * MR && kc <= rows.len(),
+        "gemm::tile: {kc} inner steps, A panel {} values, {} B rows",
+        a.len(),
+        rows.len()
+    );
+    assert!(
+        kc == 0 || base + rows.max + NR <= b.len(),
+        "gemm::tile: B rows reach {}, B holds {}",
+        base + rows.max + NR,
+        b.len()
+    );
     let offsets = &rows.offsets[..kc];
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
@@ -99,7 +118,13 @@ fn tile_scalar(live: usize, a: &[f32], b: &[f32], offsets: &[usize], c: &mut [f3
 /// of A and 2·R FMAs.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn tile_fma<const R: usize>(a: *const f32, b: *const f32, offsets: &[usize], c: &mut [f32; MR * NR], accumulate: bool) {
+unsafe fn tile_fma<const R: usize>(
+    a: *const f32,
+    b: *const f32,
+    offsets: &[usize],
+    c: &mut [f32; MR * NR],
+    accumulate: bool,
+) {
     use std::arch::x86_64::*;
     let c = c.as_mut_ptr();
     let mut acc = [_mm256_setzero_ps(); 2 * MR];
@@ -154,14 +179,23 @@ impl<const R: usize> DotRows<'_, R> {
 /// the rows (the weight gradient's positions). The accumulators stay in registers over all the
 /// images' rows, and the lanes stay apart until [`dot_finish`]; the order of every sum is fixed.
 pub fn dot_tile(len: usize, images: usize, a: DotRows<'_, DR>, b: DotRows<'_, DC>, c: &mut [f32; DR * DC * LANES]) {
-    assert!(a.holds(images, len) && b.holds(images, len), "gemm::dot_tile: a row of {len} values of {images} images runs past its operand");
+    assert!(
+        a.holds(images, len) && b.holds(images, len),
+        "gemm::dot_tile: a row of {len} values of {images} images runs past its operand"
+    );
     let whole = len / LANES * LANES;
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: AVX2 and FMA are there; `holds` keeps every row of every image in bounds.
         unsafe {
             let (ap, bp) = (a.data.as_ptr(), b.data.as_ptr());
-            dot_fma(whole, images, (a.offsets.map(|o| ap.add(o)), a.stride), (b.offsets.map(|o| bp.add(o)), b.stride), c);
+            dot_fma(
+                whole,
+                images,
+                (a.offsets.map(|o| ap.add(o)), a.stride),
+                (b.offsets.map(|o| bp.add(o)), b.stride),
+                c,
+            );
         }
         if whole < len {
             for i in 0..images {
@@ -183,11 +217,18 @@ pub fn dot_finish(c: &[f32; DR * DC * LANES]) -> [f32; DR * DC] {
     })
 }
 
-fn dot_scalar(range: std::ops::Range<usize>, image: usize, a: &DotRows<'_, DR>, b: &DotRows<'_, DC>, c: &mut [f32; DR * DC * LANES]) {
+fn dot_scalar(
+    range: std::ops::Range<usize>,
+    image: usize,
+    a: &DotRows<'_, DR>,
+    b: &DotRows<'_, DC>,
+    c: &mut [f32; DR * DC * LANES],
+) {
     for (r, &ao) in a.offsets.iter().enumerate() {
         for (q, &bo) in b.offsets.iter().enumerate() {
             for t in range.clone() {
-                c[(r * DC + q) * LANES + t % LANES] += a.data[ao + image * a.stride + t] * b.data[bo + image * b.stride + t];
+                c[(r * DC + q) * LANES + t % LANES] +=
+                    a.data[ao + image * a.stride + t] * b.data[bo + image * b.stride + t];
             }
         }
     }
@@ -195,7 +236,13 @@ fn dot_scalar(range: std::ops::Range<usize>, image: usize, a: &DotRows<'_, DR>, 
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn dot_fma(whole: usize, images: usize, a: ([*const f32; DR], usize), b: ([*const f32; DC], usize), c: &mut [f32; DR * DC * LANES]) {
+unsafe fn dot_fma(
+    whole: usize,
+    images: usize,
+    a: ([*const f32; DR], usize),
+    b: ([*const f32; DC], usize),
+    c: &mut [f32; DR * DC * LANES],
+) {
     use std::arch::x86_64::*;
     let c = c.as_mut_ptr();
     let mut acc: [__m256; DR * DC] = std::array::from_fn(|i| _mm256_loadu_ps(c.add(i * LANES)));
@@ -240,9 +287,16 @@ mod tests {
                     tile_rows(live, kc, &a, &b, rows, 5, &mut fast, accumulate);
                     tile_scalar(live, &a, &b[5..], &rows.offsets[..kc], &mut slow, accumulate);
                     for (x, y) in fast.iter().zip(&slow) {
-                        assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "kc {kc} ldb {ldb} live {live} accumulate {accumulate}: {x} vs {y}");
+                        assert!(
+                            (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+                            "kc {kc} ldb {ldb} live {live} accumulate {accumulate}: {x} vs {y}"
+                        );
                     }
-                    assert_eq!(fast[live * NR..], start[live * NR..], "kc {kc} live {live}: rows past the live ones changed");
+                    assert_eq!(
+                        fast[live * NR..],
+                        start[live * NR..],
+                        "kc {kc} live {live}: rows past the live ones changed"
+                    );
                     if kc == 0 && !accumulate {
                         assert!(fast[..live * NR].iter().all(|&v| v == 0.0));
                     }
@@ -277,9 +331,16 @@ mod tests {
             for r in 0..DR {
                 for q in 0..DC {
                     let at = |o: usize, i: usize, t: usize| data[o + i * stride + t] as f64;
-                    let want: f64 = 2.0 * (0..images).flat_map(|i| (0..len).map(move |t| (i, t))).map(|(i, t)| at(a.offsets[r], i, t) * at(b.offsets[q], i, t)).sum::<f64>();
+                    let want: f64 = 2.0
+                        * (0..images)
+                            .flat_map(|i| (0..len).map(move |t| (i, t)))
+                            .map(|(i, t)| at(a.offsets[r], i, t) * at(b.offsets[q], i, t))
+                            .sum::<f64>();
                     let x = got[r * DC + q] as f64;
-                    assert!((x - want).abs() <= 1e-4 * (1.0 + want.abs()), "len {len} images {images} ({r}, {q}): {x} vs {want}");
+                    assert!(
+                        (x - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                        "len {len} images {images} ({r}, {q}): {x} vs {want}"
+                    );
                 }
             }
         }

@@ -114,7 +114,16 @@ fn run(a: View<'_>, strips: &Strips<'_>, n: usize) -> Vec<f32> {
                 let live = MR.min(rows - q * MR);
                 for k0 in (0..k).step_by(KC) {
                     let table = if k0 + KC >= k { &t.last } else { &t.full };
-                    gemm::tile_rows(live, table.len(), &panel[k0 * MR..], values, table, base + k0 * stride, &mut tile, false);
+                    gemm::tile_rows(
+                        live,
+                        table.len(),
+                        &panel[k0 * MR..],
+                        values,
+                        table,
+                        base + k0 * stride,
+                        &mut tile,
+                        false,
+                    );
                     for r in 0..live {
                         let out = &mut c_block[(q * MR + r) * n + n0..][..width];
                         if k0 == 0 {
@@ -294,19 +303,37 @@ mod tests {
     /// strips, one row, one inner index and more rows than one job.
     #[test]
     fn products_of_plain_and_transposed_views_match_the_definition() {
-        let shapes = [(1, 1, 1), (1, 384, 7), (2, 9, 13), (7, 3, 17), (12, 40, 6), (50, 128, 384), (6, 16, 16), (97, 33, 45), (13, 1, 5), (5, 70, 1), (20, 512, 20), (9, 600, 33)];
+        let shapes = [
+            (1, 1, 1),
+            (1, 384, 7),
+            (2, 9, 13),
+            (7, 3, 17),
+            (12, 40, 6),
+            (50, 128, 384),
+            (6, 16, 16),
+            (97, 33, 45),
+            (13, 1, 5),
+            (5, 70, 1),
+            (20, 512, 20),
+            (9, 600, 33),
+        ];
         for (case, &(m, k, n)) in shapes.iter().enumerate() {
             let (a_values, b_values) = (values(m * k, 2 * case as u64), values(k * n, 2 * case as u64 + 1));
             let a_plain = View::row_major(&a_values, m, k);
             let a_t = View::row_major(&a_values, k, m).t();
             let b_plain = View::row_major(&b_values, k, n);
             let b_t = View::row_major(&b_values, n, k).t();
-            for (a, b, what) in [(a_plain, b_plain, "A B"), (a_t, b_plain, "Aᵀ B"), (a_plain, b_t, "A Bᵀ"), (a_t, b_t, "Aᵀ Bᵀ")] {
+            for (a, b, what) in
+                [(a_plain, b_plain, "A B"), (a_t, b_plain, "Aᵀ B"), (a_plain, b_t, "A Bᵀ"), (a_t, b_t, "Aᵀ Bᵀ")]
+            {
                 let want = naive(&a, &b);
                 for (how, got) in [("", matmul(a, b)), (" packed", matmul_packed(a, &PackedB::new(b)))] {
                     assert_eq!(got.len(), m * n, "case {case} {what}{how}");
                     for (x, y) in got.iter().zip(&want) {
-                        assert!((*x as f64 - y).abs() <= 1e-5 * (1.0 + y.abs()) * (k as f64).sqrt(), "case {case} {what}{how} ({m}x{k}x{n}): {x} vs {y}");
+                        assert!(
+                            (*x as f64 - y).abs() <= 1e-5 * (1.0 + y.abs()) * (k as f64).sqrt(),
+                            "case {case} {what}{how} ({m}x{k}x{n}): {x} vs {y}"
+                        );
                     }
                 }
             }

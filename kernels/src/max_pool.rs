@@ -50,7 +50,12 @@ impl PoolGeometry {
 /// every tap reads one contiguous run, compared and selected without branches (vectorised).
 pub fn max_pool2d_forward(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<u32>) {
     let (plane_in, plane_out) = (g.h * g.w, g.ho * g.wo);
-    assert!(x.len() == g.planes * plane_in, "max_pool2d_forward: x holds {} values, {g:?} needs {}", x.len(), g.planes * plane_in);
+    assert!(
+        x.len() == g.planes * plane_in,
+        "max_pool2d_forward: x holds {} values, {g:?} needs {}",
+        x.len(),
+        g.planes * plane_in
+    );
     assert!(plane_in <= u32::MAX as usize, "max_pool2d_forward: planes of {plane_in} values overflow a u32 index");
     // Per tap column j: the outputs lo..hi whose input column o·s + j - pad is inside the row,
     // and where output lo's input lies in the split row.
@@ -66,25 +71,27 @@ pub fn max_pool2d_forward(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<u32>) {
     phases.split_into(&(0..g.w as u32).collect::<Vec<_>>(), &mut columns);
     let mut y = vec![0.0f32; g.planes * plane_out];
     let mut idx = vec![0u32; g.planes * plane_out];
-    y.par_chunks_mut(plane_out.max(1)).zip(idx.par_chunks_mut(plane_out.max(1))).enumerate().for_each(|(p, (y_p, idx_p))| {
-        let x_p = &x[p * plane_in..][..plane_in];
-        let mut split = vec![0.0f32; g.w];
-        for oh in 0..g.ho {
-            let (h0, h1) = g.window(oh, g.h);
-            let (best, at) = (&mut y_p[oh * g.wo..][..g.wo], &mut idx_p[oh * g.wo..][..g.wo]);
-            best.fill(f32::NEG_INFINITY);
-            for (ow, a) in at.iter_mut().enumerate() {
-                *a = (h0 * g.w + g.window(ow, g.w).0) as u32;
-            }
-            for ih in h0..h1 {
-                phases.split_into(&x_p[ih * g.w..][..g.w], &mut split);
-                for &(lo, hi, first) in &taps {
-                    let (values, cols) = (&split[first..first + hi - lo], &columns[first..first + hi - lo]);
-                    max_run(&mut best[lo..hi], &mut at[lo..hi], values, cols, (ih * g.w) as u32);
+    y.par_chunks_mut(plane_out.max(1)).zip(idx.par_chunks_mut(plane_out.max(1))).enumerate().for_each(
+        |(p, (y_p, idx_p))| {
+            let x_p = &x[p * plane_in..][..plane_in];
+            let mut split = vec![0.0f32; g.w];
+            for oh in 0..g.ho {
+                let (h0, h1) = g.window(oh, g.h);
+                let (best, at) = (&mut y_p[oh * g.wo..][..g.wo], &mut idx_p[oh * g.wo..][..g.wo]);
+                best.fill(f32::NEG_INFINITY);
+                for (ow, a) in at.iter_mut().enumerate() {
+                    *a = (h0 * g.w + g.window(ow, g.w).0) as u32;
+                }
+                for ih in h0..h1 {
+                    phases.split_into(&x_p[ih * g.w..][..g.w], &mut split);
+                    for &(lo, hi, first) in &taps {
+                        let (values, cols) = (&split[first..first + hi - lo], &columns[first..first + hi - lo]);
+                        max_run(&mut best[lo..hi], &mut at[lo..hi], values, cols, (ih * g.w) as u32);
+                    }
                 }
             }
-        }
-    });
+        },
+    );
     (y, idx)
 }
 
@@ -120,7 +127,10 @@ fn max_run_plain(best: &mut [f32], at: &mut [u32], values: &[f32], cols: &[u32],
 /// dx (planes, h, w): each output's gradient added onto its window's argmax, in output order.
 pub fn max_pool2d_backward(dy: &[f32], idx: &[u32], g: &PoolGeometry) -> Vec<f32> {
     let (plane_in, plane_out) = (g.h * g.w, g.ho * g.wo);
-    assert!(dy.len() == g.planes * plane_out && idx.len() == dy.len(), "max_pool2d_backward: dy / indices do not match {g:?}");
+    assert!(
+        dy.len() == g.planes * plane_out && idx.len() == dy.len(),
+        "max_pool2d_backward: dy / indices do not match {g:?}"
+    );
     let mut dx = vec![0.0f32; g.planes * plane_in];
     dx.par_chunks_mut(plane_in.max(1)).enumerate().for_each(|(p, dx_p)| {
         for (&d, &i) in dy[p * plane_out..][..plane_out].iter().zip(&idx[p * plane_out..][..plane_out]) {
@@ -191,7 +201,9 @@ mod tests {
             }
             (y, idx)
         };
-        for (case, &(h, w, k, s, p)) in [(8, 8, 3, 2, 1), (7, 9, 3, 2, 1), (6, 5, 2, 2, 0), (5, 5, 3, 1, 1), (9, 7, 5, 3, 2)].iter().enumerate() {
+        for (case, &(h, w, k, s, p)) in
+            [(8, 8, 3, 2, 1), (7, 9, 3, 2, 1), (6, 5, 2, 2, 0), (5, 5, 3, 1, 1), (9, 7, 5, 3, 2)].iter().enumerate()
+        {
             let g = PoolGeometry::new(3, h, w, k, s, p).unwrap();
             let x: Vec<f32> = (0..3 * h * w)
                 .map(|i| match (i * 7919 + case) % 11 {

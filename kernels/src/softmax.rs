@@ -28,13 +28,21 @@ fn finish(l: [f32; LANES]) -> f32 {
 /// exp(z) for z <= 0, NaN kept (`exp_neg` clamps its argument).
 #[inline(always)]
 fn exp_or_nan(z: f32) -> f32 {
-    if z.is_nan() { z } else { exp_neg(z) }
+    if z.is_nan() {
+        z
+    } else {
+        exp_neg(z)
+    }
 }
 
 /// max with NaN winning (a NaN anywhere in a row makes the whole row NaN, as in PyTorch).
 #[inline(always)]
 fn max_nan(m: f32, v: f32) -> f32 {
-    if v > m || v.is_nan() { v } else { m }
+    if v > m || v.is_nan() {
+        v
+    } else {
+        m
+    }
 }
 
 /// Whole groups of [`LANES`] values as fixed-size arrays (so the loops over them unroll and
@@ -139,7 +147,12 @@ pub fn softmax_rows(x: &[f32], row: usize) -> Vec<f32> {
 
 /// dx = y · (dy - Σ dy·y) per row, from the forward's output `y`.
 pub fn softmax_rows_backward(y: &[f32], dy: &[f32], row: usize) -> Vec<f32> {
-    assert!(row > 0 && y.len() % row == 0 && dy.len() == y.len(), "softmax_rows_backward: y ({}) and dy ({}) are not rows of {row}", y.len(), dy.len());
+    assert!(
+        row > 0 && y.len() % row == 0 && dy.len() == y.len(),
+        "softmax_rows_backward: y ({}) and dy ({}) are not rows of {row}",
+        y.len(),
+        dy.len()
+    );
     let mut dx = vec![0.0f32; y.len()];
     let fast = has_avx2();
     let chunk = ROWS_PER_TASK * row;
@@ -181,7 +194,10 @@ mod tests {
                 let y = softmax_rows(&x, row);
                 for (xr, yr) in x.chunks(row).zip(y.chunks(row)) {
                     for (&got, want) in yr.iter().zip(softmax64(xr)) {
-                        assert!((got as f64 - want).abs() <= 4e-7 * want.max(1e-30) + 1e-37, "row {row} scale {scale}: {got} vs {want}");
+                        assert!(
+                            (got as f64 - want).abs() <= 4e-7 * want.max(1e-30) + 1e-37,
+                            "row {row} scale {scale}: {got} vs {want}"
+                        );
                     }
                 }
             }
@@ -227,13 +243,19 @@ mod tests {
             forward_row(xr, yr);
         }
         let fast = softmax_rows(&x, row);
-        assert_eq!(portable.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), fast.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(
+            portable.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            fast.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
         let mut portable_dx = vec![0.0f32; x.len()];
         for ((yr, dr), xr) in fast.chunks(row).zip(dy.chunks(row)).zip(portable_dx.chunks_mut(row)) {
             backward_row(yr, dr, xr);
         }
         let fast_dx = softmax_rows_backward(&fast, &dy, row);
-        assert_eq!(portable_dx.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), fast_dx.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(
+            portable_dx.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            fast_dx.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
     }
 
     #[test]

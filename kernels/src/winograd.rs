@@ -22,7 +22,11 @@ pub const MIN_CHANNELS: usize = 64;
 
 /// Whether `g` is a convolution this path computes, and one it computes faster.
 pub fn applies(g: &Geometry) -> bool {
-    (g.kh, g.kw) == (3, 3) && g.stride == [1, 1] && g.pad == [1, 1] && g.c_in >= MIN_CHANNELS && g.c_out > 0
+    (g.kh, g.kw) == (3, 3)
+        && g.stride == [1, 1]
+        && g.pad == [1, 1]
+        && g.c_in >= MIN_CHANNELS
+        && g.c_out > 0
         && g.ho.div_ceil(2) * g.wo.div_ceil(2) >= MIN_TILES
 }
 
@@ -44,7 +48,10 @@ fn transform_weights(w: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
 
 /// y (N, C_out, H, W) of a 3x3, stride-1, padding-1 convolution without bias ([`applies`]).
 pub fn conv3x3_forward(x: &[f32], w: &[f32], g: &Geometry) -> Vec<f32> {
-    assert!((g.kh, g.kw) == (3, 3) && g.stride == [1, 1] && g.pad == [1, 1], "winograd: not a 3x3 stride-1 padding-1 convolution: {g:?}");
+    assert!(
+        (g.kh, g.kw) == (3, 3) && g.stride == [1, 1] && g.pad == [1, 1],
+        "winograd: not a 3x3 stride-1 padding-1 convolution: {g:?}"
+    );
     let (image, l) = (g.c_in * g.h * g.w, g.ho * g.wo);
     assert!(x.len() == g.n * image && w.len() == g.c_out * g.c_in * 9, "winograd: x or w does not match {g:?}");
     let (th, tw) = (g.ho.div_ceil(2), g.wo.div_ceil(2));
@@ -123,7 +130,8 @@ fn transform_output(m: &[Vec<f32>], co: usize, g: &Geometry, th: usize, tw: usiz
         let base = co * tiles + ty * tw;
         let (top, bottom) = down.split_at_mut(4 * tw);
         for j in 0..4 {
-            let (m0, m1, m2, m3) = (&m[j][base..][..tw], &m[4 + j][base..][..tw], &m[8 + j][base..][..tw], &m[12 + j][base..][..tw]);
+            let (m0, m1, m2, m3) =
+                (&m[j][base..][..tw], &m[4 + j][base..][..tw], &m[8 + j][base..][..tw], &m[12 + j][base..][..tw]);
             let (t, b) = (&mut top[j * tw..][..tw], &mut bottom[j * tw..][..tw]);
             for tx in 0..tw {
                 t[tx] = m0[tx] + m1[tx] + m2[tx];
@@ -163,7 +171,8 @@ mod tests {
                                 for j in 0..3 {
                                     let (ih, iw) = ((oh + i) as isize - 1, (ow + j) as isize - 1);
                                     if ih >= 0 && iw >= 0 && (ih as usize) < g.h && (iw as usize) < g.w {
-                                        s += x[((b * g.c_in + ci) * g.h + ih as usize) * g.w + iw as usize] as f64 * w[((co * g.c_in + ci) * 3 + i) * 3 + j] as f64;
+                                        s += x[((b * g.c_in + ci) * g.h + ih as usize) * g.w + iw as usize] as f64
+                                            * w[((co * g.c_in + ci) * 3 + i) * 3 + j] as f64;
                                     }
                                 }
                             }
@@ -180,7 +189,13 @@ mod tests {
     /// within the rounding of a sum of C_in·9 products, 1e-5 at the output's scale.
     #[test]
     fn matches_the_definition() {
-        for (n, c_in, h, w, c_out) in [(1usize, 3usize, 16usize, 16usize, 5usize), (2, 16, 17, 19, 8), (1, 64, 32, 32, 64), (1, 1, 2, 3, 1), (1, 2, 1, 1, 3)] {
+        for (n, c_in, h, w, c_out) in [
+            (1usize, 3usize, 16usize, 16usize, 5usize),
+            (2, 16, 17, 19, 8),
+            (1, 64, 32, 32, 64),
+            (1, 1, 2, 3, 1),
+            (1, 2, 1, 1, 3),
+        ] {
             let g = Geometry::new(n, c_in, h, w, c_out, 3, 3, [1, 1], [1, 1]).unwrap();
             let (x, wt) = (values(n * c_in * h * w, 1), values(c_out * c_in * 9, 2));
             let (got, want) = (conv3x3_forward(&x, &wt, &g), direct64(&x, &wt, &g));
@@ -205,7 +220,9 @@ mod tests {
 
     #[test]
     fn only_large_enough_3x3_stride_1_convolutions_apply() {
-        let geometry = |c: usize, h: usize, k: usize, s: usize, p: usize| Geometry::new(1, c, h, h, 8, k, k, [s, s], [p, p]).unwrap();
+        let geometry = |c: usize, h: usize, k: usize, s: usize, p: usize| {
+            Geometry::new(1, c, h, h, 8, k, k, [s, s], [p, p]).unwrap()
+        };
         assert!(applies(&geometry(64, 16, 3, 1, 1)));
         assert!(!applies(&geometry(32, 16, 3, 1, 1)), "32 input channels: too few");
         assert!(!applies(&geometry(64, 8, 3, 1, 1)), "16 tiles: too few");

@@ -444,7 +444,11 @@ impl Kernels {
 
     /// Default report names of a burn-ops run end in this, so they never replace ours.
     fn report_suffix(self) -> &'static str {
-        if self.burn_ops_only() { "_burn_ops" } else { "" }
+        if self.burn_ops_only() {
+            "_burn_ops"
+        } else {
+            ""
+        }
     }
 }
 
@@ -596,7 +600,8 @@ fn main() -> Result<()> {
 
 fn report(args: ReportArgs) -> Result<()> {
     use speci::report::{render, table::ResultsTable};
-    let table = ResultsTable::read(&args.results).with_context(|| format!("reading the results table {}", args.results.display()))?;
+    let table = ResultsTable::read(&args.results)
+        .with_context(|| format!("reading the results table {}", args.results.display()))?;
     let opts = render::ReportOptions {
         results: args.results,
         out_dir: args.out,
@@ -610,7 +615,8 @@ fn report(args: ReportArgs) -> Result<()> {
         generated_at: args.generated_at,
         note: args.note,
     };
-    let files = render::write_report(&table, &opts).with_context(|| format!("rendering the report into {}", opts.out_dir.display()))?;
+    let files = render::write_report(&table, &opts)
+        .with_context(|| format!("rendering the report into {}", opts.out_dir.display()))?;
     println!("{}", files.markdown.display());
     println!("{}", files.html.display());
     for path in files.latex.iter().chain(&files.figures) {
@@ -620,13 +626,27 @@ fn report(args: ReportArgs) -> Result<()> {
 }
 
 /// Print the per-layer table of `records`, write `report` to `out`, fail when any is out of tolerance.
-fn finish_parity(records: &[speci::verify::parity::Record], cases: usize, depth: usize, report: &str, out: &std::path::Path) -> Result<()> {
+fn finish_parity(
+    records: &[speci::verify::parity::Record],
+    cases: usize,
+    depth: usize,
+    report: &str,
+    out: &std::path::Path,
+) -> Result<()> {
     use speci::verify::parity::report;
     let rows = report::layer_rows(records, depth);
     println!("{:<26} {:<52} {:>4} {:>10} {:>10} {:>9}  pass", "case", "layer", "n", "max abs", "max rel", "tolerance");
     for r in &rows {
-        println!("{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}", r.case, r.layer, r.tensors, r.max_abs, r.max_rel, r.tolerance,
-            r.verdict());
+        println!(
+            "{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}",
+            r.case,
+            r.layer,
+            r.tensors,
+            r.max_abs,
+            r.max_rel,
+            r.tolerance,
+            r.verdict()
+        );
     }
     speci::util::fs::write_atomic(out, report).with_context(|| format!("writing {}", out.display()))?;
     let failed = records.iter().filter(|r| !r.pass).count();
@@ -647,13 +667,22 @@ fn parity_golden(args: &ParityArgs) -> Result<()> {
     let mut records = Vec::new();
     for name in &names {
         bar.set_message(name.clone());
-        records.extend(golden::run_golden(&dir, name, &device).with_context(|| format!("golden case `{name}` on {}", args.device))?);
+        records.extend(
+            golden::run_golden(&dir, name, &device)
+                .with_context(|| format!("golden case `{name}` on {}", args.device))?,
+        );
         bar.inc(1);
     }
     bar.finish_and_clear();
     let suffix = args.kernels.report_suffix();
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_golden_{}{suffix}.md", args.device.replace(':', "_"))));
-    let device = if args.kernels.burn_ops_only() { format!("{} with burn's own ops only", args.device) } else { args.device.clone() };
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!("reports/parity_golden_{}{suffix}.md", args.device.replace(':', "_")))
+    });
+    let device = if args.kernels.burn_ops_only() {
+        format!("{} with burn's own ops only", args.device)
+    } else {
+        args.device.clone()
+    };
     let report = report::golden_report(&command_line(), &device, &records, args.depth);
     finish_parity(&records, names.len(), args.depth, &report, &out)
 }
@@ -677,19 +706,27 @@ fn parity(args: ParityArgs) -> Result<()> {
     bar.finish_and_clear();
     let torch = speci::verify::python::torch_version()?;
     let report = report::markdown_report(&command_line(), &torch, &records, args.depth);
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity{}.md", args.kernels.report_suffix())));
+    let out =
+        args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity{}.md", args.kernels.report_suffix())));
     finish_parity(&records, suite.len(), args.depth, &report, &out)
 }
 
 /// Every case of `suite` through the embedded reference, `bar` advancing per case (its message
 /// `label` and the case's name).
 #[cfg(feature = "python")]
-fn run_suite(suite: &[speci::verify::parity::live::LiveSpec], bar: &indicatif::ProgressBar, label: &str) -> Result<Vec<speci::verify::parity::Record>> {
+fn run_suite(
+    suite: &[speci::verify::parity::live::LiveSpec],
+    bar: &indicatif::ProgressBar,
+    label: &str,
+) -> Result<Vec<speci::verify::parity::Record>> {
     let mut records = Vec::new();
     for spec in suite {
         bar.set_message(format!("{label}{}", spec.name));
         let at = if label.is_empty() { String::new() } else { format!(" at {}", label.trim_end()) };
-        records.extend(speci::verify::parity::live::run_live(spec).with_context(|| format!("live parity case `{}`{at}", spec.name))?);
+        records.extend(
+            speci::verify::parity::live::run_live(spec)
+                .with_context(|| format!("live parity case `{}`{at}", spec.name))?,
+        );
         bar.inc(1);
     }
     Ok(records)
@@ -710,10 +747,18 @@ fn parity_seeds(seeds: &[u64], args: &ParityArgs) -> Result<()> {
     bar.finish_and_clear();
     let torch = speci::verify::python::torch_version()?;
     let report = report::seeds_report(&command_line(), &torch, &runs);
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/parity_seeds{}.md", args.kernels.report_suffix())));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("reports/parity_seeds{}.md", args.kernels.report_suffix())));
     speci::util::fs::write_atomic(&out, &report).with_context(|| format!("writing {}", out.display()))?;
     let failing: Vec<u64> = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).map(|r| r.seed).collect();
-    println!("{} seeds x {cases} cases, {} seeds with a record out of tolerance {failing:?}; report: {}", runs.len(), failing.len(), out.display());
+    println!(
+        "{} seeds x {cases} cases, {} seeds with a record out of tolerance {failing:?}; report: {}",
+        runs.len(),
+        failing.len(),
+        out.display()
+    );
     anyhow::ensure!(failing.is_empty(), "seeds {failing:?} have records out of tolerance (see {})", out.display());
     Ok(())
 }
@@ -729,7 +774,8 @@ fn bench_model(args: BenchModelArgs) -> Result<()> {
     // burn's Flex backend (and its gemm) run on rayon. The whole measurement runs on one of the
     // pool's threads, so a parallel loop starts there instead of being handed over from the main
     // thread and waited for (at batch 1 the hand-overs were ~10% of a step on one thread).
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads).build().context("building the rayon thread pool")?;
+    let pool =
+        rayon::ThreadPoolBuilder::new().num_threads(args.threads).build().context("building the rayon thread pool")?;
     pool.install(|| bench_model_on_pool(args))
 }
 
@@ -752,24 +798,38 @@ fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
         let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", size, &args.variant, Ablation::default())
             .with_context(|| format!("resolving speci / {size} / {}", args.variant))?;
         let bar = indicatif::ProgressBar::new_spinner().with_prefix(size.clone());
-        bar.set_style(indicatif::ProgressStyle::with_template("{spinner} {prefix}: {msg} [{elapsed}]").expect("a valid template"));
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} {prefix}: {msg} [{elapsed}]").expect("a valid template"),
+        );
         bar.enable_steady_tick(std::time::Duration::from_millis(200));
         let no_torch = args.no_torch;
-        let result = bench::run(&config, &cfg, |b, cfg, state, inputs| bench_torch_side(no_torch, b, cfg, state, inputs), |m| bar.set_message(m.to_owned()))
-            .with_context(|| format!("benchmarking size {size}"))?;
+        let result = bench::run(
+            &config,
+            &cfg,
+            |b, cfg, state, inputs| bench_torch_side(no_torch, b, cfg, state, inputs),
+            |m| bar.set_message(m.to_owned()),
+        )
+        .with_context(|| format!("benchmarking size {size}"))?;
         bar.finish_and_clear();
         print!("{}", result.section());
         results.push(result);
     }
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/bench{}.md", args.kernels.report_suffix())));
-    speci::util::fs::write_atomic(&out, bench::render_report(&results, &command, &args.note)).with_context(|| format!("writing {}", out.display()))?;
+    let out =
+        args.out.clone().unwrap_or_else(|| PathBuf::from(format!("reports/bench{}.md", args.kernels.report_suffix())));
+    speci::util::fs::write_atomic(&out, bench::render_report(&results, &command, &args.note))
+        .with_context(|| format!("writing {}", out.display()))?;
     println!("{}", out.display());
     Ok(())
 }
 
 #[cfg(feature = "python")]
-fn bench_torch_side(no_torch: bool, bench: &speci::verify::model_bench::BenchConfig, cfg: &ResolvedConfig, state: &speci::model::StateDict, inputs: &speci::verify::model_bench::BenchInputs)
-    -> std::result::Result<(Box<dyn speci::verify::model_bench::Contender>, String), String> {
+fn bench_torch_side(
+    no_torch: bool,
+    bench: &speci::verify::model_bench::BenchConfig,
+    cfg: &ResolvedConfig,
+    state: &speci::model::StateDict,
+    inputs: &speci::verify::model_bench::BenchInputs,
+) -> std::result::Result<(Box<dyn speci::verify::model_bench::Contender>, String), String> {
     if no_torch {
         return Err("`--no-torch`".into());
     }
@@ -779,8 +839,13 @@ fn bench_torch_side(no_torch: bool, bench: &speci::verify::model_bench::BenchCon
 }
 
 #[cfg(not(feature = "python"))]
-fn bench_torch_side(_: bool, _: &speci::verify::model_bench::BenchConfig, _: &ResolvedConfig, _: &speci::model::StateDict, _: &speci::verify::model_bench::BenchInputs)
-    -> std::result::Result<(Box<dyn speci::verify::model_bench::Contender>, String), String> {
+fn bench_torch_side(
+    _: bool,
+    _: &speci::verify::model_bench::BenchConfig,
+    _: &ResolvedConfig,
+    _: &speci::model::StateDict,
+    _: &speci::verify::model_bench::BenchInputs,
+) -> std::result::Result<(Box<dyn speci::verify::model_bench::Contender>, String), String> {
     Err("built without the `python` feature (build through scripts/cargo.sh)".into())
 }
 
@@ -793,7 +858,8 @@ fn tasks(suite: Option<&str>) -> Result<()> {
     };
     let files = LiberoFiles::locate()?;
     for id in suites {
-        let tasks = files.load_suite(id).with_context(|| format!("loading suite {id} from {}", files.root.display()))?;
+        let tasks =
+            files.load_suite(id).with_context(|| format!("loading suite {id} from {}", files.root.display()))?;
         println!("{id}");
         for t in tasks {
             let goal: Vec<String> = t.goal.iter().map(ToString::to_string).collect();
@@ -811,12 +877,25 @@ fn dataset(root: &std::path::Path, names: &str, verify: bool) -> Result<()> {
     let mapping = FeatureNames::preset(names)
         .with_context(|| format!("--names {names:?}: expected speci, huggingface-vla or physical-intelligence"))?;
     let reader = DatasetReader::open(root, mapping)?;
-    println!("{}: {} episodes, {} frames, {} fps", root.display(), reader.num_episodes(), reader.total_frames(), reader.fps());
+    println!(
+        "{}: {} episodes, {} frames, {} fps",
+        root.display(),
+        reader.num_episodes(),
+        reader.total_frames(),
+        reader.fps()
+    );
     for (i, task) in reader.tasks().iter().enumerate() {
         println!("  task {i:>3}  {task}");
     }
     for e in reader.episodes() {
-        println!("  episode {:>4}  {:>5} frames  file {:03}/{:03}  {}", e.episode_index, e.length, e.chunk_index, e.file_index, e.tasks.join(" | "));
+        println!(
+            "  episode {:>4}  {:>5} frames  file {:03}/{:03}  {}",
+            e.episode_index,
+            e.length,
+            e.chunk_index,
+            e.file_index,
+            e.tasks.join(" | ")
+        );
     }
     if verify {
         let episodes = reader.read_all()?;
@@ -828,8 +907,8 @@ fn dataset(root: &std::path::Path, names: &str, verify: bool) -> Result<()> {
 
 /// `speci render`: both camera frames of one task's initial layout, or the contact sheet.
 fn render_frames(args: RenderArgs) -> Result<()> {
-    use speci::sim::cameras::{agentview, eye_in_hand};
     use speci::sim::cameras::initial_prims;
+    use speci::sim::cameras::{agentview, eye_in_hand};
     use speci::sim::initial_view::render_initial;
     use speci::sim::interface::home_ee_pose;
     use speci::sim::render::{bench, write_png, RenderOptions, Renderer, MAX_IMAGE_SIDE};
@@ -849,7 +928,8 @@ fn render_frames(args: RenderArgs) -> Result<()> {
     };
     let suite: SuiteId = suite.parse()?;
     let task = files.load_task(suite, index)?;
-    let frames = render_initial(&task, args.seed, args.size, &mut renderer).with_context(|| format!("{suite} task {index}, seed {}", args.seed))?;
+    let frames = render_initial(&task, args.seed, args.size, &mut renderer)
+        .with_context(|| format!("{suite} task {index}, seed {}", args.seed))?;
     for (name, image) in [("agentview.png", &frames.agentview), ("eye_in_hand.png", &frames.eye_in_hand)] {
         let path = out.join(name);
         write_png(image, &path)?;
@@ -858,10 +938,18 @@ fn render_frames(args: RenderArgs) -> Result<()> {
     if let Some(rounds) = args.bench {
         let scene = Scene::for_task(&task)?;
         let prims = initial_prims(&scene, args.seed)?;
-        let cameras = [agentview(task.problem_class, args.size), eye_in_hand(&home_ee_pose(&scene.workspace), args.size)];
+        let cameras =
+            [agentview(task.problem_class, args.size), eye_in_hand(&home_ee_pose(&scene.workspace), args.size)];
         let b = bench(&mut renderer, &prims, &cameras, rounds)?;
         let per_cpu = b.frames_per_cpu_s().map_or("n/a".into(), |f| format!("{f:.0}"));
-        println!("{} frames ({} primitives, {}x{}): {:.0} frames/s wall, {per_cpu} frames per CPU-second", b.frames, prims.len(), args.size, args.size, b.frames_per_s());
+        println!(
+            "{} frames ({} primitives, {}x{}): {:.0} frames/s wall, {per_cpu} frames per CPU-second",
+            b.frames,
+            prims.len(),
+            args.size,
+            args.size,
+            b.frames_per_s()
+        );
     }
     Ok(())
 }
@@ -876,8 +964,14 @@ fn embed(args: EmbedArgs) -> Result<()> {
         None => TextEncoder::minilm(&device),
     }
     .context("loading the text encoder")?;
-    eprintln!("{} ({}), dim {}, sha256 {}, loaded in {:.2} s", encoder.name, encoder.model_dir.display(), encoder.dim(),
-        encoder.sha256, start.elapsed().as_secs_f64());
+    eprintln!(
+        "{} ({}), dim {}, sha256 {}, loaded in {:.2} s",
+        encoder.name,
+        encoder.model_dir.display(),
+        encoder.dim(),
+        encoder.sha256,
+        start.elapsed().as_secs_f64()
+    );
     for t in &args.texts {
         let ids = encoder.tokenize(t);
         let e = encoder.embed(t);
@@ -888,28 +982,40 @@ fn embed(args: EmbedArgs) -> Result<()> {
     if args.write_cache {
         let path = args.cache.unwrap_or_else(text::default_cache_path);
         let files = speci::sim::suites::LiberoFiles::locate()?;
-        let texts = speci::data::task_embeddings::cache_texts(&files).with_context(|| format!("reading the instructions from {}", files.root.display()))?;
+        let texts = speci::data::task_embeddings::cache_texts(&files)
+            .with_context(|| format!("reading the instructions from {}", files.root.display()))?;
         let start = std::time::Instant::now();
-        let cache = text::write_embedding_cache(&encoder, &texts, &path).with_context(|| format!("writing {}", path.display()))?;
+        let cache = text::write_embedding_cache(&encoder, &texts, &path)
+            .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} ({} texts, {:.2} s)", path.display(), cache.embeddings.len(), start.elapsed().as_secs_f64());
     }
     Ok(())
 }
 
 /// The contact sheet: every task's first agentview frame, one row per suite.
-fn write_contact_sheet(files: &speci::sim::suites::LiberoFiles, renderer: &mut speci::sim::render::Renderer, seed: u64, size: usize, font: &std::path::Path, out: &std::path::Path) -> Result<()> {
+fn write_contact_sheet(
+    files: &speci::sim::suites::LiberoFiles,
+    renderer: &mut speci::sim::render::Renderer,
+    seed: u64,
+    size: usize,
+    font: &std::path::Path,
+    out: &std::path::Path,
+) -> Result<()> {
     use speci::report::contact_sheet::compose_sheet;
     use speci::sim::initial_view::render_initial;
     use speci::sim::suites::SuiteId;
     let bar = indicatif::ProgressBar::new(SuiteId::ALL.len() as u64 * 10).with_style(
-        indicatif::ProgressStyle::with_template("{msg:>18} [{bar:40}] {pos}/{len} tasks").expect("static template").progress_chars("=> "),
+        indicatif::ProgressStyle::with_template("{msg:>18} [{bar:40}] {pos}/{len} tasks")
+            .expect("static template")
+            .progress_chars("=> "),
     );
     let mut rows = Vec::new();
     for suite in SuiteId::ALL {
         let mut frames = Vec::new();
         for task in files.load_suite(suite)? {
             bar.set_message(format!("{suite} {}", task.index));
-            let f = render_initial(&task, seed, size, renderer).with_context(|| format!("{suite} task {}, seed {seed}", task.index))?;
+            let f = render_initial(&task, seed, size, renderer)
+                .with_context(|| format!("{suite} task {}, seed {seed}", task.index))?;
             frames.push(f.agentview);
             bar.inc(1);
         }
@@ -943,23 +1049,39 @@ fn experts(args: ExpertsArgs) -> Result<()> {
     env.gripper.attach_on_grasp = args.attach;
     env.gripper.palm = args.palm.into();
     env.physics.articulation_extra_iterations = args.articulation_extra_iterations;
-    anyhow::ensure!(!(args.attach && args.backend == SimBackend::Mujoco), "--attach: the attach-on-grasp rule exists only in the Rapier backend");
-    let config = SurveyConfig { backend: args.backend.into(), env, expert: ExpertConfig { max_replans: args.max_replans, ..Default::default() } };
+    anyhow::ensure!(
+        !(args.attach && args.backend == SimBackend::Mujoco),
+        "--attach: the attach-on-grasp rule exists only in the Rapier backend"
+    );
+    let config = SurveyConfig {
+        backend: args.backend.into(),
+        env,
+        expert: ExpertConfig { max_replans: args.max_replans, ..Default::default() },
+    };
     if args.trace {
         anyhow::ensure!(tasks.len() == 1, "--trace: expected one task (--suite S --task N), got {}", tasks.len());
         for &seed in &seeds {
             println!("== {} task {} seed {seed}: {}", tasks[0].suite, tasks[0].index, tasks[0].instruction);
             let demo = survey::episode(&config, &tasks[0], seed, Some(&mut std::io::stdout().lock()))?;
-            println!("== {} after {} steps, {} replans{}", if demo.success { "success" } else { "failure" }, demo.steps, demo.replans, demo.failure.map(|f| format!(": {f}")).unwrap_or_default());
+            println!(
+                "== {} after {} steps, {} replans{}",
+                if demo.success { "success" } else { "failure" },
+                demo.steps,
+                demo.replans,
+                demo.failure.map(|f| format!(": {f}")).unwrap_or_default()
+            );
         }
         return Ok(());
     }
     let rows = survey::run(&tasks, &seeds, &config)?;
     let md = table_markdown(&rows, &command_line());
     print!("{md}");
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(if args.backend == SimBackend::Mujoco { "reports/experts_mujoco" } else { "reports/experts" }));
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(if args.backend == SimBackend::Mujoco { "reports/experts_mujoco" } else { "reports/experts" })
+    });
     let (csv_path, md_path) = (out.join("experts.csv"), out.join("experts.md"));
-    speci::util::fs::write_atomic(&csv_path, &table_csv(&rows)).with_context(|| format!("writing {}", csv_path.display()))?;
+    speci::util::fs::write_atomic(&csv_path, &table_csv(&rows))
+        .with_context(|| format!("writing {}", csv_path.display()))?;
     speci::util::fs::write_atomic(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
     println!("{}\n{}", csv_path.display(), md_path.display());
     Ok(())
@@ -974,7 +1096,15 @@ fn demo(args: DemoArgs) -> Result<()> {
         Some(i) => vec![files.load_task(suite, i)?],
         None => files.load_suite(suite)?,
     };
-    let summary = speci::data::demo::record_demos(&args.out, &tasks, args.episodes, args.first_seed, args.size, args.max_seeds_per_demo, args.instruction_text.into())?;
+    let summary = speci::data::demo::record_demos(
+        &args.out,
+        &tasks,
+        args.episodes,
+        args.first_seed,
+        args.size,
+        args.max_seeds_per_demo,
+        args.instruction_text.into(),
+    )?;
     for (task, seeds) in &summary.recorded {
         println!("{task}: {} demonstrations, seeds {seeds:?}", seeds.len());
     }
@@ -993,17 +1123,32 @@ fn train(args: TrainArgs) -> Result<()> {
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
     }
     let dir = args.configs.unwrap_or_else(default_configs_dir);
-    let protocol = if args.protocol.ends_with(".toml") { Protocol::from_file(std::path::Path::new(&args.protocol))? } else { Protocol::load(&dir, &args.protocol)? };
+    let protocol = if args.protocol.ends_with(".toml") {
+        Protocol::from_file(std::path::Path::new(&args.protocol))?
+    } else {
+        Protocol::load(&dir, &args.protocol)?
+    };
     let ablation = args.ablation.ablation();
-    anyhow::ensure!(args.policy == PolicyChoice::Speci || args.ablation == AblationChoice::Full, "--ablation applies to --policy speci only");
+    anyhow::ensure!(
+        args.policy == PolicyChoice::Speci || args.ablation == AblationChoice::Full,
+        "--ablation applies to --policy speci only"
+    );
     let config = ResolvedConfig::resolve(&dir, args.policy.id(), &protocol.size, &args.variant, ablation)
-        .with_context(|| format!("resolving {} / {} / {} from {}", args.policy.id(), protocol.size, args.variant, dir.display()))?;
+        .with_context(|| {
+            format!("resolving {} / {} / {} from {}", args.policy.id(), protocol.size, args.variant, dir.display())
+        })?;
     let seed = args.seed.unwrap_or(config.lifelong.seeds[0]);
     let tasks = args.tasks.unwrap_or_else(|| (0..10).collect());
     anyhow::ensure!(!tasks.is_empty(), "--tasks: expected at least one task position");
     let spec = run::RunSpec { suite: args.suite.id().into(), algo: args.algo, ablation, tasks, seed, protocol, config };
     let out = args.out.unwrap_or_else(|| speci::lifelong::demos::cache_dir().join("runs").join(spec.run_id()));
-    let opts = run::TrainOptions { resume: args.resume, results: args.results, max_boundaries: None, command: command_line(), quiet: args.quiet };
+    let opts = run::TrainOptions {
+        resume: args.resume,
+        results: args.results,
+        max_boundaries: None,
+        command: command_line(),
+        quiet: args.quiet,
+    };
     let summary = run::train(spec, &out, &opts)?.expect("runs to the end");
     print_summary(&summary);
     Ok(())
@@ -1014,7 +1159,10 @@ fn print_summary(summary: &speci::lifelong::run::RunSummary) {
     for r in &summary.results.rates {
         if r.measured == speci::report::table::Measured::EndOfTask {
             let (p, lo, hi) = speci::lifelong::eval::wilson_interval(r.successes as usize, r.episodes as usize);
-            println!("  after stage {} task {}: {}/{} = {p:.2} [{lo:.2}, {hi:.2}]", r.stage, r.task, r.successes, r.episodes);
+            println!(
+                "  after stage {} task {}: {}/{} = {p:.2} [{lo:.2}, {hi:.2}]",
+                r.stage, r.task, r.successes, r.episodes
+            );
         }
     }
     if let Ok(metrics) = summary.results.derived_metrics() {
@@ -1042,13 +1190,20 @@ fn eval(args: EvalArgs) -> Result<()> {
     let s = speci::lifelong::run::evaluate_checkpoint(&args.run, args.task, args.episodes, args.seed)?;
     let k = s.episodes.iter().filter(|e| e.success).count();
     let (p, lo, hi) = speci::lifelong::eval::wilson_interval(k, s.episodes.len());
-    println!("{} task {} ({}): {k}/{} = {p:.3}, 95% Wilson interval [{lo:.3}, {hi:.3}]", s.run_id, args.task, s.task.instruction, s.episodes.len());
+    println!(
+        "{} task {} ({}): {k}/{} = {p:.3}, 95% Wilson interval [{lo:.3}, {hi:.3}]",
+        s.run_id,
+        args.task,
+        s.task.instruction,
+        s.episodes.len()
+    );
     Ok(())
 }
 
 /// tracing to stderr at the level `SPECI_LOG` names (error, warn, info, debug, trace; default info).
 fn init_logging() {
-    let level = std::env::var("SPECI_LOG").ok().and_then(|l| l.parse::<tracing::Level>().ok()).unwrap_or(tracing::Level::INFO);
+    let level =
+        std::env::var("SPECI_LOG").ok().and_then(|l| l.parse::<tracing::Level>().ok()).unwrap_or(tracing::Level::INFO);
     let _ = tracing_subscriber::fmt().with_max_level(level).with_writer(std::io::stderr).try_init();
 }
 

@@ -9,8 +9,8 @@
 mod switches;
 
 pub use switches::{
-    CKk, EarlyStop, ErBuffer, InstructionText, LifelongSwitches, MaForm, MaInit, Prefix,
-    PromptMask, PromptQuery, PromptTaskCount, QueuePadding, Switches,
+    CKk, EarlyStop, ErBuffer, InstructionText, LifelongSwitches, MaForm, MaInit, Prefix, PromptMask, PromptQuery,
+    PromptTaskCount, QueuePadding, Switches,
 };
 
 use serde::{Deserialize, Serialize};
@@ -117,8 +117,7 @@ pub const SIZES: [&str; 4] = ["tiny", "quick", "cpu", "paper"];
 pub const VARIANTS: [&str; 2] = ["paper", "official"];
 
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
     toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })
 }
 
@@ -140,15 +139,25 @@ impl ModelSize {
     fn validate(&self, path: &Path) -> Result<(), ConfigError> {
         let bad = |field, message: String| Err(ConfigError::Invalid { path: path.to_owned(), field, message });
         if self.num_heads * self.head_output_size != self.embed_size {
-            return bad("head_output_size", format!(
-                "num_heads ({}) x head_output_size ({}) must equal embed_size ({})",
-                self.num_heads, self.head_output_size, self.embed_size));
+            return bad(
+                "head_output_size",
+                format!(
+                    "num_heads ({}) x head_output_size ({}) must equal embed_size ({})",
+                    self.num_heads, self.head_output_size, self.embed_size
+                ),
+            );
         }
         if !self.embed_size.is_multiple_of(2) {
-            return bad("embed_size", format!("must be even (sinusoidal encoding, keypoints), got {}", self.embed_size));
+            return bad(
+                "embed_size",
+                format!("must be even (sinusoidal encoding, keypoints), got {}", self.embed_size),
+            );
         }
         if self.prompt_length != 2 {
-            return bad("prompt_length", format!("must be 2 (one key and one value prefix), got {}", self.prompt_length));
+            return bad(
+                "prompt_length",
+                format!("must be 2 (one key and one value prefix), got {}", self.prompt_length),
+            );
         }
         if self.top_c == 0 || self.skills_per_task == 0 || self.n_tasks == 0 {
             return bad("top_c", "top_c, skills_per_task and n_tasks must be positive".into());
@@ -208,8 +217,11 @@ impl ResolvedConfig {
             return Err(ConfigError::Invalid {
                 path: size_path.to_owned(),
                 field: "mlp_hidden_size",
-                message: format!("mode approximation on the MLPs needs mlp_hidden_size = 4 x embed_size = {}, got {}",
-                    4 * s.embed_size, s.mlp_hidden_size),
+                message: format!(
+                    "mode approximation on the MLPs needs mlp_hidden_size = 4 x embed_size = {}, got {}",
+                    4 * s.embed_size,
+                    s.mlp_hidden_size
+                ),
             });
         }
         Ok(())

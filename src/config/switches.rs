@@ -189,7 +189,11 @@ impl Switches {
         }
         if self.prefix == Prefix::Pooled && self.prompt_mask == PromptMask::Misaligned {
             // The code's mask reads its 2N columns as one prefix per token (§7.13, §7.14).
-            return bad("prefix", "`pooled` needs prompt_mask = \"aligned\": the code's misaligned mask assumes one prefix per token".into());
+            return bad(
+                "prefix",
+                "`pooled` needs prompt_mask = \"aligned\": the code's misaligned mask assumes one prefix per token"
+                    .into(),
+            );
         }
         Ok(())
     }

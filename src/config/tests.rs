@@ -47,7 +47,8 @@ fn unknown_field_names_file_and_field() {
     let err = ResolvedConfig::resolve(&tmp, "speci", "tiny", "paper", Ablation::default()).unwrap_err().to_string();
     assert!(err.contains("tiny.toml") && err.contains("embed_sise"), "{err}");
 
-    std::fs::write(tmp.join("model/tiny.toml"), tiny.replace("head_output_size = 16", "head_output_size = 15")).unwrap();
+    std::fs::write(tmp.join("model/tiny.toml"), tiny.replace("head_output_size = 16", "head_output_size = 15"))
+        .unwrap();
     let err = ResolvedConfig::resolve(&tmp, "speci", "tiny", "paper", Ablation::default()).unwrap_err().to_string();
     assert!(err.contains("head_output_size") && err.contains("must equal embed_size"), "{err}");
     std::fs::remove_dir_all(&tmp).ok();
@@ -69,7 +70,11 @@ fn a_pooled_prefix_with_the_misaligned_mask_is_refused() {
     std::fs::copy(dir().join("model/tiny.toml"), tmp.join("model/tiny.toml")).unwrap();
     let official = std::fs::read_to_string(dir().join("variants/official.toml")).unwrap();
     assert!(official.contains("prefix = \"per_token\""), "the preset's spelling changed");
-    std::fs::write(tmp.join("variants/official.toml"), official.replace("prefix = \"per_token\"", "prefix = \"pooled\"")).unwrap();
+    std::fs::write(
+        tmp.join("variants/official.toml"),
+        official.replace("prefix = \"per_token\"", "prefix = \"pooled\""),
+    )
+    .unwrap();
     let err = ResolvedConfig::resolve(&tmp, "speci", "tiny", "official", Ablation::default()).unwrap_err().to_string();
     assert!(err.contains("official.toml") && err.contains("`prefix`") && err.contains("aligned"), "{err}");
     std::fs::remove_dir_all(&tmp).ok();

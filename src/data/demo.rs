@@ -32,8 +32,15 @@ pub struct DemoSummary {
 /// `root` (both cameras at `image_size`), trying at most `max_seeds_per_demo * episodes` seeds
 /// per task; each episode's task text is the one switch `instruction_text` says the model embeds.
 /// The dataset appears only when every task is done.
-pub fn record_demos(root: &Path, tasks: &[Task], episodes: usize, first_seed: u64, image_size: usize, max_seeds_per_demo: usize,
-                    instruction_text: InstructionText) -> anyhow::Result<DemoSummary> {
+pub fn record_demos(
+    root: &Path,
+    tasks: &[Task],
+    episodes: usize,
+    first_seed: u64,
+    image_size: usize,
+    max_seeds_per_demo: usize,
+    instruction_text: InstructionText,
+) -> anyhow::Result<DemoSummary> {
     let mut writer = DatasetWriter::create(root, DatasetSpec::libero(image_size))?;
     let bar = episode_progress((tasks.len() * episodes) as u64);
     let renderer = Renderer::new(RenderOptions::default())?;
@@ -45,11 +52,17 @@ pub fn record_demos(root: &Path, tasks: &[Task], episodes: usize, first_seed: u6
         let mut seed = first_seed;
         while seeds.len() < episodes {
             if seed >= last_seed {
-                bail!("{}: only {} of {episodes} expert episodes succeeded with seeds {first_seed}..{last_seed}", task.name, seeds.len());
+                bail!(
+                    "{}: only {} of {episodes} expert episodes succeeded with seeds {first_seed}..{last_seed}",
+                    task.name,
+                    seeds.len()
+                );
             }
             let mut frames = Vec::new();
-            let demo = run_episode(&mut env, task, seed, ExpertConfig::default(), |obs, action, _| frames.push((obs.clone(), *action)))
-                .with_context(|| format!("{}, seed {seed}", task.name))?;
+            let demo = run_episode(&mut env, task, seed, ExpertConfig::default(), |obs, action, _| {
+                frames.push((obs.clone(), *action))
+            })
+            .with_context(|| format!("{}, seed {seed}", task.name))?;
             if demo.success {
                 let mut frames = frames.into_iter();
                 record_episode(&mut writer, task.model_text(instruction_text), || frames.next(), &bar)?;

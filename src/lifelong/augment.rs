@@ -38,7 +38,10 @@ impl SampleAugment {
             let mut factor = |x: f64| rng.uniform(1.0 - x, 1.0 + x) as f32;
             let (b, c, s) = (factor(cfg.brightness), factor(cfg.contrast), factor(cfg.saturation));
             let h = rng.uniform(-cfg.hue, cfg.hue) as f32;
-            order.iter().map(|&k| [Jitter::Brightness(b), Jitter::Contrast(c), Jitter::Saturation(s), Jitter::Hue(h)][k]).collect()
+            order
+                .iter()
+                .map(|&k| [Jitter::Brightness(b), Jitter::Contrast(c), Jitter::Saturation(s), Jitter::Hue(h)][k])
+                .collect()
         });
         let span = 2 * cfg.translate_px + 1;
         let crop = (rng.index(span), rng.index(span));
@@ -158,7 +161,15 @@ mod tests {
     use super::*;
 
     fn cfg() -> Augmentation {
-        Augmentation { enabled: true, jitter_probability: 0.9, brightness: 0.3, contrast: 0.3, saturation: 0.3, hue: 0.3, translate_px: 2 }
+        Augmentation {
+            enabled: true,
+            jitter_probability: 0.9,
+            brightness: 0.3,
+            contrast: 0.3,
+            saturation: 0.3,
+            hue: 0.3,
+            translate_px: 2,
+        }
     }
 
     #[test]
@@ -168,7 +179,10 @@ mod tests {
             let (r, g, b) = (rng.next_f64() as f32, rng.next_f64() as f32, rng.next_f64() as f32);
             let (h, s, v) = rgb_to_hsv(r, g, b);
             let (r2, g2, b2) = hsv_to_rgb(h, s, v);
-            assert!((r - r2).abs() < 1e-5 && (g - g2).abs() < 1e-5 && (b - b2).abs() < 1e-5, "{r} {g} {b} -> {r2} {g2} {b2}");
+            assert!(
+                (r - r2).abs() < 1e-5 && (g - g2).abs() < 1e-5 && (b - b2).abs() < 1e-5,
+                "{r} {g} {b} -> {r2} {g2} {b2}"
+            );
         }
     }
 

@@ -24,7 +24,8 @@ pub fn cache_dir() -> PathBuf {
     if let Some(dir) = std::env::var_os("SPECI_CACHE") {
         return PathBuf::from(dir);
     }
-    let base = std::env::var_os("XDG_CACHE_HOME").map(PathBuf::from)
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
         .unwrap_or_else(|| PathBuf::from(".cache"));
     base.join("speci-rs")
@@ -66,18 +67,33 @@ impl SuiteData {
 }
 
 /// Where the dataset of `suite` under `protocol` lives in the cache.
-pub fn dataset_dir(cache: &Path, suite: &str, protocol: &Protocol, image_size: usize, text: InstructionText) -> PathBuf {
+pub fn dataset_dir(
+    cache: &Path,
+    suite: &str,
+    protocol: &Protocol,
+    image_size: usize,
+    text: InstructionText,
+) -> PathBuf {
     let d = &protocol.data;
     let text = match text {
         InstructionText::Filename => "filename",
         InstructionText::Bddl => "bddl",
     };
-    cache.join("datasets").join(format!("{suite}-{image_size}px-{}demos-seed{}-{text}-v{DEMO_VERSION}", d.demos_per_task, d.first_demo_seed))
+    cache.join("datasets").join(format!(
+        "{suite}-{image_size}px-{}demos-seed{}-{text}-v{DEMO_VERSION}",
+        d.demos_per_task, d.first_demo_seed
+    ))
 }
 
 /// The dataset at `dir`, recorded first when it does not exist (atomically: a half-written
 /// recording never appears under the final name).
-pub fn ensure_dataset(dir: &Path, tasks: &[Task], protocol: &Protocol, image_size: usize, text: InstructionText) -> Result<(), LifelongError> {
+pub fn ensure_dataset(
+    dir: &Path,
+    tasks: &[Task],
+    protocol: &Protocol,
+    image_size: usize,
+    text: InstructionText,
+) -> Result<(), LifelongError> {
     if dir.join("meta/info.json").is_file() {
         return Ok(());
     }
@@ -97,14 +113,28 @@ pub fn ensure_dataset(dir: &Path, tasks: &[Task], protocol: &Protocol, image_siz
         return Err(LifelongError::Config(format!("data.first_demo_seed {}: demonstration seeds must stay below {DEMO_SEED_LIMIT} (evaluation seeds start there)", d.first_demo_seed)));
     }
     tracing::info!(dataset = %dir.display(), demos = d.demos_per_task, "recording expert demonstrations");
-    crate::data::demo::record_demos(dir, tasks, d.demos_per_task, d.first_demo_seed, image_size, crate::data::demo::MAX_SEEDS_PER_DEMO, text)
-        .map_err(|e| LifelongError::Data(format!("recording {}: {e:#}", dir.display())))?;
+    crate::data::demo::record_demos(
+        dir,
+        tasks,
+        d.demos_per_task,
+        d.first_demo_seed,
+        image_size,
+        crate::data::demo::MAX_SEEDS_PER_DEMO,
+        text,
+    )
+    .map_err(|e| LifelongError::Data(format!("recording {}: {e:#}", dir.display())))?;
     Ok(())
 }
 
 /// Read `tasks`' demonstrations from the dataset at `dir` (episodes matched by task text, in
 /// file order) with their embeddings from the cache at `embeddings`.
-pub fn load_suite(dir: &Path, tasks: &[Task], text: InstructionText, image_size: usize, embeddings: &Path) -> Result<SuiteData, LifelongError> {
+pub fn load_suite(
+    dir: &Path,
+    tasks: &[Task],
+    text: InstructionText,
+    image_size: usize,
+    embeddings: &Path,
+) -> Result<SuiteData, LifelongError> {
     let cache = crate::model::text::load_embedding_cache(embeddings).map_err(|e| LifelongError::Data(e.to_string()))?;
     let reader = DatasetReader::open(dir, FeatureNames::speci()).map_err(|e| LifelongError::Data(e.to_string()))?;
     let episodes = reader.read_all().map_err(|e| LifelongError::Data(e.to_string()))?;
@@ -112,9 +142,16 @@ pub fn load_suite(dir: &Path, tasks: &[Task], text: InstructionText, image_size:
     for task in tasks {
         let text = task.model_text(text).to_owned();
         let embedding = cache.embeddings.get(&text).cloned().ok_or_else(|| {
-            LifelongError::Data(format!("{}: no embedding of {text:?} (rebuild it with `speci embed --write-cache`)", embeddings.display()))
+            LifelongError::Data(format!(
+                "{}: no embedding of {text:?} (rebuild it with `speci embed --write-cache`)",
+                embeddings.display()
+            ))
         })?;
-        let demos = episodes.iter().filter(|e| e.task == text).map(|e| to_demo(e, image_size)).collect::<Result<Vec<_>, _>>()
+        let demos = episodes
+            .iter()
+            .filter(|e| e.task == text)
+            .map(|e| to_demo(e, image_size))
+            .collect::<Result<Vec<_>, _>>()
             .map_err(|m| LifelongError::Data(format!("{}: {m}", dir.display())))?;
         if demos.is_empty() {
             return Err(LifelongError::Data(format!("{}: no episode of task {text:?}", dir.display())));
@@ -129,7 +166,10 @@ fn to_demo(e: &crate::data::lerobot::Episode, image_size: usize) -> Result<Demo,
         let mut out = Vec::with_capacity(frames.len() * image_size * image_size * 3);
         for (i, im) in frames.iter().enumerate() {
             if im.height != image_size || im.width != image_size {
-                return Err(format!("episode {} frame {i}: {name} is {}x{}, the protocol's model expects {image_size}x{image_size}", e.episode_index, im.height, im.width));
+                return Err(format!(
+                    "episode {} frame {i}: {name} is {}x{}, the protocol's model expects {image_size}x{image_size}",
+                    e.episode_index, im.height, im.width
+                ));
             }
             out.extend_from_slice(&im.rgb);
         }

@@ -54,16 +54,30 @@ pub struct Evaluator {
 
 impl Evaluator {
     pub fn new(protocol: &EvalProtocol, image_size: usize) -> Result<Self, LifelongError> {
-        let config = EnvConfig { image_size, max_steps: protocol.max_steps + protocol.settle_steps, ..EnvConfig::default() };
+        let config =
+            EnvConfig { image_size, max_steps: protocol.max_steps + protocol.settle_steps, ..EnvConfig::default() };
         let envs = (0..protocol.envs.min(protocol.episodes))
-            .map(|_| Ok(RapierEnv::new(config, Some(Box::new(Renderer::new(RenderOptions::default()).map_err(|e| LifelongError::Sim(e.to_string()))?)))))
+            .map(|_| {
+                Ok(RapierEnv::new(
+                    config,
+                    Some(Box::new(
+                        Renderer::new(RenderOptions::default()).map_err(|e| LifelongError::Sim(e.to_string()))?,
+                    )),
+                ))
+            })
             .collect::<Result<Vec<_>, LifelongError>>()?;
         Ok(Evaluator { envs, image_size, protocol: protocol.clone(), timing: EvalTiming::default() })
     }
 
     /// `protocol.episodes` episodes of `task` at [`eval_seeds`], actions drawn from a sampler
     /// seeded with `sampler_seed`.
-    pub fn evaluate(&mut self, policy: &mut dyn RolloutPolicy, task: &Task, task_emb: &[f32], sampler_seed: u64) -> Result<Vec<EpisodeRecord>, LifelongError> {
+    pub fn evaluate(
+        &mut self,
+        policy: &mut dyn RolloutPolicy,
+        task: &Task,
+        task_emb: &[f32],
+        sampler_seed: u64,
+    ) -> Result<Vec<EpisodeRecord>, LifelongError> {
         let seeds = eval_seeds(self.protocol.episodes);
         let mut sampler = ActionSampler::new(sampler_seed);
         let mut out = Vec::with_capacity(seeds.len());
@@ -73,14 +87,30 @@ impl Evaluator {
         Ok(out)
     }
 
-    fn run_chunk(&mut self, policy: &mut dyn RolloutPolicy, task: &Task, task_emb: &[f32], seeds: &[u64], sampler: &mut ActionSampler) -> Result<Vec<EpisodeRecord>, LifelongError> {
+    fn run_chunk(
+        &mut self,
+        policy: &mut dyn RolloutPolicy,
+        task: &Task,
+        task_emb: &[f32],
+        seeds: &[u64],
+        sampler: &mut ActionSampler,
+    ) -> Result<Vec<EpisodeRecord>, LifelongError> {
         let n = seeds.len();
         let envs = &mut self.envs[..n];
         let sim = |e: crate::sim::env::EnvError| LifelongError::Sim(e.to_string());
         let start = Instant::now();
-        let mut obs: Vec<SimObservation> = envs.par_iter_mut().zip(seeds.par_iter()).map(|(env, &seed)| env.reset(task, seed)).collect::<Result<_, _>>().map_err(sim)?;
+        let mut obs: Vec<SimObservation> = envs
+            .par_iter_mut()
+            .zip(seeds.par_iter())
+            .map(|(env, &seed)| env.reset(task, seed))
+            .collect::<Result<_, _>>()
+            .map_err(sim)?;
         for _ in 0..self.protocol.settle_steps {
-            obs = envs.par_iter_mut().map(|env| env.step(&[0.0; 7]).map(|r| r.obs)).collect::<Result<_, _>>().map_err(sim)?;
+            obs = envs
+                .par_iter_mut()
+                .map(|env| env.step(&[0.0; 7]).map(|r| r.obs))
+                .collect::<Result<_, _>>()
+                .map_err(sim)?;
         }
         self.timing.env_s += start.elapsed().as_secs_f64();
         self.timing.env_steps += (n * (1 + self.protocol.settle_steps)) as u64;
@@ -88,7 +118,8 @@ impl Evaluator {
         let device = Device::flex();
         let emb: Vec<f32> = (0..n).flat_map(|_| task_emb.iter().copied()).collect();
         let emb = Tensor::<2>::from_data(TensorData::new(emb, [n, task_emb.len()]), &device);
-        let mut records: Vec<EpisodeRecord> = seeds.iter().map(|&seed| EpisodeRecord { seed, success: false, steps: 0 }).collect();
+        let mut records: Vec<EpisodeRecord> =
+            seeds.iter().map(|&seed| EpisodeRecord { seed, success: false, steps: 0 }).collect();
         let mut done = vec![false; n];
         for _ in 0..self.protocol.max_steps {
             if done.iter().all(|&d| d) {
@@ -97,7 +128,10 @@ impl Evaluator {
             let t0 = Instant::now();
             let actions = policy.act(&to_model_obs(&obs, self.image_size, &device), emb.clone(), sampler);
             let t1 = Instant::now();
-            let stepped: Vec<Option<Result<crate::sim::env::StepResult, _>>> = envs.par_iter_mut().zip(actions.par_iter()).zip(done.par_iter())
+            let stepped: Vec<Option<Result<crate::sim::env::StepResult, _>>> = envs
+                .par_iter_mut()
+                .zip(actions.par_iter())
+                .zip(done.par_iter())
                 .map(|((env, a), &d)| (!d).then(|| env.step(&a.map(|x| (x as f64).clamp(-1.0, 1.0)))))
                 .collect();
             for (i, r) in stepped.into_iter().enumerate() {

@@ -26,7 +26,12 @@ pub trait Trainable: Policy + Module + Sized + 'static {
     /// A fresh policy drawn from `seed` (SPECI: its codebook expanded for task 0).
     fn init(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<(Self, ParamTable), ModelError>;
     /// A policy from a state dict saved while learning `task`.
-    fn load(state: StateDict, cfg: &ResolvedConfig, task: usize, device: &Device) -> Result<(Self, ParamTable), ModelError>;
+    fn load(
+        state: StateDict,
+        cfg: &ResolvedConfig,
+        task: usize,
+        device: &Device,
+    ) -> Result<(Self, ParamTable), ModelError>;
     /// Task boundary: SPECI grows its codebook by M skills (Gram-Schmidt against the earlier
     /// ones, fresh directions from `draw`) and points its task-specific factors at `task`.
     fn begin_task(&mut self, _task: usize, _draw: &mut dyn FnMut(usize) -> Vec<f32>) -> Result<(), ModelError> {
@@ -34,7 +39,11 @@ pub trait Trainable: Policy + Module + Sized + 'static {
     }
 }
 
-fn build<P>(seed: u64, device: &Device, new: impl FnOnce(&VarBuilder) -> Result<P, ModelError>) -> Result<(P, ParamTable), ModelError> {
+fn build<P>(
+    seed: u64,
+    device: &Device,
+    new: impl FnOnce(&VarBuilder) -> Result<P, ModelError>,
+) -> Result<(P, ParamTable), ModelError> {
     with_seed(device, seed, || {
         let vb = VarBuilder::init(seed, device);
         let p = new(&vb)?;
@@ -42,7 +51,11 @@ fn build<P>(seed: u64, device: &Device, new: impl FnOnce(&VarBuilder) -> Result<
     })
 }
 
-fn reload<P>(state: StateDict, device: &Device, new: impl FnOnce(&VarBuilder) -> Result<P, ModelError>) -> Result<(P, ParamTable), ModelError> {
+fn reload<P>(
+    state: StateDict,
+    device: &Device,
+    new: impl FnOnce(&VarBuilder) -> Result<P, ModelError>,
+) -> Result<(P, ParamTable), ModelError> {
     let vb = VarBuilder::load(state, device);
     let p = new(&vb)?;
     Ok((p, vb.finish()?))
@@ -52,13 +65,19 @@ impl Trainable for SpeciPolicy {
     fn init(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<(Self, ParamTable), ModelError> {
         SpeciPolicy::init(cfg, seed, device)
     }
-    fn load(state: StateDict, cfg: &ResolvedConfig, task: usize, device: &Device) -> Result<(Self, ParamTable), ModelError> {
+    fn load(
+        state: StateDict,
+        cfg: &ResolvedConfig,
+        task: usize,
+        device: &Device,
+    ) -> Result<(Self, ParamTable), ModelError> {
         SpeciPolicy::load(state, cfg, task, device)
     }
     fn begin_task(&mut self, task: usize, draw: &mut dyn FnMut(usize) -> Vec<f32>) -> Result<(), ModelError> {
         if task > 0 {
             if let Some(cb) = &mut self.prompt {
-                cb.expand(task, draw).map_err(|e| ModelError::Invalid { what: "codebook expansion".into(), message: e.to_string() })?;
+                cb.expand(task, draw)
+                    .map_err(|e| ModelError::Invalid { what: "codebook expansion".into(), message: e.to_string() })?;
             }
         }
         self.set_task(task)
@@ -69,7 +88,12 @@ impl Trainable for ResnetTPolicy {
     fn init(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<(Self, ParamTable), ModelError> {
         build(seed, device, |vb| ResnetTPolicy::new(vb, cfg))
     }
-    fn load(state: StateDict, cfg: &ResolvedConfig, _task: usize, device: &Device) -> Result<(Self, ParamTable), ModelError> {
+    fn load(
+        state: StateDict,
+        cfg: &ResolvedConfig,
+        _task: usize,
+        device: &Device,
+    ) -> Result<(Self, ParamTable), ModelError> {
         reload(state, device, |vb| ResnetTPolicy::new(vb, cfg))
     }
 }
@@ -78,7 +102,12 @@ impl Trainable for VitTPolicy {
     fn init(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<(Self, ParamTable), ModelError> {
         build(seed, device, |vb| VitTPolicy::new(vb, cfg))
     }
-    fn load(state: StateDict, cfg: &ResolvedConfig, _task: usize, device: &Device) -> Result<(Self, ParamTable), ModelError> {
+    fn load(
+        state: StateDict,
+        cfg: &ResolvedConfig,
+        _task: usize,
+        device: &Device,
+    ) -> Result<(Self, ParamTable), ModelError> {
         reload(state, device, |vb| VitTPolicy::new(vb, cfg))
     }
 }
@@ -87,7 +116,12 @@ impl Trainable for ResnetRnnPolicy {
     fn init(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<(Self, ParamTable), ModelError> {
         build(seed, device, |vb| Ok(ResnetRnnPolicy::new(vb, cfg)))
     }
-    fn load(state: StateDict, cfg: &ResolvedConfig, _task: usize, device: &Device) -> Result<(Self, ParamTable), ModelError> {
+    fn load(
+        state: StateDict,
+        cfg: &ResolvedConfig,
+        _task: usize,
+        device: &Device,
+    ) -> Result<(Self, ParamTable), ModelError> {
         reload(state, device, |vb| Ok(ResnetRnnPolicy::new(vb, cfg)))
     }
 }
@@ -194,20 +228,37 @@ pub fn new_learner(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<B
     let device = device.clone().autodiff();
     fn make<P: Trainable>(cfg: &ResolvedConfig, seed: u64, device: Device) -> Result<Box<dyn Learner>, LifelongError> {
         let (policy, table) = P::init(cfg, seed, &device).map_err(LifelongError::Model)?;
-        Ok(Box::new(PolicyLearner { cfg: cfg.clone(), device, policy: Some(policy), table, task: 0, codebook_draws: Vec::new() }))
+        Ok(Box::new(PolicyLearner {
+            cfg: cfg.clone(),
+            device,
+            policy: Some(policy),
+            table,
+            task: 0,
+            codebook_draws: Vec::new(),
+        }))
     }
     match cfg.policy.as_str() {
         "speci" => make::<SpeciPolicy>(cfg, seed, device),
         "resnet_t" => make::<ResnetTPolicy>(cfg, seed, device),
         "resnet_rnn" => make::<ResnetRnnPolicy>(cfg, seed, device),
         "vit_t" => make::<VitTPolicy>(cfg, seed, device),
-        other => Err(LifelongError::Config(format!("unknown policy `{other}`: expected speci, resnet_t, resnet_rnn or vit_t"))),
+        other => Err(LifelongError::Config(format!(
+            "unknown policy `{other}`: expected speci, resnet_t, resnet_rnn or vit_t"
+        ))),
     }
 }
 
 /// A plain-device rollout policy from a checkpoint (`speci eval`).
-pub fn rollout_from_state(cfg: &ResolvedConfig, state: StateDict, task: usize) -> Result<Box<dyn RolloutPolicy>, LifelongError> {
-    fn make<P: Trainable>(cfg: &ResolvedConfig, state: StateDict, task: usize) -> Result<Box<dyn RolloutPolicy>, LifelongError> {
+pub fn rollout_from_state(
+    cfg: &ResolvedConfig,
+    state: StateDict,
+    task: usize,
+) -> Result<Box<dyn RolloutPolicy>, LifelongError> {
+    fn make<P: Trainable>(
+        cfg: &ResolvedConfig,
+        state: StateDict,
+        task: usize,
+    ) -> Result<Box<dyn RolloutPolicy>, LifelongError> {
         let (policy, _) = P::load(state, cfg, task, &Device::flex()).map_err(LifelongError::Model)?;
         Ok(Box::new(Rollout { memory: P::memory(cfg), policy }))
     }
@@ -227,7 +278,11 @@ impl<P: Trainable> PolicyLearner<P> {
 
     fn loss(&self, policy: &P, batch: &Batch, frozen: bool) -> Tensor<1> {
         let run = || policy.training_loss(&batch.obs, batch.task_emb.clone(), batch.actions.clone());
-        if frozen { with_frozen_statistics(run) } else { run() }
+        if frozen {
+            with_frozen_statistics(run)
+        } else {
+            run()
+        }
     }
 }
 
@@ -301,9 +356,14 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
         if self.cfg.policy != "speci" {
             return Membership::default();
         }
-        let frozen = slot_window(self.cfg.switches.prompt_task_count, self.task, self.cfg.size.skills_per_task, true).frozen;
+        let frozen =
+            slot_window(self.cfg.switches.prompt_task_count, self.task, self.cfg.size.skills_per_task, true).frozen;
         let m = Membership::for_codebook(&self.table, optimize_prompts, frozen);
-        if self.cfg.switches.ma_task_specific && self.cfg.ablation.mode_approx { m.with_task_factors(&self.table, self.task) } else { m }
+        if self.cfg.switches.ma_task_specific && self.cfg.ablation.mode_approx {
+            m.with_task_factors(&self.table, self.task)
+        } else {
+            m
+        }
     }
 
     fn train_step(&mut self, batch: &Batch, opt: &mut AdamW, rule: &StepRule) -> StepStats {

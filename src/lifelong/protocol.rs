@@ -144,25 +144,33 @@ impl Protocol {
     /// A protocol file anywhere (user protocols), validated.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
-        let p: Protocol = toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })?;
+        let p: Protocol =
+            toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })?;
         p.validate(path)?;
         Ok(p)
     }
 
     fn validate(&self, path: &Path) -> Result<(), ConfigError> {
-        let bad = |field: &'static str, message: String| Err(ConfigError::Invalid { path: path.to_owned(), field, message });
+        let bad =
+            |field: &'static str, message: String| Err(ConfigError::Invalid { path: path.to_owned(), field, message });
         let t = &self.train;
         if self.data.demos_per_task == 0 {
             return bad("data.demos_per_task", "must be at least 1".into());
         }
         if t.epochs == 0 || t.eval_every == 0 || !t.epochs.is_multiple_of(t.eval_every) {
-            return bad("train.eval_every", format!("epochs ({}) must be a positive multiple of eval_every ({})", t.epochs, t.eval_every));
+            return bad(
+                "train.eval_every",
+                format!("epochs ({}) must be a positive multiple of eval_every ({})", t.epochs, t.eval_every),
+            );
         }
         if t.batch_size == 0 {
             return bad("train.batch_size", "must be at least 1".into());
         }
         if !(t.lr > 0.0 && t.lr.is_finite()) || !(0.0..=t.lr).contains(&t.eta_min) {
-            return bad("train.lr", format!("lr must be positive and eta_min in [0, lr]; got lr {}, eta_min {}", t.lr, t.eta_min));
+            return bad(
+                "train.lr",
+                format!("lr must be positive and eta_min in [0, lr]; got lr {}, eta_min {}", t.lr, t.eta_min),
+            );
         }
         if !(0.0..1.0).contains(&t.beta1) || !(0.0..1.0).contains(&t.beta2) || t.eps <= 0.0 || t.weight_decay < 0.0 {
             return bad("train.beta1", "betas must be in [0, 1), eps positive, weight_decay >= 0".into());
@@ -171,17 +179,28 @@ impl Protocol {
             return bad("train.grad_clip_norm", format!("must be positive, got {}", t.grad_clip_norm));
         }
         let a = &self.augmentation;
-        if !(0.0..=1.0).contains(&a.jitter_probability) || [a.brightness, a.contrast, a.saturation].iter().any(|x| !(0.0..1.0).contains(x))
-            || !(0.0..=0.5).contains(&a.hue) {
-            return bad("augmentation", "jitter_probability in [0, 1], brightness/contrast/saturation in [0, 1), hue in [0, 0.5]".into());
+        if !(0.0..=1.0).contains(&a.jitter_probability)
+            || [a.brightness, a.contrast, a.saturation].iter().any(|x| !(0.0..1.0).contains(x))
+            || !(0.0..=0.5).contains(&a.hue)
+        {
+            return bad(
+                "augmentation",
+                "jitter_probability in [0, 1], brightness/contrast/saturation in [0, 1), hue in [0, 0.5]".into(),
+            );
         }
         let e = &self.eval;
         if e.episodes == 0 || e.max_steps == 0 || e.envs == 0 {
             return bad("eval.episodes", "episodes, max_steps and envs must be positive".into());
         }
         let p = &self.packnet;
-        if !(0.0..1.0).contains(&p.prune_fraction) || p.post_eval_every == 0 || !p.post_prune_epochs.is_multiple_of(p.post_eval_every) {
-            return bad("packnet.prune_fraction", "prune_fraction in [0, 1); post_prune_epochs a multiple of post_eval_every (> 0)".into());
+        if !(0.0..1.0).contains(&p.prune_fraction)
+            || p.post_eval_every == 0
+            || !p.post_prune_epochs.is_multiple_of(p.post_eval_every)
+        {
+            return bad(
+                "packnet.prune_fraction",
+                "prune_fraction in [0, 1); post_prune_epochs a multiple of post_eval_every (> 0)".into(),
+            );
         }
         if self.ewc.lambda < 0.0 || !(0.0..=1.0).contains(&self.ewc.gamma) {
             return bad("ewc.lambda", "lambda >= 0 and gamma in [0, 1]".into());
@@ -210,16 +229,25 @@ mod tests {
             }
         }
         let paper = Protocol::load(&dir, "paper").unwrap();
-        assert_eq!((paper.data.demos_per_task, paper.train.epochs, paper.train.eval_every, paper.eval.episodes), (50, 50, 5, 20));
-        assert_eq!((paper.train.lr, paper.train.weight_decay, paper.train.grad_clip_norm, paper.eval.max_steps), (1e-4, 1e-4, 100.0, 600));
+        assert_eq!(
+            (paper.data.demos_per_task, paper.train.epochs, paper.train.eval_every, paper.eval.episodes),
+            (50, 50, 5, 20)
+        );
+        assert_eq!(
+            (paper.train.lr, paper.train.weight_decay, paper.train.grad_clip_norm, paper.eval.max_steps),
+            (1e-4, 1e-4, 100.0, 600)
+        );
     }
 
     #[test]
     fn bad_protocols_name_the_field() {
         let dir = tempfile::tempdir().unwrap();
         let good = std::fs::read_to_string(Protocol::path(&crate::config::default_configs_dir(), "smoke")).unwrap();
-        for (from, to, field) in [("eval_every = ", "eval_every = 0 #", "train.eval_every"), ("batch_size = ", "batch_size = 0 #", "train.batch_size"),
-            ("episodes = ", "episodes = 0 #", "eval.episodes")] {
+        for (from, to, field) in [
+            ("eval_every = ", "eval_every = 0 #", "train.eval_every"),
+            ("batch_size = ", "batch_size = 0 #", "train.batch_size"),
+            ("episodes = ", "episodes = 0 #", "eval.episodes"),
+        ] {
             let path = dir.path().join("p.toml");
             std::fs::write(&path, good.replacen(from, to, 1)).unwrap();
             let err = Protocol::from_file(&path).unwrap_err().to_string();
@@ -228,6 +256,9 @@ mod tests {
         let path = dir.path().join("q.toml");
         std::fs::write(&path, format!("{good}\nbogus = 1\n")).unwrap();
         assert!(Protocol::from_file(&path).unwrap_err().to_string().contains("bogus"));
-        assert!(Protocol::load(&crate::config::default_configs_dir(), "gpu").unwrap_err().to_string().contains("paper, cpu, smoke"));
+        assert!(Protocol::load(&crate::config::default_configs_dir(), "gpu")
+            .unwrap_err()
+            .to_string()
+            .contains("paper, cpu, smoke"));
     }
 }

@@ -58,7 +58,16 @@ impl RunSpec {
     pub fn run_id(&self) -> String {
         let c = &self.config;
         let ablation = if c.policy == "speci" { ablation_label(&self.ablation) } else { "-".into() };
-        let mut id = format!("{}-{}-{}-{}-{}-{}-s{}", self.suite, c.policy, self.algo.name(), c.variant, ablation, self.protocol.protocol, self.seed);
+        let mut id = format!(
+            "{}-{}-{}-{}-{}-{}-s{}",
+            self.suite,
+            c.policy,
+            self.algo.name(),
+            c.variant,
+            ablation,
+            self.protocol.protocol,
+            self.seed
+        );
         if self.tasks != (0..10).collect::<Vec<_>>() {
             id.push_str(&format!("-t{}", self.tasks.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(".")));
         }
@@ -96,7 +105,9 @@ pub fn differing_fields(a: &serde_json::Value, b: &serde_json::Value, path: &str
 /// The git commit of the source tree (with `-dirty` when it has changes), or `unknown`.
 pub fn git_commit() -> String {
     let dir = env!("CARGO_MANIFEST_DIR");
-    let run = |args: &[&str]| std::process::Command::new("git").args(args).current_dir(dir).output().ok().filter(|o| o.status.success());
+    let run = |args: &[&str]| {
+        std::process::Command::new("git").args(args).current_dir(dir).output().ok().filter(|o| o.status.success())
+    };
     let Some(head) = run(&["rev-parse", "HEAD"]) else { return "unknown".into() };
     let mut commit = String::from_utf8_lossy(&head.stdout).trim().to_owned();
     if run(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|o| !o.stdout.is_empty()) {
@@ -110,7 +121,14 @@ pub fn suite_tasks(suite: &str, positions: &[usize]) -> Result<Vec<Task>, Lifelo
     let id: SuiteId = suite.parse().map_err(|e: crate::sim::suites::TaskError| LifelongError::Config(e.to_string()))?;
     let files = LiberoFiles::locate().map_err(|e| LifelongError::Config(e.to_string()))?;
     let all = files.load_suite(id).map_err(|e| LifelongError::Config(e.to_string()))?;
-    positions.iter().map(|&p| all.get(p).cloned().ok_or_else(|| LifelongError::Config(format!("--tasks {p}: {suite} has tasks 0-{}", all.len() - 1)))).collect()
+    positions
+        .iter()
+        .map(|&p| {
+            all.get(p)
+                .cloned()
+                .ok_or_else(|| LifelongError::Config(format!("--tasks {p}: {suite} has tasks 0-{}", all.len() - 1)))
+        })
+        .collect()
 }
 
 /// What `train` returns.
@@ -168,19 +186,40 @@ pub fn train(spec: RunSpec, dir: &Path, opts: &TrainOptions) -> Result<Option<Ru
     finish(dir, &manifest, &trainer.progress.log, opts).map(Some)
 }
 
-fn prepare_dir(spec: &RunSpec, dir: &Path, manifest_path: &Path, opts: &TrainOptions) -> Result<Manifest, LifelongError> {
-    let fresh = Manifest { format: RUN_FORMAT.into(), run_id: spec.run_id(), spec: spec.clone(), git_commit: git_commit(), command: opts.command.clone() };
+fn prepare_dir(
+    spec: &RunSpec,
+    dir: &Path,
+    manifest_path: &Path,
+    opts: &TrainOptions,
+) -> Result<Manifest, LifelongError> {
+    let fresh = Manifest {
+        format: RUN_FORMAT.into(),
+        run_id: spec.run_id(),
+        spec: spec.clone(),
+        git_commit: git_commit(),
+        command: opts.command.clone(),
+    };
     if manifest_path.exists() {
         if !opts.resume {
-            return Err(LifelongError::Resume { dir: dir.to_owned(), message: "a run is already here; pass --resume to continue it, or choose another --out".into() });
+            return Err(LifelongError::Resume {
+                dir: dir.to_owned(),
+                message: "a run is already here; pass --resume to continue it, or choose another --out".into(),
+            });
         }
         let text = std::fs::read_to_string(manifest_path).map_err(|e| LifelongError::io(manifest_path, e))?;
-        let old: Manifest = serde_json::from_str(&text).map_err(|e| LifelongError::Resume { dir: dir.to_owned(), message: format!("run.json: {e}") })?;
+        let old: Manifest = serde_json::from_str(&text)
+            .map_err(|e| LifelongError::Resume { dir: dir.to_owned(), message: format!("run.json: {e}") })?;
         let (a, b) = (serde_json::to_value(&old.spec).expect("json"), serde_json::to_value(spec).expect("json"));
         let mut fields = Vec::new();
         differing_fields(&a, &b, "", &mut fields);
         if !fields.is_empty() {
-            return Err(LifelongError::Resume { dir: dir.to_owned(), message: format!("the run was started with another configuration; differing fields: {}", fields.join(", ")) });
+            return Err(LifelongError::Resume {
+                dir: dir.to_owned(),
+                message: format!(
+                    "the run was started with another configuration; differing fields: {}",
+                    fields.join(", ")
+                ),
+            });
         }
         return Ok(old);
     }
@@ -199,12 +238,22 @@ fn load_data(spec: &RunSpec, tasks: &[Task]) -> Result<SuiteData, LifelongError>
     load_suite(&dir, tasks, text, image, &crate::model::text::default_cache_path())
 }
 
-fn build_trainer<'a>(spec: &'a RunSpec, data: &'a SuiteData, opts: &TrainOptions) -> Result<Trainer<'a>, LifelongError> {
+fn build_trainer<'a>(
+    spec: &'a RunSpec,
+    data: &'a SuiteData,
+    opts: &TrainOptions,
+) -> Result<Trainer<'a>, LifelongError> {
     let learner = new_learner(&spec.config, spec.seed, &burn::tensor::Device::flex())?;
     let algorithm = new_algorithm(spec.algo, learner.as_ref(), &spec.protocol);
     let evaluator = Evaluator::new(&spec.protocol.eval, spec.config.size.image_size)?;
     let bar = if opts.quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(0) };
-    bar.set_style(indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} batches [{elapsed_precise} < {eta_precise}]").expect("static template").progress_chars("=> "));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg} [{bar:30}] {pos}/{len} batches [{elapsed_precise} < {eta_precise}]",
+        )
+        .expect("static template")
+        .progress_chars("=> "),
+    );
     Ok(Trainer {
         protocol: &spec.protocol,
         data,
@@ -272,7 +321,11 @@ fn restore(trainer: &mut Trainer, path: &Path) -> Result<(), LifelongError> {
     trainer.best_state = (!best.tensors.is_empty()).then_some(best);
     trainer.progress = progress;
     let ctx = Context { data: trainer.data, protocol: trainer.protocol, seed: 0 };
-    trainer.algorithm.restore(AlgoState { tensors: section(&dict, "algo"), json: algo_json }, trainer.learner.as_ref(), &ctx)?;
+    trainer.algorithm.restore(
+        AlgoState { tensors: section(&dict, "algo"), json: algo_json },
+        trainer.learner.as_ref(),
+        &ctx,
+    )?;
     let opt = section(&dict, "opt");
     trainer.optimizer = if trainer.progress.started && !trainer.progress.finished {
         let mut o = trainer.new_optimizer();
@@ -285,18 +338,29 @@ fn restore(trainer: &mut Trainer, path: &Path) -> Result<(), LifelongError> {
 }
 
 /// safetensors bytes of host tensors with string metadata.
-pub fn safetensors_bytes(tensors: &BTreeMap<String, HostTensor>, meta: BTreeMap<String, String>) -> Result<Vec<u8>, String> {
+pub fn safetensors_bytes(
+    tensors: &BTreeMap<String, HostTensor>,
+    meta: BTreeMap<String, String>,
+) -> Result<Vec<u8>, String> {
     use safetensors::Dtype;
-    let raw: Vec<(&String, Dtype, Vec<usize>, Vec<u8>)> = tensors.iter().map(|(k, t)| {
-        let (dtype, bytes) = match &t.data {
-            HostData::F32(v) => (Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
-            HostData::I64(v) => (Dtype::I64, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
-            HostData::U8(v) => (Dtype::U8, v.clone()),
-        };
-        (k, dtype, t.shape.clone(), bytes)
-    }).collect();
-    let views = raw.iter()
-        .map(|(k, d, s, b)| safetensors::tensor::TensorView::new(*d, s.clone(), b).map(|v| ((*k).clone(), v)).map_err(|e| format!("{k}: {e}")))
+    let raw: Vec<(&String, Dtype, Vec<usize>, Vec<u8>)> = tensors
+        .iter()
+        .map(|(k, t)| {
+            let (dtype, bytes) = match &t.data {
+                HostData::F32(v) => (Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+                HostData::I64(v) => (Dtype::I64, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+                HostData::U8(v) => (Dtype::U8, v.clone()),
+            };
+            (k, dtype, t.shape.clone(), bytes)
+        })
+        .collect();
+    let views = raw
+        .iter()
+        .map(|(k, d, s, b)| {
+            safetensors::tensor::TensorView::new(*d, s.clone(), b)
+                .map(|v| ((*k).clone(), v))
+                .map_err(|e| format!("{k}: {e}"))
+        })
         .collect::<Result<Vec<_>, String>>()?;
     let meta: std::collections::HashMap<String, String> = meta.into_iter().collect();
     safetensors::serialize(views, &Some(meta)).map_err(|e| e.to_string())
@@ -320,17 +384,21 @@ pub fn run_results(manifest: &Manifest, log: &RunLog) -> RunResults {
         config_hash: s.config_hash(),
         command: manifest.command.clone(),
     };
-    let rates = log.rates.iter().map(|r| SuccessRate {
-        stage: r.stage,
-        task: r.task,
-        measured: match (r.kind.as_str(), r.epoch) {
-            ("curve", Some(e)) => Measured::Curve { epoch: e },
-            ("post_prune", Some(e)) => Measured::PostPrune { epoch: e },
-            _ => Measured::EndOfTask,
-        },
-        episodes: r.episodes,
-        successes: r.successes,
-    }).collect();
+    let rates = log
+        .rates
+        .iter()
+        .map(|r| SuccessRate {
+            stage: r.stage,
+            task: r.task,
+            measured: match (r.kind.as_str(), r.epoch) {
+                ("curve", Some(e)) => Measured::Curve { epoch: e },
+                ("post_prune", Some(e)) => Measured::PostPrune { epoch: e },
+                _ => Measured::EndOfTask,
+            },
+            episodes: r.episodes,
+            successes: r.successes,
+        })
+        .collect();
     RunResults { info, rates }
 }
 
@@ -350,7 +418,18 @@ fn finish(dir: &Path, manifest: &Manifest, log: &RunLog, opts: &TrainOptions) ->
     let mut csv = String::from("stage,phase,epoch,loss,lr,windows,success,train_s,eval_s\n");
     for e in &log.epochs {
         let opt = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v}"));
-        csv.push_str(&format!("{},{:?},{},{},{},{},{},{:.3},{:.3}\n", e.stage, e.phase, e.epoch, opt(e.loss), opt(e.lr), e.windows, opt(e.success), e.train_s, e.eval_s));
+        csv.push_str(&format!(
+            "{},{:?},{},{},{},{},{},{:.3},{:.3}\n",
+            e.stage,
+            e.phase,
+            e.epoch,
+            opt(e.loss),
+            opt(e.lr),
+            e.windows,
+            opt(e.success),
+            e.train_s,
+            e.eval_s
+        ));
     }
     write("epochs.csv", csv)?;
     write("timing.json", serde_json::to_string_pretty(&log.timing).expect("json"))?;
@@ -380,7 +459,9 @@ fn write_curves(dir: &Path, run_id: &str, log: &RunLog) {
             success.entry(e.stage).or_default().push((x, s));
         }
     }
-    let lines = |m: BTreeMap<u32, Vec<(f64, f64)>>| m.into_iter().map(|(s, points)| Line { label: format!("stage {s}"), colour: s as usize, points }).collect();
+    let lines = |m: BTreeMap<u32, Vec<(f64, f64)>>| {
+        m.into_iter().map(|(s, points)| Line { label: format!("stage {s}"), colour: s as usize, points }).collect()
+    };
     let plot = CurvePlot { title: run_id.to_owned(), loss: lines(loss), success: lines(success) };
     if let Err(e) = use_font(Path::new(DEFAULT_FONT)).and_then(|_| curve_figure(dir, "curves", &plot)) {
         tracing::warn!("learning curves not drawn: {e}");
@@ -397,19 +478,36 @@ pub struct EvalSummary {
 
 /// Roll out the run's latest checkpoint on task position `position` of its task order, through
 /// the algorithm's evaluation view of that task, for `episodes` episodes (sampler seed `seed`).
-pub fn evaluate_checkpoint(dir: &Path, position: usize, episodes: usize, seed: u64) -> Result<EvalSummary, LifelongError> {
+pub fn evaluate_checkpoint(
+    dir: &Path,
+    position: usize,
+    episodes: usize,
+    seed: u64,
+) -> Result<EvalSummary, LifelongError> {
     let manifest_path = dir.join("run.json");
     let text = std::fs::read_to_string(&manifest_path).map_err(|e| LifelongError::io(&manifest_path, e))?;
-    let manifest: Manifest = serde_json::from_str(&text).map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", manifest_path.display())))?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", manifest_path.display())))?;
     let spec = &manifest.spec;
-    let &suite_task = spec.tasks.get(position).ok_or_else(|| LifelongError::Config(format!("--task {position}: the run learned {} tasks (positions 0-{})", spec.tasks.len(), spec.tasks.len().saturating_sub(1))))?;
+    let &suite_task = spec.tasks.get(position).ok_or_else(|| {
+        LifelongError::Config(format!(
+            "--task {position}: the run learned {} tasks (positions 0-{})",
+            spec.tasks.len(),
+            spec.tasks.len().saturating_sub(1)
+        ))
+    })?;
     let task = suite_tasks(&spec.suite, &[suite_task])?.remove(0);
     let path = dir.join("checkpoint.safetensors");
     let bytes = std::fs::read(&path).map_err(|e| LifelongError::io(&path, e))?;
-    let dict = StateDict::from_safetensors_bytes(&bytes, &path).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
+    let dict =
+        StateDict::from_safetensors_bytes(&bytes, &path).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
+    let (_, header) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
     let meta = header.metadata().clone().unwrap_or_default();
-    let ckpt_task: usize = meta.get("task").and_then(|t| t.parse().ok()).ok_or_else(|| LifelongError::Checkpoint(format!("{}: no task in the metadata", path.display())))?;
+    let ckpt_task: usize = meta
+        .get("task")
+        .and_then(|t| t.parse().ok())
+        .ok_or_else(|| LifelongError::Checkpoint(format!("{}: no task in the metadata", path.display())))?;
     let mut learner = new_learner(&spec.config, spec.seed, &burn::tensor::Device::flex())?;
     learner.set_task(ckpt_task);
     learner.set_state(section(&dict, "model"))?;
@@ -424,7 +522,8 @@ pub fn evaluate_checkpoint(dir: &Path, position: usize, episodes: usize, seed: u
     let view = algorithm.eval_view(learner.state(), model_task)?;
     let mut policy = learner.rollout(view, model_task)?;
     let text = task.model_text(spec.config.switches.instruction_text).to_owned();
-    let cache = crate::model::text::load_embedding_cache(&crate::model::text::default_cache_path()).map_err(|e| LifelongError::Data(e.to_string()))?;
+    let cache = crate::model::text::load_embedding_cache(&crate::model::text::default_cache_path())
+        .map_err(|e| LifelongError::Data(e.to_string()))?;
     let emb = cache.embeddings.get(&text).ok_or_else(|| LifelongError::Data(format!("no embedding of {text:?}")))?;
     let mut protocol = spec.protocol.eval.clone();
     protocol.episodes = episodes;
@@ -437,19 +536,31 @@ pub fn evaluate_checkpoint(dir: &Path, position: usize, episodes: usize, seed: u
 /// go through the rollout path (the same control steps as an evaluation, memory included) and the
 /// sampled actions are compared with the recorded ones. Returns per demonstration the mean
 /// absolute error of each action dimension and the fraction of steps whose gripper sign agrees.
-pub fn open_loop_check(dir: &Path, position: usize, demos: usize, seed: u64) -> Result<Vec<([f64; 7], f64)>, LifelongError> {
+pub fn open_loop_check(
+    dir: &Path,
+    position: usize,
+    demos: usize,
+    seed: u64,
+) -> Result<Vec<([f64; 7], f64)>, LifelongError> {
     let manifest_path = dir.join("run.json");
     let text = std::fs::read_to_string(&manifest_path).map_err(|e| LifelongError::io(&manifest_path, e))?;
-    let manifest: Manifest = serde_json::from_str(&text).map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", manifest_path.display())))?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", manifest_path.display())))?;
     let spec = &manifest.spec;
-    let &suite_task = spec.tasks.get(position).ok_or_else(|| LifelongError::Config(format!("--task {position}: not a position of the run")))?;
+    let &suite_task = spec
+        .tasks
+        .get(position)
+        .ok_or_else(|| LifelongError::Config(format!("--task {position}: not a position of the run")))?;
     let tasks = suite_tasks(&spec.suite, &[suite_task])?;
     let data = load_data(spec, &tasks)?;
     let path = dir.join("checkpoint.safetensors");
     let bytes = std::fs::read(&path).map_err(|e| LifelongError::io(&path, e))?;
-    let dict = StateDict::from_safetensors_bytes(&bytes, &path).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
-    let ckpt_task: usize = header.metadata().as_ref().and_then(|m| m.get("task")).and_then(|t| t.parse().ok()).unwrap_or(0);
+    let dict =
+        StateDict::from_safetensors_bytes(&bytes, &path).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
+    let (_, header) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| LifelongError::Checkpoint(e.to_string()))?;
+    let ckpt_task: usize =
+        header.metadata().as_ref().and_then(|m| m.get("task")).and_then(|t| t.parse().ok()).unwrap_or(0);
     let mut learner = new_learner(&spec.config, spec.seed, &burn::tensor::Device::flex())?;
     learner.set_task(ckpt_task);
     learner.set_state(section(&dict, "model"))?;
@@ -458,7 +569,10 @@ pub fn open_loop_check(dir: &Path, position: usize, demos: usize, seed: u64) -> 
     let td = &data.tasks[0];
     let side = data.image_size;
     let device = burn::tensor::Device::flex();
-    let emb = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(td.embedding.clone(), [1, td.embedding.len()]), &device);
+    let emb = burn::tensor::Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(td.embedding.clone(), [1, td.embedding.len()]),
+        &device,
+    );
     let mut sampler = crate::model::layers::ActionSampler::new(seed);
     let mut out = Vec::new();
     for demo in td.demos.iter().take(demos) {
@@ -466,7 +580,11 @@ pub fn open_loop_check(dir: &Path, position: usize, demos: usize, seed: u64) -> 
         let (mut err, mut agree) = ([0f64; 7], 0usize);
         let frame = side * side * 3;
         for t in 0..demo.len {
-            let image = |buf: &[u8]| crate::sim::interface::Image { height: side, width: side, rgb: buf[t * frame..(t + 1) * frame].to_vec() };
+            let image = |buf: &[u8]| crate::sim::interface::Image {
+                height: side,
+                width: side,
+                rgb: buf[t * frame..(t + 1) * frame].to_vec(),
+            };
             let obs = crate::sim::interface::Observation {
                 agentview_rgb: image(&demo.agentview),
                 eye_in_hand_rgb: image(&demo.eye_in_hand),

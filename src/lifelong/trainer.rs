@@ -114,7 +114,18 @@ pub struct Progress {
 
 impl Progress {
     pub fn new() -> Self {
-        Progress { stage: 0, phase: Phase::Main, epoch: 0, started: false, best: None, stop_counter: 0, last_success: None, stopped: false, finished: false, log: RunLog::default() }
+        Progress {
+            stage: 0,
+            phase: Phase::Main,
+            epoch: 0,
+            started: false,
+            best: None,
+            stop_counter: 0,
+            last_success: None,
+            stopped: false,
+            finished: false,
+            log: RunLog::default(),
+        }
     }
 }
 
@@ -151,7 +162,14 @@ pub fn derive_seed(run_seed: u64, what: &str, stage: usize, phase: Phase, epoch:
 
 /// The early-stopping rule (§5.3, §7.20) after an evaluation `success` with `best` updated.
 /// Returns whether to stop; `counter` and `last` carry the rule's state.
-pub fn early_stop(rule: EarlyStop, threshold: f64, best: f64, success: f64, last: Option<f64>, counter: &mut usize) -> bool {
+pub fn early_stop(
+    rule: EarlyStop,
+    threshold: f64,
+    best: f64,
+    success: f64,
+    last: Option<f64>,
+    counter: &mut usize,
+) -> bool {
     match rule {
         EarlyStop::Code => {
             if best >= threshold && success <= best {
@@ -200,13 +218,24 @@ pub struct Trainer<'a> {
 impl<'a> Trainer<'a> {
     fn ctx(&self, what: &str) -> Context<'a> {
         let p = &self.progress;
-        Context { data: self.data, protocol: self.protocol, seed: derive_seed(self.seed, what, p.stage, p.phase, p.epoch) }
+        Context {
+            data: self.data,
+            protocol: self.protocol,
+            seed: derive_seed(self.seed, what, p.stage, p.phase, p.epoch),
+        }
     }
 
     /// A fresh optimiser for the current phase (official: the prompts are in it only after pruning).
     pub fn new_optimizer(&self) -> AdamW {
         let t = &self.protocol.train;
-        let cfg = AdamWConfig { lr: t.lr, beta1: t.beta1, beta2: t.beta2, eps: t.eps, weight_decay: t.weight_decay, clip_norm: t.grad_clip_norm };
+        let cfg = AdamWConfig {
+            lr: t.lr,
+            beta1: t.beta1,
+            beta2: t.beta2,
+            eps: t.eps,
+            weight_decay: t.weight_decay,
+            clip_norm: t.grad_clip_norm,
+        };
         let optimize_prompts = self.learner.cfg().switches.optimize_prompts || self.progress.phase == Phase::PostPrune;
         AdamW::new(cfg, self.learner.membership(optimize_prompts))
     }
@@ -259,7 +288,17 @@ impl<'a> Trainer<'a> {
         let success = if e % every == 0 { Some(self.evaluate_stage(e)?) } else { None };
         let eval_s = t1.elapsed().as_secs_f64();
         let stage = self.progress.stage as u32;
-        self.progress.log.epochs.push(EpochRow { stage, phase, epoch: e as u32, loss, lr, windows, success, train_s, eval_s });
+        self.progress.log.epochs.push(EpochRow {
+            stage,
+            phase,
+            epoch: e as u32,
+            loss,
+            lr,
+            windows,
+            success,
+            train_s,
+            eval_s,
+        });
         self.progress.log.timing.train_s += train_s;
         self.progress.epoch += 1;
         Ok(())
@@ -272,14 +311,16 @@ impl<'a> Trainer<'a> {
         let (stage, phase) = (p.stage, p.phase);
         let step_index = if phase == Phase::Main { e - 1 } else { e };
         let lr = cosine_lr(step_index, t.lr, epochs, t.eta_min);
-        let windows: Vec<WindowRef> = self.stages[stage].learn.iter().flat_map(|&task| task_windows(self.data, task)).collect();
+        let windows: Vec<WindowRef> =
+            self.stages[stage].learn.iter().flat_map(|&task| task_windows(self.data, task)).collect();
         let order = epoch_order(&windows, derive_seed(self.seed, "order", stage, phase, e), t.max_windows_per_epoch);
         let replay = epoch_order(self.algorithm.replay_buffer(), derive_seed(self.seed, "replay", stage, phase, e), 0);
         let mut augment_rng = SplitMix64::new(derive_seed(self.seed, "augment", stage, phase, e));
         let augment = self.protocol.augmentation.enabled.then_some(&self.protocol.augmentation);
         let seq_len = self.learner.cfg().size.seq_len;
         let device = self.learner.device().clone();
-        let mut opt = self.optimizer.take().ok_or_else(|| LifelongError::Checkpoint("no optimizer for the phase".into()))?;
+        let mut opt =
+            self.optimizer.take().ok_or_else(|| LifelongError::Checkpoint("no optimizer for the phase".into()))?;
         opt.config.lr = lr;
         let rule = self.algorithm.step_rule(phase);
         let (mut sum, mut steps, mut seen) = (0.0, 0usize, 0u64);
@@ -298,7 +339,8 @@ impl<'a> Trainer<'a> {
                         replay_at += 1;
                     }
                 }
-                let batch = assemble(self.data, &batch_windows, seq_len, augment.map(|a| (a, &mut augment_rng)), &device);
+                let batch =
+                    assemble(self.data, &batch_windows, seq_len, augment.map(|a| (a, &mut augment_rng)), &device);
                 if let Some(log) = self.window_log.as_mut() {
                     log.push(batch_windows.clone());
                 }
@@ -315,7 +357,9 @@ impl<'a> Trainer<'a> {
         let loss = (steps > 0).then(|| sum / steps as f64);
         if let Some(l) = loss {
             if !l.is_finite() {
-                return Err(LifelongError::Config(format!("stage {stage} epoch {e}: the training loss is {l} (diverged); lower train.lr or check the data")));
+                return Err(LifelongError::Config(format!(
+                    "stage {stage} epoch {e}: the training loss is {l} (diverged); lower train.lr or check the data"
+                )));
             }
         }
         tracing::info!(stage, ?phase, epoch = e, loss, lr, windows = seen, "trained");
@@ -359,7 +403,13 @@ impl<'a> Trainer<'a> {
         self.progress.last_success = Some(success);
     }
 
-    fn rollout(&mut self, state: StateDict, model_task: usize, task: usize, seed: u64) -> Result<Vec<EpisodeRecord>, LifelongError> {
+    fn rollout(
+        &mut self,
+        state: StateDict,
+        model_task: usize,
+        task: usize,
+        seed: u64,
+    ) -> Result<Vec<EpisodeRecord>, LifelongError> {
         let evaluator = match &mut self.scorer {
             Scorer::Simulator(e) => e,
             Scorer::Scripted { successes, next } => {
@@ -382,20 +432,43 @@ impl<'a> Trainer<'a> {
     }
 
     /// Log `records` of `task` and return the success rate.
-    fn record(&mut self, stage: usize, task: usize, kind: &str, epoch: Option<usize>, records: Vec<EpisodeRecord>) -> f64 {
+    fn record(
+        &mut self,
+        stage: usize,
+        task: usize,
+        kind: &str,
+        epoch: Option<usize>,
+        records: Vec<EpisodeRecord>,
+    ) -> f64 {
         let successes = records.iter().filter(|r| r.success).count();
         let task_id = self.data.tasks[task].task.index as u32;
         let log = &mut self.progress.log;
-        log.rates.push(RateRow { stage: stage as u32, task: task_id, kind: kind.into(), epoch: epoch.map(|e| e as u32), episodes: records.len() as u32, successes: successes as u32 });
+        log.rates.push(RateRow {
+            stage: stage as u32,
+            task: task_id,
+            kind: kind.into(),
+            epoch: epoch.map(|e| e as u32),
+            episodes: records.len() as u32,
+            successes: successes as u32,
+        });
         for r in records {
-            log.episodes.push(EpisodeRow { stage: stage as u32, task: task_id, kind: kind.into(), epoch: epoch.map(|e| e as u32), episode: r });
+            log.episodes.push(EpisodeRow {
+                stage: stage as u32,
+                task: task_id,
+                kind: kind.into(),
+                epoch: epoch.map(|e| e as u32),
+                episode: r,
+            });
         }
         tracing::info!(stage, task = task_id, kind, epoch, successes, "evaluated");
         successes as f64 / self.protocol.eval.episodes as f64
     }
 
     fn end_phase(&mut self) -> Result<(), LifelongError> {
-        let best = self.best_state.take().ok_or_else(|| LifelongError::Checkpoint("a phase ended without an evaluation".into()))?;
+        let best = self
+            .best_state
+            .take()
+            .ok_or_else(|| LifelongError::Checkpoint("a phase ended without an evaluation".into()))?;
         self.learner.set_state(best)?;
         let stage = self.progress.stage;
         let post = self.progress.phase == Phase::Main && self.algorithm.after_main(self.learner.as_mut(), stage)?;
@@ -465,8 +538,13 @@ mod tests {
     fn derived_seeds_differ_by_position_and_purpose() {
         let a = derive_seed(1, "order", 0, Phase::Main, 1);
         assert_eq!(a, derive_seed(1, "order", 0, Phase::Main, 1));
-        for b in [derive_seed(2, "order", 0, Phase::Main, 1), derive_seed(1, "replay", 0, Phase::Main, 1), derive_seed(1, "order", 1, Phase::Main, 1),
-            derive_seed(1, "order", 0, Phase::PostPrune, 1), derive_seed(1, "order", 0, Phase::Main, 2)] {
+        for b in [
+            derive_seed(2, "order", 0, Phase::Main, 1),
+            derive_seed(1, "replay", 0, Phase::Main, 1),
+            derive_seed(1, "order", 1, Phase::Main, 1),
+            derive_seed(1, "order", 0, Phase::PostPrune, 1),
+            derive_seed(1, "order", 0, Phase::Main, 2),
+        ] {
             assert_ne!(a, b);
         }
     }

@@ -20,8 +20,13 @@ pub struct WindowRef {
 
 /// Every window of `task`, in file order (demonstration by demonstration, step by step).
 pub fn task_windows(data: &SuiteData, task: usize) -> Vec<WindowRef> {
-    data.tasks[task].demos.iter().enumerate()
-        .flat_map(|(d, demo)| (0..demo.len).map(move |t| WindowRef { task: task as u32, demo: d as u32, start: t as u32 }))
+    data.tasks[task]
+        .demos
+        .iter()
+        .enumerate()
+        .flat_map(|(d, demo)| {
+            (0..demo.len).map(move |t| WindowRef { task: task as u32, demo: d as u32, start: t as u32 })
+        })
         .collect()
 }
 
@@ -65,12 +70,19 @@ pub struct Batch {
 
 /// Assemble `windows` (T = `seq_len` steps each) on `device`; with `augment`, one draw per
 /// sample from `rng` (drawn in window order, so the batch is a function of the seed).
-pub fn assemble(data: &SuiteData, windows: &[WindowRef], seq_len: usize, augment: Option<(&Augmentation, &mut SplitMix64)>, device: &Device) -> Batch {
+pub fn assemble(
+    data: &SuiteData,
+    windows: &[WindowRef],
+    seq_len: usize,
+    augment: Option<(&Augmentation, &mut SplitMix64)>,
+    device: &Device,
+) -> Batch {
     let (b, t, s) = (windows.len(), seq_len, data.image_size);
     let frame = 3 * s * s;
     let mut agent = vec![0f32; b * t * frame];
     let mut wrist = vec![0f32; b * t * frame];
-    let (mut joints, mut gripper, mut actions) = (Vec::with_capacity(b * t * 7), Vec::with_capacity(b * t * 2), Vec::with_capacity(b * t * 7));
+    let (mut joints, mut gripper, mut actions) =
+        (Vec::with_capacity(b * t * 7), Vec::with_capacity(b * t * 2), Vec::with_capacity(b * t * 7));
     let mut emb = Vec::new();
     let mut augment = augment;
     for (i, w) in windows.iter().enumerate() {
@@ -126,15 +138,22 @@ mod tests {
     pub(crate) fn toy_data(lens: &[usize], side: usize) -> SuiteData {
         let files = crate::sim::suites::LiberoFiles::locate().expect("LIBERO files (scripts/setup.sh)");
         let task = files.load_task(crate::sim::suites::SuiteId::LiberoObject, 0).unwrap();
-        let demos = lens.iter().enumerate().map(|(d, &len)| Demo {
-            len,
-            agentview: (0..len * side * side * 3).map(|i| (i + d) as u8).collect(),
-            eye_in_hand: vec![7; len * side * side * 3],
-            joint_states: (0..len).map(|t| [t as f32; 7]).collect(),
-            gripper_states: vec![[0.0; 2]; len],
-            actions: (0..len).map(|t| [t as f32 + 100.0 * d as f32; 7]).collect(),
-        }).collect();
-        SuiteData { image_size: side, tasks: vec![TaskDemos { task, text: "t".into(), embedding: vec![0.5; 4], demos }] }
+        let demos = lens
+            .iter()
+            .enumerate()
+            .map(|(d, &len)| Demo {
+                len,
+                agentview: (0..len * side * side * 3).map(|i| (i + d) as u8).collect(),
+                eye_in_hand: vec![7; len * side * side * 3],
+                joint_states: (0..len).map(|t| [t as f32; 7]).collect(),
+                gripper_states: vec![[0.0; 2]; len],
+                actions: (0..len).map(|t| [t as f32 + 100.0 * d as f32; 7]).collect(),
+            })
+            .collect();
+        SuiteData {
+            image_size: side,
+            tasks: vec![TaskDemos { task, text: "t".into(), embedding: vec![0.5; 4], demos }],
+        }
     }
 
     #[test]
@@ -147,7 +166,10 @@ mod tests {
         // window at step 2 of a 3-step demo: steps 2, 2, 2, 2
         assert_eq!(actions.chunks(7).map(|a| a[0]).collect::<Vec<_>>(), vec![2.0, 2.0, 2.0, 2.0]);
         let b = assemble(&data, &w[3..4], 4, None, &Device::flex());
-        assert_eq!(b.actions.into_data().try_to_vec::<f32>().unwrap().chunks(7).map(|a| a[0]).collect::<Vec<_>>(), vec![100.0, 101.0, 101.0, 101.0]);
+        assert_eq!(
+            b.actions.into_data().try_to_vec::<f32>().unwrap().chunks(7).map(|a| a[0]).collect::<Vec<_>>(),
+            vec![100.0, 101.0, 101.0, 101.0]
+        );
         assert_eq!(first_windows(&data, 0, 4).len(), 4);
         assert_eq!(trajectory_windows(&data, 0, 1).len(), 3);
     }

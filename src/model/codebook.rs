@@ -11,10 +11,10 @@
 //! * [`ortho_penalty`]: the code's mean((X X^T - I)^2) (§7.6).
 
 use crate::config::{Prefix, PromptTaskCount, ResolvedConfig};
-use crate::model::state::{to_vec_f32, Init, VarBuilder};
-use burn::module::{Module, Param};
-use crate::model::topk::torch_topk_indices;
 use crate::model::layers::activation::softmax_last;
+use crate::model::state::{to_vec_f32, Init, VarBuilder};
+use crate::model::topk::torch_topk_indices;
+use burn::module::{Module, Param};
 use burn::tensor::{IndexingUpdateOp, Int, Tensor, TensorData};
 
 /// The code's threshold on a squared norm before it skips a row / redraws a vector.
@@ -40,7 +40,13 @@ pub enum CodebookError {
 /// taken of the *original* draw (classical Gram-Schmidt); earlier rows with squared norm < 1e-8
 /// are skipped, and a draw whose residual is degenerate (||u||^2 < 1e-8 ||v||^2) is redrawn.
 /// Sums run in f64; the result is rounded to f32 once per row.
-pub fn gram_schmidt(rows: &[f32], cols: usize, start: usize, end: usize, mut draw: impl FnMut(usize) -> Vec<f32>) -> Result<Vec<f32>, CodebookError> {
+pub fn gram_schmidt(
+    rows: &[f32],
+    cols: usize,
+    start: usize,
+    end: usize,
+    mut draw: impl FnMut(usize) -> Vec<f32>,
+) -> Result<Vec<f32>, CodebookError> {
     if cols == 0 || rows.len() % cols != 0 {
         return Err(CodebookError::Shape { len: rows.len(), cols });
     }
@@ -188,7 +194,10 @@ impl SkillCodebook {
         let (pool, e) = (cfg.pool_size(), s.embed_size);
         let layers = 0..s.num_layers;
         SkillCodebook {
-            e_p: layers.clone().map(|l| vb.param(&format!("e_p_{l}"), [pool, s.prompt_length, e], Init::Zeros)).collect(),
+            e_p: layers
+                .clone()
+                .map(|l| vb.param(&format!("e_p_{l}"), [pool, s.prompt_length, e], Init::Zeros))
+                .collect(),
             e_k: layers.clone().map(|l| vb.param(&format!("e_k_{l}"), [pool, e], Init::Zeros)).collect(),
             e_a: layers.map(|l| vb.param(&format!("e_a_{l}"), [pool, e], Init::Zeros)).collect(),
             per_task: s.skills_per_task,
@@ -240,7 +249,8 @@ impl SkillCodebook {
         let alpha = select_top_c(query, k.clone(), a.clone(), self.top_c);
         let [b, n, slots] = alpha.dims();
         let [_, lp, e] = p.dims();
-        let prefix = alpha.clone().reshape([b * n, slots]).matmul(p.clone().reshape([slots, lp * e])).reshape([b, n, lp, e]);
+        let prefix =
+            alpha.clone().reshape([b * n, slots]).matmul(p.clone().reshape([slots, lp * e])).reshape([b, n, lp, e]);
         let half = lp / 2;
         let (ek, ev) = (prefix.clone().narrow(2, 0, half), prefix.narrow(2, half, lp - half));
         let loss = if train && self.ortho_mu > 0.0 {
@@ -253,7 +263,12 @@ impl SkillCodebook {
 }
 
 /// Gram-Schmidt on a parameter flattened to rows, written back under the same id.
-fn regram<const D: usize>(p: &Param<Tensor<D>>, start: usize, end: usize, draw: &mut impl FnMut(usize) -> Vec<f32>) -> Result<Param<Tensor<D>>, CodebookError> {
+fn regram<const D: usize>(
+    p: &Param<Tensor<D>>,
+    start: usize,
+    end: usize,
+    draw: &mut impl FnMut(usize) -> Vec<f32>,
+) -> Result<Param<Tensor<D>>, CodebookError> {
     let t = p.val();
     let dims = t.dims();
     let cols: usize = dims[1..].iter().product();

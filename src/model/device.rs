@@ -18,7 +18,10 @@ pub fn parse(name: &str) -> Result<Device, String> {
     match name {
         "flex" | "cpu" => Ok(Device::flex()),
         _ => match name.strip_prefix("cuda") {
-            Some(rest) => cuda(index(rest).ok_or_else(|| format!("device `{name}`: expected `cuda` or `cuda:N` with N a GPU index"))?),
+            Some(rest) => cuda(
+                index(rest)
+                    .ok_or_else(|| format!("device `{name}`: expected `cuda` or `cuda:N` with N a GPU index"))?,
+            ),
             None => Err(format!("unknown device `{name}`: expected one of {DEVICE_NAMES}")),
         },
     }

@@ -91,9 +91,13 @@ impl ModeApprox {
         let v = vb.pp("CP_V").param("weight", [e, r], Init::Zeros);
         let core = match sw.ma_form {
             // xavier over (R, R, R): fan_in = fan_out = R * R.
-            MaForm::Tucker => Core::Tucker(vb.param("CP_C", [r, r, r], Init::XavierUniform { fan_in: r * r, fan_out: r * r })),
+            MaForm::Tucker => {
+                Core::Tucker(vb.param("CP_C", [r, r, r], Init::XavierUniform { fan_in: r * r, fan_out: r * r }))
+            }
             // "lambda^k (randomly initialized)": U(0, 1), the reference's choice.
-            MaForm::Cp if task_slots > 1 => Core::Cp(TaskTensor::PerTask(vb.param("CP_lambda", [task_slots, r], Init::Uniform(0.0, 1.0)))),
+            MaForm::Cp if task_slots > 1 => {
+                Core::Cp(TaskTensor::PerTask(vb.param("CP_lambda", [task_slots, r], Init::Uniform(0.0, 1.0))))
+            }
             MaForm::Cp => Core::Cp(TaskTensor::Shared(vb.param("CP_lambda", [r], Init::Uniform(0.0, 1.0)))),
         };
         ModeApprox { u, v, core, rank: r, task_slots, active_task: 0, paper_init }
@@ -102,7 +106,11 @@ impl ModeApprox {
     /// A module's mode factor P (R x n_w), with a task axis when task-specific, named `name` under `vb`.
     pub fn new_factor(&self, vb: &VarBuilder, name: &str, n_w: usize) -> TaskTensor<2, 3> {
         let r = self.rank;
-        let init = if self.paper_init { Init::Normal(1.0 / (r as f64).sqrt()) } else { Init::XavierUniform { fan_in: n_w, fan_out: r } };
+        let init = if self.paper_init {
+            Init::Normal(1.0 / (r as f64).sqrt())
+        } else {
+            Init::XavierUniform { fan_in: n_w, fan_out: r }
+        };
         if self.task_slots > 1 {
             TaskTensor::PerTask(vb.param(name, [self.task_slots, r, n_w], init))
         } else {
@@ -152,7 +160,14 @@ impl ModeApprox {
     }
 
     /// The branch V(drop(U(x) · S_w)) of slice w: x · dW_w^T for an E-wide input (Eq. 11).
-    pub fn branch<const D: usize>(&self, x: Tensor<D>, slices: &BranchSlices, w: usize, dropout_p: f64, train: bool) -> Tensor<D> {
+    pub fn branch<const D: usize>(
+        &self,
+        x: Tensor<D>,
+        slices: &BranchSlices,
+        w: usize,
+        dropout_p: f64,
+        train: bool,
+    ) -> Tensor<D> {
         let down = self.down(x);
         let z = match slices {
             BranchSlices::Dense(s) => module::linear(down, Self::slice_w(s, w), None),
@@ -189,7 +204,9 @@ impl ModeApprox {
         let (u, v) = (self.u.val(), self.v.val());
         let e = u.dims()[1];
         let per_w: Vec<Tensor<3>> = (0..n_w)
-            .map(|w| u.clone().transpose().matmul(Self::slice_w(&s, w)).matmul(v.clone().transpose()).reshape([1, e, e]))
+            .map(|w| {
+                u.clone().transpose().matmul(Self::slice_w(&s, w)).matmul(v.clone().transpose()).reshape([1, e, e])
+            })
             .collect();
         Tensor::cat(per_w, 0)
     }

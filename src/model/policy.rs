@@ -48,7 +48,13 @@ pub trait Policy {
     fn step_params(&self, memory: &mut Self::Memory, obs: &Observation, task_emb: Tensor<2>) -> GmmParams<2, 3>;
 
     /// One eval-mode control step: an action (B, A) sampled from the mixture.
-    fn act(&self, memory: &mut Self::Memory, obs: &Observation, task_emb: Tensor<2>, sampler: &mut ActionSampler) -> Tensor<2> {
+    fn act(
+        &self,
+        memory: &mut Self::Memory,
+        obs: &Observation,
+        task_emb: Tensor<2>,
+        sampler: &mut ActionSampler,
+    ) -> Tensor<2> {
         gmm_sample(&self.step_params(memory, obs, task_emb), sampler)
     }
 }

@@ -37,15 +37,17 @@ pub struct Lstm {
 impl Lstm {
     pub fn new(vb: &VarBuilder, input: usize, hidden: usize, num_layers: usize) -> Self {
         let init = Init::Uniform(-1.0 / (hidden as f64).sqrt(), 1.0 / (hidden as f64).sqrt());
-        let layers = (0..num_layers).map(|k| {
-            let d_in = if k == 0 { input } else { hidden };
-            LstmLayer {
-                weight_ih: vb.param(&format!("weight_ih_l{k}"), [4 * hidden, d_in], init),
-                weight_hh: vb.param(&format!("weight_hh_l{k}"), [4 * hidden, hidden], init),
-                bias_ih: vb.param(&format!("bias_ih_l{k}"), [4 * hidden], init),
-                bias_hh: vb.param(&format!("bias_hh_l{k}"), [4 * hidden], init),
-            }
-        }).collect();
+        let layers = (0..num_layers)
+            .map(|k| {
+                let d_in = if k == 0 { input } else { hidden };
+                LstmLayer {
+                    weight_ih: vb.param(&format!("weight_ih_l{k}"), [4 * hidden, d_in], init),
+                    weight_hh: vb.param(&format!("weight_hh_l{k}"), [4 * hidden, hidden], init),
+                    bias_ih: vb.param(&format!("bias_ih_l{k}"), [4 * hidden], init),
+                    bias_hh: vb.param(&format!("bias_hh_l{k}"), [4 * hidden], init),
+                }
+            })
+            .collect();
         Lstm { layers, hidden }
     }
 
@@ -63,7 +65,12 @@ impl Lstm {
                 let gates = xw.clone().narrow(1, step, 1).reshape([b, 4 * self.hidden])
                     + module::linear(h.clone(), layer.weight_hh.val().transpose(), Some(layer.bias_hh.val()));
                 let chunk = |i: usize| gates.clone().narrow(1, i * self.hidden, self.hidden);
-                let (i, f, g, o) = (activation::sigmoid(chunk(0)), activation::sigmoid(chunk(1)), chunk(2).tanh(), activation::sigmoid(chunk(3)));
+                let (i, f, g, o) = (
+                    activation::sigmoid(chunk(0)),
+                    activation::sigmoid(chunk(1)),
+                    chunk(2).tanh(),
+                    activation::sigmoid(chunk(3)),
+                );
                 *c = f * c.clone() + i * g;
                 *h = o * c.clone().tanh();
                 outputs.push(h.clone().reshape([b, 1, self.hidden]));
@@ -97,13 +104,25 @@ pub struct ResnetRnnForward {
 impl ResnetRnnPolicy {
     pub fn new(vb: &VarBuilder, cfg: &ResolvedConfig) -> Self {
         let s = &cfg.size;
-        let encoders = (0..2).map(|i| ResnetEncoder::new(&vb.pp("encoders").pp(i), s.image_size, s.resnet_width, s.text_dim, s.rnn_image_dim)).collect();
+        let encoders = (0..2)
+            .map(|i| {
+                ResnetEncoder::new(&vb.pp("encoders").pp(i), s.image_size, s.resnet_width, s.text_dim, s.rnn_image_dim)
+            })
+            .collect();
         let rnn_in = 2 * s.rnn_image_dim + 9 + s.rnn_lang_dim;
         ResnetRnnPolicy {
             encoders,
             language_encoder: LanguageEncoder::new(&vb.pp("language_encoder"), s.text_dim, s.rnn_lang_dim),
             rnn: Lstm::new(&vb.pp("rnn"), rnn_in, s.rnn_hidden, s.rnn_layers),
-            policy_head: GmmHead::new(&vb.pp("policy_head"), s.rnn_hidden, ACTION_DIM, s.gmm_hidden, s.gmm_layers, s.gmm_modes, s.gmm_min_std),
+            policy_head: GmmHead::new(
+                &vb.pp("policy_head"),
+                s.rnn_hidden,
+                ACTION_DIM,
+                s.gmm_hidden,
+                s.gmm_layers,
+                s.gmm_modes,
+                s.gmm_min_std,
+            ),
             stateful_eval: cfg.switches.rnn_stateful_eval,
         }
     }
@@ -113,7 +132,10 @@ impl ResnetRnnPolicy {
         let [b, t, _] = obs.joint_states.dims();
         let text_dim = task_emb.dims()[1];
         let film_lang = task_emb.clone().reshape([b, 1, text_dim]).expand([b, t, text_dim]).reshape([b * t, text_dim]);
-        let cameras: Vec<Tensor<2>> = self.encoders.iter().zip([&obs.agentview, &obs.eye_in_hand])
+        let cameras: Vec<Tensor<2>> = self
+            .encoders
+            .iter()
+            .zip([&obs.agentview, &obs.eye_in_hand])
             .map(|(enc, x)| {
                 let [_, _, c, h, w] = x.dims();
                 enc.forward(x.clone().reshape([b * t, c, h, w]), film_lang.clone(), train)

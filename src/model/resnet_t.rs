@@ -35,11 +35,17 @@ pub struct ResnetTForward {
 pub(crate) fn pe_buffer(vb: &VarBuilder, e: usize) -> Tensor<1> {
     let freqs = inv_freq(e, PE_BASE);
     let n = freqs.len();
-    vb.pp("temporal_position_encoding_fn").buffer("inv_freq", [n], move |d| Tensor::from_data(TensorData::new(freqs, [n]), d))
+    vb.pp("temporal_position_encoding_fn")
+        .buffer("inv_freq", [n], move |d| Tensor::from_data(TensorData::new(freqs, [n]), d))
 }
 
 /// tokens (B, T, M, E) + PE -> block-causal decoder -> (decoder output (B, T*M, E), slot-0 features (B, T, E)).
-pub(crate) fn decode_plain(dec: &ActionDecoder, inv_freq: &Tensor<1>, tokens: Tensor<4>, train: bool) -> (Tensor<3>, Tensor<3>) {
+pub(crate) fn decode_plain(
+    dec: &ActionDecoder,
+    inv_freq: &Tensor<1>,
+    tokens: Tensor<4>,
+    train: bool,
+) -> (Tensor<3>, Tensor<3>) {
     let [b, t, m, e] = tokens.dims();
     let (x, mask) = positioned(inv_freq, tokens);
     let out = dec.forward(x, Some(&mask), None, train);
@@ -81,7 +87,15 @@ impl ResnetTPolicy {
             perception: Perception::new(vb, cfg, s.embed_size),
             inv_freq: pe_buffer(vb, s.embed_size),
             temporal_transformer,
-            policy_head: GmmHead::new(&vb.pp("policy_head"), s.embed_size, ACTION_DIM, s.gmm_hidden, s.gmm_layers, s.gmm_modes, s.gmm_min_std),
+            policy_head: GmmHead::new(
+                &vb.pp("policy_head"),
+                s.embed_size,
+                ACTION_DIM,
+                s.gmm_hidden,
+                s.gmm_layers,
+                s.gmm_modes,
+                s.gmm_min_std,
+            ),
         })
     }
 

@@ -75,9 +75,9 @@ impl SpeciPolicy {
         let perception = Perception::new(vb, cfg, e);
         let freqs = inv_freq(e, PE_BASE);
         let n_freq = freqs.len();
-        let inv_freq = vb.pp("temporal_position_encoding_fn").buffer("inv_freq", [n_freq], move |d| {
-            Tensor::from_data(TensorData::new(freqs, [n_freq]), d)
-        });
+        let inv_freq = vb
+            .pp("temporal_position_encoding_fn")
+            .buffer("inv_freq", [n_freq], move |d| Tensor::from_data(TensorData::new(freqs, [n_freq]), d));
         let first_name = if ab.hier { "temporal_transformer_skill" } else { "temporal_transformer" };
         let dims = ActionDecoderDims::from_size(cfg);
         let first = if ab.codebook || ab.mode_approx {
@@ -91,20 +91,27 @@ impl SpeciPolicy {
             None
         };
         let prompt = ab.codebook.then(|| SkillCodebook::new(&vb.pp("prompt"), cfg));
-        let policy_head = GmmHead::new(&vb.pp("policy_head"), e, ACTION_DIM, s.gmm_hidden, s.gmm_layers, s.gmm_modes, s.gmm_min_std);
+        let policy_head =
+            GmmHead::new(&vb.pp("policy_head"), e, ACTION_DIM, s.gmm_hidden, s.gmm_layers, s.gmm_modes, s.gmm_min_std);
         Ok(SpeciPolicy { ma, perception, inv_freq, first, action, prompt, policy_head })
     }
 
     /// A fresh policy from the seeded device RNG, the codebook expanded for task 0 (rows [0, M)
     /// orthonormal, the rest zero), as the reference's constructor leaves it. Same seed, same bits.
-    pub fn init(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<(Self, crate::model::ParamTable), crate::model::ModelError> {
+    pub fn init(
+        cfg: &ResolvedConfig,
+        seed: u64,
+        device: &Device,
+    ) -> Result<(Self, crate::model::ParamTable), crate::model::ModelError> {
         crate::model::state::with_seed(device, seed, || {
             let vb = VarBuilder::init(seed, device);
             let mut policy = Self::new(&vb, cfg)?;
             let table = vb.finish()?;
             if let Some(cb) = &mut policy.prompt {
-                cb.expand(0, |d| to_vec_f32(&Tensor::<1>::random([d], burn::tensor::Distribution::Normal(0.0, 1.0), device)))
-                    .map_err(|e| err(e.to_string()))?;
+                cb.expand(0, |d| {
+                    to_vec_f32(&Tensor::<1>::random([d], burn::tensor::Distribution::Normal(0.0, 1.0), device))
+                })
+                .map_err(|e| err(e.to_string()))?;
             }
             Ok((policy, table))
         })
@@ -113,12 +120,21 @@ impl SpeciPolicy {
     /// Load a state dict saved after `task` codebook expansions. Fails, listing every missing /
     /// extra / mis-shaped tensor, when it does not fit `cfg`; a checkpoint of the other variant is
     /// recognised and named. Nothing is half-loaded: on error no policy is returned.
-    pub fn load(state: StateDict, cfg: &ResolvedConfig, task: usize, device: &Device) -> Result<(Self, crate::model::ParamTable), crate::model::ModelError> {
+    pub fn load(
+        state: StateDict,
+        cfg: &ResolvedConfig,
+        task: usize,
+        device: &Device,
+    ) -> Result<(Self, crate::model::ParamTable), crate::model::ModelError> {
         let found = checkpoint_variant(&state);
         let vb = VarBuilder::load(state, device);
         let mut policy = Self::new(&vb, cfg)?;
         let table = vb.finish().map_err(|problems| match found {
-            Some(found) if found != cfg.variant => crate::model::ModelError::WrongVariant { expected: cfg.variant.clone(), found: found.to_owned(), problems },
+            Some(found) if found != cfg.variant => crate::model::ModelError::WrongVariant {
+                expected: cfg.variant.clone(),
+                found: found.to_owned(),
+                problems,
+            },
             _ => crate::model::ModelError::Load(problems),
         })?;
         policy.set_task(task)?;
@@ -143,7 +159,11 @@ impl SpeciPolicy {
     }
 
     /// tokens (B, T, 5, E) -> decoder outputs and the language-slot features (B, T, E).
-    fn decode(&self, tokens: Tensor<4>, train: bool) -> (Tensor<3>, Option<Tensor<3>>, Tensor<3>, Tensor<1>, Vec<Tensor<3>>) {
+    fn decode(
+        &self,
+        tokens: Tensor<4>,
+        train: bool,
+    ) -> (Tensor<3>, Option<Tensor<3>>, Tensor<3>, Tensor<1>, Vec<Tensor<3>>) {
         let [b, t, m, e] = tokens.dims();
         let (first, pe, prompt_loss, alphas) = self.first_stage(tokens, train);
         let action = self.action.as_ref().map(|dec| {
@@ -266,7 +286,11 @@ impl SpeciPolicy {
         let b = window.dims()[0];
         let p = self.policy_head.forward(self.decode_newest(window));
         let (k, a) = (self.policy_head.modes, self.policy_head.action_dim);
-        GmmParams { means: p.means.reshape([b, k, a]), stds: p.stds.reshape([b, k, a]), logits: p.logits.reshape([b, k]) }
+        GmmParams {
+            means: p.means.reshape([b, k, a]),
+            stds: p.stds.reshape([b, k, a]),
+            logits: p.logits.reshape([b, k]),
+        }
     }
 }
 
@@ -283,12 +307,24 @@ mod tests {
     #[test]
     fn the_newest_step_alone_matches_the_full_decode() {
         for variant in ["paper", "official"] {
-            let cfg = ResolvedConfig::resolve(&crate::config::default_configs_dir(), "speci", "quick", variant, Ablation::default()).unwrap();
+            let cfg = ResolvedConfig::resolve(
+                &crate::config::default_configs_dir(),
+                "speci",
+                "quick",
+                variant,
+                Ablation::default(),
+            )
+            .unwrap();
             let device = Device::flex();
             let policy = with_seed(&device, 5, || SpeciPolicy::new(&VarBuilder::init(5, &device), &cfg).unwrap());
-            assert!(policy.action.as_ref().is_some_and(|a| a.layers.len() >= 2), "{variant}: the case needs an earlier layer");
+            assert!(
+                policy.action.as_ref().is_some_and(|a| a.layers.len() >= 2),
+                "{variant}: the case needs an earlier layer"
+            );
             let s = &cfg.size;
-            let tokens = with_seed(&device, 11, || Tensor::<4>::random([2, s.seq_len, 5, s.embed_size], Distribution::Normal(0.0, 1.0), &device));
+            let tokens = with_seed(&device, 11, || {
+                Tensor::<4>::random([2, s.seq_len, 5, s.embed_size], Distribution::Normal(0.0, 1.0), &device)
+            });
             let (_, _, h, _, _) = policy.decode(tokens.clone(), false);
             let full = to_vec_f32(&h.narrow(1, s.seq_len - 1, 1));
             let newest = to_vec_f32(&policy.decode_newest(tokens));

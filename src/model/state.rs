@@ -59,9 +59,18 @@ impl LoadError {
 
 impl fmt::Display for LoadError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "state dict does not match the model: {} missing, {} extra, {} mis-shaped",
-            self.missing.len(), self.extra.len(), self.mismatched.len())?;
-        if self.conflicting.is_empty() { writeln!(f)? } else { writeln!(f, ", {} conflicting", self.conflicting.len())? }
+        write!(
+            f,
+            "state dict does not match the model: {} missing, {} extra, {} mis-shaped",
+            self.missing.len(),
+            self.extra.len(),
+            self.mismatched.len()
+        )?;
+        if self.conflicting.is_empty() {
+            writeln!(f)?
+        } else {
+            writeln!(f, ", {} conflicting", self.conflicting.len())?
+        }
         for (name, shape) in &self.missing {
             writeln!(f, "  missing    {name}: expected shape {shape:?}")?;
         }
@@ -156,7 +165,9 @@ impl StateDict {
 
     /// The safetensors encoding `save` writes (readable by `safetensors.torch.load`).
     pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>, ModelError> {
-        let encoded: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = self.tensors.iter()
+        let encoded: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = self
+            .tensors
+            .iter()
             .map(|(name, t)| {
                 let (dtype, bytes) = match &t.data {
                     HostData::F32(v) => (safetensors::Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
@@ -179,7 +190,9 @@ impl StateDict {
     /// The tensors whose names start with `prefix`, with the prefix removed
     /// (golden files: `param.` gives the module's state dict).
     pub fn strip_prefix(&self, prefix: &str) -> StateDict {
-        let tensors = self.tensors.iter()
+        let tensors = self
+            .tensors
+            .iter()
             .filter_map(|(k, v)| k.strip_prefix(prefix).map(|rest| (rest.to_owned(), v.clone())))
             .collect();
         StateDict { tensors }
@@ -222,11 +235,18 @@ pub enum Init {
     /// N(0, std^2).
     Normal(f64),
     /// nn.Linear / nn.Conv2d default: kaiming-uniform with a = sqrt(5), i.e. U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
-    TorchDefault { fan_in: usize },
+    TorchDefault {
+        fan_in: usize,
+    },
     /// xavier_uniform_ with gain 1: U(-b, b), b = sqrt(6 / (fan_in + fan_out)).
-    XavierUniform { fan_in: usize, fan_out: usize },
+    XavierUniform {
+        fan_in: usize,
+        fan_out: usize,
+    },
     /// kaiming_normal_(mode="fan_out", nonlinearity="relu"): N(0, 2 / fan_out).
-    KaimingNormalFanOut { fan_out: usize },
+    KaimingNormalFanOut {
+        fan_out: usize,
+    },
 }
 
 impl Init {
@@ -335,7 +355,11 @@ impl Counter {
 impl ParamTable {
     /// The gradients in `grads` of `module`'s current parameters, by state-dict name (parameters
     /// the loss does not reach are absent).
-    pub fn grads<M: burn::module::Module>(&self, module: &M, grads: &burn::tensor::Gradients) -> BTreeMap<String, HostTensor> {
+    pub fn grads<M: burn::module::Module>(
+        &self,
+        module: &M,
+        grads: &burn::tensor::Gradients,
+    ) -> BTreeMap<String, HostTensor> {
         struct Grads<'a> {
             table: &'a ParamTable,
             grads: &'a burn::tensor::Gradients,
@@ -409,7 +433,10 @@ impl ParamTable {
 
 /// Current parameter values of `module` by state-dict name (ids recorded in `table` when it was
 /// built), e.g. the parameters a training run left.
-pub fn named_values<M: burn::module::Module>(module: &M, table: &ParamTable) -> std::collections::HashMap<String, HostTensor> {
+pub fn named_values<M: burn::module::Module>(
+    module: &M,
+    table: &ParamTable,
+) -> std::collections::HashMap<String, HostTensor> {
     struct Named<'a> {
         table: &'a ParamTable,
         out: std::collections::HashMap<String, HostTensor>,
@@ -457,8 +484,13 @@ impl VarBuilder {
     }
 
     fn new(source: Option<StateDict>, device: &Device) -> Self {
-        let b = Builder { device: device.clone(), source, used: BTreeSet::new(), problems: LoadError::default(),
-            table: ParamTable::default() };
+        let b = Builder {
+            device: device.clone(),
+            source,
+            used: BTreeSet::new(),
+            problems: LoadError::default(),
+            table: ParamTable::default(),
+        };
         VarBuilder { inner: Rc::new(RefCell::new(b)), prefix: String::new() }
     }
 
@@ -473,7 +505,11 @@ impl VarBuilder {
     }
 
     fn full_name(&self, name: &str) -> String {
-        if self.prefix.is_empty() { name.to_owned() } else { format!("{}.{}", self.prefix, name) }
+        if self.prefix.is_empty() {
+            name.to_owned()
+        } else {
+            format!("{}.{}", self.prefix, name)
+        }
     }
 
     /// A trainable parameter `name` of `shape`.
@@ -490,7 +526,12 @@ impl VarBuilder {
     }
 
     /// A buffer `name` of `shape` (not trained); `init` gives its value when building fresh.
-    pub fn buffer<const D: usize>(&self, name: &str, shape: [usize; D], value: impl FnOnce(&Device) -> Tensor<D>) -> Tensor<D>
+    pub fn buffer<const D: usize>(
+        &self,
+        name: &str,
+        shape: [usize; D],
+        value: impl FnOnce(&Device) -> Tensor<D>,
+    ) -> Tensor<D>
     where
         Tensor<D>: IntoAny,
     {
@@ -537,7 +578,12 @@ impl VarBuilder {
     }
 
     /// A running-statistics buffer (updated in the forward pass, saved, never trained).
-    pub fn running<const D: usize>(&self, name: &str, shape: [usize; D], value: impl FnOnce(&Device) -> Tensor<D>) -> burn::module::RunningState<Tensor<D>>
+    pub fn running<const D: usize>(
+        &self,
+        name: &str,
+        shape: [usize; D],
+        value: impl FnOnce(&Device) -> Tensor<D>,
+    ) -> burn::module::RunningState<Tensor<D>>
     where
         Tensor<D>: IntoAny,
     {
@@ -593,7 +639,12 @@ impl VarBuilder {
         let b = self.inner.borrow();
         let mut problems = b.problems.clone();
         if let Some(source) = &b.source {
-            problems.extra = source.tensors.iter().filter(|(k, _)| !b.used.contains(*k)).map(|(k, t)| (k.clone(), t.shape.clone())).collect();
+            problems.extra = source
+                .tensors
+                .iter()
+                .filter(|(k, _)| !b.used.contains(*k))
+                .map(|(k, t)| (k.clone(), t.shape.clone()))
+                .collect();
             for (alias, name) in &b.table.aliases {
                 if let (Some(a), Some(t)) = (source.tensors.get(alias), source.tensors.get(name)) {
                     if a != t {
@@ -602,7 +653,11 @@ impl VarBuilder {
                 }
             }
         }
-        if problems.is_empty() { Ok(b.table.clone()) } else { Err(problems) }
+        if problems.is_empty() {
+            Ok(b.table.clone())
+        } else {
+            Err(problems)
+        }
     }
 }
 
@@ -611,7 +666,23 @@ pub trait IntoAny {
     fn into_any(self) -> AnyTensor;
 }
 
-impl IntoAny for Tensor<1> { fn into_any(self) -> AnyTensor { AnyTensor::D1(self) } }
-impl IntoAny for Tensor<2> { fn into_any(self) -> AnyTensor { AnyTensor::D2(self) } }
-impl IntoAny for Tensor<3> { fn into_any(self) -> AnyTensor { AnyTensor::D3(self) } }
-impl IntoAny for Tensor<4> { fn into_any(self) -> AnyTensor { AnyTensor::D4(self) } }
+impl IntoAny for Tensor<1> {
+    fn into_any(self) -> AnyTensor {
+        AnyTensor::D1(self)
+    }
+}
+impl IntoAny for Tensor<2> {
+    fn into_any(self) -> AnyTensor {
+        AnyTensor::D2(self)
+    }
+}
+impl IntoAny for Tensor<3> {
+    fn into_any(self) -> AnyTensor {
+        AnyTensor::D3(self)
+    }
+}
+impl IntoAny for Tensor<4> {
+    fn into_any(self) -> AnyTensor {
+        AnyTensor::D4(self)
+    }
+}

@@ -97,10 +97,16 @@ impl BertConfig {
             .map_err(|e| TextError::Format { path: path.to_owned(), message: e.to_string() })?;
         let bad = |message: String| Err(TextError::Format { path: path.to_owned(), message });
         if cfg.hidden_act != "gelu" {
-            return bad(format!("hidden_act `{}`: only `gelu` (exact erf GELU, BERT's) is implemented", cfg.hidden_act));
+            return bad(format!(
+                "hidden_act `{}`: only `gelu` (exact erf GELU, BERT's) is implemented",
+                cfg.hidden_act
+            ));
         }
         if cfg.num_attention_heads == 0 || cfg.hidden_size % cfg.num_attention_heads != 0 {
-            return bad(format!("hidden_size {} is not a multiple of num_attention_heads {}", cfg.hidden_size, cfg.num_attention_heads));
+            return bad(format!(
+                "hidden_size {} is not a multiple of num_attention_heads {}",
+                cfg.hidden_size, cfg.num_attention_heads
+            ));
         }
         Ok(cfg)
     }
@@ -159,7 +165,12 @@ impl WordPieceTokenizer {
     }
 
     /// A tokenizer over `vocab` (index = id). `strip_accents: None` follows `lowercase`.
-    pub fn new(vocab: Vec<String>, lowercase: bool, strip_accents: Option<bool>, max_tokens: usize) -> Result<Self, String> {
+    pub fn new(
+        vocab: Vec<String>,
+        lowercase: bool,
+        strip_accents: Option<bool>,
+        max_tokens: usize,
+    ) -> Result<Self, String> {
         if max_tokens < 2 {
             return Err(format!("max_tokens {max_tokens}: [CLS] and [SEP] need at least 2"));
         }
@@ -169,10 +180,17 @@ impl WordPieceTokenizer {
             ids.insert(token, i as u32);
         }
         let id = |t: &str| ids.get(t).copied().ok_or_else(|| format!("special token {t} is not in the vocabulary"));
-        let specials = SPECIAL_TOKENS.iter().map(|t| Ok((t.to_string(), id(t)?))).collect::<Result<Vec<_>, String>>()?;
+        let specials =
+            SPECIAL_TOKENS.iter().map(|t| Ok((t.to_string(), id(t)?))).collect::<Result<Vec<_>, String>>()?;
         Ok(WordPieceTokenizer {
-            unk: id("[UNK]")?, cls: id("[CLS]")?, sep: id("[SEP]")?, specials, vocab: ids,
-            lowercase, strip_accents: strip_accents.unwrap_or(lowercase), max_tokens,
+            unk: id("[UNK]")?,
+            cls: id("[CLS]")?,
+            sep: id("[SEP]")?,
+            specials,
+            vocab: ids,
+            lowercase,
+            strip_accents: strip_accents.unwrap_or(lowercase),
+            max_tokens,
         })
     }
 
@@ -207,7 +225,9 @@ impl WordPieceTokenizer {
         let mut out = Vec::new();
         let mut rest = text;
         loop {
-            let next = self.specials.iter()
+            let next = self
+                .specials
+                .iter()
                 .filter_map(|(t, id)| rest.find(t.as_str()).map(|at| (at, std::cmp::Reverse(t.len()), *id)))
                 .min();
             let Some((at, std::cmp::Reverse(len), id)) = next else { break };
@@ -243,7 +263,11 @@ impl WordPieceTokenizer {
         } else {
             cleaned
         };
-        if self.lowercase { stripped.chars().flat_map(char::to_lowercase).collect() } else { stripped }
+        if self.lowercase {
+            stripped.chars().flat_map(char::to_lowercase).collect()
+        } else {
+            stripped
+        }
     }
 
     /// Greedy longest-match WordPiece of one pre-token, appended to `out`.
@@ -432,7 +456,8 @@ impl BertModel {
             token_type_embeddings: table("token_type_embeddings", cfg.type_vocab_size),
             layer_norm: BertLayerNorm::new(&e.pp("LayerNorm"), d, cfg.layer_norm_eps),
         };
-        let layers = (0..cfg.num_hidden_layers).map(|i| BertLayer::new(&vb.pp("encoder").pp("layer").pp(i), cfg)).collect();
+        let layers =
+            (0..cfg.num_hidden_layers).map(|i| BertLayer::new(&vb.pp("encoder").pp("layer").pp(i), cfg)).collect();
         BertModel { embeddings, layers }
     }
 
@@ -441,7 +466,10 @@ impl BertModel {
         let e = &self.embeddings;
         let words = e.word_embeddings.val();
         let (device, n, d) = (words.device(), ids.len(), words.dims()[1]);
-        let index = Tensor::<1, Int>::from_data(TensorData::new(ids.iter().map(|&i| i as i64).collect::<Vec<_>>(), [n]), &device);
+        let index = Tensor::<1, Int>::from_data(
+            TensorData::new(ids.iter().map(|&i| i as i64).collect::<Vec<_>>(), [n]),
+            &device,
+        );
         let x = words.select(0, index)
             + e.position_embeddings.val().narrow(0, 0, n)
             + e.token_type_embeddings.val().narrow(0, 0, 1);
@@ -494,7 +522,11 @@ impl TextEncoder {
         if tokenizer.vocab_size() != config.vocab_size {
             return Err(TextError::Format {
                 path: model_dir.join("vocab.txt"),
-                message: format!("{} tokens, config.json says vocab_size {}", tokenizer.vocab_size(), config.vocab_size),
+                message: format!(
+                    "{} tokens, config.json says vocab_size {}",
+                    tokenizer.vocab_size(),
+                    config.vocab_size
+                ),
             });
         }
         let model_err = |source: ModelError| TextError::Model { path: weights.clone(), source };
@@ -541,12 +573,18 @@ pub fn locate_minilm() -> Result<PathBuf, TextError> {
     if let Some(dir) = std::env::var_os(MODEL_DIR_VAR) {
         return Ok(PathBuf::from(dir));
     }
-    let venvs = ["VENV", "VIRTUAL_ENV"].iter().filter_map(std::env::var_os).map(PathBuf::from)
+    let venvs = ["VENV", "VIRTUAL_ENV"]
+        .iter()
+        .filter_map(std::env::var_os)
+        .map(PathBuf::from)
         .chain(std::iter::once(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv")));
     let mut searched = Vec::new();
     for venv in venvs {
         let lib = venv.join("lib");
-        let pythons = std::fs::read_dir(&lib).into_iter().flatten().flatten()
+        let pythons = std::fs::read_dir(&lib)
+            .into_iter()
+            .flatten()
+            .flatten()
             .filter(|e| e.file_name().to_string_lossy().starts_with("python"));
         let mut found = false;
         for python in pythons {
@@ -599,7 +637,11 @@ pub fn load_embedding_cache(path: &Path) -> Result<EmbeddingCache, TextError> {
 
 /// Embed `texts` and write them keyed by text, with the reference's metadata (`encoder`, `sha256`,
 /// `pooling`, `max_tokens`, `count`); atomic ([`crate::util::fs::write_atomic`]).
-pub fn write_embedding_cache<S: AsRef<str>>(encoder: &TextEncoder, texts: &[S], path: &Path) -> Result<EmbeddingCache, TextError> {
+pub fn write_embedding_cache<S: AsRef<str>>(
+    encoder: &TextEncoder,
+    texts: &[S],
+    path: &Path,
+) -> Result<EmbeddingCache, TextError> {
     let bar = indicatif::ProgressBar::new(texts.len() as u64).with_message("embedding");
     let mut embeddings = BTreeMap::new();
     for text in texts {
@@ -608,9 +650,15 @@ pub fn write_embedding_cache<S: AsRef<str>>(encoder: &TextEncoder, texts: &[S], 
     }
     bar.finish_and_clear();
     let metadata: BTreeMap<String, String> = [
-        ("encoder", encoder.name.clone()), ("sha256", encoder.sha256.clone()), ("pooling", "mean+l2".to_owned()),
-        ("max_tokens", encoder.tokenizer.max_tokens.to_string()), ("count", embeddings.len().to_string()),
-    ].into_iter().map(|(k, v)| (k.to_owned(), v)).collect();
+        ("encoder", encoder.name.clone()),
+        ("sha256", encoder.sha256.clone()),
+        ("pooling", "mean+l2".to_owned()),
+        ("max_tokens", encoder.tokenizer.max_tokens.to_string()),
+        ("count", embeddings.len().to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
     let cache = EmbeddingCache { embeddings, metadata };
     save_cache(&cache, path)?;
     Ok(cache)
@@ -618,11 +666,17 @@ pub fn write_embedding_cache<S: AsRef<str>>(encoder: &TextEncoder, texts: &[S], 
 
 fn save_cache(cache: &EmbeddingCache, path: &Path) -> Result<(), TextError> {
     let format = |message: String| TextError::Format { path: path.to_owned(), message };
-    let bytes: Vec<(&String, Vec<u8>, usize)> = cache.embeddings.iter()
-        .map(|(k, v)| (k, v.iter().flat_map(|x| x.to_le_bytes()).collect(), v.len()))
-        .collect();
-    let views = bytes.iter()
-        .map(|(k, b, n)| Ok(((*k).clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![*n], b).map_err(|e| format(e.to_string()))?)))
+    let bytes: Vec<(&String, Vec<u8>, usize)> =
+        cache.embeddings.iter().map(|(k, v)| (k, v.iter().flat_map(|x| x.to_le_bytes()).collect(), v.len())).collect();
+    let views = bytes
+        .iter()
+        .map(|(k, b, n)| {
+            Ok((
+                (*k).clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![*n], b)
+                    .map_err(|e| format(e.to_string()))?,
+            ))
+        })
         .collect::<Result<Vec<_>, TextError>>()?;
     let metadata: HashMap<String, String> = cache.metadata.clone().into_iter().collect();
     let write = |e: &dyn std::fmt::Display| TextError::Write { path: path.to_owned(), message: e.to_string() };

@@ -42,7 +42,11 @@ fn introselect(q: &mut [Elem], mut first: usize, nth: usize, mut last: usize, mu
         }
         depth -= 1;
         let cut = partition_pivot(q, first, last);
-        if cut <= nth { first = cut } else { last = cut }
+        if cut <= nth {
+            first = cut
+        } else {
+            last = cut
+        }
     }
     insertion_sort(q, first, last);
 }
@@ -70,7 +74,13 @@ fn partition_pivot(q: &mut [Elem], first: usize, last: usize) -> usize {
 
 fn move_median_to_first(q: &mut [Elem], result: usize, a: usize, b: usize, c: usize) {
     let pick = if greater(&q[a], &q[b]) {
-        if greater(&q[b], &q[c]) { b } else if greater(&q[a], &q[c]) { c } else { a }
+        if greater(&q[b], &q[c]) {
+            b
+        } else if greater(&q[a], &q[c]) {
+            c
+        } else {
+            a
+        }
     } else if greater(&q[a], &q[c]) {
         a
     } else if greater(&q[b], &q[c]) {

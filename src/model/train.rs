@@ -13,8 +13,8 @@
 use crate::model::state::{HostData, HostTensor, ParamTable, StateDict};
 use burn::module::{ModuleMapper, Param, ParamId};
 use burn::tensor::{Gradients, Tensor};
-use std::ops::Range;
 use std::collections::{HashMap, HashSet};
+use std::ops::Range;
 
 /// The code's optimiser settings (§5.1).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -60,7 +60,8 @@ impl Membership {
     /// parameters are named `prompt.*`: with `optimize_prompts` the first `frozen_rows` rows are
     /// frozen, otherwise the prompts stay outside the optimizer.
     pub fn for_codebook(table: &ParamTable, optimize_prompts: bool, frozen_rows: usize) -> Self {
-        let prompt: Vec<ParamId> = table.names.iter().filter(|(_, n)| n.starts_with("prompt.")).map(|(id, _)| *id).collect();
+        let prompt: Vec<ParamId> =
+            table.names.iter().filter(|(_, n)| n.starts_with("prompt.")).map(|(id, _)| *id).collect();
         let mut m = Membership::default();
         if optimize_prompts {
             if frozen_rows > 0 {
@@ -107,14 +108,22 @@ impl AdamW {
 
     /// [`step`](Self::step) with each clipped gradient passed through `edit` before the update
     /// (PackNet zeroes the gradients of weights other tasks own, after clipping, as its code does).
-    pub fn step_edited<M: burn::module::Module>(&mut self, module: M, grads: &Gradients, edit: &mut dyn FnMut(ParamId, Tensor<1>) -> Tensor<1>) -> (M, f64) {
+    pub fn step_edited<M: burn::module::Module>(
+        &mut self,
+        module: M,
+        grads: &Gradients,
+        edit: &mut dyn FnMut(ParamId, Tensor<1>) -> Tensor<1>,
+    ) -> (M, f64) {
         let mut collect = Collect { grads, found: HashMap::new() };
         module.visit(&mut collect);
         let mut fresh = collect.found;
         // Outside the optimizer: gradients accumulate across steps (torch's never-zeroed .grad).
         for id in &self.membership.outside {
             if let Some(g) = fresh.remove(id) {
-                let acc = match self.stale.remove(id) { Some(old) => old + g, None => g };
+                let acc = match self.stale.remove(id) {
+                    Some(old) => old + g,
+                    None => g,
+                };
                 self.stale.insert(*id, acc);
             }
         }
@@ -138,7 +147,10 @@ impl AdamW {
         let host = |t: &Tensor<1>| HostTensor::f32(t.dims().to_vec(), crate::model::state::to_vec_f32(t));
         for (id, name) in &table.names {
             if let Some(step) = self.steps.get(id) {
-                out.tensors.insert(format!("step.{name}"), HostTensor { shape: vec![], data: HostData::I64(vec![*step as i64]) });
+                out.tensors.insert(
+                    format!("step.{name}"),
+                    HostTensor { shape: vec![], data: HostData::I64(vec![*step as i64]) },
+                );
             }
             if let Some((m, v)) = self.moments.get(id) {
                 out.tensors.insert(format!("exp_avg.{name}"), host(m));
@@ -153,7 +165,12 @@ impl AdamW {
 
     /// Restore [`export_state`](Self::export_state)'s output onto the parameters of `table`
     /// (a module rebuilt from the same checkpoint) on `device`. Unknown names are an error.
-    pub fn import_state(&mut self, state: &StateDict, table: &ParamTable, device: &burn::tensor::Device) -> Result<(), crate::model::ModelError> {
+    pub fn import_state(
+        &mut self,
+        state: &StateDict,
+        table: &ParamTable,
+        device: &burn::tensor::Device,
+    ) -> Result<(), crate::model::ModelError> {
         let ids: HashMap<&str, ParamId> = table.names.iter().map(|(id, n)| (n.as_str(), *id)).collect();
         let (mut steps, mut moments, mut stale) = (HashMap::new(), HashMap::new(), HashMap::new());
         let mut pending: HashMap<ParamId, (Option<Tensor<1>>, Option<Tensor<1>>)> = HashMap::new();
@@ -211,14 +228,19 @@ impl AdamW {
 }
 
 fn bad_state(key: &str) -> crate::model::ModelError {
-    crate::model::ModelError::Invalid { what: "optimizer state".into(), message: format!("entry `{key}` does not name a parameter of this model") }
+    crate::model::ModelError::Invalid {
+        what: "optimizer state".into(),
+        message: format!("entry `{key}` does not name a parameter of this model"),
+    }
 }
 
 fn global_norm<'a>(grads: impl Iterator<Item = &'a Tensor<1>>) -> f64 {
-    let squares: f64 = grads.map(|g| {
-        let n: f64 = (g.clone() * g.clone()).sum().sqrt().into_scalar::<f32>() as f64;
-        n * n
-    }).sum();
+    let squares: f64 = grads
+        .map(|g| {
+            let n: f64 = (g.clone() * g.clone()).sum().sqrt().into_scalar::<f32>() as f64;
+            n * n
+        })
+        .sum();
     squares.sqrt()
 }
 
@@ -269,7 +291,11 @@ impl ModuleMapper for Update<'_> {
                 new = flat.reshape(dims);
             }
             let new = new.detach();
-            if new.device().is_autodiff() { new.require_grad() } else { new }
+            if new.device().is_autodiff() {
+                new.require_grad()
+            } else {
+                new
+            }
         })
     }
 }
@@ -286,11 +312,16 @@ mod tests {
     /// to the raw gradients.
     fn one_step(scale: f32) -> (f64, Vec<(Vec<f32>, Vec<f32>)>) {
         let device = Device::flex().autodiff();
-        let layer = crate::model::state::with_seed(&device, 3, || Linear::new(&VarBuilder::init(3, &device).pp("lin"), 4, 3, true));
+        let layer = crate::model::state::with_seed(&device, 3, || {
+            Linear::new(&VarBuilder::init(3, &device).pp("lin"), 4, 3, true)
+        });
         let x = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, -2.0, 0.5, 3.0], [1, 4]), &device);
         let loss = layer.forward(x).sum() * scale;
         let grads = loss.backward();
-        let raw = [to_vec_f32(&layer.weight.val().grad(&grads).unwrap()), to_vec_f32(&layer.bias.as_ref().unwrap().val().grad(&grads).unwrap())];
+        let raw = [
+            to_vec_f32(&layer.weight.val().grad(&grads).unwrap()),
+            to_vec_f32(&layer.bias.as_ref().unwrap().val().grad(&grads).unwrap()),
+        ];
         let ids = [layer.weight.id, layer.bias.as_ref().unwrap().id];
         let mut opt = AdamW::new(AdamWConfig::default(), Membership::default());
         let (_, norm) = opt.step(layer, &grads);
@@ -312,7 +343,10 @@ mod tests {
             for (g, m) in &moments {
                 for (gi, mi) in g.iter().zip(m) {
                     let expect = 0.1 * *gi as f64 * coef;
-                    assert!((*mi as f64 - expect).abs() <= 1e-6 * expect.abs().max(1e-3), "m {mi} vs {expect} (coef {coef})");
+                    assert!(
+                        (*mi as f64 - expect).abs() <= 1e-6 * expect.abs().max(1e-3),
+                        "m {mi} vs {expect} (coef {coef})"
+                    );
                 }
             }
             if scale > 1.0 {

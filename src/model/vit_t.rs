@@ -36,9 +36,23 @@ pub struct PatchEncoder {
 impl PatchEncoder {
     pub fn new(vb: &VarBuilder, width: usize, embed: usize) -> Self {
         PatchEncoder {
-            conv: Conv2d::new(&vb.pp("conv").pp(0), 3, width, ConvGeometry::new(7, 2, 3), false, Init::TorchDefault { fan_in: 3 * 49 }),
+            conv: Conv2d::new(
+                &vb.pp("conv").pp(0),
+                3,
+                width,
+                ConvGeometry::new(7, 2, 3),
+                false,
+                Init::TorchDefault { fan_in: 3 * 49 },
+            ),
             conv_bn: BatchNorm2d::new(&vb.pp("conv").pp(1), width),
-            proj: Conv2d::new(&vb.pp("proj"), width, embed, ConvGeometry::new(PATCH, PATCH, 0), true, Init::TorchDefault { fan_in: width * PATCH * PATCH }),
+            proj: Conv2d::new(
+                &vb.pp("proj"),
+                width,
+                embed,
+                ConvGeometry::new(PATCH, PATCH, 0),
+                true,
+                Init::TorchDefault { fan_in: width * PATCH * PATCH },
+            ),
             bn: BatchNorm2d::new(&vb.pp("bn"), embed),
         }
     }
@@ -85,7 +99,14 @@ pub struct VitTForward {
     pub head: GmmParams<3, 4>,
 }
 
-fn decoder_dims(layers: usize, dim: usize, heads: usize, head_size: usize, mlp: usize, dropout: f64) -> ActionDecoderDims {
+fn decoder_dims(
+    layers: usize,
+    dim: usize,
+    heads: usize,
+    head_size: usize,
+    mlp: usize,
+    dropout: f64,
+) -> ActionDecoderDims {
     ActionDecoderDims { layers, attention: AttentionDims { dim, heads, head_size, dropout }, mlp_hidden: mlp }
 }
 
@@ -95,8 +116,22 @@ impl VitTPolicy {
         let (ep, et) = (s.vit_patch_embed, s.vit_temporal_embed);
         let patches = (s.image_size / 2 / PATCH).pow(2);
         let bad = |message| ModelError::Invalid { what: "ViT-T".into(), message };
-        let spatial = decoder_dims(s.vit_spatial_layers, ep, s.vit_spatial_heads, s.vit_spatial_head_size, s.vit_spatial_mlp, s.dropout);
-        let temporal = decoder_dims(s.vit_temporal_layers, et, s.vit_temporal_heads, s.vit_temporal_head_size, s.vit_temporal_mlp, s.dropout);
+        let spatial = decoder_dims(
+            s.vit_spatial_layers,
+            ep,
+            s.vit_spatial_heads,
+            s.vit_spatial_head_size,
+            s.vit_spatial_mlp,
+            s.dropout,
+        );
+        let temporal = decoder_dims(
+            s.vit_temporal_layers,
+            et,
+            s.vit_temporal_heads,
+            s.vit_temporal_head_size,
+            s.vit_temporal_mlp,
+            s.dropout,
+        );
         Ok(VitTPolicy {
             encoders: (0..CAMERAS).map(|i| PatchEncoder::new(&vb.pp("encoders").pp(i), s.resnet_width, ep)).collect(),
             language_encoder_spatial: LanguageEncoder::new(&vb.pp("language_encoder_spatial"), s.text_dim, ep),
@@ -108,16 +143,33 @@ impl VitTPolicy {
             extra_encoder: ExtraModalityTokens::new(&vb.pp("extra_encoder"), et),
             language_encoder_temporal: LanguageEncoder::new(&vb.pp("language_encoder_temporal"), s.text_dim, et),
             inv_freq: pe_buffer(vb, et),
-            temporal_transformer: ActionDecoder::new(&vb.pp("temporal_transformer"), cfg, temporal, None).map_err(bad)?,
-            policy_head: GmmHead::new(&vb.pp("policy_head"), et, ACTION_DIM, s.gmm_hidden, s.gmm_layers, s.gmm_modes, s.gmm_min_std),
+            temporal_transformer: ActionDecoder::new(&vb.pp("temporal_transformer"), cfg, temporal, None)
+                .map_err(bad)?,
+            policy_head: GmmHead::new(
+                &vb.pp("policy_head"),
+                et,
+                ACTION_DIM,
+                s.gmm_hidden,
+                s.gmm_layers,
+                s.gmm_modes,
+                s.gmm_min_std,
+            ),
             patches,
         })
     }
 
     /// Per step [lang, spatial summary, joint, gripper]: tokens (B, T, 4, Et), with the stage outputs.
-    fn encode(&self, obs: &Observation, task_emb: Tensor<2>, train: bool) -> (Tensor<4>, Vec<Tensor<3>>, Tensor<3>, Tensor<4>) {
+    fn encode(
+        &self,
+        obs: &Observation,
+        task_emb: Tensor<2>,
+        train: bool,
+    ) -> (Tensor<4>, Vec<Tensor<3>>, Tensor<3>, Tensor<4>) {
         let [b, t, _] = obs.joint_states.dims();
-        let patches: Vec<Tensor<3>> = self.encoders.iter().zip([&obs.agentview, &obs.eye_in_hand])
+        let patches: Vec<Tensor<3>> = self
+            .encoders
+            .iter()
+            .zip([&obs.agentview, &obs.eye_in_hand])
             .map(|(enc, x)| {
                 let [_, _, c, h, w] = x.dims();
                 enc.forward(x.clone().reshape([b * t, c, h, w]), train)
@@ -142,9 +194,8 @@ impl VitTPolicy {
     fn modality_rows(&self) -> Tensor<3> {
         let m = self.modality_embed.val();
         let ep = m.dims()[2];
-        let mut rows: Vec<Tensor<3>> = (0..CAMERAS)
-            .map(|c| m.clone().narrow(1, c, 1).expand([1, self.patches, ep]))
-            .collect();
+        let mut rows: Vec<Tensor<3>> =
+            (0..CAMERAS).map(|c| m.clone().narrow(1, c, 1).expand([1, self.patches, ep])).collect();
         rows.push(m.narrow(1, CAMERAS, 1));
         Tensor::cat(rows, 1)
     }

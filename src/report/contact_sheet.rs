@@ -48,7 +48,12 @@ pub fn compose_sheet(rows: &[(String, Vec<Image>)], size: usize, font: &Path) ->
     Ok(sheet)
 }
 
-fn draw_labels(sheet: &mut Image, rows: &[(String, Vec<Image>)], columns: usize, size: usize) -> Result<(), SheetError> {
+fn draw_labels(
+    sheet: &mut Image,
+    rows: &[(String, Vec<Image>)],
+    columns: usize,
+    size: usize,
+) -> Result<(), SheetError> {
     let draw_err = |e: String| SheetError::Draw(e);
     let (w, h) = (sheet.width as u32, sheet.height as u32);
     let root = BitMapBackend::with_buffer(&mut sheet.rgb, (w, h)).into_drawing_area();

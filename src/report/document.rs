@@ -69,7 +69,12 @@ pub fn to_markdown(doc: &[Block]) -> String {
             }
             Block::Table { header, rows } => {
                 let line = |cells: &[Cell]| {
-                    let parts: Vec<String> = cells.iter().flat_map(|c| std::iter::once(inline_md(&c.content)).chain(std::iter::repeat_n(String::new(), c.span - 1))).collect();
+                    let parts: Vec<String> = cells
+                        .iter()
+                        .flat_map(|c| {
+                            std::iter::once(inline_md(&c.content)).chain(std::iter::repeat_n(String::new(), c.span - 1))
+                        })
+                        .collect();
                     format!("| {} |", parts.join(" | "))
                 };
                 let width: usize = header.iter().map(|c| c.span).sum();
@@ -157,7 +162,13 @@ pub fn to_html(doc: &[Block]) -> String {
                 h.push_str("</table>\n");
             }
             Block::Figure { figure, caption } => {
-                let _ = writeln!(h, "<figure id=\"{}\">\n{}\n<figcaption>{}</figcaption>\n</figure>", figure.stem, strip_xml_prolog(&figure.svg), html_escape(caption));
+                let _ = writeln!(
+                    h,
+                    "<figure id=\"{}\">\n{}\n<figcaption>{}</figcaption>\n</figure>",
+                    figure.stem,
+                    strip_xml_prolog(&figure.svg),
+                    html_escape(caption)
+                );
             }
             Block::List(items) => {
                 h.push_str("<ul>\n");
@@ -198,7 +209,10 @@ mod tests {
         assert!(md.contains("| r | **wide** |  |"), "{md}");
         assert!(md.contains("|---|---|---|"), "{md}");
         let html = to_html(&doc);
-        assert!(html.contains("<title>T &lt;1&gt;</title>") && html.contains("<code>x &lt;/p&gt;&lt;script&gt;</code>"), "{html}");
+        assert!(
+            html.contains("<title>T &lt;1&gt;</title>") && html.contains("<code>x &lt;/p&gt;&lt;script&gt;</code>"),
+            "{html}"
+        );
         assert!(html.contains("<td colspan=\"2\"><strong>wide</strong></td>"), "{html}");
         assert!(!html.contains("<script"));
     }

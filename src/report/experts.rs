@@ -13,7 +13,18 @@ pub fn table_csv(rows: &[TaskSuccess]) -> String {
     let mut out = String::from("suite,index,task,successes,episodes,success_rate,replanned,mean_steps,failures\n");
     for r in rows {
         let failures = r.failures.join("; ").replace('"', "'");
-        out += &format!("{},{},{},{},{},{:.4},{},{:.1},\"{}\"\n", r.suite, r.index, r.task, r.successes, r.episodes, r.rate(), r.replanned, r.mean_steps, failures);
+        out += &format!(
+            "{},{},{},{},{},{:.4},{},{:.1},\"{}\"\n",
+            r.suite,
+            r.index,
+            r.task,
+            r.successes,
+            r.episodes,
+            r.rate(),
+            r.replanned,
+            r.mean_steps,
+            failures
+        );
     }
     out
 }
@@ -22,12 +33,20 @@ pub fn table_csv(rows: &[TaskSuccess]) -> String {
 pub fn table_markdown(rows: &[TaskSuccess], command: &str) -> String {
     let mut out = format!("# Scripted expert success\n\n`{command}`\n\nSuccess counts every episode that reached the goal; \"replanned\" counts those of them that got there only after a plan was made again for the goal atoms still unmet (a second try).\n\n| suite | # | task | success | replanned | mean steps |\n|---|---:|---|---:|---:|---:|\n");
     for r in rows {
-        out += &format!("| {} | {} | {} | {}/{} | {} | {:.1} |\n", r.suite, r.index, r.task, r.successes, r.episodes, r.replanned, r.mean_steps);
+        out += &format!(
+            "| {} | {} | {} | {}/{} | {} | {:.1} |\n",
+            r.suite, r.index, r.task, r.successes, r.episodes, r.replanned, r.mean_steps
+        );
     }
     let (s, n): (usize, usize) = rows.iter().fold((0, 0), |(s, n), r| (s + r.successes, n + r.episodes));
     let replanned: usize = rows.iter().map(|r| r.replanned).sum();
     let below = rows.iter().filter(|r| r.rate() < TARGET_RATE).count();
-    out += &format!("\nTotal: {s}/{n} ({:.1}%), {replanned} of them replanned; tasks below {:.0}%: {below} of {}.\n", 100.0 * s as f64 / n.max(1) as f64, 100.0 * TARGET_RATE, rows.len());
+    out += &format!(
+        "\nTotal: {s}/{n} ({:.1}%), {replanned} of them replanned; tasks below {:.0}%: {below} of {}.\n",
+        100.0 * s as f64 / n.max(1) as f64,
+        100.0 * TARGET_RATE,
+        rows.len()
+    );
     let failed: Vec<&TaskSuccess> = rows.iter().filter(|r| !r.failures.is_empty()).collect();
     if !failed.is_empty() {
         out += "\n## Failed episodes\n\n";

@@ -117,7 +117,9 @@ fn parse_cells(text: &str) -> Result<Vec<PaperCell>, ReportError> {
         if f.len() != 9 {
             return Err(err(n + 1, format!("{} fields, expected 9", f.len())));
         }
-        let number = |i: usize, name: &str| f[i].parse::<f64>().map_err(|e| err(n + 1, format!("field `{name}` = `{}`: {e}", f[i])));
+        let number = |i: usize, name: &str| {
+            f[i].parse::<f64>().map_err(|e| err(n + 1, format!("field `{name}` = `{}`: {e}", f[i])))
+        };
         if row_spec(f[4]).is_none() {
             return Err(err(n + 1, format!("field `row` = `{}`: not a known row id", f[4])));
         }

@@ -44,7 +44,11 @@ static FONT: OnceLock<PathBuf> = OnceLock::new();
 pub fn use_font(path: &Path) -> Result<(), ReportError> {
     let bad = |message: String| ReportError::Plot { name: "font".into(), message };
     if let Some(done) = FONT.get() {
-        return if done == path { Ok(()) } else { Err(bad(format!("{} requested, {} already in use", path.display(), done.display()))) };
+        return if done == path {
+            Ok(())
+        } else {
+            Err(bad(format!("{} requested, {} already in use", path.display(), done.display())))
+        };
     }
     let bytes = std::fs::read(path).map_err(|source| ReportError::Io { path: path.to_owned(), source })?;
     // plotters wants 'static font bytes; one font per process, so leaking it is bounded.
@@ -179,7 +183,10 @@ fn draw_sequence<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &Seque
 }
 
 /// One entry per distinct label, left to right.
-fn draw_legend<'a, DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, entries: impl Iterator<Item = (&'a str, usize)>) -> DrawResult<DB> {
+fn draw_legend<'a, DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: impl Iterator<Item = (&'a str, usize)>,
+) -> DrawResult<DB> {
     let mut seen: Vec<(&str, usize)> = Vec::new();
     for e in entries {
         if !seen.iter().any(|s| s.0 == e.0) {
@@ -216,7 +223,10 @@ fn draw_bounds<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &BoundPl
     for (m, area) in body.split_evenly((2, 1)).iter().enumerate() {
         let name = ["FWT", "AUC"][m];
         let mut chart = ChartBuilder::on(area)
-            .caption(format!("{name}: ours (narrow) vs upper bound (wide: {})", ["Sequential", "Multitask"][m]), (FAMILY, 14))
+            .caption(
+                format!("{name}: ours (narrow) vs upper bound (wide: {})", ["Sequential", "Multitask"][m]),
+                (FAMILY, 14),
+            )
             .margin(8)
             .x_label_area_size(24)
             .y_label_area_size(34)
@@ -228,7 +238,11 @@ fn draw_bounds<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &BoundPl
             .x_labels(suites.len() * 2 + 1)
             .x_label_formatter(&|x| {
                 let i = x.floor() as usize;
-                if (x - i as f64 - 0.5).abs() < 1e-6 { suites.get(i).cloned().unwrap_or_default() } else { String::new() }
+                if (x - i as f64 - 0.5).abs() < 1e-6 {
+                    suites.get(i).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
             })
             .label_style((FAMILY, 11))
             .draw()?;
@@ -238,7 +252,10 @@ fn draw_bounds<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &BoundPl
                 let width = 0.8 / n_pol;
                 let c = colour(p);
                 if let Some(b) = bound {
-                    chart.draw_series(std::iter::once(Rectangle::new([(left, 0.0), (left + width * 0.95, *b)], c.mix(0.35).filled())))?;
+                    chart.draw_series(std::iter::once(Rectangle::new(
+                        [(left, 0.0), (left + width * 0.95, *b)],
+                        c.mix(0.35).filled(),
+                    )))?;
                 }
                 if let Some(v) = value {
                     let (l, r) = (left + width * 0.3, left + width * 0.65);
@@ -292,7 +309,11 @@ fn draw_skills<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, plot: &SkillPl
         for (i, SkillCount { skill, subset, count }) in skills.iter().enumerate() {
             let (c, x, y) = (colour(*subset as usize), i as f64, *count as f64);
             chart.draw_series(std::iter::once(Rectangle::new([(x + 0.1, 0.0), (x + 0.9, y)], c.filled())))?;
-            chart.draw_series(std::iter::once(Text::new(format!("{skill}"), (x + 0.2, y + max * 0.1), (FAMILY, 10))))?;
+            chart.draw_series(std::iter::once(Text::new(
+                format!("{skill}"),
+                (x + 0.2, y + max * 0.1),
+                (FAMILY, 10),
+            )))?;
         }
     }
     let labels: Vec<String> = subsets.iter().map(|s| format!("subset of task {}", s + 1)).collect();
@@ -319,11 +340,19 @@ impl Draw for CurvePlot {
         let (top, body) = root.split_vertically(36);
         top.titled(&self.title, (FAMILY, 16))?;
         let (upper, lower) = body.split_vertically(body.dim_in_pixel().1 as i32 / 2);
-        let x_max = self.loss.iter().chain(&self.success).flat_map(|l| l.points.iter().map(|p| p.0)).fold(1.0f64, f64::max);
-        let losses: Vec<f64> = self.loss.iter().flat_map(|l| l.points.iter().map(|p| p.1)).filter(|y| y.is_finite()).collect();
+        let x_max =
+            self.loss.iter().chain(&self.success).flat_map(|l| l.points.iter().map(|p| p.0)).fold(1.0f64, f64::max);
+        let losses: Vec<f64> =
+            self.loss.iter().flat_map(|l| l.points.iter().map(|p| p.1)).filter(|y| y.is_finite()).collect();
         let (lo, hi) = losses.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &y| (a.min(y), b.max(y)));
-        let (lo, hi) = if lo.is_finite() && hi > lo { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) } else { (lo.min(0.0) - 1.0, hi.max(0.0) + 1.0) };
-        for (area, lines, y_range, label) in [(&upper, &self.loss, lo..hi, "training loss"), (&lower, &self.success, -0.02..1.02, "success rate")] {
+        let (lo, hi) = if lo.is_finite() && hi > lo {
+            (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+        } else {
+            (lo.min(0.0) - 1.0, hi.max(0.0) + 1.0)
+        };
+        for (area, lines, y_range, label) in
+            [(&upper, &self.loss, lo..hi, "training loss"), (&lower, &self.success, -0.02..1.02, "success rate")]
+        {
             let mut chart = ChartBuilder::on(area)
                 .margin(8)
                 .x_label_area_size(28)

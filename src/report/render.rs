@@ -9,13 +9,13 @@
 //! git commit, config hash and the command line. Same inputs, same bytes: nothing depends on the
 //! clock unless a generation time is passed in.
 
-use super::paper::{self, PaperCell, TableLayout, METRICS, SUITES};
 use super::document::{cell, text, to_html, to_markdown, Block, Cell, Inline, Span};
+use super::paper::{self, PaperCell, TableLayout, METRICS, SUITES};
 use super::plots::{self, BoundBar, BoundPlot, Figure, Line, SequencePlot, SkillPlot};
 use super::skill_usage::{self, SkillSelection};
 use super::table::{definition_name, Aggregate, Measured, ResultsTable, RunResults};
-use crate::metrics::CKk;
 use super::ReportError;
+use crate::metrics::CKk;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -89,7 +89,13 @@ pub fn write_report(table: &ResultsTable, opts: &ReportOptions) -> Result<Report
         Some(path) => skill_usage::read_log(path)?,
         None => Vec::new(),
     };
-    let mut ctx = Context { aggregates: table.aggregate()?, runs: table.runs()?, cells: paper::paper_cells()?, opts, refs: BTreeMap::new() };
+    let mut ctx = Context {
+        aggregates: table.aggregate()?,
+        runs: table.runs()?,
+        cells: paper::paper_cells()?,
+        opts,
+        refs: BTreeMap::new(),
+    };
     let mut doc = header(&ctx);
     let mut latex = Vec::new();
     let mut figures = Vec::new();
@@ -116,7 +122,11 @@ pub fn write_report(table: &ResultsTable, opts: &ReportOptions) -> Result<Report
             latex.push(path);
         }
         let found = ctx.figures(&setting, &fig_dir)?;
-        add_figures(&mut doc, format!("Figures 3 and 5 (variant `{}`, preset `{}`)", setting.variant, setting.preset), found);
+        add_figures(
+            &mut doc,
+            format!("Figures 3 and 5 (variant `{}`, preset `{}`)", setting.variant, setting.preset),
+            found,
+        );
     }
     let found = ctx.skill_figures(&skill_log, &fig_dir)?;
     add_figures(&mut doc, "Figure 4: skill usage".into(), found);
@@ -171,7 +181,11 @@ fn fmt_mean_std(mean: f64, std: Option<f64>) -> String {
 
 fn latex_mean_std(mean: f64, std: Option<f64>, bold: bool) -> String {
     let s = std.map_or("\\text{--}".to_owned(), |s| format!("{s:.2}"));
-    if bold { format!("\\textbf{{{mean:.2}}} $\\pm$ \\textbf{{{s}}}") } else { format!("${mean:.2} \\pm {s}$") }
+    if bold {
+        format!("\\textbf{{{mean:.2}}} $\\pm$ \\textbf{{{s}}}")
+    } else {
+        format!("${mean:.2} \\pm {s}$")
+    }
 }
 
 /// Whether `row` of a block competes for "best in column": the compared algorithm's rows, not the
@@ -182,8 +196,11 @@ fn competes(algorithm: &str) -> bool {
 
 impl Context<'_> {
     fn settings(&self) -> Vec<Setting> {
-        let mut s: Vec<Setting> =
-            self.runs.iter().map(|r| Setting { variant: r.info.variant.clone(), preset: r.info.preset.clone() }).collect();
+        let mut s: Vec<Setting> = self
+            .runs
+            .iter()
+            .map(|r| Setting { variant: r.info.variant.clone(), preset: r.info.preset.clone() })
+            .collect();
         s.sort();
         s.dedup();
         if s.is_empty() {
@@ -195,7 +212,11 @@ impl Context<'_> {
 
     fn definition_for(&self, metric: &str) -> &str {
         // FWT and AUC are the same under both definitions; their rows are read from `paper`.
-        if metric == "NBT" { definition_name(self.opts.nbt) } else { "paper" }
+        if metric == "NBT" {
+            definition_name(self.opts.nbt)
+        } else {
+            "paper"
+        }
     }
 
     fn key(&self, setting: &Setting, suite: &str, algorithm: &str, row: &str) -> GroupKey {
@@ -229,28 +250,38 @@ impl Context<'_> {
     }
 
     fn paper_cell(&self, table: &str, suite: &str, algorithm: &str, row: &str, metric: &str) -> Option<&PaperCell> {
-        self.cells
-            .iter()
-            .find(|c| c.table == table && c.suite == suite && c.algorithm == algorithm && c.row == row && c.metric == metric)
+        self.cells.iter().find(|c| {
+            c.table == table && c.suite == suite && c.algorithm == algorithm && c.row == row && c.metric == metric
+        })
     }
 
     /// Whether our value of `row` is the best of its column (ties included).
-    fn ours_is_best(&self, layout_rows: &[(String, String)], setting: &Setting, suite: &str, metric: &str, row: (&str, &str)) -> bool {
+    fn ours_is_best(
+        &self,
+        layout_rows: &[(String, String)],
+        setting: &Setting,
+        suite: &str,
+        metric: &str,
+        row: (&str, &str),
+    ) -> bool {
         if !competes(row.0) {
             return false;
         }
         let higher_is_better = METRICS.iter().find(|(m, _)| *m == metric).is_some_and(|(_, h)| *h);
         let value = |alg: &str, r: &str| self.ours(&self.key(setting, suite, alg, r), metric).map(|a| a.mean);
         let Some(mine) = value(row.0, row.1) else { return false };
-        layout_rows
-            .iter()
-            .filter(|(alg, _)| competes(alg))
-            .filter_map(|(alg, r)| value(alg, r))
-            .all(|other| if higher_is_better { mine >= other } else { mine <= other })
+        layout_rows.iter().filter(|(alg, _)| competes(alg)).filter_map(|(alg, r)| value(alg, r)).all(|other| {
+            if higher_is_better {
+                mine >= other
+            } else {
+                mine <= other
+            }
+        })
     }
 
     fn markdown_table(&mut self, layout: &TableLayout, setting: &Setting) -> Vec<Block> {
-        let mut out = vec![Block::Heading(3, format!("Table {}: {}", layout.table, paper::table_caption(&layout.table)))];
+        let mut out =
+            vec![Block::Heading(3, format!("Table {}: {}", layout.table, paper::table_caption(&layout.table)))];
         for block in &layout.blocks {
             let mut header = vec![cell(vec![text("Algorithm")]), cell(vec![text("Policy")])];
             for suite in &block.suites {
@@ -265,7 +296,10 @@ impl Context<'_> {
                 let mut cells = vec![cell(vec![text(paper::algorithm_label(algorithm))]), cell(vec![text(label)])];
                 for suite in &block.suites {
                     if algorithm == "multitask" {
-                        cells.push(Cell { content: self.cell_inline(layout, setting, suite, (algorithm, row), "SR"), span: 3 });
+                        cells.push(Cell {
+                            content: self.cell_inline(layout, setting, suite, (algorithm, row), "SR"),
+                            span: 3,
+                        });
                         continue;
                     }
                     for (metric, _) in METRICS {
@@ -280,9 +314,17 @@ impl Context<'_> {
         out
     }
 
-    fn cell_inline(&mut self, layout: &TableLayout, setting: &Setting, suite: &str, row: (&str, &str), metric: &str) -> Inline {
+    fn cell_inline(
+        &mut self,
+        layout: &TableLayout,
+        setting: &Setting,
+        suite: &str,
+        row: (&str, &str),
+        metric: &str,
+    ) -> Inline {
         let key = self.key(setting, suite, row.0, row.1);
-        let block_rows = layout.blocks.iter().find(|b| b.suites.iter().any(|s| s == suite)).map_or(&[][..], |b| &b.rows[..]);
+        let block_rows =
+            layout.blocks.iter().find(|b| b.suites.iter().any(|s| s == suite)).map_or(&[][..], |b| &b.rows[..]);
         let mut spans = Vec::new();
         match self.ours(&key, metric).cloned() {
             Some(a) => {
@@ -309,24 +351,47 @@ impl Context<'_> {
         let mut t = String::new();
         let _ = writeln!(t, "% Generated by `{}` from {}.", self.opts.command, self.opts.results.display());
         let _ = writeln!(t, "% {BENCHMARK}");
-        let _ = writeln!(t, "% Variant `{}`, preset `{}`; NBT uses the {} definition of c_kk.", setting.variant, setting.preset, definition_name(self.opts.nbt));
+        let _ = writeln!(
+            t,
+            "% Variant `{}`, preset `{}`; NBT uses the {} definition of c_kk.",
+            setting.variant,
+            setting.preset,
+            definition_name(self.opts.nbt)
+        );
         let _ = writeln!(t, "% Each cell: ours (paper). Needs \\usepackage{{booktabs,multirow}}. [n] refers to the runs listed in report.md.");
         let _ = writeln!(t, "\\begin{{table*}}[htbp]\n    \\centering");
         let _ = writeln!(t, "    \\caption{{{} --- ours (paper), variant \\texttt{{{}}}, preset \\texttt{{{}}}; simulated LIBERO-like suites, not LIBERO.}}", paper::table_caption(table), tex_escape(&setting.variant), tex_escape(&setting.preset));
         let lead = if has_algorithm_column { "ll" } else { "l" };
-        let first = if has_algorithm_column { "\\textbf{Algorithm} & \\textbf{Policy Architecture}" } else { "\\textbf{Methods}" };
+        let first = if has_algorithm_column {
+            "\\textbf{Algorithm} & \\textbf{Policy Architecture}"
+        } else {
+            "\\textbf{Methods}"
+        };
         let offset = if has_algorithm_column { 2 } else { 1 };
         let _ = writeln!(t, "    \\begin{{tabular}}{{{lead}cccccc}}\n        \\toprule");
         let metric_head: Vec<String> = (0..2)
-            .flat_map(|_| METRICS.iter().map(|(m, h)| format!("\\textbf{{{m}($\\{}arrow$)}}", if *h { "up" } else { "down" })))
+            .flat_map(|_| {
+                METRICS.iter().map(|(m, h)| format!("\\textbf{{{m}($\\{}arrow$)}}", if *h { "up" } else { "down" }))
+            })
             .collect();
         let _ = writeln!(t, "        {first} & {} \\\\", metric_head.join(" & "));
         for block in &layout.blocks {
             let _ = writeln!(t, "        \\midrule");
-            let suites: Vec<String> = block.suites.iter().map(|s| format!("\\multicolumn{{3}}{{c}}{{\\textbf{{{}}}}}", paper::suite_label(s))).collect();
+            let suites: Vec<String> = block
+                .suites
+                .iter()
+                .map(|s| format!("\\multicolumn{{3}}{{c}}{{\\textbf{{{}}}}}", paper::suite_label(s)))
+                .collect();
             let pad = if has_algorithm_column { "\\multicolumn{2}{c}{}" } else { "" };
             let _ = writeln!(t, "        {pad} & {} \\\\", suites.join(" & "));
-            let _ = writeln!(t, "        \\cmidrule(lr){{{}-{}}} \\cmidrule(lr){{{}-{}}}", offset + 1, offset + 3, offset + 4, offset + 6);
+            let _ = writeln!(
+                t,
+                "        \\cmidrule(lr){{{}-{}}} \\cmidrule(lr){{{}-{}}}",
+                offset + 1,
+                offset + 3,
+                offset + 4,
+                offset + 6
+            );
             let mut previous_algorithm: Option<&str> = None;
             for (algorithm, row) in &block.rows {
                 let label = paper::row_spec(row).map_or(row.as_str(), |(l, _)| l);
@@ -337,18 +402,27 @@ impl Context<'_> {
                             let _ = writeln!(t, "        \\cmidrule(lr){{2-8}}");
                         }
                         let n = block.rows.iter().filter(|(a, _)| a == algorithm).count();
-                        let _ = write!(line, "\\multirow{{{n}}}{{*}}{{\\textsc{{{}}}}} ", paper::algorithm_label(algorithm));
+                        let _ = write!(
+                            line,
+                            "\\multirow{{{n}}}{{*}}{{\\textsc{{{}}}}} ",
+                            paper::algorithm_label(algorithm)
+                        );
                     }
                     line.push_str("& ");
                 }
                 let _ = write!(line, "{label}");
                 for suite in &block.suites {
                     if algorithm == "multitask" {
-                        let _ = write!(line, " & \\multicolumn{{3}}{{r}}{{{}}}", self.latex_cell(layout, setting, suite, (algorithm, row), "SR"));
+                        let _ = write!(
+                            line,
+                            " & \\multicolumn{{3}}{{r}}{{{}}}",
+                            self.latex_cell(layout, setting, suite, (algorithm, row), "SR")
+                        );
                         continue;
                     }
                     for (metric, _) in METRICS {
-                        let _ = write!(line, " & {}", self.latex_cell(layout, setting, suite, (algorithm, row), metric));
+                        let _ =
+                            write!(line, " & {}", self.latex_cell(layout, setting, suite, (algorithm, row), metric));
                     }
                 }
                 let _ = writeln!(t, "        {line} \\\\");
@@ -359,9 +433,17 @@ impl Context<'_> {
         t
     }
 
-    fn latex_cell(&mut self, layout: &TableLayout, setting: &Setting, suite: &str, row: (&str, &str), metric: &str) -> String {
+    fn latex_cell(
+        &mut self,
+        layout: &TableLayout,
+        setting: &Setting,
+        suite: &str,
+        row: (&str, &str),
+        metric: &str,
+    ) -> String {
         let key = self.key(setting, suite, row.0, row.1);
-        let block_rows = layout.blocks.iter().find(|b| b.suites.iter().any(|s| s == suite)).map_or(&[][..], |b| &b.rows[..]);
+        let block_rows =
+            layout.blocks.iter().find(|b| b.suites.iter().any(|s| s == suite)).map_or(&[][..], |b| &b.rows[..]);
         let ours = match self.ours(&key, metric).cloned() {
             Some(a) => {
                 let best = metric != "SR" && self.ours_is_best(block_rows, setting, suite, metric, row);
@@ -379,7 +461,12 @@ impl Context<'_> {
     fn runs_of(&self, setting: &Setting, suite: &str, algorithm: &str) -> Vec<&RunResults> {
         self.runs
             .iter()
-            .filter(|r| r.info.variant == setting.variant && r.info.preset == setting.preset && r.info.suite == suite && r.info.algorithm == algorithm)
+            .filter(|r| {
+                r.info.variant == setting.variant
+                    && r.info.preset == setting.preset
+                    && r.info.suite == suite
+                    && r.info.algorithm == algorithm
+            })
             .collect()
     }
 
@@ -392,14 +479,29 @@ impl Context<'_> {
                 if runs.is_empty() {
                     continue;
                 }
-                let plot = sequence_plot(&runs, format!("{} on {} ({}, {})", paper::algorithm_label(algorithm), paper::suite_label(suite), setting.variant, setting.preset))?;
+                let plot = sequence_plot(
+                    &runs,
+                    format!(
+                        "{} on {} ({}, {})",
+                        paper::algorithm_label(algorithm),
+                        paper::suite_label(suite),
+                        setting.variant,
+                        setting.preset
+                    ),
+                )?;
                 let stem = format!("fig3_{}_{}_{}_{}", setting.variant, setting.preset, algorithm, suite);
                 let figure = plots::sequence_figure(dir, &stem, &plot)?;
                 let groups: Vec<(String, String)> = policy_groups(&runs).into_keys().collect();
                 let refs: Vec<String> = groups
                     .into_iter()
                     .map(|(policy, ablation)| {
-                        let key = GroupKey { setting: setting.clone(), suite: suite.to_string(), algorithm: algorithm.into(), policy, ablation };
+                        let key = GroupKey {
+                            setting: setting.clone(),
+                            suite: suite.to_string(),
+                            algorithm: algorithm.into(),
+                            policy,
+                            ablation,
+                        };
                         format!("[{}]", self.cite(&key))
                     })
                     .collect();
@@ -423,18 +525,45 @@ impl Context<'_> {
 
     fn bound_plot(&self, setting: &Setting, algorithm: &str) -> Option<(BoundPlot, Vec<GroupKey>)> {
         let in_setting = |a: &&Aggregate| a.variant == setting.variant && a.preset == setting.preset;
-        let mut policies: Vec<(String, String)> =
-            self.aggregates.iter().filter(in_setting).filter(|a| a.algorithm == algorithm).map(|a| (a.policy.clone(), a.ablation.clone())).collect();
+        let mut policies: Vec<(String, String)> = self
+            .aggregates
+            .iter()
+            .filter(in_setting)
+            .filter(|a| a.algorithm == algorithm)
+            .map(|a| (a.policy.clone(), a.ablation.clone()))
+            .collect();
         policies.sort();
         policies.dedup();
         if policies.is_empty() {
             return None;
         }
-        let suites: Vec<&str> = SUITES.iter().map(|(id, _)| *id).filter(|s| self.aggregates.iter().filter(in_setting).any(|a| a.suite == *s && a.algorithm == algorithm)).collect();
+        let suites: Vec<&str> = SUITES
+            .iter()
+            .map(|(id, _)| *id)
+            .filter(|s| self.aggregates.iter().filter(in_setting).any(|a| a.suite == *s && a.algorithm == algorithm))
+            .collect();
         let mut refs = Vec::new();
         let mut lookup = |suite: &str, alg: &str, (p, a): &(String, String), metric: &str| {
-            let key = GroupKey { setting: setting.clone(), suite: suite.into(), algorithm: alg.into(), policy: p.clone(), ablation: a.clone() };
-            let v = self.aggregates.iter().filter(in_setting).find(|x| x.suite == suite && x.algorithm == alg && x.policy == *p && x.ablation == *a && x.metric == metric && x.definition == "paper").map(|x| x.mean);
+            let key = GroupKey {
+                setting: setting.clone(),
+                suite: suite.into(),
+                algorithm: alg.into(),
+                policy: p.clone(),
+                ablation: a.clone(),
+            };
+            let v = self
+                .aggregates
+                .iter()
+                .filter(in_setting)
+                .find(|x| {
+                    x.suite == suite
+                        && x.algorithm == alg
+                        && x.policy == *p
+                        && x.ablation == *a
+                        && x.metric == metric
+                        && x.definition == "paper"
+                })
+                .map(|x| x.mean);
             if v.is_some() && !refs.contains(&key) {
                 refs.push(key);
             }
@@ -442,11 +571,32 @@ impl Context<'_> {
         };
         let mut values: [Vec<Vec<BoundBar>>; 2] = [Vec::new(), Vec::new()];
         for suite in &suites {
-            values[0].push(policies.iter().map(|p| BoundBar { value: lookup(suite, algorithm, p, "FWT"), bound: lookup(suite, "sequential", p, "FWT") }).collect());
-            values[1].push(policies.iter().map(|p| BoundBar { value: lookup(suite, algorithm, p, "AUC"), bound: lookup(suite, "multitask", p, "SR") }).collect());
+            values[0].push(
+                policies
+                    .iter()
+                    .map(|p| BoundBar {
+                        value: lookup(suite, algorithm, p, "FWT"),
+                        bound: lookup(suite, "sequential", p, "FWT"),
+                    })
+                    .collect(),
+            );
+            values[1].push(
+                policies
+                    .iter()
+                    .map(|p| BoundBar {
+                        value: lookup(suite, algorithm, p, "AUC"),
+                        bound: lookup(suite, "multitask", p, "SR"),
+                    })
+                    .collect(),
+            );
         }
         let plot = BoundPlot {
-            title: format!("FWT / AUC vs upper bounds under {} ({}, {})", paper::algorithm_label(algorithm), setting.variant, setting.preset),
+            title: format!(
+                "FWT / AUC vs upper bounds under {} ({}, {})",
+                paper::algorithm_label(algorithm),
+                setting.variant,
+                setting.preset
+            ),
             suites: suites.iter().map(|s| paper::suite_label(s).to_owned()).collect(),
             policies: policies.iter().map(|(p, a)| policy_label(p, a)).collect(),
             values,
@@ -462,17 +612,33 @@ impl Context<'_> {
         for (run_id, after_task) in stages {
             let Some(run) = self.runs.iter().find(|r| r.info.run_id == run_id) else { continue };
             let info = run.info.clone();
-            let mut tasks: Vec<u32> = log.iter().filter(|r| r.run_id == run_id && r.after_task == after_task).map(|r| r.eval_task).collect();
+            let mut tasks: Vec<u32> =
+                log.iter().filter(|r| r.run_id == run_id && r.after_task == after_task).map(|r| r.eval_task).collect();
             tasks.sort_unstable();
             tasks.dedup();
-            let panels = tasks.iter().map(|&t| (format!("Task {}", t + 1), skill_usage::top_skills(log, &run_id, after_task, t, 10))).collect();
+            let panels = tasks
+                .iter()
+                .map(|&t| (format!("Task {}", t + 1), skill_usage::top_skills(log, &run_id, after_task, t, 10)))
+                .collect();
             let plot = SkillPlot {
-                title: format!("Top-10 selected skills after learning task {} ({}, {}, seed {})", after_task + 1, paper::suite_label(&info.suite), paper::algorithm_label(&info.algorithm), info.seed),
+                title: format!(
+                    "Top-10 selected skills after learning task {} ({}, {}, seed {})",
+                    after_task + 1,
+                    paper::suite_label(&info.suite),
+                    paper::algorithm_label(&info.algorithm),
+                    info.seed
+                ),
                 panels,
             };
             let stem = format!("fig4_{}_after{}", sanitize(&run_id), after_task + 1);
             let figure = plots::skill_figure(dir, &stem, &plot)?;
-            let key = GroupKey { setting: Setting { variant: info.variant, preset: info.preset }, suite: info.suite, algorithm: info.algorithm, policy: info.policy, ablation: info.ablation };
+            let key = GroupKey {
+                setting: Setting { variant: info.variant, preset: info.preset },
+                suite: info.suite,
+                algorithm: info.algorithm,
+                policy: info.policy,
+                ablation: info.ablation,
+            };
             let r = self.cite(&key);
             out.push((figure, format!("Fig. 4 analogue: the ten most selected skill vectors per evaluated task, colour = source subset, label = codebook index; from the skill log of run {run_id} [{r}].")));
         }
@@ -480,19 +646,45 @@ impl Context<'_> {
     }
 
     fn all_metrics(&mut self) -> Vec<Block> {
-        let header = ["Suite", "Algorithm", "Policy", "Ablation", "Variant", "Preset", "Metric", "Definition", "Mean ± std", "n", "Runs"]
-            .map(|h| cell(vec![text(h)]))
-            .to_vec();
+        let header = [
+            "Suite",
+            "Algorithm",
+            "Policy",
+            "Ablation",
+            "Variant",
+            "Preset",
+            "Metric",
+            "Definition",
+            "Mean ± std",
+            "n",
+            "Runs",
+        ]
+        .map(|h| cell(vec![text(h)]))
+        .to_vec();
         let aggregates = self.aggregates.clone();
         let rows = aggregates
             .iter()
             .map(|a| {
-                let key = GroupKey { setting: Setting { variant: a.variant.clone(), preset: a.preset.clone() }, suite: a.suite.clone(), algorithm: a.algorithm.clone(), policy: a.policy.clone(), ablation: a.ablation.clone() };
+                let key = GroupKey {
+                    setting: Setting { variant: a.variant.clone(), preset: a.preset.clone() },
+                    suite: a.suite.clone(),
+                    algorithm: a.algorithm.clone(),
+                    policy: a.policy.clone(),
+                    ablation: a.ablation.clone(),
+                };
                 let r = self.cite(&key);
                 [&a.suite, &a.algorithm, &a.policy, &a.ablation, &a.variant, &a.preset, &a.metric, &a.definition]
                     .iter()
                     .map(|s| cell(vec![text(s.as_str())]))
-                    .chain([cell(vec![text(format!("{:.4} ± {}", a.mean, a.std.map_or("–".into(), |s| format!("{s:.4}"))))]), cell(vec![text(a.n.to_string())]), cell(vec![text(format!("[{r}]"))])])
+                    .chain([
+                        cell(vec![text(format!(
+                            "{:.4} ± {}",
+                            a.mean,
+                            a.std.map_or("–".into(), |s| format!("{s:.4}"))
+                        ))]),
+                        cell(vec![text(a.n.to_string())]),
+                        cell(vec![text(format!("[{r}]"))]),
+                    ])
                     .collect()
             })
             .collect();
@@ -509,19 +701,25 @@ impl Context<'_> {
         let items = by_ref
             .into_iter()
             .map(|(n, key)| {
-                let mut spans = vec![Span::Bold(format!("[{n}]")), text(format!(
-                    " {} · {} · {} · variant {} · preset {}: ",
-                    paper::suite_label(&key.suite),
-                    paper::algorithm_label(&key.algorithm),
-                    policy_label(&key.policy, &key.ablation),
-                    key.setting.variant,
-                    key.setting.preset
-                ))];
+                let mut spans = vec![
+                    Span::Bold(format!("[{n}]")),
+                    text(format!(
+                        " {} · {} · {} · variant {} · preset {}: ",
+                        paper::suite_label(&key.suite),
+                        paper::algorithm_label(&key.algorithm),
+                        policy_label(&key.policy, &key.ablation),
+                        key.setting.variant,
+                        key.setting.preset
+                    )),
+                ];
                 for (i, run) in self.group_runs(key).iter().enumerate() {
                     let info = &run.info;
                     spans.push(text(format!("{}run ", if i > 0 { "; " } else { "" })));
                     spans.push(Span::Code(info.run_id.clone()));
-                    spans.push(text(format!(" (seed {}, commit {}, config {}): ", info.seed, info.git_commit, info.config_hash)));
+                    spans.push(text(format!(
+                        " (seed {}, commit {}, config {}): ",
+                        info.seed, info.git_commit, info.config_hash
+                    )));
                     spans.push(Span::Code(info.command.clone()));
                 }
                 spans
@@ -535,12 +733,19 @@ impl Context<'_> {
     }
 
     fn group_runs(&self, key: &GroupKey) -> Vec<&RunResults> {
-        self.runs_of(&key.setting, &key.suite, &key.algorithm).into_iter().filter(|r| r.info.policy == key.policy && r.info.ablation == key.ablation).collect()
+        self.runs_of(&key.setting, &key.suite, &key.algorithm)
+            .into_iter()
+            .filter(|r| r.info.policy == key.policy && r.info.ablation == key.ablation)
+            .collect()
     }
 }
 
 fn policy_label(policy: &str, ablation: &str) -> String {
-    if ablation.is_empty() || ablation == paper::FULL_SPECI { policy.to_owned() } else { format!("{policy} [{ablation}]") }
+    if ablation.is_empty() || ablation == paper::FULL_SPECI {
+        policy.to_owned()
+    } else {
+        format!("{policy} [{ablation}]")
+    }
 }
 
 fn policy_groups<'a>(runs: &[&'a RunResults]) -> BTreeMap<(String, String), Vec<&'a RunResults>> {
@@ -564,7 +769,8 @@ fn sequence_plot(runs: &[&RunResults], title: String) -> Result<SequencePlot, Re
             let evals = run.lifelong_evals()?;
             n_tasks = n_tasks.max(evals.n_tasks());
             for t in 0..evals.n_tasks() {
-                let zero_shot = run.rates.iter().any(|r| r.stage as usize == t && r.measured == Measured::Curve { epoch: 0 });
+                let zero_shot =
+                    run.rates.iter().any(|r| r.stage as usize == t && r.measured == Measured::Curve { epoch: 0 });
                 if zero_shot {
                     points.entry((t, t)).or_default().push(evals.curve(t)[0]);
                 }
@@ -575,7 +781,10 @@ fn sequence_plot(runs: &[&RunResults], title: String) -> Result<SequencePlot, Re
         }
         panels.resize(n_tasks, Vec::new());
         for (t, panel) in panels.iter_mut().enumerate() {
-            let line: Vec<(f64, f64)> = points.range((t, 0)..(t + 1, 0)).map(|(&(_, x), v)| (x as f64, v.iter().sum::<f64>() / v.len() as f64)).collect();
+            let line: Vec<(f64, f64)> = points
+                .range((t, 0)..(t + 1, 0))
+                .map(|(&(_, x), v)| (x as f64, v.iter().sum::<f64>() / v.len() as f64))
+                .collect();
             if !line.is_empty() {
                 panel.push(Line { label: policy_label(policy, ablation), colour: g, points: line });
             }
@@ -591,4 +800,3 @@ fn sanitize(s: &str) -> String {
 fn tex_escape(s: &str) -> String {
     s.replace('\\', "\\textbackslash{}").replace('_', "\\_").replace('&', "\\&").replace('%', "\\%").replace('#', "\\#")
 }
-

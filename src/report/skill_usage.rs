@@ -32,7 +32,11 @@ pub fn parse_log(path: &Path, text: &str) -> Result<Vec<SkillSelection>, ReportE
         .enumerate()
         .filter(|(_, line)| !line.trim().is_empty())
         .map(|(n, line)| {
-            serde_json::from_str(line).map_err(|e| ReportError::Parse { path: path.to_owned(), line: n + 1, message: e.to_string() })
+            serde_json::from_str(line).map_err(|e| ReportError::Parse {
+                path: path.to_owned(),
+                line: n + 1,
+                message: e.to_string(),
+            })
         })
         .collect()
 }
@@ -58,12 +62,19 @@ pub struct SkillCount {
 
 /// The `top` most selected skills of one (run, after_task, eval_task), most frequent first, ties by
 /// skill index; counts of a skill appearing on several lines are summed.
-pub fn top_skills(records: &[SkillSelection], run_id: &str, after_task: u32, eval_task: u32, top: usize) -> Vec<SkillCount> {
+pub fn top_skills(
+    records: &[SkillSelection],
+    run_id: &str,
+    after_task: u32,
+    eval_task: u32,
+    top: usize,
+) -> Vec<SkillCount> {
     let mut totals: std::collections::BTreeMap<(u32, u32), u64> = std::collections::BTreeMap::new();
     for r in records.iter().filter(|r| r.run_id == run_id && r.after_task == after_task && r.eval_task == eval_task) {
         *totals.entry((r.skill, r.subset)).or_default() += r.count;
     }
-    let mut ranked: Vec<SkillCount> = totals.into_iter().map(|((skill, subset), count)| SkillCount { skill, subset, count }).collect();
+    let mut ranked: Vec<SkillCount> =
+        totals.into_iter().map(|((skill, subset), count)| SkillCount { skill, subset, count }).collect();
     ranked.sort_by(|a, b| b.count.cmp(&a.count).then(a.skill.cmp(&b.skill)));
     ranked.truncate(top);
     ranked
@@ -75,10 +86,21 @@ mod tests {
 
     #[test]
     fn round_trip_and_errors_name_the_line() {
-        let rec = SkillSelection { run_id: "r".into(), suite: "libero_goal".into(), after_task: 3, eval_task: 1, skill: 12, subset: 1, count: 37 };
+        let rec = SkillSelection {
+            run_id: "r".into(),
+            suite: "libero_goal".into(),
+            after_task: 3,
+            eval_task: 1,
+            skill: 12,
+            subset: 1,
+            count: 37,
+        };
         let text = to_json_lines(&[rec.clone(), rec.clone()]);
         assert_eq!(parse_log(Path::new("x.jsonl"), &text).unwrap(), vec![rec.clone(), rec.clone()]);
-        assert_eq!(top_skills(&[rec.clone(), rec], "r", 3, 1, 10), vec![SkillCount { skill: 12, subset: 1, count: 74 }]);
+        assert_eq!(
+            top_skills(&[rec.clone(), rec], "r", 3, 1, 10),
+            vec![SkillCount { skill: 12, subset: 1, count: 74 }]
+        );
         let e = parse_log(Path::new("x.jsonl"), "\n{\"run_id\":1}\n").unwrap_err().to_string();
         assert!(e.starts_with("x.jsonl:2:"), "{e}");
     }

@@ -113,11 +113,16 @@ pub struct Aggregate {
 
 /// The canonical `ablation` label: enabled modules joined by `+`, or `none`.
 pub fn ablation_label(ablation: &crate::config::Ablation) -> String {
-    let enabled: Vec<&str> = [(ablation.hier, "hier"), (ablation.codebook, "codebook"), (ablation.mode_approx, "mode_approx")]
-        .into_iter()
-        .filter_map(|(on, name)| on.then_some(name))
-        .collect();
-    if enabled.is_empty() { "none".to_owned() } else { enabled.join("+") }
+    let enabled: Vec<&str> =
+        [(ablation.hier, "hier"), (ablation.codebook, "codebook"), (ablation.mode_approx, "mode_approx")]
+            .into_iter()
+            .filter_map(|(on, name)| on.then_some(name))
+            .collect();
+    if enabled.is_empty() {
+        "none".to_owned()
+    } else {
+        enabled.join("+")
+    }
 }
 
 /// The definitions a metric row can carry, with the c_kk each one uses.
@@ -183,7 +188,9 @@ impl RunResults {
         }
         let n_stages = curves.len() as u32;
         if curves.keys().copied().ne(0..n_stages) {
-            return Err(self.invalid(format!("curve stages {:?}: expected 0..{n_stages}", curves.keys().collect::<Vec<_>>())));
+            return Err(
+                self.invalid(format!("curve stages {:?}: expected 0..{n_stages}", curves.keys().collect::<Vec<_>>()))
+            );
         }
         let order: Vec<u32> = curves.values().map(|(task, _)| *task).collect();
         let mut curve_values = Vec::with_capacity(order.len());
@@ -220,7 +227,10 @@ impl RunResults {
                 .collect::<Result<Vec<f64>, _>>()?;
             let sr = metrics::average_success(&rates)
                 .map_err(|source| ReportError::Metrics { run_id: self.info.run_id.clone(), source })?;
-            return Ok(DEFINITIONS.iter().map(|(def, _)| MetricValue { metric: "SR", definition: def, value: sr }).collect());
+            return Ok(DEFINITIONS
+                .iter()
+                .map(|(def, _)| MetricValue { metric: "SR", definition: def, value: sr })
+                .collect());
         }
         let evals = self.lifelong_evals()?;
         let mut out = Vec::with_capacity(6);
@@ -244,8 +254,19 @@ struct Row<'a> {
     value: f64,
 }
 
-const STR_COLUMNS: [&str; 11] =
-    ["run_id", "suite", "policy", "algorithm", "ablation", "variant", "preset", "git_commit", "config_hash", "command", "kind"];
+const STR_COLUMNS: [&str; 11] = [
+    "run_id",
+    "suite",
+    "policy",
+    "algorithm",
+    "ablation",
+    "variant",
+    "preset",
+    "git_commit",
+    "config_hash",
+    "command",
+    "kind",
+];
 const U32_COLUMNS: [&str; 7] = ["epochs", "eval_every", "stage", "task", "epoch", "episodes", "successes"];
 
 /// The results table (a polars `DataFrame` with the columns of the module doc).
@@ -287,7 +308,10 @@ impl ResultsTable {
                 });
             }
         }
-        Ok(ResultsTable { df: rows_to_frame(&rows).map_err(|source| ReportError::Polars { context: "building the table".into(), source })? })
+        Ok(ResultsTable {
+            df: rows_to_frame(&rows)
+                .map_err(|source| ReportError::Polars { context: "building the table".into(), source })?,
+        })
     }
 
     /// An empty table with the full schema.
@@ -321,15 +345,20 @@ impl ResultsTable {
                 });
             }
         }
-        let df = df
-            .select(expected.get_column_names().into_iter().cloned())
-            .map_err(|source| ReportError::Polars { context: format!("selecting columns of {}", path.display()), source })?;
+        let df = df.select(expected.get_column_names().into_iter().cloned()).map_err(|source| ReportError::Polars {
+            context: format!("selecting columns of {}", path.display()),
+            source,
+        })?;
         Ok(ResultsTable { df })
     }
 
     /// Reads `path` if it exists, else an empty table.
     pub fn read_or_empty(path: &Path) -> Result<Self, ReportError> {
-        if path.exists() { Self::read(path) } else { Ok(Self::empty()) }
+        if path.exists() {
+            Self::read(path)
+        } else {
+            Ok(Self::empty())
+        }
     }
 
     /// Adds `runs` to the table at `path` (created if missing), replacing earlier rows of the same
@@ -354,8 +383,12 @@ impl ResultsTable {
     /// The table without the rows of the given run ids.
     pub fn without_runs(&self, run_ids: &[&str]) -> Result<Self, ReportError> {
         let ids = self.str_column("run_id")?;
-        let keep: BooleanChunked = (0..ids.len()).map(|i| Some(!ids.get(i).is_some_and(|id| run_ids.contains(&id)))).collect();
-        let df = self.df.filter(&keep).map_err(|source| ReportError::Polars { context: "dropping replaced runs".into(), source })?;
+        let keep: BooleanChunked =
+            (0..ids.len()).map(|i| Some(!ids.get(i).is_some_and(|id| run_ids.contains(&id)))).collect();
+        let df = self
+            .df
+            .filter(&keep)
+            .map_err(|source| ReportError::Polars { context: "dropping replaced runs".into(), source })?;
         Ok(ResultsTable { df })
     }
 
@@ -376,7 +409,8 @@ impl ResultsTable {
     /// Every run with its measured success rates, sorted by run id (rows in stored order).
     pub fn runs(&self) -> Result<Vec<RunResults>, ReportError> {
         let s = |name| self.str_column(name);
-        let (run_id, suite, policy, algorithm, ablation) = (s("run_id")?, s("suite")?, s("policy")?, s("algorithm")?, s("ablation")?);
+        let (run_id, suite, policy, algorithm, ablation) =
+            (s("run_id")?, s("suite")?, s("policy")?, s("algorithm")?, s("ablation")?);
         let (variant, preset, git_commit, config_hash, command, kind) =
             (s("variant")?, s("preset")?, s("git_commit")?, s("config_hash")?, s("command")?, s("kind")?);
         let u = |name| self.u32_column(name);
@@ -438,9 +472,19 @@ impl ResultsTable {
             .map_err(|source| ReportError::Polars { context: format!("metrics of run {run_id}"), source })?;
         let table = ResultsTable { df: metric_rows };
         let (metric, definition) = (table.str_column("metric")?, table.str_column("definition")?);
-        let value = table.df.column("value").and_then(|c| c.f64()).map_err(|source| ReportError::Polars { context: "column `value`".into(), source })?;
+        let value = table
+            .df
+            .column("value")
+            .and_then(|c| c.f64())
+            .map_err(|source| ReportError::Polars { context: "column `value`".into(), source })?;
         Ok((0..table.df.height())
-            .map(|i| (metric.get(i).unwrap_or_default().to_owned(), definition.get(i).unwrap_or_default().to_owned(), value.get(i).unwrap_or(f64::NAN)))
+            .map(|i| {
+                (
+                    metric.get(i).unwrap_or_default().to_owned(),
+                    definition.get(i).unwrap_or_default().to_owned(),
+                    value.get(i).unwrap_or(f64::NAN),
+                )
+            })
             .collect())
     }
 
@@ -467,9 +511,22 @@ impl ResultsTable {
     pub fn aggregate(&self) -> Result<Vec<Aggregate>, ReportError> {
         let agg = ResultsTable { df: self.aggregate_frame()? };
         let s = |name| agg.str_column(name);
-        let (suite, algorithm, policy, ablation, variant, preset, metric, definition) =
-            (s("suite")?, s("algorithm")?, s("policy")?, s("ablation")?, s("variant")?, s("preset")?, s("metric")?, s("definition")?);
-        let f = |name: &str| agg.df.column(name).and_then(|c| c.f64()).map_err(|source| ReportError::Polars { context: format!("column `{name}`"), source });
+        let (suite, algorithm, policy, ablation, variant, preset, metric, definition) = (
+            s("suite")?,
+            s("algorithm")?,
+            s("policy")?,
+            s("ablation")?,
+            s("variant")?,
+            s("preset")?,
+            s("metric")?,
+            s("definition")?,
+        );
+        let f = |name: &str| {
+            agg.df
+                .column(name)
+                .and_then(|c| c.f64())
+                .map_err(|source| ReportError::Polars { context: format!("column `{name}`"), source })
+        };
         let (mean, std) = (f("mean")?, f("std")?);
         let n = agg.u32_column("n")?;
         let text = |c: &StringChunked, i: usize| c.get(i).unwrap_or_default().to_owned();

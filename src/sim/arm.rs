@@ -213,7 +213,10 @@ impl PandaIk {
         for _ in 0..self.max_iterations {
             let (j, tcp) = jacobian(&q);
             let dp = [0, 1, 2].map(|k| target.pos[k] - tcp.pos[k]);
-            let dr = rotation_log(&compose(&Pose { pos: [0.0; 3], rot: target.rot }, &Pose { pos: [0.0; 3], rot: transpose(&tcp.rot) }).rot);
+            let dr = rotation_log(
+                &compose(&Pose { pos: [0.0; 3], rot: target.rot }, &Pose { pos: [0.0; 3], rot: transpose(&tcp.rot) })
+                    .rot,
+            );
             err_pos = (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]).sqrt();
             let err_rot = (dr[0] * dr[0] + dr[1] * dr[1] + dr[2] * dr[2]).sqrt();
             if err_pos < 1e-6 && err_rot < 1e-5 {
@@ -274,4 +277,3 @@ impl PandaIk {
 pub fn tcp_in_world(base: &Pose, q: &[f64; 7]) -> Pose {
     compose(base, &forward(q))
 }
-

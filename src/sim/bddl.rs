@@ -264,7 +264,8 @@ impl Sexp {
 
 /// Builds the tree iteratively (no recursion, so arbitrary inputs cannot overflow the stack).
 fn read_tree(text: &str, file: &str) -> Result<Sexp, BddlError> {
-    let err = |pos, message: String| BddlError::Syntax { file: file.to_owned(), pos, construct: "file".into(), message };
+    let err =
+        |pos, message: String| BddlError::Syntax { file: file.to_owned(), pos, construct: "file".into(), message };
     let mut stack: Vec<(Vec<Sexp>, Pos)> = Vec::new();
     let mut top: Vec<Sexp> = Vec::new();
     let mut last = Pos { line: 1, column: 1 };
@@ -315,7 +316,12 @@ const SECTIONS: &str = ":domain, :language, :regions, :fixtures, :objects, :obj_
 
 impl ProblemReader<'_> {
     fn err<T>(&self, pos: Pos, construct: &str, message: impl Into<String>) -> Result<T, BddlError> {
-        Err(BddlError::Syntax { file: self.file.to_owned(), pos, construct: construct.to_owned(), message: message.into() })
+        Err(BddlError::Syntax {
+            file: self.file.to_owned(),
+            pos,
+            construct: construct.to_owned(),
+            message: message.into(),
+        })
     }
 
     fn word<'s>(&self, node: &'s Sexp, construct: &str, expected: &str) -> Result<&'s str, BddlError> {
@@ -363,7 +369,11 @@ impl ProblemReader<'_> {
             return self.err(tree.pos(), "define", "empty list: expected `(define (problem NAME) ...)`");
         };
         if !self.word(head, "define", "`define`")?.eq_ignore_ascii_case("define") {
-            return self.err(head.pos(), "define", format!("expected `define`, found `{}`", self.word(head, "define", "")?));
+            return self.err(
+                head.pos(),
+                "define",
+                format!("expected `define`, found `{}`", self.word(head, "define", "")?),
+            );
         }
         let mut problem = Problem {
             problem_name: String::new(),
@@ -380,7 +390,11 @@ impl ProblemReader<'_> {
         for section in &top[1..] {
             let items = self.list(section, "define", "a section such as `(:objects ...)`")?;
             let Some(key) = items.first() else {
-                return self.err(section.pos(), "define", format!("empty section: expected one of (problem NAME), {SECTIONS}"));
+                return self.err(
+                    section.pos(),
+                    "define",
+                    format!("empty section: expected one of (problem NAME), {SECTIONS}"),
+                );
             };
             let key = self.name(key, "define", "a section keyword")?;
             if seen.contains(&key) {
@@ -389,8 +403,13 @@ impl ProblemReader<'_> {
             seen.push(key.clone());
             let body = &items[1..];
             match key.as_str() {
-                "problem" => problem.problem_name = self.single_word(section.pos(), body, "problem", "the problem name")?,
-                ":domain" => problem.domain = self.single_word(section.pos(), body, ":domain", "the domain name")?.to_ascii_lowercase(),
+                "problem" => {
+                    problem.problem_name = self.single_word(section.pos(), body, "problem", "the problem name")?
+                }
+                ":domain" => {
+                    problem.domain =
+                        self.single_word(section.pos(), body, ":domain", "the domain name")?.to_ascii_lowercase()
+                }
                 ":language" => problem.language = self.language(section.pos(), body)?,
                 ":regions" => problem.regions = self.regions(body)?,
                 ":fixtures" => problem.fixtures = self.typed_names(body, ":fixtures")?,
@@ -403,7 +422,11 @@ impl ProblemReader<'_> {
                 ":goal" => problem.goal = self.goal(section.pos(), body)?,
                 ":requirements" | ":scene_properties" => {}
                 other => {
-                    return self.err(section.pos(), "define", format!("unknown section `{other}`: expected (problem NAME), {SECTIONS}"))
+                    return self.err(
+                        section.pos(),
+                        "define",
+                        format!("unknown section `{other}`: expected (problem NAME), {SECTIONS}"),
+                    )
                 }
             }
         }
@@ -423,13 +446,18 @@ impl ProblemReader<'_> {
     fn single_word(&self, pos: Pos, body: &[Sexp], construct: &str, expected: &str) -> Result<String, BddlError> {
         match body {
             [one] => Ok(self.word(one, construct, expected)?.to_owned()),
-            _ => self.err(pos, construct, format!("expected exactly one word ({expected}), found {} items", body.len())),
+            _ => {
+                self.err(pos, construct, format!("expected exactly one word ({expected}), found {} items", body.len()))
+            }
         }
     }
 
     /// `(:language Put the bowl on the plate)`: the words joined by single spaces, as LIBERO does.
     fn language(&self, pos: Pos, body: &[Sexp]) -> Result<String, BddlError> {
-        let words = body.iter().map(|w| self.word(w, ":language", "words of the instruction")).collect::<Result<Vec<_>, _>>()?;
+        let words = body
+            .iter()
+            .map(|w| self.word(w, ":language", "words of the instruction"))
+            .collect::<Result<Vec<_>, _>>()?;
         if words.is_empty() {
             return self.err(pos, ":language", "empty instruction");
         }
@@ -489,7 +517,8 @@ impl ProblemReader<'_> {
         };
         let name = self.name(name_node, ":regions", "a region name")?;
         let construct = format!("region `{name}`");
-        let mut region = Region { name, target: String::new(), ranges: Vec::new(), yaw_rotation: None, rgba: None, pos: node.pos() };
+        let mut region =
+            Region { name, target: String::new(), ranges: Vec::new(), yaw_rotation: None, rgba: None, pos: node.pos() };
         for attr in &items[1..] {
             self.region_attribute(attr, &construct, &mut region)?;
         }
@@ -511,7 +540,13 @@ impl ProblemReader<'_> {
             ":ranges" => region.ranges = self.ranges(value, &construct)?,
             ":yaw_rotation" => region.yaw_rotation = Some(self.yaw(value, &construct)?),
             ":rgba" => region.rgba = Some(self.numbers::<4>(value, &construct)?),
-            other => return self.err(attr.pos(), &construct, format!("unknown attribute `{other}`: expected :target, :ranges, :yaw_rotation or :rgba")),
+            other => {
+                return self.err(
+                    attr.pos(),
+                    &construct,
+                    format!("unknown attribute `{other}`: expected :target, :ranges, :yaw_rotation or :rgba"),
+                )
+            }
         }
         Ok(())
     }
@@ -570,11 +605,19 @@ impl ProblemReader<'_> {
         let word = self.word(head, construct, "a predicate name")?;
         let Some(kind) = PredicateKind::from_keyword(word) else {
             let known: Vec<_> = PredicateKind::ALL.iter().map(|p| p.bddl_name()).collect();
-            return self.err(head.pos(), construct, format!("unknown predicate `{word}`: expected one of {}", known.join(", ")));
+            return self.err(
+                head.pos(),
+                construct,
+                format!("unknown predicate `{word}`: expected one of {}", known.join(", ")),
+            );
         };
         let args = items[1..].iter().map(|a| self.name(a, construct, "a name")).collect::<Result<Vec<_>, _>>()?;
         if args.len() != kind.arity() {
-            return self.err(node.pos(), construct, format!("`{}` takes {} argument(s), found {}", kind.bddl_name(), kind.arity(), args.len()));
+            return self.err(
+                node.pos(),
+                construct,
+                format!("`{}` takes {} argument(s), found {}", kind.bddl_name(), kind.arity(), args.len()),
+            );
         }
         Ok(Atom { kind, args, pos: node.pos() })
     }
@@ -620,7 +663,14 @@ mod tests {
         assert_eq!(p.regions[1].yaw_rotation, Some([std::f64::consts::PI; 2]));
         assert!(p.regions[2].ranges.is_empty());
         let cats: Vec<_> = p.objects.iter().map(|d| (d.name.as_str(), d.category.as_str())).collect();
-        assert_eq!(cats, [("akita_black_bowl_1", "akita_black_bowl"), ("akita_black_bowl_2", "akita_black_bowl"), ("plate_1", "plate")]);
+        assert_eq!(
+            cats,
+            [
+                ("akita_black_bowl_1", "akita_black_bowl"),
+                ("akita_black_bowl_2", "akita_black_bowl"),
+                ("plate_1", "plate")
+            ]
+        );
         assert_eq!(p.fixtures[1].category, "wooden_cabinet");
         assert_eq!(p.obj_of_interest, ["akita_black_bowl_1", "plate_1"]);
         assert_eq!(p.init[1].kind, PredicateKind::Open);
@@ -697,7 +747,12 @@ mod tests {
         let words: Vec<_> = toks.iter().map(|(t, p)| (t.clone(), p.line, p.column)).collect();
         assert_eq!(
             words,
-            [(Token::Open, 1, 1), (Token::Word("a".into()), 1, 2), (Token::Word("cd".into()), 2, 3), (Token::Close, 2, 5)]
+            [
+                (Token::Open, 1, 1),
+                (Token::Word("a".into()), 1, 2),
+                (Token::Word("cd".into()), 2, 3),
+                (Token::Close, 2, 5)
+            ]
         );
     }
 }

@@ -48,7 +48,9 @@ fn agentview_pose_libero(class: ProblemClass) -> (Vec3, [f64; 4]) {
     const LOW_QUAT: [f64; 4] = [0.6182166934013367, 0.3432307541370392, 0.3432314395904541, 0.6182177066802979];
     match class {
         ProblemClass::Floor => ([0.8965773716836134, 5.216182733499864e-07, 0.65], LOW_QUAT),
-        ProblemClass::Tabletop | ProblemClass::KitchenTabletop => ([0.6586131746834771, 0.0, 1.6103500240372423], TABLE_QUAT),
+        ProblemClass::Tabletop | ProblemClass::KitchenTabletop => {
+            ([0.6586131746834771, 0.0, 1.6103500240372423], TABLE_QUAT)
+        }
         ProblemClass::LivingRoomTabletop => ([0.6065773716836134, 0.0, 0.96], LOW_QUAT),
         ProblemClass::StudyTabletop => ([0.4586131746834771, 0.0, 1.6103500240372423], TABLE_QUAT),
     }

@@ -102,7 +102,12 @@ pub struct EnvConfig {
 
 impl Default for EnvConfig {
     fn default() -> Self {
-        EnvConfig { image_size: DEFAULT_IMAGE_SIZE, max_steps: DEFAULT_MAX_STEPS, physics: PhysicsConfig::default(), gripper: GripperConfig::default() }
+        EnvConfig {
+            image_size: DEFAULT_IMAGE_SIZE,
+            max_steps: DEFAULT_MAX_STEPS,
+            physics: PhysicsConfig::default(),
+            gripper: GripperConfig::default(),
+        }
     }
 }
 
@@ -173,7 +178,8 @@ impl RapierEnv {
         let ee = ep.gripper.ee_pose();
         let gripper_states = ep.gripper.gripper_states(&ep.world);
         let world = &ep.world;
-        let cameras = render_cameras(self.renderer.as_deref_mut(), || world.visual_prims(), ep.task.problem_class, &ee, size);
+        let cameras =
+            render_cameras(self.renderer.as_deref_mut(), || world.visual_prims(), ep.task.problem_class, &ee, size);
         ep.proprio.observe(ep.steps == 0, &ee, gripper_states, cameras)
     }
 }
@@ -217,7 +223,13 @@ impl Proprioception {
     /// The observation of an end effector at `ee` with fingers at `gripper_states` (left
     /// opening, minus the right one) and the two camera images; `first` for an episode's
     /// first observation. Returns it with the IK's position error (m).
-    pub fn observe(&mut self, first: bool, ee: &Pose, gripper_states: [f64; 2], (agentview_rgb, eye_in_hand_rgb): (Image, Image)) -> (Observation, f64) {
+    pub fn observe(
+        &mut self,
+        first: bool,
+        ee: &Pose,
+        gripper_states: [f64; 2],
+        (agentview_rgb, eye_in_hand_rgb): (Image, Image),
+    ) -> (Observation, f64) {
         let (joint_states, ik_error) = if first { self.ik.place(ee) } else { self.ik.solve(ee) };
         let q = continuous_quat(quat_of(&ee.rot), self.last_quat);
         self.last_quat = q;
@@ -230,7 +242,13 @@ impl Proprioception {
 /// Both cameras ([`agentview_camera`] of the problem class, [`eye_in_hand_camera`] at `ee`)
 /// drawn from `prims` (asked for only when there is a renderer), or two empty (0 x 0) images
 /// without one.
-pub fn render_cameras(renderer: Option<&mut (dyn FrameRenderer + 'static)>, prims: impl FnOnce() -> Vec<VisualPrim>, class: ProblemClass, ee: &Pose, size: usize) -> (Image, Image) {
+pub fn render_cameras(
+    renderer: Option<&mut (dyn FrameRenderer + 'static)>,
+    prims: impl FnOnce() -> Vec<VisualPrim>,
+    class: ProblemClass,
+    ee: &Pose,
+    size: usize,
+) -> (Image, Image) {
     match renderer {
         None => (Image::new(0, 0), Image::new(0, 0)),
         Some(r) => {
@@ -248,9 +266,21 @@ pub fn goal_holds(task: &Task, state: &WorldState) -> Result<bool, EnvError> {
 }
 
 /// A step's result: `done` on success or once `max_steps` control steps are taken.
-pub fn step_result(obs: Observation, success: bool, steps: usize, max_steps: usize, attached: Option<String>, ik_error: f64) -> StepResult {
+pub fn step_result(
+    obs: Observation,
+    success: bool,
+    steps: usize,
+    max_steps: usize,
+    attached: Option<String>,
+    ik_error: f64,
+) -> StepResult {
     let timed_out = !success && steps >= max_steps;
-    StepResult { obs, done: success || timed_out, success, info: StepInfo { step: steps, timed_out, attached, ik_error } }
+    StepResult {
+        obs,
+        done: success || timed_out,
+        success,
+        info: StepInfo { step: steps, timed_out, attached, ik_error },
+    }
 }
 
 /// The quaternion sign closest to `previous` (q and -q are the same rotation).
@@ -348,7 +378,12 @@ impl<E: Env + Send> VecEnv<E> {
     pub fn reset(&mut self, tasks: &[Task], seeds: &[u64]) -> Result<Vec<Result<Observation, EnvError>>, EnvError> {
         self.check("tasks", tasks.len())?;
         self.check("seeds", seeds.len())?;
-        Ok(self.envs.par_iter_mut().zip(tasks.par_iter().zip(seeds.par_iter())).map(|(env, (task, &seed))| env.reset(task, seed)).collect())
+        Ok(self
+            .envs
+            .par_iter_mut()
+            .zip(tasks.par_iter().zip(seeds.par_iter()))
+            .map(|(env, (task, &seed))| env.reset(task, seed))
+            .collect())
     }
 
     /// Steps environment i with `actions[i]`.

@@ -70,5 +70,9 @@ pub fn rotation_exp(w: Vec3) -> Mat3 {
     let [x, y, z] = w.map(|v| v / angle);
     let (s, c) = angle.sin_cos();
     let t = 1.0 - c;
-    [[t * x * x + c, t * x * y - s * z, t * x * z + s * y], [t * x * y + s * z, t * y * y + c, t * y * z - s * x], [t * x * z - s * y, t * y * z + s * x, t * z * z + c]]
+    [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ]
 }

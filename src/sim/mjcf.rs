@@ -179,7 +179,11 @@ pub fn scene_mjcf(scene: &Scene, layout: &Layout) -> Result<String, MjcfError> {
     let mut x = String::new();
     let _ = writeln!(x, "<mujoco model=\"speci {label}: {}\">", task.name);
     x.push_str("  <compiler angle=\"radian\" autolimits=\"true\"/>\n");
-    let _ = writeln!(x, "  <option timestep=\"{}\" integrator=\"implicitfast\" cone=\"elliptic\" impratio=\"10\"/>", num(TIMESTEP));
+    let _ = writeln!(
+        x,
+        "  <option timestep=\"{}\" integrator=\"implicitfast\" cone=\"elliptic\" impratio=\"10\"/>",
+        num(TIMESTEP)
+    );
     x.push_str("  <visual>\n    <quality shadowsize=\"0\" offsamples=\"0\"/>\n    <global offwidth=\"128\" offheight=\"128\"/>\n  </visual>\n");
     let _ = writeln!(x, "  <default>\n    <geom density=\"{}\" friction=\"{} 0.005 0.0001\"/>\n    <site type=\"box\" group=\"3\" rgba=\"0 0 0 0\"/>\n  </default>", num(DENSITY), num(FRICTION));
     x.push_str("  <worldbody>\n");
@@ -246,7 +250,13 @@ fn write_workspace(x: &mut String, scene: &Scene) {
     for region in scene.task.regions.iter().filter(|r| r.target == scene.workspace.name) {
         if let Some(rect) = region.ranges.first() {
             let zone = scene.workspace.zone(rect);
-            let _ = writeln!(x, "    <site name=\"{}\" {} size=\"{}\"/>", region.full_name(), pose_attrs(&zone.pose), vec3(zone.half_size));
+            let _ = writeln!(
+                x,
+                "    <site name=\"{}\" {} size=\"{}\"/>",
+                region.full_name(),
+                pose_attrs(&zone.pose),
+                vec3(zone.half_size)
+            );
         }
     }
 }
@@ -264,10 +274,21 @@ fn write_gripper(x: &mut String, home: &Pose) {
         num(g.palm_mass),
         num(g.friction)
     );
-    let _ = writeln!(x, "      <camera name=\"{EYE_IN_HAND_CAMERA}\" {} fovy=\"{}\"/>", pose_attrs(&g.eye_in_hand), num(g.eye_in_hand_fovy_deg));
+    let _ = writeln!(
+        x,
+        "      <camera name=\"{EYE_IN_HAND_CAMERA}\" {} fovy=\"{}\"/>",
+        pose_attrs(&g.eye_in_hand),
+        num(g.eye_in_hand_fovy_deg)
+    );
     for (i, side) in [1.0, -1.0].into_iter().enumerate() {
         let _ = writeln!(x, "      <body name=\"{}\" gravcomp=\"1\">", FINGER_BODIES[i]);
-        let _ = writeln!(x, "        <joint name=\"{}\" type=\"slide\" axis=\"0 {} 0\" range=\"0 {}\"/>", FINGER_JOINTS[i], num(side), num(g.finger_travel));
+        let _ = writeln!(
+            x,
+            "        <joint name=\"{}\" type=\"slide\" axis=\"0 {} 0\" range=\"0 {}\"/>",
+            FINGER_JOINTS[i],
+            num(side),
+            num(g.finger_travel)
+        );
         let _ = writeln!(
             x,
             "        <geom name=\"{}\" type=\"box\" size=\"{}\" pos=\"0 {} {}\" mass=\"{}\" friction=\"{} {} 0.0001\" condim=\"4\" rgba=\"{colour}\"/>",
@@ -347,7 +368,13 @@ fn write_model(x: &mut String, name: &str, model: &Model, pose: &Pose, fixed: bo
             );
         }
         for s in model.sites.iter().filter(|s| s.link == k) {
-            let _ = writeln!(x, "{indent}<site name=\"{name}_{}\" pos=\"{}\" size=\"{}\"/>", s.name, vec3(s.centre), vec3(s.half_size));
+            let _ = writeln!(
+                x,
+                "{indent}<site name=\"{name}_{}\" pos=\"{}\" size=\"{}\"/>",
+                s.name,
+                vec3(s.centre),
+                vec3(s.half_size)
+            );
         }
         if link.joint.is_some() {
             x.push_str("      </body>\n");
@@ -397,7 +424,9 @@ fn free_qpos(pose: &Pose) -> [f64; 7] {
 fn shape_attrs(p: &Primitive) -> String {
     match *p {
         Primitive::Box { half } => format!("type=\"box\" size=\"{}\"", vec3(half)),
-        Primitive::Cylinder { radius, half_height } => format!("type=\"cylinder\" size=\"{} {}\"", num(radius), num(half_height)),
+        Primitive::Cylinder { radius, half_height } => {
+            format!("type=\"cylinder\" size=\"{} {}\"", num(radius), num(half_height))
+        }
     }
 }
 
@@ -440,7 +469,12 @@ pub fn gripper_prims(pose: &Pose, q: [f64; 2]) -> Vec<VisualPrim> {
     GRIPPER
         .prims_local(q)
         .into_iter()
-        .map(|(_, primitive, local)| VisualPrim { body: GRIPPER_BODY.into(), primitive, pose: super::scene::compose(pose, &local), colour: GRIPPER.colour })
+        .map(|(_, primitive, local)| VisualPrim {
+            body: GRIPPER_BODY.into(),
+            primitive,
+            pose: super::scene::compose(pose, &local),
+            colour: GRIPPER.colour,
+        })
         .collect()
 }
 
@@ -451,7 +485,9 @@ mod tests {
 
     #[test]
     fn quaternions_round_trip() {
-        for (axis, angle) in [([1.0, 0.0, 0.0], 3.14159), ([0.0, 0.0, 1.0], -2.0), ([0.0, 0.6, 0.8], 1.0), ([0.6, 0.0, 0.8], 3.1)] {
+        for (axis, angle) in
+            [([1.0, 0.0, 0.0], 3.14159), ([0.0, 0.0, 1.0], -2.0), ([0.0, 0.6, 0.8], 1.0), ([0.6, 0.0, 0.8], 3.1)]
+        {
             let half: f64 = angle / 2.0;
             let q = [half.cos(), axis[0] * half.sin(), axis[1] * half.sin(), axis[2] * half.sin()];
             let q = if q[0] < 0.0 { q.map(|v| -v) } else { q };

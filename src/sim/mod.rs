@@ -12,6 +12,7 @@ pub mod arm;
 pub mod bddl;
 pub mod cameras;
 pub mod env;
+pub mod expert;
 pub mod initial_view;
 pub mod interface;
 pub mod math;
@@ -20,12 +21,11 @@ pub mod mjcf;
 pub mod mujoco_backend;
 pub mod physics;
 pub mod predicates;
+pub mod primitives;
 pub mod render;
 pub mod robot;
 pub mod scene;
 pub mod suites;
-pub mod expert;
-pub mod primitives;
 
 /// The seeded generator under the name the experts' skills (expert.rs) import it by; it is
 /// [`crate::util::rng`], not a second generator.

@@ -35,12 +35,16 @@
 //!   Same task, seed and actions give bit-identical observations (MuJoCo is deterministic on
 //!   one thread; `tests/sim_mujoco.rs`).
 
-use super::env::{goal_holds, render_cameras, step_result, validate_action, Env, EnvConfig, EnvError, Proprioception, StepResult};
-use super::interface::{home_ee_pose, CameraSpec, FrameRenderer, Observation, ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT};
+use super::env::{
+    goal_holds, render_cameras, step_result, validate_action, Env, EnvConfig, EnvError, Proprioception, StepResult,
+};
+use super::interface::{
+    home_ee_pose, CameraSpec, FrameRenderer, Observation, ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT,
+};
+use super::math::mat_mul;
 use super::mjcf::{self, free_joint_name, is_fixture, MjcfError, GRIPPER};
 use super::predicates::{Mat3, Pose, Vec3, WorldState};
 use super::robot::{GRIPPER_BODY, TRACKING_SLACK_POS, TRACKING_SLACK_ROT};
-use super::math::mat_mul;
 use super::scene::{joint_key, Layout, PlacedBody, Primitive, Scene, SceneError, VisualPrim};
 use super::suites::Task;
 use mujoco_rs::prelude::*;
@@ -109,10 +113,20 @@ impl MujocoWorld {
     /// changed to study its effect), and puts it in `layout`.
     pub fn from_mjcf(scene: &Scene, layout: &Layout, xml: &str) -> Result<Self, MujocoError> {
         let label = format!("{} task {}", scene.task.suite, scene.task.index);
-        let model = MjModel::from_xml_string(xml).map_err(|e| MujocoError::Compile { task: label.clone(), message: e.to_string() })?;
+        let model = MjModel::from_xml_string(xml)
+            .map_err(|e| MujocoError::Compile { task: label.clone(), message: e.to_string() })?;
         let index = Index::build(scene, &model, &label)?;
         let data = MjData::new(Box::new(model));
-        let mut world = MujocoWorld { scene: scene.clone(), supports: BTreeMap::new(), data, index, steps: 0, command: -1.0, direction: 0.0, reference: home_ee_pose(&scene.workspace) };
+        let mut world = MujocoWorld {
+            scene: scene.clone(),
+            supports: BTreeMap::new(),
+            data,
+            index,
+            steps: 0,
+            command: -1.0,
+            direction: 0.0,
+            reference: home_ee_pose(&scene.workspace),
+        };
         world.reset(layout);
         Ok(world)
     }
@@ -174,7 +188,11 @@ impl MujocoWorld {
 
     /// Resets to the keyframe stored in the exported model (the layout it was built with).
     pub fn reset_to_keyframe(&mut self) -> Result<(), MujocoError> {
-        let missing = || MujocoError::MissingName { task: format!("{} task {}", self.scene.task.suite, self.scene.task.index), kind: "keyframe", name: mjcf::LAYOUT_KEY.into() };
+        let missing = || MujocoError::MissingName {
+            task: format!("{} task {}", self.scene.task.suite, self.scene.task.index),
+            kind: "keyframe",
+            name: mjcf::LAYOUT_KEY.into(),
+        };
         self.data.reset_keyframe(0).map_err(|_| missing())?;
         self.steps = 0;
         self.command = -1.0;
@@ -195,10 +213,19 @@ impl MujocoWorld {
         let delta_rot = [a[3], a[4], a[5]].map(|v| v * MAX_DELTA_ROT);
         let duration = SUBSTEPS as f64 * mjcf::TIMESTEP;
         let velocity = Twist { linear: delta_pos.map(|v| v / duration), angular: delta_rot.map(|v| v / duration) };
-        self.direction = if a[6] > 0.0 { 1.0 } else if a[6] < 0.0 { -1.0 } else { 0.0 };
+        self.direction = if a[6] > 0.0 {
+            1.0
+        } else if a[6] < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
         for k in 1..=SUBSTEPS {
             let t = k as f64 / SUBSTEPS as f64;
-            let reference = Pose { pos: [0, 1, 2].map(|i| start.pos[i] + t * delta_pos[i]), rot: mat_mul(&rotation_vector(delta_rot.map(|v| v * t)), &start.rot) };
+            let reference = Pose {
+                pos: [0, 1, 2].map(|i| start.pos[i] + t * delta_pos[i]),
+                rot: mat_mul(&rotation_vector(delta_rot.map(|v| v * t)), &start.rot),
+            };
             self.command = (self.command + GRIPPER.command_speed * self.direction).clamp(-1.0, 1.0);
             let target = GRIPPER.finger_target(self.command);
             for &c in &self.index.finger_ctrl {
@@ -248,8 +275,14 @@ impl MujocoWorld {
         let angular = mat_vec(&rot, [qvel[va + 3], qvel[va + 4], qvel[va + 5]]);
         let rot_error = axis_angle_of(&mat_mul(&reference.rot, &transpose(&rot)));
         let (mass, inertia) = gripper_mass_and_inertia();
-        let force = cap([0, 1, 2].map(|i| mass * (kp * (reference.pos[i] - pos[i]) + kd * (velocity.linear[i] - linear[i]))), g.palm_force);
-        let torque = cap([0, 1, 2].map(|i| inertia * (kp * rot_error[i] + kd * (velocity.angular[i] - angular[i]))), g.palm_torque);
+        let force = cap(
+            [0, 1, 2].map(|i| mass * (kp * (reference.pos[i] - pos[i]) + kd * (velocity.linear[i] - linear[i]))),
+            g.palm_force,
+        );
+        let torque = cap(
+            [0, 1, 2].map(|i| inertia * (kp * rot_error[i] + kd * (velocity.angular[i] - angular[i]))),
+            g.palm_torque,
+        );
         let body = self.index.gripper_body;
         self.data.xfrc_applied_mut()[body] = [force[0], force[1], force[2], torque[0], torque[1], torque[2]];
     }
@@ -334,7 +367,12 @@ impl MujocoWorld {
                     _ => return None,
                 };
                 let colour = [0, 1, 2].map(|i| (rgba[g][i] * 255.0).round().clamp(0.0, 255.0) as u8);
-                Some(VisualPrim { body: self.index.geom_owner[g].clone(), primitive, pose: Pose { pos: xpos[g], rot: mat3(&xmat[g]) }, colour })
+                Some(VisualPrim {
+                    body: self.index.geom_owner[g].clone(),
+                    primitive,
+                    pose: Pose { pos: xpos[g], rot: mat3(&xmat[g]) },
+                    colour,
+                })
             })
             .collect()
     }
@@ -405,7 +443,11 @@ impl MujocoEnv {
 
     /// An episode over `world` as it is (compiled from any export, at any layout), with its
     /// first observation: the arm placed at the end effector's pose.
-    pub fn from_world(config: EnvConfig, renderer: Option<Box<dyn FrameRenderer>>, world: MujocoWorld) -> (Self, Observation) {
+    pub fn from_world(
+        config: EnvConfig,
+        renderer: Option<Box<dyn FrameRenderer>>,
+        world: MujocoWorld,
+    ) -> (Self, Observation) {
         Self::start(config, renderer, world)
     }
 
@@ -420,7 +462,13 @@ impl MujocoEnv {
     fn observe(&mut self) -> (Observation, f64) {
         let ee = self.world.ee_pose();
         let world = &self.world;
-        let cameras = render_cameras(self.renderer.as_deref_mut(), || world.visual_prims(), world.scene.task.problem_class, &ee, self.config.image_size);
+        let cameras = render_cameras(
+            self.renderer.as_deref_mut(),
+            || world.visual_prims(),
+            world.scene.task.problem_class,
+            &ee,
+            self.config.image_size,
+        );
         self.proprio.observe(self.steps == 0, &ee, world.gripper_states(), cameras)
     }
 }
@@ -466,8 +514,14 @@ impl Env for MujocoEnv {
 
 impl Index {
     fn build(scene: &Scene, model: &MjModel, label: &str) -> Result<Self, MujocoError> {
-        let missing = |kind: &'static str, name: &str| MujocoError::MissingName { task: label.to_owned(), kind, name: name.to_owned() };
-        let id = |obj: MjtObjBase, kind: &'static str, name: &str| model.name_to_id(obj, name).ok_or_else(|| missing(kind, name));
+        let missing = |kind: &'static str, name: &str| MujocoError::MissingName {
+            task: label.to_owned(),
+            kind,
+            name: name.to_owned(),
+        };
+        let id = |obj: MjtObjBase, kind: &'static str, name: &str| {
+            model.name_to_id(obj, name).ok_or_else(|| missing(kind, name))
+        };
         let qpos_of = |name: &str| -> Result<usize, MujocoError> {
             let j = id(MjtObjBase::mjOBJ_JOINT, "joint", name)?;
             Ok(model.jnt_qposadr()[j] as usize)

@@ -175,7 +175,10 @@ pub fn to_rapier(p: &Pose) -> RPose {
 pub fn from_rapier(p: &RPose) -> Pose {
     let r = p.rotation;
     let t = p.translation;
-    Pose { pos: [t.x as f64, t.y as f64, t.z as f64], rot: mat_of_quat([r.w as f64, r.x as f64, r.y as f64, r.z as f64]) }
+    Pose {
+        pos: [t.x as f64, t.y as f64, t.z as f64],
+        rot: mat_of_quat([r.w as f64, r.x as f64, r.y as f64, r.z as f64]),
+    }
 }
 
 /// The inverse of a rigid pose.
@@ -202,7 +205,11 @@ pub fn axis_angle_mat(axis: Vec3, angle: f64) -> Mat3 {
     let (s, c) = angle.sin_cos();
     let [x, y, z] = axis;
     let t = 1.0 - c;
-    [[t * x * x + c, t * x * y - s * z, t * x * z + s * y], [t * x * y + s * z, t * y * y + c, t * y * z - s * x], [t * x * z - s * y, t * y * z + s * x, t * z * z + c]]
+    [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ]
 }
 
 /// A link's pose in its model's frame at joint value `q` (the scene's convention: at q = 0
@@ -286,9 +293,16 @@ impl SimWorld {
         self.workspace = Some((scene.workspace.name.to_owned(), handle));
     }
 
-    fn add_body(&mut self, scene: &Scene, layout: &Layout, name: &str, placed: &PlacedBody) -> Result<(), PhysicsError> {
+    fn add_body(
+        &mut self,
+        scene: &Scene,
+        layout: &Layout,
+        name: &str,
+        placed: &PlacedBody,
+    ) -> Result<(), PhysicsError> {
         let task = || scene.task.name.clone();
-        let model = scene.models.get(name).ok_or_else(|| PhysicsError::UnknownBody { task: task(), name: name.to_owned() })?;
+        let model =
+            scene.models.get(name).ok_or_else(|| PhysicsError::UnknownBody { task: task(), name: name.to_owned() })?;
         let pose = placed.pose;
         if !pose.pos.iter().chain(pose.rot.iter().flatten()).all(|x| x.is_finite()) {
             return Err(PhysicsError::BadPose { task: task(), name: name.to_owned(), pose });
@@ -302,7 +316,8 @@ impl SimWorld {
                 None => (RigidBodyBuilder::dynamic(), pose),
                 Some(j) => {
                     let q = layout.joints.get(&joint_key(name, j.name)).copied().unwrap_or(0.0);
-                    let builder = RigidBodyBuilder::dynamic().additional_solver_iterations(self.config.articulation_extra_iterations);
+                    let builder = RigidBodyBuilder::dynamic()
+                        .additional_solver_iterations(self.config.articulation_extra_iterations);
                     (builder, super::scene::compose(&pose, &joint_transform(j, q)))
                 }
             };
@@ -356,7 +371,17 @@ impl SimWorld {
 
     /// Attaches one primitive to `carrier` and records it for drawing and contact naming.
     #[allow(clippy::too_many_arguments)]
-    pub fn add_part(&mut self, body: &str, carrier: RigidBodyHandle, local: Pose, primitive: Primitive, colour: Rgb, density: f64, friction: f64, group: Group) -> ColliderHandle {
+    pub fn add_part(
+        &mut self,
+        body: &str,
+        carrier: RigidBodyHandle,
+        local: Pose,
+        primitive: Primitive,
+        colour: Rgb,
+        density: f64,
+        friction: f64,
+        group: Group,
+    ) -> ColliderHandle {
         let index = self.parts.len();
         let filter = if group == GRIPPER_GROUP { Group::ALL ^ GRIPPER_GROUP } else { Group::ALL };
         let collider = shape_of(&primitive)
@@ -429,7 +454,9 @@ impl SimWorld {
                 let rel = super::scene::compose(&inverse(&base_pose), &self.body_pose(link.handle));
                 layout.joints.insert(joint_key(name, j.name), joint_value(j, &rel));
             }
-            layout.bodies.insert(name.clone(), PlacedBody { name: name.clone(), pose: base_pose, support: String::new() });
+            layout
+                .bodies
+                .insert(name.clone(), PlacedBody { name: name.clone(), pose: base_pose, support: String::new() });
         }
         layout
     }
@@ -453,7 +480,10 @@ impl SimWorld {
             if !touching {
                 continue;
             }
-            let (Some(a), Some(b)) = (self.body_of_collider(pair.collider1), self.body_of_collider(pair.collider2)) else { continue };
+            let (Some(a), Some(b)) = (self.body_of_collider(pair.collider1), self.body_of_collider(pair.collider2))
+            else {
+                continue;
+            };
             if a != b {
                 out.insert(if a < b { (a.to_owned(), b.to_owned()) } else { (b.to_owned(), a.to_owned()) });
             }

@@ -306,15 +306,22 @@ impl WorldState {
 
     /// The joints an articulation predicate reads and the model judging them: a region's own
     /// joints under its parent's model, or a body's joints.
-    fn joints_of(&self, atom: &Atom, name: &str, expected: &'static str) -> Result<(ArticulationModel, Vec<f64>), PredicateError> {
+    fn joints_of(
+        &self,
+        atom: &Atom,
+        name: &str,
+        expected: &'static str,
+    ) -> Result<(ArticulationModel, Vec<f64>), PredicateError> {
         let (owner, joints) = match self.sites.get(name) {
             Some(site) => (site.parent.as_deref().unwrap_or(""), &site.joints),
             None => {
-                let art = self.articulations.get(name).ok_or_else(|| missing(atom, name, "region or articulated body"))?;
+                let art =
+                    self.articulations.get(name).ok_or_else(|| missing(atom, name, "region or articulated body"))?;
                 (name, &art.joints)
             }
         };
-        let not_articulated = || PredicateError::NotArticulated { atom: atom.to_string(), name: name.to_owned(), expected };
+        let not_articulated =
+            || PredicateError::NotArticulated { atom: atom.to_string(), name: name.to_owned(), expected };
         let model = self.articulations.get(owner).ok_or_else(not_articulated)?.model;
         if joints.is_empty() {
             return Err(not_articulated());
@@ -326,12 +333,24 @@ impl WorldState {
         Ok((model, values))
     }
 
-    fn any_joint(&self, atom: &Atom, name: &str, expected: &'static str, test: impl Fn(ArticulationModel, f64) -> bool) -> Result<bool, PredicateError> {
+    fn any_joint(
+        &self,
+        atom: &Atom,
+        name: &str,
+        expected: &'static str,
+        test: impl Fn(ArticulationModel, f64) -> bool,
+    ) -> Result<bool, PredicateError> {
         let (model, values) = self.joints_of(atom, name, expected)?;
         Ok(values.into_iter().any(|q| test(model, q)))
     }
 
-    fn all_joints(&self, atom: &Atom, name: &str, expected: &'static str, test: impl Fn(ArticulationModel, f64) -> bool) -> Result<bool, PredicateError> {
+    fn all_joints(
+        &self,
+        atom: &Atom,
+        name: &str,
+        expected: &'static str,
+        test: impl Fn(ArticulationModel, f64) -> bool,
+    ) -> Result<bool, PredicateError> {
         let (model, values) = self.joints_of(atom, name, expected)?;
         Ok(values.into_iter().all(|q| test(model, q)))
     }
@@ -442,7 +461,12 @@ mod tests {
         );
         w.sites.insert(
             "stove_1_cook_region".into(),
-            SiteState { pose: Pose::at([1.0, 0.0, 0.03]), half_size: [0.08, 0.08, 0.01], parent: Some("stove_1".into()), joints: vec![] },
+            SiteState {
+                pose: Pose::at([1.0, 0.0, 0.03]),
+                half_size: [0.08, 0.08, 0.01],
+                parent: Some("stove_1".into()),
+                joints: vec![],
+            },
         );
         w.sites.insert(
             "cabinet_1_top_region".into(),
@@ -456,9 +480,18 @@ mod tests {
         w.joints.insert("top_slide".into(), 0.0025);
         w.joints.insert("knob".into(), 0.0);
         w.joints.insert("door".into(), -0.0025);
-        w.articulations.insert("stove_1".into(), Articulation { model: ArticulationModel::StoveKnob, joints: vec!["knob".into()] });
-        w.articulations.insert("cabinet_1".into(), Articulation { model: ArticulationModel::CabinetDrawers, joints: vec!["top_slide".into()] });
-        w.articulations.insert("microwave_1".into(), Articulation { model: ArticulationModel::MicrowaveDoor, joints: vec!["door".into()] });
+        w.articulations.insert(
+            "stove_1".into(),
+            Articulation { model: ArticulationModel::StoveKnob, joints: vec!["knob".into()] },
+        );
+        w.articulations.insert(
+            "cabinet_1".into(),
+            Articulation { model: ArticulationModel::CabinetDrawers, joints: vec!["top_slide".into()] },
+        );
+        w.articulations.insert(
+            "microwave_1".into(),
+            Articulation { model: ArticulationModel::MicrowaveDoor, joints: vec!["door".into()] },
+        );
         w
     }
 
@@ -529,7 +562,9 @@ mod tests {
     #[test]
     fn drawer_thresholds_follow_libero() {
         let mut w = world();
-        for (q, open, closed) in [(-0.15, true, false), (-0.139, false, false), (0.0, false, false), (0.0025, false, true)] {
+        for (q, open, closed) in
+            [(-0.15, true, false), (-0.139, false, false), (0.0, false, false), (0.0025, false, true)]
+        {
             w.joints.insert("top_slide".into(), q);
             assert_eq!(holds(&w, PredicateKind::Open, &["cabinet_1_top_region"]), open, "q = {q}");
             assert_eq!(holds(&w, PredicateKind::Close, &["cabinet_1_top_region"]), closed, "q = {q}");
@@ -540,7 +575,9 @@ mod tests {
     #[test]
     fn microwave_and_stove_thresholds_follow_libero() {
         let mut w = world();
-        for (q, open, closed) in [(-1.5, true, false), (-1.29, false, false), (-0.006, false, false), (-0.004, false, true)] {
+        for (q, open, closed) in
+            [(-1.5, true, false), (-1.29, false, false), (-0.006, false, false), (-0.004, false, true)]
+        {
             w.joints.insert("door".into(), q);
             assert_eq!(holds(&w, PredicateKind::Open, &["microwave_1"]), open, "q = {q}");
             assert_eq!(holds(&w, PredicateKind::Close, &["microwave_1"]), closed, "q = {q}");
@@ -591,7 +628,10 @@ mod tests {
         w.bodies.insert("a".into(), body([0.0, 0.0, 0.0], [0.1, 0.1, 0.1]));
         w.bodies.insert("b".into(), body([0.0, 0.0, 0.2005], [0.1, 0.1, 0.1]));
         // Rotated 45 degrees: its corner reaches 0.1 * sqrt(2) = 0.1414 along x.
-        w.bodies.insert("c".into(), BodyState::centred(Pose::with_yaw([0.24, 0.0, 0.0], std::f64::consts::FRAC_PI_4), [0.1; 3]));
+        w.bodies.insert(
+            "c".into(),
+            BodyState::centred(Pose::with_yaw([0.24, 0.0, 0.0], std::f64::consts::FRAC_PI_4), [0.1; 3]),
+        );
         w.infer_contacts(0.001);
         assert!(w.in_contact("a", "b") && w.in_contact("b", "a"));
         assert!(w.in_contact("a", "c"), "0.1 + 0.1414 > 0.24");
@@ -606,7 +646,8 @@ mod tests {
     fn boxes_may_sit_off_their_origin() {
         // A 0.1 m tall box whose origin is its bottom face, resting on a unit slab's top.
         let slab = body([0.0, 0.0, -0.05], [0.5, 0.5, 0.05]);
-        let mut standing = BodyState { pose: Pose::at([0.0, 0.0, 0.0]), local_min: [-0.05, -0.05, 0.0], local_max: [0.05, 0.05, 0.1] };
+        let mut standing =
+            BodyState { pose: Pose::at([0.0, 0.0, 0.0]), local_min: [-0.05, -0.05, 0.0], local_max: [0.05, 0.05, 0.1] };
         assert_eq!(standing.world_centre(), [0.0, 0.0, 0.05]);
         assert!(boxes_within(&slab, &standing, 1e-6));
         assert!(!boxes_within(&slab, &standing, -1e-6), "touching is not interpenetrating");

@@ -166,7 +166,17 @@ impl Motion {
 
     /// A straight move of the hand to one waypoint.
     pub fn to(kind: PrimitiveKind, target: Waypoint, gripper: f64, speed: f64) -> Motion {
-        Motion::Path(PathMotion { kind, path: vec![target], object: None, gripper, tolerance: 0.004, speed, steps_per_waypoint: 60, settle: false, stop: None })
+        Motion::Path(PathMotion {
+            kind,
+            path: vec![target],
+            object: None,
+            gripper,
+            tolerance: 0.004,
+            speed,
+            steps_per_waypoint: 60,
+            settle: false,
+            stop: None,
+        })
     }
 
     /// A straight move of a held object's origin to one waypoint.
@@ -176,7 +186,17 @@ impl Motion {
 
     /// A carry through several waypoints of the held object's origin.
     pub fn carry_path(kind: PrimitiveKind, object: &str, path: Vec<Waypoint>, speed: f64) -> Motion {
-        Motion::Path(PathMotion { kind, path, object: Some(object.to_owned()), gripper: CLOSE, tolerance: 0.005, speed, steps_per_waypoint: 60, settle: false, stop: None })
+        Motion::Path(PathMotion {
+            kind,
+            path,
+            object: Some(object.to_owned()),
+            gripper: CLOSE,
+            tolerance: 0.005,
+            speed,
+            steps_per_waypoint: 60,
+            settle: false,
+            stop: None,
+        })
     }
 
     pub fn grip(kind: PrimitiveKind, gripper: f64) -> Motion {
@@ -254,7 +274,11 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
         let error = norm(sub(hand_target, obs.ee.pos));
         // Pointing down only the yaw counts (as before oriented waypoints existed); oriented,
         // the whole rotation.
-        let rot_error = if target.rot.is_none() { yaw_distance(hand_yaw(&obs.ee.rot), target.yaw) } else { norm(rotation_log(&mat_mul(&target.rot(), &transpose(&obs.ee.rot)))) };
+        let rot_error = if target.rot.is_none() {
+            yaw_distance(hand_yaw(&obs.ee.rot), target.yaw)
+        } else {
+            norm(rotation_log(&mat_mul(&target.rot(), &transpose(&obs.ee.rot))))
+        };
         let timed_out = state.waypoint_steps >= p.steps_per_waypoint;
         let reached = error < p.tolerance && rot_error < 0.03;
         // A settling carry ends only once the held object hangs still: stopping over the
@@ -282,7 +306,10 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
         // slip under the deadbeat servo's jumps (a mug held by its handle drooped 10 to 60
         // degrees, and 11 of 20 then failed to go into the microwave; 0 of 20 with the ramp).
         let speed = match p.object {
-            Some(_) => p.speed.min(p.speed * state.steps as f64 / CARRY_RAMP_STEPS).min((error / MAX_DELTA_POS * CARRY_APPROACH_GAIN).max(CARRY_MIN_SPEED)),
+            Some(_) => p
+                .speed
+                .min(p.speed * state.steps as f64 / CARRY_RAMP_STEPS)
+                .min((error / MAX_DELTA_POS * CARRY_APPROACH_GAIN).max(CARRY_MIN_SPEED)),
             None => p.speed,
         };
         return Some(servo_to(&obs.ee, &Waypoint { pos: hand_target, ..target }, speed, p.gripper));
@@ -291,7 +318,9 @@ fn step_path(p: &PathMotion, state: &mut MotionState, obs: &Observed) -> Option<
 
 fn step_grip(g: &GripMotion, state: &mut MotionState, obs: &Observed) -> Option<[f64; 7]> {
     let hold = *state.hold.get_or_insert(Waypoint::holding(&obs.ee));
-    let moved = state.last_fingers.map_or(f64::INFINITY, |last| (0..2).map(|i| (obs.fingers[i] - last[i]).abs()).fold(0.0, f64::max));
+    let moved = state
+        .last_fingers
+        .map_or(f64::INFINITY, |last| (0..2).map(|i| (obs.fingers[i] - last[i]).abs()).fold(0.0, f64::max));
     state.last_fingers = Some(obs.fingers);
     state.still_steps = if moved < FINGER_STILL { state.still_steps + 1 } else { 0 };
     let settled = g.until_still && state.steps > GRIP_MIN_STEPS && state.still_steps >= 2;
@@ -388,8 +417,13 @@ mod tests {
             for vertical in [true, false] {
                 let r = hand_pointing(dir, vertical);
                 let rt = mat_mul(&r, &transpose(&r));
-                let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0]) + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
-                assert!((0..3).all(|i| (0..3).all(|j| (rt[i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12)) && (det - 1.0).abs() < 1e-12);
+                let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+                    - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+                    + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+                assert!(
+                    (0..3).all(|i| (0..3).all(|j| (rt[i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12))
+                        && (det - 1.0).abs() < 1e-12
+                );
                 assert!((r[0][2] - dir[0]).abs() < 1e-12 && (r[1][2] - dir[1]).abs() < 1e-12, "points along dir");
                 assert_eq!(r[2][1].abs() == 1.0, vertical, "finger axis");
                 let w = Waypoint::holding(&Pose { pos: [0.1, 0.2, 0.3], rot: r });
@@ -448,7 +482,9 @@ mod tests {
     fn carries_ramp_up_and_slow_into_the_waypoint() {
         // The hand at the origin holds a box 5 cm below it; the carry goes 30 cm along x.
         let mut world = WorldState::default();
-        world.bodies.insert("box".into(), super::super::predicates::BodyState::centred(Pose::at([0.0, 0.0, -0.05]), [0.02; 3]));
+        world
+            .bodies
+            .insert("box".into(), super::super::predicates::BodyState::centred(Pose::at([0.0, 0.0, -0.05]), [0.02; 3]));
         let carry = Motion::carry(PrimitiveKind::Carry, "box", Waypoint::down([0.3, 0.0, -0.05], 0.0), 1.0);
         let mut state = MotionState::default();
         let mut ee = Pose { pos: [0.0; 3], rot: HAND_DOWN };
@@ -466,7 +502,12 @@ mod tests {
         assert!((a[0] - 0.2).abs() < 1e-9, "{a:?}");
         // A hand move (no object) keeps the deadbeat servo.
         let reach = Motion::to(PrimitiveKind::Reach, Waypoint::down([0.3, 0.0, 0.0], 0.0), OPEN, 1.0);
-        let a = step_motion(&reach, &mut MotionState::default(), &Observed { ee: Pose { pos: [0.0; 3], rot: HAND_DOWN }, fingers: [0.0; 2], world: &world }).unwrap();
+        let a = step_motion(
+            &reach,
+            &mut MotionState::default(),
+            &Observed { ee: Pose { pos: [0.0; 3], rot: HAND_DOWN }, fingers: [0.0; 2], world: &world },
+        )
+        .unwrap();
         assert_eq!(a[0], 1.0);
     }
 

@@ -64,7 +64,13 @@ impl Default for RenderOptions {
     /// Light from above, a little towards +x (the agentview camera's side) and -y, so the three
     /// face directions a camera sees of a box get three clearly different intensities.
     fn default() -> Self {
-        RenderOptions { background: [196, 206, 218], light_dir: [0.45, -0.3, 1.0], ambient: 0.4, diffuse: 0.6, shadows: false }
+        RenderOptions {
+            background: [196, 206, 218],
+            light_dir: [0.45, -0.3, 1.0],
+            ambient: 0.4,
+            diffuse: 0.6,
+            shadows: false,
+        }
     }
 }
 
@@ -298,7 +304,9 @@ impl Renderer {
             let axes = [0, 1, 2].map(|k| view.dir_to_camera(column(&caster.rot, k)));
             match caster.primitive {
                 Primitive::Box { half } => self.draw_box(&view, idx, centre, axes, half),
-                Primitive::Cylinder { radius, half_height } => self.draw_cylinder(&view, idx, centre, axes, radius, half_height),
+                Primitive::Cylinder { radius, half_height } => {
+                    self.draw_cylinder(&view, idx, centre, axes, radius, half_height)
+                }
             }
         }
         let mut image = Image::new(camera.height, camera.width);
@@ -362,10 +370,19 @@ impl Renderer {
         self.scratch.corners = corners;
     }
 
-    fn draw_cylinder(&mut self, view: &View, caster: usize, centre: Vec3, axes: [Vec3; 3], radius: f64, half_height: f64) {
+    fn draw_cylinder(
+        &mut self,
+        view: &View,
+        caster: usize,
+        centre: Vec3,
+        axes: [Vec3; 3],
+        radius: f64,
+        half_height: f64,
+    ) {
         let n = CYLINDER_SEGMENTS;
         // Radius of the n-gon with the circle's area, so silhouettes are unbiased.
-        let polygon_radius = radius * (std::f64::consts::TAU / (n as f64 * (std::f64::consts::TAU / n as f64).sin())).sqrt();
+        let polygon_radius =
+            radius * (std::f64::consts::TAU / (n as f64 * (std::f64::consts::TAU / n as f64).sin())).sqrt();
         let bottom_centre = sub(centre, scale(axes[2], half_height));
         let top_centre = add(centre, scale(axes[2], half_height));
         let mut corners = std::mem::take(&mut self.scratch.corners);
@@ -533,7 +550,9 @@ impl ShadowGrid {
     const MAX_CELLS_PER_SIDE: usize = 64;
 
     fn build(&mut self, casters: &[Caster], light: Vec3) {
-        let e1 = normalise(cross(light, [0.0, 0.0, 1.0])).or_else(|| normalise(cross(light, [1.0, 0.0, 0.0]))).unwrap_or([1.0, 0.0, 0.0]);
+        let e1 = normalise(cross(light, [0.0, 0.0, 1.0]))
+            .or_else(|| normalise(cross(light, [1.0, 0.0, 0.0])))
+            .unwrap_or([1.0, 0.0, 0.0]);
         self.axes = [e1, cross(light, e1)];
         let axes = self.axes;
         self.circles.clear();
@@ -593,8 +612,14 @@ impl ShadowGrid {
     fn for_cells_of(&self, k: usize, mut f: impl FnMut(usize)) {
         let [a, b, r] = self.circles[k];
         let clamp = |v: f64, n: usize| (v.floor().max(0.0) as usize).min(n - 1);
-        let (i0, i1) = (clamp((a - r - self.origin[0]) / self.cell, self.dims[0]), clamp((a + r - self.origin[0]) / self.cell, self.dims[0]));
-        let (j0, j1) = (clamp((b - r - self.origin[1]) / self.cell, self.dims[1]), clamp((b + r - self.origin[1]) / self.cell, self.dims[1]));
+        let (i0, i1) = (
+            clamp((a - r - self.origin[0]) / self.cell, self.dims[0]),
+            clamp((a + r - self.origin[0]) / self.cell, self.dims[0]),
+        );
+        let (j0, j1) = (
+            clamp((b - r - self.origin[1]) / self.cell, self.dims[1]),
+            clamp((b + r - self.origin[1]) / self.cell, self.dims[1]),
+        );
         for j in j0..=j1 {
             for i in i0..=i1 {
                 f(j * self.dims[0] + i);
@@ -721,7 +746,8 @@ struct Bounds {
 /// The left/right edges of a convex screen polygon, or `None` if it has no area.
 fn polygon_edges(screen: &[[f64; 2]], edges: &mut Vec<Edge>) -> Option<Bounds> {
     let mut area2 = 0.0;
-    let mut b = Bounds { u_min: f64::INFINITY, u_max: f64::NEG_INFINITY, v_min: f64::INFINITY, v_max: f64::NEG_INFINITY };
+    let mut b =
+        Bounds { u_min: f64::INFINITY, u_max: f64::NEG_INFINITY, v_min: f64::INFINITY, v_max: f64::NEG_INFINITY };
     for (k, p) in screen.iter().enumerate() {
         let q = screen[(k + 1) % screen.len()];
         area2 += p[0] * q[1] - q[0] * p[1];
@@ -742,7 +768,12 @@ fn polygon_edges(screen: &[[f64; 2]], edges: &mut Vec<Edge>) -> Option<Bounds> {
         let down = b[1] > a[1];
         let (top, bottom) = if down { (a, b) } else { (b, a) };
         // With v pointing down, a positive shoelace sum means downward edges bound on the right.
-        edges.push(Edge { u0: top[0], v0: top[1], slope: (bottom[0] - top[0]) / (bottom[1] - top[1]), left: down != (area2 > 0.0) });
+        edges.push(Edge {
+            u0: top[0],
+            v0: top[1],
+            slope: (bottom[0] - top[0]) / (bottom[1] - top[1]),
+            left: down != (area2 > 0.0),
+        });
     }
     Some(b)
 }
@@ -815,7 +846,12 @@ fn ray_hits(c: &Caster, origin: Vec3, dir: Vec3) -> bool {
 pub fn write_png(image: &Image, path: &Path) -> Result<(), RenderError> {
     let io = |message: String| RenderError::Io { path: path.to_owned(), message };
     if image.width == 0 || image.height == 0 || image.rgb.len() != image.width * image.height * 3 {
-        return Err(io(format!("cannot encode a {}x{} image with {} bytes", image.width, image.height, image.rgb.len())));
+        return Err(io(format!(
+            "cannot encode a {}x{} image with {} bytes",
+            image.width,
+            image.height,
+            image.rgb.len()
+        )));
     }
     let mut bytes = Vec::new();
     let mut encoder = png::Encoder::new(&mut bytes, image.width as u32, image.height as u32);
@@ -906,7 +942,12 @@ impl BenchResult {
 
 /// Renders every camera `rounds` times on this thread and times it (`speci render --bench`,
 /// the timing print of `tests/sim_render.rs`).
-pub fn bench(renderer: &mut Renderer, prims: &[VisualPrim], cameras: &[CameraSpec], rounds: usize) -> Result<BenchResult, RenderError> {
+pub fn bench(
+    renderer: &mut Renderer,
+    prims: &[VisualPrim],
+    cameras: &[CameraSpec],
+    rounds: usize,
+) -> Result<BenchResult, RenderError> {
     let cpu0 = thread_cpu_seconds();
     let wall = std::time::Instant::now();
     for _ in 0..rounds {
@@ -960,7 +1001,8 @@ mod tests {
                             Shade::CylinderSide { point, axis } => cylinder_normal(p, point, axis),
                         };
                         let origin = add(p, scale(normal, SHADOW_BIAS));
-                        let all = r.casters.iter().enumerate().any(|(k, c)| k != s.caster && ray_hits(c, origin, r.light));
+                        let all =
+                            r.casters.iter().enumerate().any(|(k, c)| k != s.caster && ray_hits(c, origin, r.light));
                         assert_eq!(r.in_shadow(p, normal, s.caster), all, "{suite} {index}: pixel ({i}, {j})");
                         shadowed += all as usize;
                     }

@@ -44,9 +44,11 @@
 //! the fingers slide along y (Franka's `panda_hand_tcp`, 0.1034 m past the flange).
 
 use super::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
-use super::physics::{axis_angle_mat, from_rapier, inverse, mat_vec, to_rapier, SimWorld, GRIPPER_GROUP, SUBSTEPS_PER_CONTROL};
-use super::predicates::{Pose, Vec3};
 use super::math::{mat_mul, rotation_log};
+use super::physics::{
+    axis_angle_mat, from_rapier, inverse, mat_vec, to_rapier, SimWorld, GRIPPER_GROUP, SUBSTEPS_PER_CONTROL,
+};
+use super::predicates::{Pose, Vec3};
 use super::scene::{compose, Primitive};
 use rapier3d::math::Vector;
 use rapier3d::prelude::*;
@@ -106,7 +108,11 @@ pub struct GripperConfig {
 impl Default for GripperConfig {
     fn default() -> Self {
         GripperConfig {
-            finger_force: 20.0, finger_stiffness: 2000.0, finger_damping: 60.0, finger_mass: 0.2, finger_friction: 1.0,
+            finger_force: 20.0,
+            finger_stiffness: 2000.0,
+            finger_damping: 60.0,
+            finger_mass: 0.2,
+            finger_friction: 1.0,
             attach_on_grasp: false,
             palm: PalmModel::Servoed,
             palm_mass: 0.5,
@@ -149,20 +155,44 @@ impl Gripper {
         // The servoed gripper is gravity-compensated (MuJoCo's `gravcomp`): the servo then
         // only carries what the fingers hold.
         let gravity = if servoed { 0.0 } else { 1.0 };
-        let palm_body = if servoed { RigidBodyBuilder::dynamic().gravity_scale(0.0).can_sleep(false) } else { RigidBodyBuilder::kinematic_position_based() };
+        let palm_body = if servoed {
+            RigidBodyBuilder::dynamic().gravity_scale(0.0).can_sleep(false)
+        } else {
+            RigidBodyBuilder::kinematic_position_based()
+        };
         let palm = world.physics.insert_body(palm_body.pose(to_rapier(&pose)));
         let palm_density = if servoed { config.palm_mass / (8.0 * PALM_HALF.iter().product::<f64>()) } else { 0.0 };
-        world.add_part(GRIPPER_BODY, palm, Pose::at(PALM_CENTRE), Primitive::Box { half: PALM_HALF }, GRIPPER_COLOUR, palm_density, config.finger_friction, GRIPPER_GROUP);
+        world.add_part(
+            GRIPPER_BODY,
+            palm,
+            Pose::at(PALM_CENTRE),
+            Primitive::Box { half: PALM_HALF },
+            GRIPPER_COLOUR,
+            palm_density,
+            config.finger_friction,
+            GRIPPER_GROUP,
+        );
         let volume = 8.0 * FINGER_HALF.iter().product::<f64>();
         let mut fingers = Vec::new();
         let mut colliders = Vec::new();
         let mut joints = Vec::new();
         for side in [1.0, -1.0] {
             let at = compose(&pose, &Pose::at([0.0, side * FINGER_STROKE, 0.0]));
-            let finger = world.physics.insert_body(RigidBodyBuilder::dynamic().pose(to_rapier(&at)).gravity_scale(gravity).can_sleep(false));
+            let finger = world
+                .physics
+                .insert_body(RigidBodyBuilder::dynamic().pose(to_rapier(&at)).gravity_scale(gravity).can_sleep(false));
             let pad = Pose::at([0.0, side * FINGER_HALF[1], FINGER_CENTRE_Z]);
             let density = config.finger_mass / volume;
-            let collider = world.add_part(GRIPPER_BODY, finger, pad, Primitive::Box { half: FINGER_HALF }, GRIPPER_COLOUR, density, config.finger_friction, GRIPPER_GROUP);
+            let collider = world.add_part(
+                GRIPPER_BODY,
+                finger,
+                pad,
+                Primitive::Box { half: FINGER_HALF },
+                GRIPPER_COLOUR,
+                density,
+                config.finger_friction,
+                GRIPPER_GROUP,
+            );
             let axis = Vector::new(0.0, side as f32, 0.0);
             let joint = PrismaticJointBuilder::new(axis)
                 .limits([0.0, FINGER_STROKE as f32])
@@ -254,7 +284,10 @@ impl Gripper {
         let (v, w) = ([v.x as f64, v.y as f64, v.z as f64], [w.x as f64, w.y as f64, w.z as f64]);
         let rot_error = rotation_log(&mat_mul(&reference.rot, &transpose(&pose.rot)));
         let (mass, inertia) = self.mass_and_inertia();
-        let force = cap([0, 1, 2].map(|i| mass * (kp * (reference.pos[i] - pose.pos[i]) + kd * (v_ref[i] - v[i]))), c.palm_force);
+        let force = cap(
+            [0, 1, 2].map(|i| mass * (kp * (reference.pos[i] - pose.pos[i]) + kd * (v_ref[i] - v[i]))),
+            c.palm_force,
+        );
         let torque = cap([0, 1, 2].map(|i| inertia * (kp * rot_error[i] + kd * (w_ref[i] - w[i]))), c.palm_torque);
         body.reset_forces(true);
         body.reset_torques(true);
@@ -305,7 +338,11 @@ impl Gripper {
         for i in 0..3 {
             pose.pos[i] = self.from.pos[i] + t * (self.goal.pos[i] - self.from.pos[i]);
         }
-        pose.rot = if k == n { self.goal.rot } else { mat_mul(&rotation_exp(self.step_rotation.map(|w| w * t)), &self.from.rot) };
+        pose.rot = if k == n {
+            self.goal.rot
+        } else {
+            mat_mul(&rotation_exp(self.step_rotation.map(|w| w * t)), &self.from.rot)
+        };
         self.pose = pose;
         match self.config.palm {
             PalmModel::Kinematic => world.physics.bodies[self.palm].set_next_kinematic_position(to_rapier(&pose)),
@@ -315,7 +352,12 @@ impl Gripper {
         let opening = self.target_opening() as f32;
         for j in self.finger_joints {
             if let Some(joint) = world.physics.impulse_joints.get_mut(j, true) {
-                joint.data.set_motor_position(JointAxis::LinX, opening, self.config.finger_stiffness as f32, self.config.finger_damping as f32);
+                joint.data.set_motor_position(
+                    JointAxis::LinX,
+                    opening,
+                    self.config.finger_stiffness as f32,
+                    self.config.finger_damping as f32,
+                );
             }
         }
     }
@@ -361,7 +403,11 @@ impl Gripper {
         let touched = |finger: ColliderHandle| -> Vec<String> {
             let mut out = Vec::new();
             for pair in world.physics.narrow_phase.contact_pairs_with(finger) {
-                if !pair.manifolds().iter().any(|m| m.points.iter().any(|p| p.dist <= world.config.contact_distance as f32)) {
+                if !pair
+                    .manifolds()
+                    .iter()
+                    .any(|m| m.points.iter().any(|p| p.dist <= world.config.contact_distance as f32))
+                {
                     continue;
                 }
                 let other = if pair.collider1 == finger { pair.collider2 } else { pair.collider1 };
@@ -433,8 +479,6 @@ fn transpose(m: &super::predicates::Mat3) -> super::predicates::Mat3 {
 fn rotation_angle(r: &super::predicates::Mat3) -> f64 {
     ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
 }
-
-
 
 /// The rotation of a rotation vector (axis times angle).
 pub fn rotation_exp(omega: Vec3) -> super::predicates::Mat3 {

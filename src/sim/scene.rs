@@ -22,10 +22,12 @@
 //! retried up to [`MAX_ATTEMPTS`] times, and yaw comes from the region, not the object class.
 
 use super::bddl::{Atom, PredicateKind};
-use super::predicates::{boxes_within, Articulation, ArticulationModel, BodyState, Mat3, Pose, SiteState, Vec3, WorldState};
 use super::math::mat_mul;
-use crate::util::rng::{hash_name, SplitMix64};
+use super::predicates::{
+    boxes_within, Articulation, ArticulationModel, BodyState, Mat3, Pose, SiteState, Vec3, WorldState,
+};
 use super::suites::{ProblemClass, Task};
+use crate::util::rng::{hash_name, SplitMix64};
 use std::collections::BTreeMap;
 
 /// Draws per placement before a layout is given up.
@@ -151,7 +153,11 @@ fn axis_angle(axis: Vec3, angle: f64) -> Mat3 {
     let (s, c) = angle.sin_cos();
     let [x, y, z] = axis;
     let t = 1.0 - c;
-    [[t * x * x + c, t * x * y - s * z, t * x * z + s * y], [t * x * y + s * z, t * y * y + c, t * y * z - s * x], [t * x * z - s * y, t * y * z + s * x, t * z * z + c]]
+    [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ]
 }
 
 #[inline]
@@ -232,8 +238,18 @@ fn bowl(radius: f64, height: f64, colour: Rgb) -> Vec<Part> {
     let (foot_r, foot_h) = (0.4 * radius, 0.4 * height);
     let apothem = radius * (std::f64::consts::PI / 8.0).cos();
     let mut parts = vec![
-        part("foot", Primitive::Cylinder { radius: foot_r, half_height: foot_h / 2.0 }, [0.0, 0.0, foot_h / 2.0], colour),
-        part("floor", Primitive::Cylinder { radius: apothem - wall, half_height: wall / 2.0 }, [0.0, 0.0, foot_h + wall / 2.0], colour),
+        part(
+            "foot",
+            Primitive::Cylinder { radius: foot_r, half_height: foot_h / 2.0 },
+            [0.0, 0.0, foot_h / 2.0],
+            colour,
+        ),
+        part(
+            "floor",
+            Primitive::Cylinder { radius: apothem - wall, half_height: wall / 2.0 },
+            [0.0, 0.0, foot_h + wall / 2.0],
+            colour,
+        ),
     ];
     const STAVES: [&str; 8] = ["stave_0", "stave_1", "stave_2", "stave_3", "stave_4", "stave_5", "stave_6", "stave_7"];
     parts.extend(octagon_wall(STAVES, radius, wall, foot_h, height, colour));
@@ -252,7 +268,8 @@ fn octagon_wall(names: [&'static str; 8], radius: f64, wall: f64, z0: f64, top: 
         .enumerate()
         .map(|(k, name)| {
             let a = k as f64 * std::f64::consts::FRAC_PI_4;
-            let mut stave = boxed(name, [r * a.cos(), r * a.sin(), z0 + wall_half], [wall / 2.0, side_half, wall_half], colour);
+            let mut stave =
+                boxed(name, [r * a.cos(), r * a.sin(), z0 + wall_half], [wall / 2.0, side_half, wall_half], colour);
             stave.yaw = a;
             stave
         })
@@ -266,11 +283,21 @@ fn octagon_wall(names: [&'static str; 8], radius: f64, wall: f64, z0: f64, top: 
 fn mug(radius: f64, height: f64, colour: Rgb) -> Vec<Part> {
     let wall = 0.006;
     let apothem = radius * (std::f64::consts::PI / 8.0).cos();
-    let mut parts = vec![part("floor", Primitive::Cylinder { radius: apothem, half_height: wall / 2.0 }, [0.0, 0.0, wall / 2.0], colour)];
+    let mut parts = vec![part(
+        "floor",
+        Primitive::Cylinder { radius: apothem, half_height: wall / 2.0 },
+        [0.0, 0.0, wall / 2.0],
+        colour,
+    )];
     parts.extend(octagon_wall(MUG_WALLS, radius, wall, wall, height, colour));
     // From the wall's flat outer face out to 2.4 cm past the radius.
     let (inner, outer) = (apothem, radius + 0.024);
-    parts.push(boxed("handle", [(inner + outer) / 2.0, 0.0, height / 2.0], [(outer - inner) / 2.0, 0.006, height * 0.3], colour));
+    parts.push(boxed(
+        "handle",
+        [(inner + outer) / 2.0, 0.0, height / 2.0],
+        [(outer - inner) / 2.0, 0.006, height * 0.3],
+        colour,
+    ));
     parts
 }
 
@@ -338,7 +365,12 @@ pub fn model_for(category: &str) -> Option<Model> {
         }
         "basket" => (
             simple(open_box([0.0, 0.0], 0.0, [0.17, 0.157, 0.141], 0.008, colour)),
-            vec![SiteSpec { name: "contain_region", link: 0, centre: [0.0, 0.0, 0.0718], half_size: [0.0611, 0.0611, 0.0695] }],
+            vec![SiteSpec {
+                name: "contain_region",
+                link: 0,
+                centre: [0.0, 0.0, 0.0718],
+                half_size: [0.0611, 0.0611, 0.0695],
+            }],
             None,
         ),
         // Turbosquid models.
@@ -353,13 +385,29 @@ pub fn model_for(category: &str) -> Option<Model> {
         "white_yellow_mug" => (simple(mug(0.053, 0.103, colour)), vec![], None),
         "wine_bottle" => {
             let mut parts = solid_cylinder(0.022, 0.115, colour);
-            parts.push(part("neck", Primitive::Cylinder { radius: 0.009, half_height: 0.021 }, [0.0, 0.0, 0.136], colour));
+            parts.push(part(
+                "neck",
+                Primitive::Cylinder { radius: 0.009, half_height: 0.021 },
+                [0.0, 0.0, 0.136],
+                colour,
+            ));
             (simple(parts), vec![], None)
         }
         "desk_caddy" => (simple(desk_caddy(colour)), desk_caddy_sites(), None),
-        "wine_rack" => (simple(wine_rack(colour)), vec![SiteSpec { name: "top_region", link: 0, centre: [0.0, -0.08, 0.2174], half_size: [0.1009, 0.0124, 0.0184] }], None),
+        "wine_rack" => (
+            simple(wine_rack(colour)),
+            vec![SiteSpec {
+                name: "top_region",
+                link: 0,
+                centre: [0.0, -0.08, 0.2174],
+                half_size: [0.1009, 0.0124, 0.0184],
+            }],
+            None,
+        ),
         // Articulated fixtures.
-        "wooden_cabinet" | "white_cabinet" => (Some(cabinet_links(colour)), cabinet_sites(), Some(ArticulationModel::CabinetDrawers)),
+        "wooden_cabinet" | "white_cabinet" => {
+            (Some(cabinet_links(colour)), cabinet_sites(), Some(ArticulationModel::CabinetDrawers))
+        }
         "microwave" => (Some(microwave_links(colour)), microwave_sites(), Some(ArticulationModel::MicrowaveDoor)),
         "flat_stove" => (Some(stove_links(colour)), stove_sites(), Some(ArticulationModel::StoveKnob)),
         _ => return None,
@@ -420,12 +468,22 @@ fn cabinet_links(colour: Rgb) -> Vec<Link> {
         boxed("back", [0.0035, 0.109, 0.114], [0.1215, 0.003, 0.104], colour),
     ];
     let mut links = vec![Link { name: "base", joint: None, parts: carcass }];
-    for (name, joint, zc) in [("drawer_top", "top_level", 0.1856), ("drawer_middle", "middle_level", 0.1169), ("drawer_bottom", "bottom_level", 0.047)] {
+    for (name, joint, zc) in [
+        ("drawer_top", "top_level", 0.1856),
+        ("drawer_middle", "middle_level", 0.1169),
+        ("drawer_bottom", "bottom_level", 0.047),
+    ] {
         // Floor top 2.8 cm below the region centre, so an object resting on it is In the region.
         let floor_top = zc - 0.028;
         let mut parts = open_box([0.0033, 0.0113], floor_top - 0.004, [0.214, 0.175, 0.06], 0.004, colour);
         parts.push(boxed("handle", [0.0033, -0.085, zc], [0.04, 0.008, 0.006], handle));
-        let joint = JointSpec { name: joint, kind: JointKind::Slide, axis: [0.0, 1.0, 0.0], anchor: [0.0; 3], range: [-0.16, 0.01] };
+        let joint = JointSpec {
+            name: joint,
+            kind: JointKind::Slide,
+            axis: [0.0, 1.0, 0.0],
+            anchor: [0.0; 3],
+            range: [-0.16, 0.01],
+        };
         links.push(Link { name, joint: Some(joint), parts });
     }
     links
@@ -455,7 +513,13 @@ fn microwave_links(colour: Rgb) -> Vec<Link> {
         boxed("door", [0.0, -0.106, 0.094], [0.1725, 0.006, 0.094], [40, 40, 45]),
         boxed("door_handle", [0.15, -0.121, 0.094], [0.008, 0.009, 0.05], [200, 200, 205]),
     ];
-    let hinge = JointSpec { name: "microjoint", kind: JointKind::Hinge, axis: [0.0, 0.0, 1.0], anchor: [-0.1725, -0.088, 0.096], range: [-2.094, 0.0] };
+    let hinge = JointSpec {
+        name: "microjoint",
+        kind: JointKind::Hinge,
+        axis: [0.0, 0.0, 1.0],
+        anchor: [-0.1725, -0.088, 0.096],
+        range: [-2.094, 0.0],
+    };
     vec![Link { name: "base", joint: None, parts: carcass }, Link { name: "door", joint: Some(hinge), parts: door }]
 }
 
@@ -478,7 +542,13 @@ fn stove_links(colour: Rgb) -> Vec<Link> {
         part("knob", Primitive::Cylinder { radius: 0.034, half_height: 0.012 }, [0.0, 0.0, 0.02], [25, 25, 25]),
         boxed("knob_grip", [0.0, 0.0, 0.038], [0.006, 0.03, 0.008], [25, 25, 25]),
     ];
-    let joint = JointSpec { name: "button", kind: JointKind::Hinge, axis: [0.0, 0.0, 1.0], anchor: [0.0; 3], range: [-0.005, 2.1] };
+    let joint = JointSpec {
+        name: "button",
+        kind: JointKind::Hinge,
+        axis: [0.0, 0.0, 1.0],
+        anchor: [0.0; 3],
+        range: [-0.005, 2.1],
+    };
     vec![Link { name: "base", joint: None, parts: base }, Link { name: "knob", joint: Some(joint), parts: knob }]
 }
 
@@ -640,7 +710,11 @@ impl Scene {
             self.place_on_object(atom, &mut layout)?;
         }
         if let Some(name) = self.models.keys().find(|n| !layout.bodies.contains_key(*n)) {
-            return Err(SceneError::Placement { task: self.task.name.clone(), atom: name.clone(), message: "no (:init ...) placement for it".into() });
+            return Err(SceneError::Placement {
+                task: self.task.name.clone(),
+                atom: name.clone(),
+                message: "no (:init ...) placement for it".into(),
+            });
         }
         Ok(layout)
     }
@@ -694,7 +768,9 @@ impl Scene {
             let yaw = rng.uniform(yaw_range[0], yaw_range[1]);
             let pose = Pose::with_yaw([x, y, self.workspace.offset[2]], yaw);
             if self.fits(what, &pose, layout) {
-                layout.bodies.insert(what.clone(), PlacedBody { name: what.clone(), pose, support: self.workspace.name.into() });
+                layout
+                    .bodies
+                    .insert(what.clone(), PlacedBody { name: what.clone(), pose, support: self.workspace.name.into() });
                 return Ok(());
             }
         }
@@ -707,9 +783,17 @@ impl Scene {
     fn place_in_site(&self, atom: &Atom, layout: &mut Layout, rng: &mut SplitMix64) -> Result<(), SceneError> {
         let (what, region_name) = (&atom.args[0], &atom.args[1]);
         let region = self.task.region(region_name).ok_or_else(|| self.fail(atom, "unknown region"))?;
-        let parent = layout.bodies.get(&region.target).ok_or_else(|| self.fail(atom, format!("`{}` is not placed yet", region.target)))?.clone();
+        let parent = layout
+            .bodies
+            .get(&region.target)
+            .ok_or_else(|| self.fail(atom, format!("`{}` is not placed yet", region.target)))?
+            .clone();
         let parent_model = &self.models[&region.target];
-        let site = parent_model.sites.iter().find(|s| s.name == region.name).ok_or_else(|| self.fail(atom, format!("`{}` has no site `{}`", region.target, region.name)))?;
+        let site = parent_model
+            .sites
+            .iter()
+            .find(|s| s.name == region.name)
+            .ok_or_else(|| self.fail(atom, format!("`{}` has no site `{}`", region.target, region.name)))?;
         let parent_joints = self.joints_of(&region.target, layout);
         let link_pose = compose(&parent.pose, &parent_model.link_poses(&parent_joints)[site.link]);
         let top_limit = site.centre[2] + site.half_size[2] + 0.03;
@@ -723,13 +807,19 @@ impl Scene {
         let reach = [0, 1].map(|i| (site.half_size[i] / 2.0).min((site.half_size[i] - (hi[i] - lo[i]) / 2.0).max(0.0)));
         let yaw = yaw_of(&link_pose);
         for _ in 0..MAX_ATTEMPTS {
-            let local = [site.centre[0] + rng.uniform(-reach[0], reach[0]), site.centre[1] + rng.uniform(-reach[1], reach[1]), 0.0];
+            let local = [
+                site.centre[0] + rng.uniform(-reach[0], reach[0]),
+                site.centre[1] + rng.uniform(-reach[1], reach[1]),
+                0.0,
+            ];
             let xy = compose(&link_pose, &Pose::at(local)).pos;
             let Some(pose) = self.rest_on(what, [xy[0], xy[1]], yaw, &supports) else {
                 return Err(self.fail(atom, "no surface under the region"));
             };
             if self.fits(what, &pose, layout) {
-                layout.bodies.insert(what.clone(), PlacedBody { name: what.clone(), pose, support: region.target.clone() });
+                layout
+                    .bodies
+                    .insert(what.clone(), PlacedBody { name: what.clone(), pose, support: region.target.clone() });
                 return Ok(());
             }
         }
@@ -739,7 +829,8 @@ impl Scene {
     /// On another object: centred on it (LIBERO's `ObjectBasedSampler`), dropped onto its parts.
     fn place_on_object(&self, atom: &Atom, layout: &mut Layout) -> Result<(), SceneError> {
         let (what, base) = (&atom.args[0], &atom.args[1]);
-        let below = layout.bodies.get(base).ok_or_else(|| self.fail(atom, format!("`{base}` is not placed yet")))?.clone();
+        let below =
+            layout.bodies.get(base).ok_or_else(|| self.fail(atom, format!("`{base}` is not placed yet")))?.clone();
         let supports = self.part_boxes_at(base, &below.pose, &self.joints_of(base, layout));
         let pose = self
             .rest_on(what, [below.pose.pos[0], below.pose.pos[1]], yaw_of(&below.pose), &supports)
@@ -790,7 +881,9 @@ impl Scene {
             .zip(&links)
             .flat_map(|(link, lp)| {
                 let world = compose(pose, lp);
-                link.parts.iter().map(move |p| BodyState::centred(compose(&world, &p.pose()), p.primitive.half_extents()))
+                link.parts
+                    .iter()
+                    .map(move |p| BodyState::centred(compose(&world, &p.pose()), p.primitive.half_extents()))
             })
             .collect()
     }

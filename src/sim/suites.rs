@@ -288,13 +288,20 @@ pub struct Task {
 impl Task {
     /// Builds a task from a parsed problem, checking that every init and goal argument names
     /// something the file declares and that each predicate's arguments have fitting kinds.
-    pub fn from_problem(suite: SuiteId, index: usize, name: &str, problem: Problem, bddl_path: PathBuf) -> Result<Self, TaskError> {
+    pub fn from_problem(
+        suite: SuiteId,
+        index: usize,
+        name: &str,
+        problem: Problem,
+        bddl_path: PathBuf,
+    ) -> Result<Self, TaskError> {
         let file = bddl_path.display().to_string();
-        let problem_class = ProblemClass::from_problem_name(&problem.problem_name).ok_or_else(|| TaskError::UnknownProblem {
-            file: file.clone(),
-            name: problem.problem_name.clone(),
-            expected: ProblemClass::ALL.map(|c| c.problem_name()).join(", "),
-        })?;
+        let problem_class =
+            ProblemClass::from_problem_name(&problem.problem_name).ok_or_else(|| TaskError::UnknownProblem {
+                file: file.clone(),
+                name: problem.problem_name.clone(),
+                expected: ProblemClass::ALL.map(|c| c.problem_name()).join(", "),
+            })?;
         let task = Task {
             suite,
             index,
@@ -351,10 +358,17 @@ impl Task {
     }
 
     fn check_atom(&self, atom: &Atom, file: &str) -> Result<(), TaskError> {
-        let fail = |message: String| TaskError::Reference { file: file.to_owned(), pos: atom.pos, atom: atom.to_string(), message };
+        let fail = |message: String| TaskError::Reference {
+            file: file.to_owned(),
+            pos: atom.pos,
+            atom: atom.to_string(),
+            message,
+        };
         let mut kinds = Vec::with_capacity(atom.args.len());
         for arg in &atom.args {
-            let kind = self.entity_kind(arg).ok_or_else(|| fail(format!("`{arg}` is neither an object, a fixture nor a region of this file")))?;
+            let kind = self
+                .entity_kind(arg)
+                .ok_or_else(|| fail(format!("`{arg}` is neither an object, a fixture nor a region of this file")))?;
             kinds.push(kind);
         }
         use EntityKind::*;
@@ -377,7 +391,11 @@ impl Task {
                     file: file.to_owned(),
                     pos: atom.pos,
                     atom: atom.to_string(),
-                    message: format!("region `{}` belongs to `{}`, which the file does not declare", region.full_name(), region.target),
+                    message: format!(
+                        "region `{}` belongs to `{}`, which the file does not declare",
+                        region.full_name(),
+                        region.target
+                    ),
                 });
             }
         }

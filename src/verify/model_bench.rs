@@ -68,7 +68,19 @@ impl BenchConfig {
             "quick" => (16, 3, 10),
             _ => (4, 2, 5),
         };
-        BenchConfig { size: size.to_owned(), variant: "paper".into(), batch, reps, warmup: 1, infer_steps, threads: 2, seed: 0, cases: Case::ALL.to_vec(), device: "flex".into(), burn_ops_only: false }
+        BenchConfig {
+            size: size.to_owned(),
+            variant: "paper".into(),
+            batch,
+            reps,
+            warmup: 1,
+            infer_steps,
+            threads: 2,
+            seed: 0,
+            cases: Case::ALL.to_vec(),
+            device: "flex".into(),
+            burn_ops_only: false,
+        }
     }
 }
 
@@ -196,7 +208,12 @@ pub struct RustContender {
 
 impl RustContender {
     /// Build from a state dict (the exported initial weights) and the shared inputs.
-    pub fn new(cfg: &ResolvedConfig, state: &StateDict, inputs: &BenchInputs, device: &Device) -> Result<Self, BenchError> {
+    pub fn new(
+        cfg: &ResolvedConfig,
+        state: &StateDict,
+        inputs: &BenchInputs,
+        device: &Device,
+    ) -> Result<Self, BenchError> {
         let (train_dev, eval_dev) = (device.clone().autodiff(), device.clone());
         let (train_policy, table) = SpeciPolicy::load(state.clone(), cfg, 0, &train_dev)?;
         let (eval_policy, _) = SpeciPolicy::load(state.clone(), cfg, 0, &eval_dev)?;
@@ -246,12 +263,20 @@ impl RustContender {
 /// The optimizer's membership for a fresh task-0 policy (the trainer's rule, nothing frozen).
 fn membership(cfg: &ResolvedConfig, table: &ParamTable) -> Membership {
     let m = Membership::for_codebook(table, cfg.switches.optimize_prompts, 0);
-    if cfg.switches.ma_task_specific { m.with_task_factors(table, 0) } else { m }
+    if cfg.switches.ma_task_specific {
+        m.with_task_factors(table, 0)
+    } else {
+        m
+    }
 }
 
 impl Contender for RustContender {
     fn name(&self) -> &'static str {
-        if crate::model::device::is_flex(&self.device) { "Rust (burn Flex)" } else { "Rust (burn CUDA)" }
+        if crate::model::device::is_flex(&self.device) {
+            "Rust (burn Flex)"
+        } else {
+            "Rust (burn CUDA)"
+        }
     }
 
     fn run(&mut self, case: Case) -> Result<f64, BenchError> {
@@ -324,9 +349,14 @@ pub fn measure(
     mut torch: Option<&mut dyn Contender>,
     mut progress: impl FnMut(&str),
 ) -> Result<Vec<CaseTimes>, BenchError> {
-    let mut out: Vec<CaseTimes> = Case::ALL.iter().filter(|c| config.cases.contains(c)).map(|&case| CaseTimes { case, rust: vec![], torch: vec![] }).collect();
+    let mut out: Vec<CaseTimes> = Case::ALL
+        .iter()
+        .filter(|c| config.cases.contains(c))
+        .map(|&case| CaseTimes { case, rust: vec![], torch: vec![] })
+        .collect();
     for times in &mut out {
-        let runs = if times.case == Case::Inference { config.warmup.max(1) * config.infer_steps } else { config.warmup };
+        let runs =
+            if times.case == Case::Inference { config.warmup.max(1) * config.infer_steps } else { config.warmup };
         for _ in 0..runs {
             progress(&format!("warm-up {}", times.case.label()));
             rust.run(times.case)?;
@@ -366,10 +396,22 @@ fn ms(x: Option<f64>) -> String {
 pub fn render_report(results: &[BenchResult], command: &str, notes: &[String]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Speed: Rust SPECI against the PyTorch reference\n");
-    let _ = writeln!(s, "Made by `{command}` (src/verify/model_bench.rs). Same process, same config, seed, weights and inputs on both");
-    let _ = writeln!(s, "sides; untimed warm-up, then interleaved repetitions (Rust and PyTorch alternate which goes first);");
-    let _ = writeln!(s, "medians; **ratio = PyTorch median / Rust median** (> 1: Rust is faster). Forward: training-mode forward");
-    let _ = writeln!(s, "and loss without gradient recording; train step: forward, backward, clipping, AdamW; inference: one");
+    let _ = writeln!(
+        s,
+        "Made by `{command}` (src/verify/model_bench.rs). Same process, same config, seed, weights and inputs on both"
+    );
+    let _ = writeln!(
+        s,
+        "sides; untimed warm-up, then interleaved repetitions (Rust and PyTorch alternate which goes first);"
+    );
+    let _ = writeln!(
+        s,
+        "medians; **ratio = PyTorch median / Rust median** (> 1: Rust is faster). Forward: training-mode forward"
+    );
+    let _ = writeln!(
+        s,
+        "and loss without gradient recording; train step: forward, backward, clipping, AdamW; inference: one"
+    );
     let _ = writeln!(s, "batch-1 eval step through the full latent queue, each step one sample.\n");
     for note in notes {
         let _ = writeln!(s, "{note}\n");
@@ -406,7 +448,9 @@ fn targets_table(results: &[BenchResult]) -> String {
     if rows.is_empty() {
         return String::new();
     }
-    let mut s = String::from("## Targets (issue 5)\n\n| size | case | target | this run | verdict |\n|---|---|---:|---:|---|\n");
+    let mut s = String::from(
+        "## Targets (issue 5)\n\n| size | case | target | this run | verdict |\n|---|---|---:|---:|---|\n",
+    );
     for row in rows {
         s.push_str(&row);
         s.push('\n');
@@ -425,23 +469,44 @@ impl BenchResult {
         let _ = writeln!(s, "| setting | value |\n|---|---|");
         let _ = writeln!(s, "| model | SPECI, `{}` variant, {} parameters |", c.variant, self.parameters);
         let _ = writeln!(s, "| batch (forward, train step) | B = {} x T = {} steps |", c.batch, self.steps);
-        let _ = writeln!(s, "| repetitions | {} warm-up, {} timed (inference: {} steps each) |", c.warmup, c.reps, c.infer_steps);
+        let _ = writeln!(
+            s,
+            "| repetitions | {} warm-up, {} timed (inference: {} steps each) |",
+            c.warmup, c.reps, c.infer_steps
+        );
         let kernels = if c.burn_ops_only { " with burn's own ops only (`--kernels burn`)" } else { "" };
         let _ = writeln!(s, "| Rust device | `{}`{kernels} |", c.device);
         let _ = writeln!(s, "| threads | {} on each side (burn Flex: the rayon pool the run is on; PyTorch: `torch.set_num_threads`), {} cores |", c.threads, self.cores);
         let load = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "unknown".into());
-        let _ = writeln!(s, "| load average (1 min) | {} before, {} after |", load(self.load_before), load(self.load_after));
+        let _ = writeln!(
+            s,
+            "| load average (1 min) | {} before, {} after |",
+            load(self.load_before),
+            load(self.load_after)
+        );
         let _ = writeln!(s, "| PyTorch | {} |", self.torch_version.clone().unwrap_or_else(|| "not run".into()));
         let _ = writeln!(s, "| wall time | {:.0} s |\n", self.wall_s);
         if let Some(why) = &self.torch_missing {
             let _ = writeln!(s, "No PyTorch column: {why}.\n");
         }
-        let _ = writeln!(s, "| case | Rust median (ms) | PyTorch median (ms) | ratio | Rust samples (ms) | PyTorch samples (ms) |");
+        let _ = writeln!(
+            s,
+            "| case | Rust median (ms) | PyTorch median (ms) | ratio | Rust samples (ms) | PyTorch samples (ms) |"
+        );
         let _ = writeln!(s, "|---|---:|---:|---:|---|---|");
         let list = |xs: &[f64]| xs.iter().map(|x| format!("{:.0}", x * 1e3)).collect::<Vec<_>>().join(", ");
         for t in &self.cases {
             let ratio = t.ratio().map(|r| format!("**{r:.2}x**")).unwrap_or_else(|| "-".into());
-            let _ = writeln!(s, "| {} | {} | {} | {} | {} | {} |", t.case.label(), ms(median(&t.rust)), ms(median(&t.torch)), ratio, list(&t.rust), list(&t.torch));
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} |",
+                t.case.label(),
+                ms(median(&t.rust)),
+                ms(median(&t.torch)),
+                ratio,
+                list(&t.rust),
+                list(&t.torch)
+            );
         }
         let _ = writeln!(s);
         out
@@ -453,7 +518,12 @@ impl BenchResult {
 pub fn run(
     config: &BenchConfig,
     cfg: &ResolvedConfig,
-    torch: impl FnOnce(&BenchConfig, &ResolvedConfig, &StateDict, &BenchInputs) -> Result<(Box<dyn Contender>, String), String>,
+    torch: impl FnOnce(
+        &BenchConfig,
+        &ResolvedConfig,
+        &StateDict,
+        &BenchInputs,
+    ) -> Result<(Box<dyn Contender>, String), String>,
     progress: impl FnMut(&str),
 ) -> Result<BenchResult, BenchError> {
     if config.reps == 0 || config.batch == 0 || config.infer_steps == 0 {
@@ -514,19 +584,39 @@ mod tests {
     fn the_targets_table_gives_a_verdict_per_targeted_case() {
         let result = |size: &str, train: f64, inference: f64, torch: bool| BenchResult {
             config: BenchConfig::for_size(size),
-            cases: [(Case::Forward, 1.0), (Case::TrainStep, train), (Case::Inference, inference)].into_iter()
-                .map(|(case, ratio)| CaseTimes { case, rust: vec![1.0], torch: if torch { vec![ratio] } else { vec![] } }).collect(),
-            parameters: 1, steps: 1, cores: 2, load_before: None, load_after: None, torch_version: None, torch_missing: None, wall_s: 0.0,
+            cases: [(Case::Forward, 1.0), (Case::TrainStep, train), (Case::Inference, inference)]
+                .into_iter()
+                .map(|(case, ratio)| CaseTimes {
+                    case,
+                    rust: vec![1.0],
+                    torch: if torch { vec![ratio] } else { vec![] },
+                })
+                .collect(),
+            parameters: 1,
+            steps: 1,
+            cores: 2,
+            load_before: None,
+            load_after: None,
+            torch_version: None,
+            torch_missing: None,
+            wall_s: 0.0,
         };
-        let table = targets_table(&[result("tiny", 1.2, 7.0, true), result("quick", 1.05, 2.3, true), result("paper", 0.9, 1.5, false)]);
-        let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| `")).collect();
-        assert_eq!(rows, vec![
-            "| `tiny` | batch-1 inference (latent queue) | >= 3.0x | 7.00x | met |",
-            "| `quick` | train step (fwd + bwd + AdamW) | >= 1.0x | 1.05x | met |",
-            "| `quick` | batch-1 inference (latent queue) | >= 3.0x | 2.30x | not met |",
-            "| `paper` | train step (fwd + bwd + AdamW) | >= 1.0x | - | not measured (no PyTorch column) |",
-            "| `paper` | batch-1 inference (latent queue) | >= 3.0x | - | not measured (no PyTorch column) |",
+        let table = targets_table(&[
+            result("tiny", 1.2, 7.0, true),
+            result("quick", 1.05, 2.3, true),
+            result("paper", 0.9, 1.5, false),
         ]);
+        let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| `")).collect();
+        assert_eq!(
+            rows,
+            vec![
+                "| `tiny` | batch-1 inference (latent queue) | >= 3.0x | 7.00x | met |",
+                "| `quick` | train step (fwd + bwd + AdamW) | >= 1.0x | 1.05x | met |",
+                "| `quick` | batch-1 inference (latent queue) | >= 3.0x | 2.30x | not met |",
+                "| `paper` | train step (fwd + bwd + AdamW) | >= 1.0x | - | not measured (no PyTorch column) |",
+                "| `paper` | batch-1 inference (latent queue) | >= 3.0x | - | not measured (no PyTorch column) |",
+            ]
+        );
         assert!(render_report(&[], "speci bench model", &[]).find("## Targets").is_none());
     }
 
@@ -539,7 +629,14 @@ mod tests {
 
     #[test]
     fn inputs_are_reproducible_and_in_range() {
-        let cfg = ResolvedConfig::resolve(&crate::config::default_configs_dir(), "speci", "tiny", "paper", Default::default()).unwrap();
+        let cfg = ResolvedConfig::resolve(
+            &crate::config::default_configs_dir(),
+            "speci",
+            "tiny",
+            "paper",
+            Default::default(),
+        )
+        .unwrap();
         let (a, b) = (BenchInputs::draw(&cfg, 2, 7), BenchInputs::draw(&cfg, 2, 7));
         assert_eq!(a.tensors, b.tensors);
         assert_ne!(a.tensors, BenchInputs::draw(&cfg, 2, 8).tensors);
@@ -564,13 +661,19 @@ pub struct TorchContender {
 impl TorchContender {
     const SOURCE: &'static str = include_str!("model_bench_reference.py");
 
-    pub fn new(bench: &BenchConfig, cfg: &ResolvedConfig, state: &StateDict, inputs: &BenchInputs) -> Result<Self, BenchError> {
+    pub fn new(
+        bench: &BenchConfig,
+        cfg: &ResolvedConfig,
+        state: &StateDict,
+        inputs: &BenchInputs,
+    ) -> Result<Self, BenchError> {
         use pyo3::prelude::*;
         let torch_err = |e: python::PythonError| BenchError::Torch(e.to_string());
         python::with_python(|py| {
             let code = std::ffi::CString::new(Self::SOURCE).expect("no NUL in model_bench_reference.py");
-            let module = pyo3::types::PyModule::from_code(py, &code, c"model_bench_reference.py", c"speci_bench_reference")
-                .map_err(|e| python::PythonError::from_py(py, "model_bench_reference.py", e))?;
+            let module =
+                pyo3::types::PyModule::from_code(py, &code, c"model_bench_reference.py", c"speci_bench_reference")
+                    .map_err(|e| python::PythonError::from_py(py, "model_bench_reference.py", e))?;
             let mut tensors = StateDict::default();
             for (k, v) in &state.tensors {
                 tensors.tensors.insert(format!("param.{k}"), v.clone());
@@ -580,15 +683,21 @@ impl TorchContender {
             }
             let py_tensors = python::to_torch(py, &tensors)?;
             let args = pyo3::types::PyDict::new(py);
-            let set = |k: &str, v: Bound<'_, PyAny>| args.set_item(k, v).map_err(|e| python::PythonError::from_py(py, "bench args", e));
+            let set = |k: &str, v: Bound<'_, PyAny>| {
+                args.set_item(k, v).map_err(|e| python::PythonError::from_py(py, "bench args", e))
+            };
             set("size", cfg.size.size.clone().into_pyobject(py).expect("a str converts").into_any())?;
             set("variant", cfg.variant.clone().into_pyobject(py).expect("a str converts").into_any())?;
             set("seed", bench.seed.into_pyobject(py).expect("an int converts").into_any())?;
             set("threads", bench.threads.into_pyobject(py).expect("an int converts").into_any())?;
-            let bench = module.getattr("ModelBench")
+            let bench = module
+                .getattr("ModelBench")
                 .and_then(|c| c.call1((args, py_tensors)))
                 .map_err(|e| python::PythonError::from_py(py, "ModelBench(...)", e))?;
-            let version: String = module.getattr("version").and_then(|f| f.call0()).and_then(|v| v.extract())
+            let version: String = module
+                .getattr("version")
+                .and_then(|f| f.call0())
+                .and_then(|v| v.extract())
                 .map_err(|e| python::PythonError::from_py(py, "torch.__version__", e))?;
             Ok(TorchContender { bench: bench.unbind(), version })
         })
@@ -610,7 +719,10 @@ impl Contender for TorchContender {
         };
         use pyo3::prelude::*;
         let (elapsed, value): (f64, f64) = python::with_python(|py| {
-            self.bench.bind(py).call_method0(method).and_then(|r| r.extract())
+            self.bench
+                .bind(py)
+                .call_method0(method)
+                .and_then(|r| r.extract())
                 .map_err(|e| python::PythonError::from_py(py, format!("ModelBench.{method}"), e))
         })
         .map_err(|e| BenchError::Torch(e.to_string()))?;

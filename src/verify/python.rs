@@ -99,7 +99,8 @@ fn boot() -> Result<(), PythonError> {
     })?;
     Python::attach(|py| {
         let sys = py.import("sys").map_err(|e| PythonError::from_py(py, "import sys", e))?;
-        let version: (u32, u32) = sys.getattr("version_info")
+        let version: (u32, u32) = sys
+            .getattr("version_info")
             .and_then(|v| Ok((v.getattr("major")?.extract()?, v.getattr("minor")?.extract()?)))
             .map_err(|e| PythonError::from_py(py, "sys.version_info", e))?;
         let site_packages = venv.join(format!("lib/python{}.{}/site-packages", version.0, version.1));
@@ -155,18 +156,23 @@ fn transfer<'py>(py: Python<'py>) -> Result<&'py Bound<'py, PyModule>, PythonErr
 
 /// A state dict as a Python `dict[str, torch.Tensor]` (fresh CPU tensors, exact values).
 pub fn to_torch<'py>(py: Python<'py>, state: &StateDict) -> Result<Bound<'py, PyDict>, PythonError> {
-    let bytes = state.to_safetensors_bytes()
+    let bytes = state
+        .to_safetensors_bytes()
         .map_err(|source| PythonError::Transfer { context: "encode for torch".into(), source })?;
-    let dict = transfer(py)?.call_method1("from_bytes", (PyBytes::new(py, &bytes),))
+    let dict = transfer(py)?
+        .call_method1("from_bytes", (PyBytes::new(py, &bytes),))
         .map_err(|e| PythonError::from_py(py, "safetensors.torch.load", e))?;
-    dict.cast_into::<PyDict>().map_err(|e| PythonError::Python { context: "safetensors.torch.load".into(), message: e.to_string() })
+    dict.cast_into::<PyDict>()
+        .map_err(|e| PythonError::Python { context: "safetensors.torch.load".into(), message: e.to_string() })
 }
 
 /// A Python mapping `str -> torch.Tensor` (any device, with or without grad) as a state dict.
 pub fn from_torch(py: Python<'_>, tensors: &Bound<'_, PyAny>) -> Result<StateDict, PythonError> {
-    let bytes = transfer(py)?.call_method1("to_bytes", (tensors,))
+    let bytes = transfer(py)?
+        .call_method1("to_bytes", (tensors,))
         .map_err(|e| PythonError::from_py(py, "safetensors.torch.save", e))?;
-    let bytes = bytes.cast::<PyBytes>()
+    let bytes = bytes
+        .cast::<PyBytes>()
         .map_err(|e| PythonError::Python { context: "safetensors.torch.save".into(), message: e.to_string() })?;
     StateDict::from_safetensors_bytes(bytes.as_bytes(), Path::new("<torch>"))
         .map_err(|source| PythonError::Transfer { context: "decode from torch".into(), source })
@@ -177,10 +183,10 @@ pub fn tensor_to_torch<'py>(py: Python<'py>, tensor: &HostTensor) -> Result<Boun
     let mut state = StateDict::default();
     state.tensors.insert("t".into(), tensor.clone());
     let dict = to_torch(py, &state)?;
-    dict.get_item("t")
-        .ok()
-        .flatten()
-        .ok_or_else(|| PythonError::Python { context: "tensor_to_torch".into(), message: "tensor lost in transfer".into() })
+    dict.get_item("t").ok().flatten().ok_or_else(|| PythonError::Python {
+        context: "tensor_to_torch".into(),
+        message: "tensor lost in transfer".into(),
+    })
 }
 
 /// One torch tensor as a host tensor.
@@ -211,7 +217,8 @@ pub fn call_json(
     let (out_tensors, out_meta): (Bound<'_, PyAny>, Bound<'_, PyAny>) =
         result.extract().map_err(|e| PythonError::from_py(py, format!("{context}: expected (tensors, meta)"), e))?;
     let state = from_torch(py, &out_tensors)?;
-    let meta_text: String = json.call_method1("dumps", (out_meta,))
+    let meta_text: String = json
+        .call_method1("dumps", (out_meta,))
         .and_then(|s| s.extract())
         .map_err(|e| PythonError::from_py(py, format!("{context}: meta is not JSON"), e))?;
     let meta = serde_json::from_str(&meta_text)
@@ -222,7 +229,10 @@ pub fn call_json(
 /// `torch.__version__` of the embedded reference (recorded in reports).
 pub fn torch_version() -> Result<String, PythonError> {
     with_python(|py| {
-        import(py, "torch")?.getattr("__version__").and_then(|v| v.str()).map(|s| s.to_string())
+        import(py, "torch")?
+            .getattr("__version__")
+            .and_then(|v| v.str())
+            .map(|s| s.to_string())
             .map_err(|e| PythonError::from_py(py, "torch.__version__", e))
     })
 }

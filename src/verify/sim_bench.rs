@@ -64,7 +64,15 @@ fn ee_position(obs: &Observation) -> [f64; 3] {
 
 /// `steps` control steps of the episode `env` was just reset to (first observation `obs`),
 /// timed.
-fn timed_walk<E: Env>(env: &mut E, mut obs: Observation, task: &Task, seed: u64, steps: usize, backend: &'static str, cameras: bool) -> anyhow::Result<SimRate> {
+fn timed_walk<E: Env>(
+    env: &mut E,
+    mut obs: Observation,
+    task: &Task,
+    seed: u64,
+    steps: usize,
+    backend: &'static str,
+    cameras: bool,
+) -> anyhow::Result<SimRate> {
     let home = home_ee_pose(&env.scene()?.workspace).pos;
     let mut rng = SplitMix64::new(seed);
     let mut action = [0.0; ACTION_DIM];
@@ -109,7 +117,13 @@ pub fn mujoco_rate(task: &Task, seed: u64, steps: usize, cameras: Option<usize>)
 /// Every backend compiled in, with and without cameras, for each task; each measured
 /// `repeats` times in turn (all configurations once, then again), keeping each one's best
 /// rate: on a shared machine the slower runs measure the neighbours, not the simulator.
-pub fn survey(tasks: &[Task], seed: u64, steps: usize, image_size: usize, repeats: usize) -> anyhow::Result<Vec<SimRate>> {
+pub fn survey(
+    tasks: &[Task],
+    seed: u64,
+    steps: usize,
+    image_size: usize,
+    repeats: usize,
+) -> anyhow::Result<Vec<SimRate>> {
     let mut best: Vec<SimRate> = Vec::new();
     for round in 0..repeats.max(1) {
         let mut i = 0;
@@ -146,7 +160,14 @@ pub fn markdown(rows: &[SimRate], image_size: usize, command: &str) -> String {
     );
     for r in rows {
         let cpu = r.steps_per_cpu_s.map_or_else(|| "n/a".to_owned(), |c| format!("{c:.0}"));
-        out += &format!("| {} | {} | {} | {} | {:.0} | {cpu} |\n", r.task, r.backend, if r.cameras { "both" } else { "none" }, r.steps, r.steps_per_s);
+        out += &format!(
+            "| {} | {} | {} | {} | {:.0} | {cpu} |\n",
+            r.task,
+            r.backend,
+            if r.cameras { "both" } else { "none" },
+            r.steps,
+            r.steps_per_s
+        );
     }
     out
 }

@@ -11,8 +11,18 @@ pub use speci::util::rng::SplitMix64;
 pub const SYNTHETIC_COMMIT: &str = "synthetic";
 
 /// Run metadata for a synthetic run.
-pub fn synthetic_info(generator_seed: u64, suite: &str, algorithm: &str, policy: &str, ablation: &str, seed: u64) -> RunInfo {
-    let run_id = format!("synthetic-{suite}-{algorithm}-{policy}-{}-s{seed}", if ablation.is_empty() { "base" } else { ablation });
+pub fn synthetic_info(
+    generator_seed: u64,
+    suite: &str,
+    algorithm: &str,
+    policy: &str,
+    ablation: &str,
+    seed: u64,
+) -> RunInfo {
+    let run_id = format!(
+        "synthetic-{suite}-{algorithm}-{policy}-{}-s{seed}",
+        if ablation.is_empty() { "base" } else { ablation }
+    );
     RunInfo {
         run_id,
         suite: suite.into(),
@@ -66,7 +76,13 @@ pub fn synthetic_lifelong(rng: &mut SplitMix64, info: RunInfo, k: u32, skill: f6
         for j in 0..=stage {
             let age = (stage - j) as f64;
             let c = diag[j as usize] * (1.0 - forget * age).max(0.0) + 0.05 * (rng.next_f64() - 0.5);
-            rates.push(SuccessRate { stage, task: j, measured: Measured::EndOfTask, episodes, successes: successes(c, episodes) });
+            rates.push(SuccessRate {
+                stage,
+                task: j,
+                measured: Measured::EndOfTask,
+                episodes,
+                successes: successes(c, episodes),
+            });
         }
     }
     RunResults { info, rates }

@@ -5,9 +5,9 @@
 #![allow(dead_code)]
 
 use burn::tensor::Tensor;
+use speci::model::state::IntoAny;
 use speci::verify::parity::case::Case as ParityCase;
 use speci::verify::parity::cases;
-use speci::model::state::IntoAny;
 use std::ops::{Deref, DerefMut};
 use std::path::PathBuf;
 
@@ -47,8 +47,12 @@ impl Case {
     /// Refresh `lines` from the engine's records and fail on any tensor out of tolerance.
     fn settle(&mut self) {
         self.lines = self.inner.records.iter().map(|r| (r.name.clone(), r.max_abs, r.bound)).collect();
-        let failures: Vec<String> = self.inner.failures().iter()
-            .map(|r| format!("`{}` max abs {:.3e} > {:.3e} (tol {:e})", r.name, r.max_abs, r.bound, r.tolerance)).collect();
+        let failures: Vec<String> = self
+            .inner
+            .failures()
+            .iter()
+            .map(|r| format!("`{}` max abs {:.3e} > {:.3e} (tol {:e})", r.name, r.max_abs, r.bound, r.tolerance))
+            .collect();
         assert!(failures.is_empty(), "golden {}: {failures:?}", self.inner.name);
     }
 
@@ -96,7 +100,11 @@ pub fn check_golden(name: &str) -> Case {
     let (mut fwd, mut grad) = (0.0f64, 0.0f64);
     for r in &case.records {
         println!("{:<28} {:<60} {:>10.3e} <= {:.1e}", r.case, r.name, r.max_abs, r.bound);
-        if r.name.starts_with("grad.") { grad = grad.max(r.max_abs) } else { fwd = fwd.max(r.max_abs) }
+        if r.name.starts_with("grad.") {
+            grad = grad.max(r.max_abs)
+        } else {
+            fwd = fwd.max(r.max_abs)
+        }
     }
     println!("SUMMARY {:<28} forward {:.3e} grad {:.3e}", name, fwd, grad);
     case.settle();

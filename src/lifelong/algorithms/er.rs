@@ -22,7 +22,12 @@ pub struct Er {
 
 impl Er {
     pub fn new(cfg: &ResolvedConfig) -> Self {
-        Er { semantics: cfg.lifelong.er_buffer, memories: cfg.lifelong.er_memories, tasks: Vec::new(), buffer: Vec::new() }
+        Er {
+            semantics: cfg.lifelong.er_buffer,
+            memories: cfg.lifelong.er_memories,
+            tasks: Vec::new(),
+            buffer: Vec::new(),
+        }
     }
 
     fn add(&mut self, task: usize, ctx: &Context) {
@@ -54,7 +59,8 @@ impl Algorithm for Er {
     }
 
     fn restore(&mut self, state: AlgoState, _learner: &dyn Learner, ctx: &Context) -> Result<(), LifelongError> {
-        let tasks: Vec<usize> = serde_json::from_value(state.json["tasks"].clone()).map_err(|e| LifelongError::Checkpoint(format!("ER state: {e}")))?;
+        let tasks: Vec<usize> = serde_json::from_value(state.json["tasks"].clone())
+            .map_err(|e| LifelongError::Checkpoint(format!("ER state: {e}")))?;
         self.tasks.clear();
         self.buffer.clear();
         for t in tasks {

@@ -27,7 +27,13 @@ pub struct Ewc {
 
 impl Ewc {
     pub fn new(protocol: &Protocol) -> Self {
-        Ewc { lambda: protocol.ewc.lambda, gamma: protocol.ewc.gamma, fisher: BTreeMap::new(), anchor: BTreeMap::new(), penalty: None }
+        Ewc {
+            lambda: protocol.ewc.lambda,
+            gamma: protocol.ewc.gamma,
+            fisher: BTreeMap::new(),
+            anchor: BTreeMap::new(),
+            penalty: None,
+        }
     }
 
     /// The Fisher diagonal (tests and the differential check).
@@ -37,8 +43,14 @@ impl Ewc {
 
     fn build_penalty(&mut self, learner: &dyn Learner) {
         let device = learner.device();
-        let terms = self.fisher.iter()
-            .filter_map(|(n, f)| self.anchor.get(n).map(|a| (n.clone(), (host_tensor(f.clone(), device), host_tensor(a.clone(), device)))))
+        let terms = self
+            .fisher
+            .iter()
+            .filter_map(|(n, f)| {
+                self.anchor
+                    .get(n)
+                    .map(|a| (n.clone(), (host_tensor(f.clone(), device), host_tensor(a.clone(), device))))
+            })
             .collect();
         self.penalty = Some(Penalty { lambda: self.lambda, terms });
     }
@@ -100,7 +112,9 @@ impl Algorithm for Ewc {
         self.fisher.clear();
         self.anchor.clear();
         for (key, t) in state.tensors.tensors {
-            let HostData::F32(v) = t.data else { return Err(LifelongError::Checkpoint(format!("EWC state {key}: expected f32"))) };
+            let HostData::F32(v) = t.data else {
+                return Err(LifelongError::Checkpoint(format!("EWC state {key}: expected f32")));
+            };
             match key.split_once('.') {
                 Some(("fisher", n)) => self.fisher.insert(n.to_owned(), v),
                 Some(("anchor", n)) => self.anchor.insert(n.to_owned(), v),

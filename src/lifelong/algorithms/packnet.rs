@@ -59,7 +59,8 @@ pub fn is_task_cp(name: &str) -> bool {
 impl PackNet {
     pub fn new(learner: &dyn Learner, protocol: &Protocol, tsp: bool) -> Self {
         let state = learner.state();
-        let shapes: BTreeMap<&str, &[usize]> = state.tensors.iter().map(|(k, t)| (k.as_str(), t.shape.as_slice())).collect();
+        let shapes: BTreeMap<&str, &[usize]> =
+            state.tensors.iter().map(|(k, t)| (k.as_str(), t.shape.as_slice())).collect();
         let params: BTreeSet<String> = learner.param_names().into_iter().collect();
         let mut masks = BTreeMap::new();
         let mut frozen = BTreeSet::new();
@@ -73,7 +74,8 @@ impl PackNet {
             let shape = shapes.get(name.as_str()).copied().unwrap_or(&[]);
             let norm_weight = name.ends_with(".weight") && shape.len() == 1;
             let bias_of = name.strip_suffix(".bias").map(|p| format!("{p}.weight"));
-            let bias_of_masked_or_norm = bias_of.is_some_and(|w| masks.contains_key(&w) || shapes.get(w.as_str()).is_some_and(|s| s.len() == 1));
+            let bias_of_masked_or_norm =
+                bias_of.is_some_and(|w| masks.contains_key(&w) || shapes.get(w.as_str()).is_some_and(|s| s.len() == 1));
             if norm_weight || bias_of_masked_or_norm {
                 frozen.insert(name.clone());
             }
@@ -102,8 +104,12 @@ impl PackNet {
     fn build_edit(&mut self, learner: &dyn Learner, task: usize) {
         let owner = (task + 1) as u8;
         let device = learner.device().clone();
-        self.keep = self.masks.iter()
-            .map(|(n, m)| (n.clone(), host_tensor(m.iter().map(|&o| if o == owner { 1.0 } else { 0.0 }).collect(), &device)))
+        self.keep = self
+            .masks
+            .iter()
+            .map(|(n, m)| {
+                (n.clone(), host_tensor(m.iter().map(|&o| if o == owner { 1.0 } else { 0.0 }).collect(), &device))
+            })
             .collect();
         let keep = self.keep.clone();
         let frozen = if self.freeze_bias_norm { self.frozen.clone() } else { BTreeSet::new() };
@@ -145,7 +151,11 @@ impl PackNet {
         learner.set_state(state)
     }
 
-    fn with_masked(state: &mut StateDict, masks: &BTreeMap<String, Vec<u8>>, mut f: impl FnMut(&str, &mut [f32], &[u8])) {
+    fn with_masked(
+        state: &mut StateDict,
+        masks: &BTreeMap<String, Vec<u8>>,
+        mut f: impl FnMut(&str, &mut [f32], &[u8]),
+    ) {
         for (name, mask) in masks {
             if let Some(HostTensor { data: HostData::F32(w), .. }) = state.tensors.get_mut(name) {
                 f(name, w, mask);
@@ -162,7 +172,11 @@ fn kth_smallest(values: &mut [f32], k: usize) -> f32 {
 
 impl Algorithm for PackNet {
     fn kind(&self) -> AlgoKind {
-        if self.tsp { AlgoKind::Tsp } else { AlgoKind::Packnet }
+        if self.tsp {
+            AlgoKind::Tsp
+        } else {
+            AlgoKind::Packnet
+        }
     }
 
     fn start_task(&mut self, learner: &mut dyn Learner, task: usize, ctx: &Context) -> Result<(), LifelongError> {
@@ -190,7 +204,8 @@ impl Algorithm for PackNet {
         let mut masks = std::mem::take(&mut self.masks);
         for (name, mask) in masks.iter_mut() {
             let Some(HostTensor { data: HostData::F32(w), .. }) = state.tensors.get_mut(name) else { continue };
-            let mut owned: Vec<f32> = w.iter().zip(mask.iter()).filter(|(_, &o)| o == owner).map(|(x, _)| x.abs()).collect();
+            let mut owned: Vec<f32> =
+                w.iter().zip(mask.iter()).filter(|(_, &o)| o == owner).map(|(x, _)| x.abs()).collect();
             let rank = (fraction * owned.len() as f64).round_ties_even() as usize;
             if rank > 0 {
                 let cutoff = kth_smallest(&mut owned, rank);
@@ -213,7 +228,11 @@ impl Algorithm for PackNet {
     }
 
     fn post_prune_threshold(&self, protocol: &Protocol) -> f64 {
-        if self.tsp { protocol.packnet.tsp_post_threshold } else { protocol.packnet.packnet_post_threshold }
+        if self.tsp {
+            protocol.packnet.tsp_post_threshold
+        } else {
+            protocol.packnet.packnet_post_threshold
+        }
     }
 
     fn on_improvement(&mut self, learner: &dyn Learner, task: usize) {
@@ -240,7 +259,9 @@ impl Algorithm for PackNet {
     fn save(&self) -> AlgoState {
         let mut tensors = StateDict::default();
         for (name, m) in &self.masks {
-            tensors.tensors.insert(format!("mask.{name}"), HostTensor { shape: vec![m.len()], data: HostData::U8(m.clone()) });
+            tensors
+                .tensors
+                .insert(format!("mask.{name}"), HostTensor { shape: vec![m.len()], data: HostData::U8(m.clone()) });
         }
         for (task, snap) in &self.snapshots {
             for (name, t) in snap {
@@ -257,7 +278,10 @@ impl Algorithm for PackNet {
         for (key, t) in state.tensors.tensors {
             if let Some(name) = key.strip_prefix("mask.") {
                 let HostData::U8(m) = t.data else { return Err(bad(format!("{key}: expected u8"))) };
-                let slot = self.masks.get_mut(name).ok_or_else(|| bad(format!("{key}: not a prunable weight of this policy")))?;
+                let slot = self
+                    .masks
+                    .get_mut(name)
+                    .ok_or_else(|| bad(format!("{key}: not a prunable weight of this policy")))?;
                 if slot.len() != m.len() {
                     return Err(bad(format!("{key}: {} entries, expected {}", m.len(), slot.len())));
                 }
@@ -294,6 +318,10 @@ mod tests {
         assert!(!is_prunable("encoders.0.bn1.weight", &[8], false));
         assert!(!is_prunable("prompt.e_k_0", &[20, 32], false));
         assert!(!is_prunable("lstm.weight_ih_l0", &[128, 64], false));
-        assert!(is_task_cp("CP_C") && is_task_cp("temporal_transformer_skill.layers.0.0.CP_attention") && !is_task_cp("CP_U.weight"));
+        assert!(
+            is_task_cp("CP_C")
+                && is_task_cp("temporal_transformer_skill.layers.0.0.CP_attention")
+                && !is_task_cp("CP_U.weight")
+        );
     }
 }

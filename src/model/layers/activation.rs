@@ -150,9 +150,15 @@ mod tests {
 
     /// `fused` against burn's `reference` on the gradient leaf `x`: forward within 3e-7 and the
     /// gradient of Σ weights·y within 1e-6, relative to 1 + |reference|.
-    fn assert_matches(x: &Tensor<3>, weights: &Tensor<3>, fused: impl Fn(Tensor<3>) -> Tensor<3>, reference: impl Fn(Tensor<3>) -> Tensor<3>) {
+    fn assert_matches(
+        x: &Tensor<3>,
+        weights: &Tensor<3>,
+        fused: impl Fn(Tensor<3>) -> Tensor<3>,
+        reference: impl Fn(Tensor<3>) -> Tensor<3>,
+    ) {
         let (ours, burns) = (fused(x.clone()), reference(x.clone()));
-        let close = |a: &[f32], b: &[f32], tol: f32| a.iter().zip(b).all(|(p, q)| (p - q).abs() <= tol * (1.0 + q.abs()));
+        let close =
+            |a: &[f32], b: &[f32], tol: f32| a.iter().zip(b).all(|(p, q)| (p - q).abs() <= tol * (1.0 + q.abs()));
         assert!(close(&to_vec_f32(&ours), &to_vec_f32(&burns), 3e-7));
         let grad = |y: Tensor<3>| {
             let g = (y * weights.clone()).sum().backward();
@@ -162,7 +168,10 @@ mod tests {
     }
 
     fn ramp(len: usize, period: usize, shape: [usize; 3], device: &Device) -> Tensor<3> {
-        Tensor::from_data(TensorData::new((0..len).map(|i| (i % period) as f32 - (period / 2) as f32).collect::<Vec<_>>(), shape), device)
+        Tensor::from_data(
+            TensorData::new((0..len).map(|i| (i % period) as f32 - (period / 2) as f32).collect::<Vec<_>>(), shape),
+            device,
+        )
     }
 
     /// The fused op against burn's composed GELU, forward and gradient, on a strided view.
@@ -182,7 +191,11 @@ mod tests {
         let masked = ramp(231, 5, [3, 11, 7], &device).equal_elem(-2.0);
         let fill = move |x: Tensor<3>| x.mask_fill(masked.clone(), f32::NEG_INFINITY);
         let fill2 = fill.clone();
-        assert_matches(&x.swap_dims(1, 2).require_grad(), &ramp(231, 9, [3, 11, 7], &device),
-            move |x| softmax_last(fill(x)), move |x| activation::softmax(fill2(x), 2));
+        assert_matches(
+            &x.swap_dims(1, 2).require_grad(),
+            &ramp(231, 9, [3, 11, 7], &device),
+            move |x| softmax_last(fill(x)),
+            move |x| activation::softmax(fill2(x), 2),
+        );
     }
 }

@@ -113,18 +113,38 @@ impl SelfAttention {
     }
 
     /// x (B, N, E), mask (N, N) -> (B, N, E).
-    pub fn forward(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>, train: bool) -> Tensor<3> {
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        mask: Option<&Tensor<2, Bool>>,
+        ma: Option<&ModeApprox>,
+        train: bool,
+    ) -> Tensor<3> {
         self.forward_queries(x, mask, ma, train, None)
     }
 
     /// The outputs of the queries at tokens `rows` = (first, count) only: x (B, N, E), mask
     /// (count, N) -> (B, count, E), as `forward(..).narrow(1, first, count)` (keys and values are
     /// every token's; each query's attention, projection and branch are its own).
-    pub fn forward_rows(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>, train: bool, rows: (usize, usize)) -> Tensor<3> {
+    pub fn forward_rows(
+        &self,
+        x: Tensor<3>,
+        mask: Option<&Tensor<2, Bool>>,
+        ma: Option<&ModeApprox>,
+        train: bool,
+        rows: (usize, usize),
+    ) -> Tensor<3> {
         self.forward_queries(x, mask, ma, train, Some(rows))
     }
 
-    fn forward_queries(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>, train: bool, rows: Option<(usize, usize)>) -> Tensor<3> {
+    fn forward_queries(
+        &self,
+        x: Tensor<3>,
+        mask: Option<&Tensor<2, Bool>>,
+        ma: Option<&ModeApprox>,
+        train: bool,
+        rows: Option<(usize, usize)>,
+    ) -> Tensor<3> {
         let [b, n, _] = x.dims();
         let mut qkv = self.qkv.forward(x.clone());
         let slices = ma_slices(ma, &self.cp_attention);
@@ -179,8 +199,14 @@ impl PromptAttention {
     }
 
     /// x (B, N, E); prefix (pk, pv) each (B, P, 1, E); mask (N, P + N) -> (B, N, E).
-    pub fn forward(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>,
-                   prefix: Option<(Tensor<4>, Tensor<4>)>, train: bool) -> Tensor<3> {
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        mask: Option<&Tensor<2, Bool>>,
+        ma: Option<&ModeApprox>,
+        prefix: Option<(Tensor<4>, Tensor<4>)>,
+        train: bool,
+    ) -> Tensor<3> {
         let (mut q, mut k, mut v) = (self.q.forward(x.clone()), self.k.forward(x.clone()), self.v.forward(x.clone()));
         let slices = ma_slices(ma, &self.cp_attention);
         if let (Some(ma), Some(s)) = (ma, &slices) {
@@ -243,7 +269,14 @@ pub struct ModeApproxFeedForward {
 }
 
 impl ModeApproxFeedForward {
-    pub fn new(vb: &VarBuilder, dim: usize, hidden: usize, dropout: f64, cp_dropout: f64, ma: &ModeApprox) -> Result<Self, String> {
+    pub fn new(
+        vb: &VarBuilder,
+        dim: usize,
+        hidden: usize,
+        dropout: f64,
+        cp_dropout: f64,
+        ma: &ModeApprox,
+    ) -> Result<Self, String> {
         if hidden != 4 * dim {
             return Err(format!("mode approximation on the MLP needs hidden = 4 x dim, got {hidden} vs {dim}"));
         }

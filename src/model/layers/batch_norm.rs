@@ -26,15 +26,25 @@ use speci_kernels::batch_norm as kernel;
 #[backend_extension(Flex, Autodiff)]
 pub trait FastBatchNormTrain: Backend {
     /// Training-mode BatchNorm over (N, C, ...): (output, batch mean, biased batch variance).
-    fn fast_batch_norm_train(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64)
-        -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+    fn fast_batch_norm_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
 #[backend_extension(Flex)]
 pub trait FastBatchNormEval: Backend {
     /// Eval-mode BatchNorm over (N, C, ...) with given statistics.
-    fn fast_batch_norm_eval(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, mean: FloatTensor<Self>,
-        var: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self>;
+    fn fast_batch_norm_eval(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        var: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
 }
 
 /// (n, c, plane) of an (N, C, ...) tensor.
@@ -52,22 +62,37 @@ fn flex(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 
-fn train_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, epsilon: f64) -> (FlexTensor, FlexTensor, FlexTensor) {
+fn train_forward(
+    x: &FlexTensor,
+    gamma: &FlexTensor,
+    beta: &FlexTensor,
+    epsilon: f64,
+) -> (FlexTensor, FlexTensor, FlexTensor) {
     let (n, c, plane) = dims(x);
     let (y, mean, var) = kernel::train_forward(&values(x), n, c, plane, &values(gamma), &values(beta), epsilon);
     (flex(y, x.layout().shape().to_vec()), flex(mean, vec![c]), flex(var, vec![c]))
 }
 
 impl FastBatchNormTrain for Flex {
-    fn fast_batch_norm_train(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64)
-        -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+    fn fast_batch_norm_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
         train_forward(&x, &gamma, &beta, epsilon)
     }
 }
 
 impl FastBatchNormEval for Flex {
-    fn fast_batch_norm_eval(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, mean: FloatTensor<Self>,
-        var: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self> {
+    fn fast_batch_norm_eval(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        var: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
         let (_, c, plane) = dims(&x);
         let (alpha, shift) = kernel::affine(&values(&gamma), &values(&beta), &values(&mean), &values(&var), epsilon);
         flex(kernel::apply(&values(&x), c, plane, &alpha, &shift), x.layout().shape().to_vec())
@@ -95,7 +120,8 @@ impl Backward<Flex, 3> for FastBatchNormBackward {
                 (grad, dgamma, dbeta)
             }
             None => {
-                let (dx, dgamma, dbeta) = kernel::train_backward(&xs, &values(&grad), n, c, plane, &gs, &ms, &vs, epsilon);
+                let (dx, dgamma, dbeta) =
+                    kernel::train_backward(&xs, &values(&grad), n, c, plane, &gs, &ms, &vs, epsilon);
                 (flex(dx, x.layout().shape().to_vec()), dgamma, dbeta)
             }
         };
@@ -112,12 +138,17 @@ impl Backward<Flex, 3> for FastBatchNormBackward {
 }
 
 impl<C: CheckpointStrategy> FastBatchNormTrain for Autodiff<Flex, C> {
-    fn fast_batch_norm_train(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64)
-        -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+    fn fast_batch_norm_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
         let prep = FastBatchNormBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful();
         let (x, gamma, beta) = (x.into_primitive(), gamma.into_primitive(), beta.into_primitive());
         let (y, mean, var) = train_forward(&x, &gamma, &beta, epsilon);
-        let (m, v) = (<Self as AutodiffBackend>::from_inner(mean.clone()), <Self as AutodiffBackend>::from_inner(var.clone()));
+        let (m, v) =
+            (<Self as AutodiffBackend>::from_inner(mean.clone()), <Self as AutodiffBackend>::from_inner(var.clone()));
         let y = match prep {
             OpsKind::Tracked(prep) => prep.finish((x, gamma, mean, var, epsilon), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
@@ -131,20 +162,43 @@ fn on_flex(x: &Tensor<4>) -> bool {
 }
 
 /// `module::batch_norm_train` (output, batch mean, biased batch variance), fused on Flex.
-pub fn batch_norm_train(x: Tensor<4>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> (Tensor<4>, Tensor<1>, Tensor<1>) {
+pub fn batch_norm_train(
+    x: Tensor<4>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    epsilon: f64,
+) -> (Tensor<4>, Tensor<1>, Tensor<1>) {
     if !on_flex(&x) {
         let out = module::batch_norm_train(x, gamma, beta, epsilon);
         return (out.output, out.mean, out.variance);
     }
-    let (y, m, v) = <Dispatch as FastBatchNormTrain>::fast_batch_norm_train(x.into_dispatch(), gamma.into_dispatch(), beta.into_dispatch(), epsilon);
+    let (y, m, v) = <Dispatch as FastBatchNormTrain>::fast_batch_norm_train(
+        x.into_dispatch(),
+        gamma.into_dispatch(),
+        beta.into_dispatch(),
+        epsilon,
+    );
     (Tensor::from_dispatch(y), Tensor::from_dispatch(m), Tensor::from_dispatch(v))
 }
 
 /// `module::batch_norm` with given statistics, fused on Flex without autodiff.
-pub fn batch_norm_eval(x: Tensor<4>, gamma: Tensor<1>, beta: Tensor<1>, mean: Tensor<1>, var: Tensor<1>, epsilon: f64) -> Tensor<4> {
+pub fn batch_norm_eval(
+    x: Tensor<4>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    mean: Tensor<1>,
+    var: Tensor<1>,
+    epsilon: f64,
+) -> Tensor<4> {
     if !on_flex(&x) || x.device().is_autodiff() {
         return module::batch_norm(x, gamma, beta, mean, var, epsilon);
     }
     Tensor::from_dispatch(<Dispatch as FastBatchNormEval>::fast_batch_norm_eval(
-        x.into_dispatch(), gamma.into_dispatch(), beta.into_dispatch(), mean.into_dispatch(), var.into_dispatch(), epsilon))
+        x.into_dispatch(),
+        gamma.into_dispatch(),
+        beta.into_dispatch(),
+        mean.into_dispatch(),
+        var.into_dispatch(),
+        epsilon,
+    ))
 }

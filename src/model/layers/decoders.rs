@@ -27,10 +27,22 @@ pub enum DecoderFeedForward {
 }
 
 impl DecoderFeedForward {
-    fn new(vb: &VarBuilder, cfg: &ResolvedConfig, dim: usize, hidden: usize, ma: Option<&ModeApprox>) -> Result<Self, String> {
+    fn new(
+        vb: &VarBuilder,
+        cfg: &ResolvedConfig,
+        dim: usize,
+        hidden: usize,
+        ma: Option<&ModeApprox>,
+    ) -> Result<Self, String> {
         Ok(match ma {
-            Some(ma) if cfg.switches.ma_on_mlp => DecoderFeedForward::ModeApprox(
-                ModeApproxFeedForward::new(vb, dim, hidden, cfg.size.dropout, cfg.switches.cp_mlp_dropout, ma)?),
+            Some(ma) if cfg.switches.ma_on_mlp => DecoderFeedForward::ModeApprox(ModeApproxFeedForward::new(
+                vb,
+                dim,
+                hidden,
+                cfg.size.dropout,
+                cfg.switches.cp_mlp_dropout,
+                ma,
+            )?),
             _ => DecoderFeedForward::Plain(FeedForward::new(vb, dim, hidden, cfg.size.dropout)),
         })
     }
@@ -91,19 +103,27 @@ pub struct SkillDecoder {
 }
 
 impl SkillDecoder {
-    pub fn new(vb: &VarBuilder, cfg: &ResolvedConfig, ma: Option<&ModeApprox>, with_prompts: bool) -> Result<Self, String> {
+    pub fn new(
+        vb: &VarBuilder,
+        cfg: &ResolvedConfig,
+        ma: Option<&ModeApprox>,
+        with_prompts: bool,
+    ) -> Result<Self, String> {
         let s = &cfg.size;
-        let d = AttentionDims { dim: s.embed_size, heads: s.num_heads, head_size: s.head_output_size, dropout: s.dropout };
-        let layers = (0..s.num_layers).map(|l| {
-            let vb = vb.pp("layers").pp(l);
-            Ok(SkillLayer {
-                ln1: norm(&vb, 0, d.dim),
-                msa: SelfAttention::new(&vb.pp(1), d, ma),
-                mca: PromptAttention::new(&vb.pp(2), d, ma),
-                ln2: norm(&vb, 3, d.dim),
-                ff: DecoderFeedForward::new(&vb.pp(4), cfg, d.dim, s.mlp_hidden_size, ma)?,
+        let d =
+            AttentionDims { dim: s.embed_size, heads: s.num_heads, head_size: s.head_output_size, dropout: s.dropout };
+        let layers = (0..s.num_layers)
+            .map(|l| {
+                let vb = vb.pp("layers").pp(l);
+                Ok(SkillLayer {
+                    ln1: norm(&vb, 0, d.dim),
+                    msa: SelfAttention::new(&vb.pp(1), d, ma),
+                    mca: PromptAttention::new(&vb.pp(2), d, ma),
+                    ln2: norm(&vb, 3, d.dim),
+                    ff: DecoderFeedForward::new(&vb.pp(4), cfg, d.dim, s.mlp_hidden_size, ma)?,
+                })
             })
-        }).collect::<Result<_, String>>()?;
+            .collect::<Result<_, String>>()?;
         Ok(SkillDecoder {
             layers,
             dropout: s.dropout,
@@ -115,8 +135,14 @@ impl SkillDecoder {
     }
 
     /// x (B, N, E) with N = T * tokens_per_step.
-    pub fn forward(&self, x: Tensor<3>, tokens_per_step: usize, ma: Option<&ModeApprox>,
-                   codebook: Option<&SkillCodebook>, train: bool) -> SkillOutput {
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        tokens_per_step: usize,
+        ma: Option<&ModeApprox>,
+        codebook: Option<&SkillCodebook>,
+        train: bool,
+    ) -> SkillOutput {
         let [_, n, _] = x.dims();
         let device = x.device();
         let steps = n / tokens_per_step;
@@ -174,7 +200,12 @@ impl ActionDecoderDims {
         let s = &cfg.size;
         ActionDecoderDims {
             layers: s.num_layers,
-            attention: AttentionDims { dim: s.embed_size, heads: s.num_heads, head_size: s.head_output_size, dropout: s.dropout },
+            attention: AttentionDims {
+                dim: s.embed_size,
+                heads: s.num_heads,
+                head_size: s.head_output_size,
+                dropout: s.dropout,
+            },
             mlp_hidden: s.mlp_hidden_size,
         }
     }
@@ -187,21 +218,34 @@ pub struct ActionDecoder {
 }
 
 impl ActionDecoder {
-    pub fn new(vb: &VarBuilder, cfg: &ResolvedConfig, dims: ActionDecoderDims, ma: Option<&ModeApprox>) -> Result<Self, String> {
+    pub fn new(
+        vb: &VarBuilder,
+        cfg: &ResolvedConfig,
+        dims: ActionDecoderDims,
+        ma: Option<&ModeApprox>,
+    ) -> Result<Self, String> {
         let d = dims.attention;
-        let layers = (0..dims.layers).map(|l| {
-            let vb = vb.pp("layers").pp(l);
-            Ok(ActionLayer {
-                ln1: norm(&vb, 0, d.dim),
-                msa: SelfAttention::new(&vb.pp(1), d, ma),
-                ln2: norm(&vb, 2, d.dim),
-                ff: DecoderFeedForward::new(&vb.pp(3), cfg, d.dim, dims.mlp_hidden, ma)?,
+        let layers = (0..dims.layers)
+            .map(|l| {
+                let vb = vb.pp("layers").pp(l);
+                Ok(ActionLayer {
+                    ln1: norm(&vb, 0, d.dim),
+                    msa: SelfAttention::new(&vb.pp(1), d, ma),
+                    ln2: norm(&vb, 2, d.dim),
+                    ff: DecoderFeedForward::new(&vb.pp(3), cfg, d.dim, dims.mlp_hidden, ma)?,
+                })
             })
-        }).collect::<Result<_, String>>()?;
+            .collect::<Result<_, String>>()?;
         Ok(ActionDecoder { layers, dropout: d.dropout })
     }
 
-    pub fn forward(&self, x: Tensor<3>, mask: Option<&Tensor<2, Bool>>, ma: Option<&ModeApprox>, train: bool) -> Tensor<3> {
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        mask: Option<&Tensor<2, Bool>>,
+        ma: Option<&ModeApprox>,
+        train: bool,
+    ) -> Tensor<3> {
         let mut x = x;
         for layer in &self.layers {
             x = x.clone() + layer.msa.forward(layer.ln1.forward(x.clone()), mask, ma, train);
@@ -224,7 +268,8 @@ impl ActionDecoder {
             x = self.feed_forward(layer, x, ma, false);
         }
         let row_mask = mask.clone().narrow(0, row, 1);
-        let y = x.clone().narrow(1, row, 1) + last.msa.forward_rows(last.ln1.forward(x), Some(&row_mask), ma, false, (row, 1));
+        let y = x.clone().narrow(1, row, 1)
+            + last.msa.forward_rows(last.ln1.forward(x), Some(&row_mask), ma, false, (row, 1));
         self.feed_forward(last, y, ma, false)
     }
 
@@ -257,7 +302,10 @@ mod tests {
         let scale = (1.0 / (1.0 - p)) as f32;
         let mut dropped = 0;
         for sample in y.chunks(n * e) {
-            assert!(sample.iter().all(|&v| v == 0.0) || sample.iter().all(|&v| (v - scale).abs() <= 1e-6), "{sample:?}");
+            assert!(
+                sample.iter().all(|&v| v == 0.0) || sample.iter().all(|&v| (v - scale).abs() <= 1e-6),
+                "{sample:?}"
+            );
             dropped += usize::from(sample[0] == 0.0);
         }
         // Binomial(400, 0.25): mean 100, sd 8.7.

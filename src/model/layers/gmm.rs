@@ -32,12 +32,19 @@ pub struct GmmHead {
 }
 
 impl GmmHead {
-    pub fn new(vb: &VarBuilder, in_dim: usize, action_dim: usize, hidden: usize, num_layers: usize, modes: usize, min_std: f64) -> Self {
+    pub fn new(
+        vb: &VarBuilder,
+        in_dim: usize,
+        action_dim: usize,
+        hidden: usize,
+        num_layers: usize,
+        modes: usize,
+        min_std: f64,
+    ) -> Self {
         let sizes: Vec<usize> = std::iter::once(in_dim).chain(std::iter::repeat_n(hidden, num_layers)).collect();
         // nn.Sequential indices: Linear at 2i (ReLU at 2i+1) for i < num_layers, then the last Linear.
-        let mut share: Vec<Linear> = (0..num_layers)
-            .map(|i| Linear::new(&vb.pp("share").pp(2 * i), sizes[i], sizes[i + 1], true))
-            .collect();
+        let mut share: Vec<Linear> =
+            (0..num_layers).map(|i| Linear::new(&vb.pp("share").pp(2 * i), sizes[i], sizes[i + 1], true)).collect();
         share.push(Linear::new(&vb.pp("share").pp(2 * num_layers), sizes[num_layers - 1], sizes[num_layers], true));
         GmmHead {
             share,
@@ -80,7 +87,8 @@ pub fn gmm_log_prob(p: &GmmParams<3, 4>, action: Tensor<3>) -> Tensor<2> {
     let [b, t, a] = action.dims();
     let z = (action.reshape([b, t, 1, a]) - p.means.clone()) / p.stds.clone();
     let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-    let comp = (z.clone() * z * (-0.5) - p.stds.clone().log() - half_log_2pi).sum_dim(3).reshape([b, t, p.logits.dims()[2]]);
+    let comp =
+        (z.clone() * z * (-0.5) - p.stds.clone().log() - half_log_2pi).sum_dim(3).reshape([b, t, p.logits.dims()[2]]);
     let joint = activation::log_softmax(p.logits.clone(), 2) + comp;
     logsumexp_last(joint).reshape([b, t])
 }

@@ -233,11 +233,16 @@ pub fn dropout<const D: usize>(x: Tensor<D>, p: f64, train: bool) -> Tensor<D> {
         return x;
     }
     let device = x.device();
-    let seed = Tensor::<1>::random([2], Distribution::Uniform(0.0, (1u32 << 24) as f64), &device).into_data().try_to_vec::<f32>().expect("a float tensor");
+    let seed = Tensor::<1>::random([2], Distribution::Uniform(0.0, (1u32 << 24) as f64), &device)
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("a float tensor");
     let seed = (seed[0] as u64) << 24 | seed[1] as u64;
     let mut rng = <rand_pcg::Pcg32 as rand_core::SeedableRng>::seed_from_u64(seed);
     let (threshold, scale) = (((1.0 - p) * 4294967296.0) as u64, (1.0 / (1.0 - p)) as f32);
-    let mask: Vec<f32> = (0..x.shape().num_elements()).map(|_| if (rand_core::RngCore::next_u32(&mut rng) as u64) < threshold { scale } else { 0.0 }).collect();
+    let mask: Vec<f32> = (0..x.shape().num_elements())
+        .map(|_| if (rand_core::RngCore::next_u32(&mut rng) as u64) < threshold { scale } else { 0.0 })
+        .collect();
     let mask = Tensor::<D>::from_data(burn::tensor::TensorData::new(mask, x.shape()), &device);
     x * mask
 }
@@ -256,7 +261,9 @@ mod tests {
         let device = Device::flex();
         let normal = Distribution::Normal(0.0, 1.0);
         // Drawn under the seed lock: other tests seed the shared device RNG and draw from it.
-        let (x, w) = with_seed(&device, 7, || (Tensor::<2>::random([20, 40], normal, &device), Tensor::<2>::random([35, 40], normal, &device)));
+        let (x, w) = with_seed(&device, 7, || {
+            (Tensor::<2>::random([20, 40], normal, &device), Tensor::<2>::random([35, 40], normal, &device))
+        });
         let first = to_vec_f32(&linear_out_in(x.clone(), w.clone(), None));
         let again = to_vec_f32(&linear_out_in(x.clone(), w.clone(), None));
         assert_eq!(first, again);

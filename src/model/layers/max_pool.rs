@@ -29,7 +29,8 @@ pub trait FastMaxPool: Backend {
 
 fn geometry(x: &FlexTensor, kernel: usize, stride: usize, pad: usize) -> PoolGeometry {
     let s = x.layout().shape();
-    PoolGeometry::new(s[0] * s[1], s[2], s[3], kernel, stride, pad).expect("max_pool2d checked the geometry before dispatch")
+    PoolGeometry::new(s[0] * s[1], s[2], s[3], kernel, stride, pad)
+        .expect("max_pool2d checked the geometry before dispatch")
 }
 
 fn forward(x: &FlexTensor, g: &PoolGeometry) -> (FlexTensor, Vec<u32>) {
@@ -83,7 +84,10 @@ pub fn max_pool2d(x: Tensor<4>, kernel: usize, stride: usize, pad: usize) -> Ten
     let [n, c, h, w] = x.dims();
     let valid = PoolGeometry::new(n * c, h, w, kernel, stride, pad).is_some();
     if !valid || !crate::model::device::our_kernels_apply(&x.device()) {
-        return module::max_pool2d(x, MaxPoolOptions::new([kernel, kernel]).with_stride([stride, stride]).with_padding([pad, pad]));
+        return module::max_pool2d(
+            x,
+            MaxPoolOptions::new([kernel, kernel]).with_stride([stride, stride]).with_padding([pad, pad]),
+        );
     }
     Tensor::from_dispatch(<Dispatch as FastMaxPool>::fast_max_pool2d(x.into_dispatch(), kernel, stride, pad))
 }

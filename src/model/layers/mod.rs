@@ -14,9 +14,9 @@ pub mod perception;
 pub mod resnet;
 pub mod temporal;
 
+pub use activation::gelu;
 pub use attention::{attend, AttentionDims, FeedForward, ModeApproxFeedForward, PromptAttention, SelfAttention};
 pub use gmm::{gmm_log_prob, gmm_nll, gmm_sample, logsumexp_last, ActionSampler, GmmHead, GmmParams};
-pub use activation::gelu;
 pub use linear::{dropout, LayerNorm, Linear};
 pub use resnet::{film, BasicBlock, BatchNorm2d, Conv2d, ResnetEncoder, SpatialProjection, SpatialSoftmax};
 pub use temporal::{block_causal_mask, inv_freq, position_encoding, prompt_mask, Mask};

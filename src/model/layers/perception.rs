@@ -40,7 +40,9 @@ pub struct ExtraModalityTokens {
 
 impl ExtraModalityTokens {
     pub fn new(vb: &VarBuilder, out_dim: usize) -> Self {
-        let encoders = PROPRIO.iter().enumerate()
+        let encoders = PROPRIO
+            .iter()
+            .enumerate()
             .map(|(i, &(_, d))| Linear::new(&vb.pp("encoders").pp(i).pp(0), d, out_dim, true))
             .collect();
         let last = PROPRIO.len() - 1;
@@ -106,7 +108,9 @@ pub struct Encoded {
 impl Perception {
     pub fn new(vb: &VarBuilder, cfg: &ResolvedConfig, out_dim: usize) -> Self {
         let s = &cfg.size;
-        let encoders = (0..2).map(|i| ResnetEncoder::new(&vb.pp("encoders").pp(i), s.image_size, s.resnet_width, s.text_dim, out_dim)).collect();
+        let encoders = (0..2)
+            .map(|i| ResnetEncoder::new(&vb.pp("encoders").pp(i), s.image_size, s.resnet_width, s.text_dim, out_dim))
+            .collect();
         Perception {
             encoders,
             language_encoder: LanguageEncoder::new(&vb.pp("language_encoder"), s.text_dim, out_dim),
@@ -122,7 +126,10 @@ impl Perception {
         let lang_tok = language.clone().reshape([b, 1, 1, e]).expand([b, t, 1, e]);
         let text_dim = task_emb.dims()[1];
         let film_lang = task_emb.reshape([b, 1, text_dim]).expand([b, t, text_dim]).reshape([b * t, text_dim]);
-        let cameras: Vec<Tensor<2>> = self.encoders.iter().zip([&obs.agentview, &obs.eye_in_hand])
+        let cameras: Vec<Tensor<2>> = self
+            .encoders
+            .iter()
+            .zip([&obs.agentview, &obs.eye_in_hand])
             .map(|(enc, x)| {
                 let [_, _, c, h, w] = x.dims();
                 enc.forward(x.clone().reshape([b * t, c, h, w]), film_lang.clone(), train)

@@ -55,7 +55,14 @@ impl Conv2d {
 }
 
 fn resnet_conv(vb: &VarBuilder, c_in: usize, c_out: usize, kernel: usize, stride: usize, padding: usize) -> Conv2d {
-    Conv2d::new(vb, c_in, c_out, ConvGeometry::new(kernel, stride, padding), false, Init::KaimingNormalFanOut { fan_out: c_out * kernel * kernel })
+    Conv2d::new(
+        vb,
+        c_in,
+        c_out,
+        ConvGeometry::new(kernel, stride, padding),
+        false,
+        Init::KaimingNormalFanOut { fan_out: c_out * kernel * kernel },
+    )
 }
 
 /// `nn.BatchNorm2d(c)`: affine weight/bias, buffers running_mean / running_var / num_batches_tracked.
@@ -102,17 +109,31 @@ impl BatchNorm2d {
         let running_mean = vb.running("running_mean", [c], |d| Tensor::zeros([c], d));
         let running_var = vb.running("running_var", [c], |d| Tensor::ones([c], d));
         let num_batches_tracked = vb.counter("num_batches_tracked");
-        BatchNorm2d { weight: vb.param("weight", [c], Init::Ones), bias: vb.param("bias", [c], Init::Zeros), running_mean, running_var, num_batches_tracked }
+        BatchNorm2d {
+            weight: vb.param("weight", [c], Init::Ones),
+            bias: vb.param("bias", [c], Init::Zeros),
+            running_mean,
+            running_var,
+            num_batches_tracked,
+        }
     }
 
     pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
         if !train || FROZEN_STATISTICS.with(|f| f.get()) {
             let (mean, var) = (self.running_mean.value_sync(), self.running_var.value_sync());
-            return super::batch_norm::batch_norm_eval(x, self.weight.val(), self.bias.val(), mean, var, BATCH_NORM_EPS);
+            return super::batch_norm::batch_norm_eval(
+                x,
+                self.weight.val(),
+                self.bias.val(),
+                mean,
+                var,
+                BATCH_NORM_EPS,
+            );
         }
         let [b, _, h, w] = x.dims();
         let count = (b * h * w) as f64;
-        let (output, mean, variance) = super::batch_norm::batch_norm_train(x, self.weight.val(), self.bias.val(), BATCH_NORM_EPS);
+        let (output, mean, variance) =
+            super::batch_norm::batch_norm_train(x, self.weight.val(), self.bias.val(), BATCH_NORM_EPS);
         let unbiased = variance.detach() * (count / (count - 1.0).max(1.0));
         let m = BATCH_NORM_MOMENTUM;
         self.running_mean.update((self.running_mean.value_sync() * (1.0 - m) + mean.detach() * m).detach());
@@ -204,7 +225,14 @@ impl SpatialSoftmax {
         let (px, py) = spatial_grid(h, w);
         let grid = |v: Vec<f32>| move |d: &Device| Tensor::from_data(TensorData::new(v, [1, h * w]), d);
         SpatialSoftmax {
-            spatial_conv: Conv2d::new(&vb.pp("_spatial_conv"), c, num_kp, ConvGeometry::new(1, 1, 0), true, Init::TorchDefault { fan_in: c }),
+            spatial_conv: Conv2d::new(
+                &vb.pp("_spatial_conv"),
+                c,
+                num_kp,
+                ConvGeometry::new(1, 1, 0),
+                true,
+                Init::TorchDefault { fan_in: c },
+            ),
             pos_x: vb.buffer("pos_x", [1, h * w], grid(px)),
             pos_y: vb.buffer("pos_y", [1, h * w], grid(py)),
             num_kp,
@@ -262,14 +290,24 @@ impl ResnetEncoder {
         // Built in a fixed order (trunk, blocks, FiLM projections, projection): the seeded init depends on it.
         let conv1 = resnet_conv(&base.pp(0), 3, w1, 7, 2, 3);
         let bn1 = BatchNorm2d::new(&base.pp(1), w1);
-        let blocks = channels.iter().enumerate()
+        let blocks = channels
+            .iter()
+            .enumerate()
             .map(|(i, &(ci, co, s))| BasicBlock::new(&vb.pp(format!("block_{}", i + 1)), ci, co, s))
             .collect();
-        let lang_proj = channels.iter().enumerate()
+        let lang_proj = channels
+            .iter()
+            .enumerate()
             .map(|(i, &(_, co, _))| Linear::new(&vb.pp(format!("lang_proj{}", i + 1)), text_dim, 2 * co, true))
             .collect();
         let side = image_size / 8;
-        ResnetEncoder { conv1, bn1, blocks, lang_proj, projection_layer: SpatialProjection::new(&vb.pp("projection_layer"), w2, side, side, out_dim) }
+        ResnetEncoder {
+            conv1,
+            bn1,
+            blocks,
+            lang_proj,
+            projection_layer: SpatialProjection::new(&vb.pp("projection_layer"), w2, side, side, out_dim),
+        }
     }
 
     /// Every BatchNorm of the trunk by its state-dict name relative to the encoder.
@@ -319,6 +357,9 @@ mod tests {
         let _ = bn.forward(x, false);
         assert_eq!(bn.num_batches_tracked.get(), 2);
         let exported = table.export(&bn);
-        assert_eq!(exported.tensors["bn.num_batches_tracked"], HostTensor { shape: vec![], data: HostData::I64(vec![2]) });
+        assert_eq!(
+            exported.tensors["bn.num_batches_tracked"],
+            HostTensor { shape: vec![], data: HostData::I64(vec![2]) }
+        );
     }
 }

@@ -13,12 +13,15 @@ use burn::tensor::{Bool, Device, Tensor, TensorData};
 /// The reference's `inv_freq` buffer: f_i = 1 / base^(2i / C), C = size rounded up to even.
 pub fn inv_freq(size: usize, base: f64) -> Vec<f32> {
     let channels = size + size % 2;
-    (0..channels).step_by(2).map(|i| {
-        // torch computes the exponent in f32 and the power in f32: mirror it so the buffer matches bit for bit
-        // as far as f32 allows.
-        let e = i as f32 / channels as f32;
-        1.0 / (base as f32).powf(e)
-    }).collect()
+    (0..channels)
+        .step_by(2)
+        .map(|i| {
+            // torch computes the exponent in f32 and the power in f32: mirror it so the buffer matches bit for bit
+            // as far as f32 allows.
+            let e = i as f32 / channels as f32;
+            1.0 / (base as f32).powf(e)
+        })
+        .collect()
 }
 
 /// PE (T, size): row t = [sin(t f) | cos(t f)] with `inv_freq` f (§2.5).
@@ -73,7 +76,9 @@ pub fn prompt_mask(steps: usize, per_step: usize, prefixes: usize, kind: PromptM
     let col_time = match kind {
         PromptMask::Misaligned => {
             if prefixes != n {
-                return Err(format!("the code's misaligned prompt mask needs one prefix per token ({n}), got {prefixes}"));
+                return Err(format!(
+                    "the code's misaligned prompt mask needs one prefix per token ({n}), got {prefixes}"
+                ));
             }
             step_times(2 * n, 2 * per_step)
         }

@@ -3,11 +3,14 @@
 //! with the level fingertips, the microwave door swung open or shut, the stove knob turned.
 //! Each motion that moves a joint stops as soon as the joint is where the skill wants it.
 
-use super::geometry::{half_extents, horizontal, link_pose};
 use super::context::{wp, Draw, PlanContext};
+use super::geometry::{half_extents, horizontal, link_pose};
 use super::ExpertError;
 use crate::sim::predicates::{Pose, Vec3, WorldState};
-use crate::sim::primitives::{hand_pointing, hand_yaw, mat_vec, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, StopWhen, Waypoint, CLOSE, FINGER_OPENING_PER_STEP, HOLD, OPEN};
+use crate::sim::primitives::{
+    hand_pointing, hand_yaw, mat_vec, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, StopWhen,
+    Waypoint, CLOSE, FINGER_OPENING_PER_STEP, HOLD, OPEN,
+};
 use crate::sim::scene::{compose, joint_key, JointKind};
 
 /// A drawer pulled out at least this far (m) counts as fully open (the pull stops here).
@@ -142,7 +145,13 @@ impl DrawerHandle {
     }
 }
 
-pub(super) fn drawer(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, region: &str, open: bool) -> Result<Vec<Motion>, ExpertError> {
+pub(super) fn drawer(
+    ctx: &PlanContext,
+    obs: &Observed,
+    draw: &mut Draw,
+    region: &str,
+    open: bool,
+) -> Result<Vec<Motion>, ExpertError> {
     let handle = drawer_handle(ctx, obs.world, region)?;
     let yaw = yaw_for_finger_axis(handle.out, hand_yaw(&obs.ee.rot));
     Ok(if open && ctx.drawer_handle_is_low(region) {
@@ -166,7 +175,17 @@ fn open_from_above(handle: &DrawerHandle, draw: &mut Draw, yaw: f64) -> Vec<Moti
         Motion::to(Reach, wp(handle.along(grip, 0.0, HOVER_ABOVE_GRIP + draw.up()), yaw), OPEN, speed),
         Motion::to(Descend, wp(grip, yaw), OPEN, speed * GRIP_DESCEND_SPEED),
         Motion::grip(Grasp, CLOSE),
-        Motion::Path(PathMotion { kind: Pull, path: vec![wp(handle.along(grip, pull, 0.0), yaw)], object: None, gripper: CLOSE, tolerance: DRAWER_TOLERANCE, speed: speed * DRAWER_SLOW_SPEED, steps_per_waypoint: DRAWER_STEPS, settle: false, stop }),
+        Motion::Path(PathMotion {
+            kind: Pull,
+            path: vec![wp(handle.along(grip, pull, 0.0), yaw)],
+            object: None,
+            gripper: CLOSE,
+            tolerance: DRAWER_TOLERANCE,
+            speed: speed * DRAWER_SLOW_SPEED,
+            steps_per_waypoint: DRAWER_STEPS,
+            settle: false,
+            stop,
+        }),
         Motion::grip(Release, OPEN),
         Motion::to(Retreat, wp(handle.along(grip, pull + LOW_RETREAT_OUT, LOW_RETREAT_UP), yaw), OPEN, speed),
     ]
@@ -190,13 +209,36 @@ fn open_pinched(handle: &DrawerHandle, draw: &mut Draw, yaw: f64) -> Vec<Motion>
         Motion::grip(Grasp, CLOSE),
         Motion::preshape(preshape),
         Motion::to(Reach, pitched(handle.along(grip, PINCH_REACH_OUT, PINCH_REACH_UP + draw.up())), HOLD, speed),
-        Motion::Path(PathMotion { kind: Descend, path: vec![pitched(handle.along(grip, PINCH_LINE_UP_OUT, 0.0)), pitched(grip)], object: None, gripper: HOLD, tolerance: PINCH_TOLERANCE, speed: speed * DRAWER_SLOW_SPEED, steps_per_waypoint: PINCH_STEPS, settle: false, stop: None }),
+        Motion::Path(PathMotion {
+            kind: Descend,
+            path: vec![pitched(handle.along(grip, PINCH_LINE_UP_OUT, 0.0)), pitched(grip)],
+            object: None,
+            gripper: HOLD,
+            tolerance: PINCH_TOLERANCE,
+            speed: speed * DRAWER_SLOW_SPEED,
+            steps_per_waypoint: PINCH_STEPS,
+            settle: false,
+            stop: None,
+        }),
         Motion::grip(Grasp, CLOSE),
-        Motion::Path(PathMotion { kind: Pull, path: vec![pitched(handle.along(grip, pull, 0.0))], object: None, gripper: CLOSE, tolerance: DRAWER_TOLERANCE, speed: speed * DRAWER_PULL_SPEED, steps_per_waypoint: DRAWER_STEPS, settle: false, stop }),
+        Motion::Path(PathMotion {
+            kind: Pull,
+            path: vec![pitched(handle.along(grip, pull, 0.0))],
+            object: None,
+            gripper: CLOSE,
+            tolerance: DRAWER_TOLERANCE,
+            speed: speed * DRAWER_PULL_SPEED,
+            steps_per_waypoint: DRAWER_STEPS,
+            settle: false,
+            stop,
+        }),
         Motion::grip(Release, OPEN),
         Motion::Path(PathMotion {
             kind: Retreat,
-            path: vec![pitched(handle.along(grip, pull + PINCH_BACK_OUT, 0.0)), wp(handle.along(grip, pull + PINCH_RETREAT_OUT, PINCH_RETREAT_UP), yaw)],
+            path: vec![
+                pitched(handle.along(grip, pull + PINCH_BACK_OUT, 0.0)),
+                wp(handle.along(grip, pull + PINCH_RETREAT_OUT, PINCH_RETREAT_UP), yaw),
+            ],
             object: None,
             gripper: OPEN,
             tolerance: RETREAT_TOLERANCE,
@@ -222,18 +264,51 @@ fn push_shut(handle: &DrawerHandle, draw: &mut Draw, yaw: f64) -> Vec<Motion> {
     vec![
         Motion::to(Reach, push(handle.along(tcp, PUSH_REACH_OUT, PUSH_REACH_UP + draw.up())), CLOSE, speed),
         Motion::to(Descend, push(handle.along(tcp, PUSH_DESCEND_OUT, 0.0)), CLOSE, speed * GRIP_DESCEND_SPEED),
-        Motion::Path(PathMotion { kind: Push, path: vec![push(handle.along(tcp, handle.q - PUSH_PAST_SHUT, 0.0))], object: None, gripper: CLOSE, tolerance: DRAWER_TOLERANCE, speed: speed * DRAWER_SLOW_SPEED, steps_per_waypoint: DRAWER_STEPS, settle: false, stop }),
-        Motion::Path(PathMotion { kind: Retreat, path: vec![push(handle.along(tcp, PUSH_BACK_OUT, 0.0)), wp(handle.along(tcp, PUSH_RETREAT_OUT, PUSH_RETREAT_UP), yaw)], object: None, gripper: CLOSE, tolerance: RETREAT_TOLERANCE, speed, steps_per_waypoint: RETREAT_STEPS, settle: false, stop: None }),
+        Motion::Path(PathMotion {
+            kind: Push,
+            path: vec![push(handle.along(tcp, handle.q - PUSH_PAST_SHUT, 0.0))],
+            object: None,
+            gripper: CLOSE,
+            tolerance: DRAWER_TOLERANCE,
+            speed: speed * DRAWER_SLOW_SPEED,
+            steps_per_waypoint: DRAWER_STEPS,
+            settle: false,
+            stop,
+        }),
+        Motion::Path(PathMotion {
+            kind: Retreat,
+            path: vec![
+                push(handle.along(tcp, PUSH_BACK_OUT, 0.0)),
+                wp(handle.along(tcp, PUSH_RETREAT_OUT, PUSH_RETREAT_UP), yaw),
+            ],
+            object: None,
+            gripper: CLOSE,
+            tolerance: RETREAT_TOLERANCE,
+            speed,
+            steps_per_waypoint: RETREAT_STEPS,
+            settle: false,
+            stop: None,
+        }),
     ]
 }
 
 /// The microwave door: hinge on the front-left edge, handle at the free edge (`scene.rs`).
-pub(super) fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, open: bool) -> Result<Vec<Motion>, ExpertError> {
+pub(super) fn door(
+    ctx: &PlanContext,
+    obs: &Observed,
+    draw: &mut Draw,
+    name: &str,
+    open: bool,
+) -> Result<Vec<Motion>, ExpertError> {
     let world = obs.world;
     let base = world.bodies.get(name).ok_or_else(|| ctx.missing(name))?.pose;
     let model = ctx.model(name)?;
     let missing = || ctx.missing(&format!("{name} door"));
-    let link = model.links.iter().find(|l| l.joint.as_ref().is_some_and(|j| j.kind == JointKind::Hinge)).ok_or_else(missing)?;
+    let link = model
+        .links
+        .iter()
+        .find(|l| l.joint.as_ref().is_some_and(|j| j.kind == JointKind::Hinge))
+        .ok_or_else(missing)?;
     let j = link.joint.as_ref().ok_or_else(missing)?;
     let handle = link.parts.iter().find(|p| p.name == "door_handle").ok_or_else(missing)?;
     let key = joint_key(name, j.name);
@@ -255,10 +330,12 @@ pub(super) fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &st
     let (path, reach, stop) = if open {
         // Hook behind the handle's free edge and pull along an arc a little outside it.
         let rr = r + HOOK_OUTSIDE;
-        let path: Vec<Waypoint> = (1..=n).map(|k| {
-            let a = a0 + q - SWING_OPEN * k as f64 / n as f64;
-            wp(to_world([hinge[0] + rr * a.cos(), hinge[1] + rr * a.sin()], 0.0), yaw)
-        }).collect();
+        let path: Vec<Waypoint> = (1..=n)
+            .map(|k| {
+                let a = a0 + q - SWING_OPEN * k as f64 / n as f64;
+                wp(to_world([hinge[0] + rr * a.cos(), hinge[1] + rr * a.sin()], 0.0), yaw)
+            })
+            .collect();
         let start = to_world([grip[0] + HOOK_START[0], grip[1] + HOOK_START[1]], 0.0);
         (path, start, StopWhen::JointBelow(key, DOOR_OPEN))
     } else {
@@ -269,7 +346,9 @@ pub(super) fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &st
             [hinge[0] + rr * a.cos() + SWEEP_OUTSIDE * n[0], hinge[1] + rr * a.sin() + SWEEP_OUTSIDE * n[1]]
         };
         let a_start = a0 + q - SWEEP_START_BEHIND;
-        let path: Vec<Waypoint> = (0..=n).map(|k| wp(to_world(point(a_start + (a0 + SWEEP_PAST_SHUT - a_start) * k as f64 / n as f64), 0.0), yaw)).collect();
+        let path: Vec<Waypoint> = (0..=n)
+            .map(|k| wp(to_world(point(a_start + (a0 + SWEEP_PAST_SHUT - a_start) * k as f64 / n as f64), 0.0), yaw))
+            .collect();
         let start = path[0].pos;
         (path, start, StopWhen::JointAbove(key, DOOR_SHUT))
     };
@@ -283,18 +362,44 @@ pub(super) fn door(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &st
     } else {
         let end = path.last().map_or(reach, |w| w.pos);
         let off = wp([end[0] + front[0] * OFF_DOOR_FACE, end[1] + front[1] * OFF_DOOR_FACE, end[2]], yaw);
-        Motion::Path(PathMotion { kind: Retreat, path: vec![off, back], object: None, gripper: CLOSE, tolerance: DOOR_RETREAT_TOLERANCE, speed, steps_per_waypoint: RETREAT_STEPS, settle: false, stop: None })
+        Motion::Path(PathMotion {
+            kind: Retreat,
+            path: vec![off, back],
+            object: None,
+            gripper: CLOSE,
+            tolerance: DOOR_RETREAT_TOLERANCE,
+            speed,
+            steps_per_waypoint: RETREAT_STEPS,
+            settle: false,
+            stop: None,
+        })
     };
     Ok(vec![
         Motion::to(Reach, wp([reach[0], reach[1], reach[2] + up], yaw), CLOSE, speed),
         Motion::to(Descend, wp(reach, yaw), CLOSE, speed * DOOR_SLOW_SPEED),
-        Motion::Path(PathMotion { kind: Swing, path, object: None, gripper: CLOSE, tolerance: SWING_TOLERANCE, speed: speed * DOOR_SLOW_SPEED, steps_per_waypoint: SWING_STEPS, settle: false, stop: Some(stop) }),
+        Motion::Path(PathMotion {
+            kind: Swing,
+            path,
+            object: None,
+            gripper: CLOSE,
+            tolerance: SWING_TOLERANCE,
+            speed: speed * DOOR_SLOW_SPEED,
+            steps_per_waypoint: SWING_STEPS,
+            settle: false,
+            stop: Some(stop),
+        }),
         retreat,
     ])
 }
 
 /// The stove knob: pinch its grip bar across its thin side from above and twist.
-pub(super) fn knob(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &str, on: bool) -> Result<Vec<Motion>, ExpertError> {
+pub(super) fn knob(
+    ctx: &PlanContext,
+    obs: &Observed,
+    draw: &mut Draw,
+    name: &str,
+    on: bool,
+) -> Result<Vec<Motion>, ExpertError> {
     let world = obs.world;
     let model = ctx.model(name)?;
     let missing = || ctx.missing(&format!("{name} knob"));
@@ -315,7 +420,17 @@ pub(super) fn knob(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, name: &st
         Motion::to(Reach, wp([grip[0], grip[1], grip[2] + HOVER_ABOVE_GRIP + draw.up()], yaw), OPEN, speed),
         Motion::to(Descend, wp(grip, yaw), OPEN, speed * GRIP_DESCEND_SPEED),
         Motion::grip(Grasp, CLOSE),
-        Motion::Path(PathMotion { kind: Turn, path, object: None, gripper: CLOSE, tolerance: KNOB_TOLERANCE, speed, steps_per_waypoint: KNOB_STEPS, settle: false, stop: None }),
+        Motion::Path(PathMotion {
+            kind: Turn,
+            path,
+            object: None,
+            gripper: CLOSE,
+            tolerance: KNOB_TOLERANCE,
+            speed,
+            steps_per_waypoint: KNOB_STEPS,
+            settle: false,
+            stop: None,
+        }),
         Motion::grip(Release, OPEN),
         Motion::to(Retreat, wp([grip[0], grip[1], grip[2] + KNOB_RETREAT_UP], yaw + turn), OPEN, speed),
     ])

@@ -81,7 +81,7 @@ impl PlanContext<'_> {
 
     /// Whether `region` is the inside of the microwave.
     pub(super) fn is_microwave_region(&self, region: &str) -> bool {
-        self.site_of(region).is_some_and(|(body, _)| self.scene.models[body].articulation == Some(ArticulationModel::MicrowaveDoor))
+        self.site_of(region)
+            .is_some_and(|(body, _)| self.scene.models[body].articulation == Some(ArticulationModel::MicrowaveDoor))
     }
 }
-

@@ -5,8 +5,8 @@
 //! The hand's sizes are those of `robot.rs` (palm box from 4.6 to 10.2 cm behind the TCP,
 //! 4 cm by 18 cm; finger pads 2 cm wide, 1.2 cm thick, reaching 6 mm past the TCP).
 
-use super::grasp::Grasp;
 use super::context::PlanContext;
+use super::grasp::Grasp;
 use crate::sim::predicates::{boxes_within, BodyState, Pose, Vec3, WorldState};
 use crate::sim::primitives::{mat_vec, rotation_exp, yaw_for_finger_axis};
 use crate::sim::scene::{compose, joint_key, JointKind, JointSpec, Model, Primitive};
@@ -74,7 +74,9 @@ pub(super) fn link_pose(model: &Model, body: &str, link: usize, world: &WorldSta
     let base = world.bodies.get(body)?.pose;
     Some(match &model.links.get(link)?.joint {
         None => base,
-        Some(j) => compose(&base, &joint_transform(j, world.joints.get(&joint_key(body, j.name)).copied().unwrap_or(0.0))),
+        Some(j) => {
+            compose(&base, &joint_transform(j, world.joints.get(&joint_key(body, j.name)).copied().unwrap_or(0.0)))
+        }
     })
 }
 
@@ -87,7 +89,11 @@ pub(super) fn part_boxes(ctx: &PlanContext, world: &WorldState) -> Vec<PartBox> 
             let Some(lp) = link_pose(model, name, i, world) else { continue };
             for part in &link.parts {
                 let pose = compose(&lp, &Pose::with_yaw(part.centre, part.yaw));
-                out.push(PartBox { body: name.clone(), dynamic: is_object || link.joint.is_some(), state: BodyState::centred(pose, half_extents(&part.primitive)) });
+                out.push(PartBox {
+                    body: name.clone(),
+                    dynamic: is_object || link.joint.is_some(),
+                    state: BodyState::centred(pose, half_extents(&part.primitive)),
+                });
             }
         }
     }
@@ -127,7 +133,14 @@ pub(super) fn column_hits(b: &BodyState, xy: [f64; 2], half: [f64; 2], yaw: f64)
 }
 
 /// The highest part top under a column, skipping the bodies in `skip`.
-pub(super) fn highest_under(parts: &[PartBox], xy: [f64; 2], half: [f64; 2], yaw: f64, skip: &[&str], only_dynamic: bool) -> Option<f64> {
+pub(super) fn highest_under(
+    parts: &[PartBox],
+    xy: [f64; 2],
+    half: [f64; 2],
+    yaw: f64,
+    skip: &[&str],
+    only_dynamic: bool,
+) -> Option<f64> {
     parts
         .iter()
         .filter(|p| !skip.contains(&p.body.as_str()) && (!only_dynamic || p.dynamic))
@@ -161,7 +174,11 @@ pub(super) fn horizontal(v: Vec3) -> [f64; 2] {
 /// `a` wrapped into (-pi, pi].
 pub(super) fn wrap_angle(a: f64) -> f64 {
     let t = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
-    if t == 0.0 { std::f64::consts::PI } else { t - std::f64::consts::PI }
+    if t == 0.0 {
+        std::f64::consts::PI
+    } else {
+        t - std::f64::consts::PI
+    }
 }
 
 pub(super) fn dot2(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -175,20 +192,31 @@ pub(super) fn dot2(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// included, as a force-limited hand stalls on a wine rack beside a bowl.
 pub(super) fn palm_clear(parts: &[PartBox], object: &str, g: &Grasp) -> bool {
     let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
-    highest_under(parts, [g.point[0], g.point[1]], PALM_COLUMN_HALF, yaw, &[object], false).is_none_or(|top| top < g.point[2] + PALM_ABOVE_TCP)
+    highest_under(parts, [g.point[0], g.point[1]], PALM_COLUMN_HALF, yaw, &[object], false)
+        .is_none_or(|top| top < g.point[2] + PALM_ABOVE_TCP)
 }
 
 /// The lowest height (of the held object's origin) at which the palm of a hand at `hand_xy`
 /// and `yaw`, holding `object` `grip_height` above its origin, stays [`PALM_RELEASE_GAP`]
 /// above whatever movable thing lies under it (a basket's walls); minus infinity over nothing.
-pub(super) fn lowest_release_under_palm(parts: &[PartBox], object: &str, hand_xy: [f64; 2], yaw: f64, grip_height: f64) -> f64 {
-    highest_under(parts, hand_xy, PALM_FOOTPRINT_HALF, yaw, &[object], true).map_or(f64::NEG_INFINITY, |t| t + PALM_RELEASE_GAP - PALM_ABOVE_TCP - grip_height)
+pub(super) fn lowest_release_under_palm(
+    parts: &[PartBox],
+    object: &str,
+    hand_xy: [f64; 2],
+    yaw: f64,
+    grip_height: f64,
+) -> f64 {
+    highest_under(parts, hand_xy, PALM_FOOTPRINT_HALF, yaw, &[object], true)
+        .map_or(f64::NEG_INFINITY, |t| t + PALM_RELEASE_GAP - PALM_ABOVE_TCP - grip_height)
 }
 
 /// Whether the palm box (5 mm margin) of a hand with its TCP at `tcp` and yaw `yaw`, pointing
 /// down, overlaps any part but those of `skip`.
 pub(super) fn palm_hits(parts: &[PartBox], tcp: Vec3, yaw: f64, skip: &[&str]) -> bool {
-    let palm = BodyState::centred(Pose::with_yaw([tcp[0], tcp[1], tcp[2] + PALM_ABOVE_TCP + PALM_HALF_HEIGHT], yaw), PALM_BOX_HALF);
+    let palm = BodyState::centred(
+        Pose::with_yaw([tcp[0], tcp[1], tcp[2] + PALM_ABOVE_TCP + PALM_HALF_HEIGHT], yaw),
+        PALM_BOX_HALF,
+    );
     parts.iter().any(|p| !skip.contains(&p.body.as_str()) && boxes_within(&palm, &p.state, 0.0))
 }
 
@@ -203,9 +231,16 @@ pub(super) fn fingers_clear(parts: &[PartBox], object: &str, g: &Grasp, shift: V
     let pad_bottom = g.point[2] + shift[2] - PADS_BELOW_TCP;
     // The pad's footprint: its centre's distance from the TCP and its half size along the
     // finger axis (the whole stroke, or the open pad alone).
-    let (centre, half_along) = if sweep { ((OPEN_PAD_CENTRE + PAD_HALF_THICKNESS) / 2.0, (OPEN_PAD_CENTRE + PAD_HALF_THICKNESS) / 2.0) } else { (OPEN_PAD_CENTRE, PAD_HALF_THICKNESS) };
+    let (centre, half_along) = if sweep {
+        ((OPEN_PAD_CENTRE + PAD_HALF_THICKNESS) / 2.0, (OPEN_PAD_CENTRE + PAD_HALF_THICKNESS) / 2.0)
+    } else {
+        (OPEN_PAD_CENTRE, PAD_HALF_THICKNESS)
+    };
     [1.0, -1.0].iter().all(|side| {
-        let at = [g.point[0] + shift[0] + g.finger_axis[0] * side * centre, g.point[1] + shift[1] + g.finger_axis[1] * side * centre];
+        let at = [
+            g.point[0] + shift[0] + g.finger_axis[0] * side * centre,
+            g.point[1] + shift[1] + g.finger_axis[1] * side * centre,
+        ];
         highest_under(parts, at, [PAD_HALF_WIDTH, half_along], yaw, &[object], false).is_none_or(|top| top < pad_bottom)
     })
 }

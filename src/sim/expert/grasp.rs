@@ -54,7 +54,9 @@ pub struct Grasp {
 /// (default: toward the robot, world -x).
 pub fn grasp_for(model: &Model, body: &BodyState, prefer: Option<[f64; 2]>) -> Option<Grasp> {
     let prefer = prefer.unwrap_or(TOWARD_ROBOT);
-    grasp_candidates(model, body).into_iter().max_by(|a, b| preference(a, body, prefer).total_cmp(&preference(b, body, prefer)))
+    grasp_candidates(model, body)
+        .into_iter()
+        .max_by(|a, b| preference(a, body, prefer).total_cmp(&preference(b, body, prefer)))
 }
 
 /// How far a grasp point lies in direction `prefer` from the body's origin.
@@ -75,7 +77,10 @@ pub fn grasp_candidates(model: &Model, body: &BodyState) -> Vec<Grasp> {
             .iter()
             .map(|st| {
                 let at = compose(pose, &Pose::at([st.centre[0], st.centre[1], 0.0])).pos;
-                Grasp { point: [at[0], at[1], pose.pos[2] + height - STAVE_GRASP_BELOW_RIM], finger_axis: horizontal(mat_vec(&pose.rot, st.centre)) }
+                Grasp {
+                    point: [at[0], at[1], pose.pos[2] + height - STAVE_GRASP_BELOW_RIM],
+                    finger_axis: horizontal(mat_vec(&pose.rot, st.centre)),
+                }
             })
             .collect();
     }
@@ -86,7 +91,10 @@ pub fn grasp_candidates(model: &Model, body: &BodyState) -> Vec<Grasp> {
 /// turned ones.
 pub(super) fn all_grasps(model: &Model, body: &BodyState) -> Vec<Grasp> {
     let candidates = grasp_candidates(model, body);
-    let more: Vec<Grasp> = candidates.iter().flat_map(|g| shifted_grasps(model, g).into_iter().chain(turned_grasps(model, body, g))).collect();
+    let more: Vec<Grasp> = candidates
+        .iter()
+        .flat_map(|g| shifted_grasps(model, g).into_iter().chain(turned_grasps(model, body, g)))
+        .collect();
     candidates.into_iter().chain(more).collect()
 }
 
@@ -110,10 +118,12 @@ pub(super) fn turned_grasps(model: &Model, body: &BodyState, g: &Grasp) -> Vec<G
         return vec![];
     }
     let a0 = g.finger_axis[1].atan2(g.finger_axis[0]);
-    (1..TURNS_PER_HALF_TURN).map(|k| {
-        let a = a0 + k as f64 * std::f64::consts::PI / TURNS_PER_HALF_TURN as f64;
-        Grasp { finger_axis: [a.cos(), a.sin()], ..*g }
-    }).collect()
+    (1..TURNS_PER_HALF_TURN)
+        .map(|k| {
+            let a = a0 + k as f64 * std::f64::consts::PI / TURNS_PER_HALF_TURN as f64;
+            Grasp { finger_axis: [a.cos(), a.sin()], ..*g }
+        })
+        .collect()
 }
 
 /// `g` moved along a one-part box's long side, half and all the way to where the pads stay
@@ -128,7 +138,12 @@ pub(super) fn shifted_grasps(model: &Model, g: &Grasp) -> Vec<Grasp> {
         return vec![];
     }
     let along = [-g.finger_axis[1], g.finger_axis[0]];
-    SHIFT_FRACTIONS.map(|f| Grasp { point: [g.point[0] + along[0] * f * reach, g.point[1] + along[1] * f * reach, g.point[2]], ..*g }).to_vec()
+    SHIFT_FRACTIONS
+        .map(|f| Grasp {
+            point: [g.point[0] + along[0] * f * reach, g.point[1] + along[1] * f * reach, g.point[2]],
+            ..*g
+        })
+        .to_vec()
 }
 
 /// The centre and half extents (link frame) of an object's body: its `body` part, or the
@@ -164,7 +179,10 @@ pub(super) fn single_grasp(model: &Model, body: &BodyState) -> Option<Grasp> {
         let handle_top = handle.centre[2] + hh[2];
         let body_top = body_centre[2] + half[2];
         let z = (handle_top - HANDLE_GRASP_BELOW_TOP).max(body_top - PALM_ABOVE_TCP + PALM_OVER_BODY_GAP);
-        return Some(Grasp { point: [at[0], at[1], pose.pos[2] + z], finger_axis: horizontal(mat_vec(&pose.rot, thin_local)) });
+        return Some(Grasp {
+            point: [at[0], at[1], pose.pos[2] + z],
+            finger_axis: horizontal(mat_vec(&pose.rot, thin_local)),
+        });
     }
     // A solid: across its narrower side, palm just above its top.
     let thin_local = if half[0] <= half[1] { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
@@ -190,7 +208,8 @@ mod tests {
           (:init (On alphabet_soup_1 main_table_a) (On cream_cheese_1 main_table_b) (On white_yellow_mug_1 main_table_c))
           (:goal (And (On alphabet_soup_1 main_table_a))))";
         let problem = Problem::parse(text, "test.bddl").unwrap();
-        let task = Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, std::path::PathBuf::from("test.bddl")).unwrap();
+        let task =
+            Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, std::path::PathBuf::from("test.bddl")).unwrap();
         let scene = Scene::for_task(&task).unwrap();
         let world = scene.world_state(&scene.sample_layout(0).unwrap(), 0.001);
         (scene, world)
@@ -211,7 +230,10 @@ mod tests {
         for (k, g) in turned.iter().enumerate() {
             assert_eq!(g.point, can.point);
             let a = g.finger_axis[1].atan2(g.finger_axis[0]);
-            assert!(crate::sim::primitives::yaw_distance(a, a0 + (k + 1) as f64 * std::f64::consts::PI / 8.0) < 1e-12, "{k}: {a} from {a0}");
+            assert!(
+                crate::sim::primitives::yaw_distance(a, a0 + (k + 1) as f64 * std::f64::consts::PI / 8.0) < 1e-12,
+                "{k}: {a} from {a0}"
+            );
         }
         let (cheese, turned, shifted) = grasps("cream_cheese_1");
         assert!(turned.is_empty());

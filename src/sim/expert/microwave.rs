@@ -8,13 +8,19 @@
 //! never has to fit under the roof (a mug hanging from its handle and the palm over it are
 //! 16.3 cm tall, the inside 15.6).
 
-use super::geometry::{bottom_of, dot2, extent_radius, half_extents, highest_under, horizontal, lowest_over, palm_hits, part_boxes, scene_top, top_of, wrap_angle, PartBox, PADS_BELOW_TCP};
+use super::context::{wp, Draw, PlanContext};
+use super::geometry::{
+    bottom_of, dot2, extent_radius, half_extents, highest_under, horizontal, lowest_over, palm_hits, part_boxes,
+    scene_top, top_of, wrap_angle, PartBox, PADS_BELOW_TCP,
+};
 use super::grasp::Grasp;
 use super::pick_place::{place_point, PickPlan, CARRY_CLEARANCE, RELEASE_DROP};
-use super::context::{wp, Draw, PlanContext};
 use super::{ExpertError, PlaceTarget};
 use crate::sim::predicates::{BodyState, SiteState, Vec3};
-use crate::sim::primitives::{add, hand_pointing, hand_yaw, mat_vec, norm, sub, transpose, Motion, Observed, PathMotion, PrimitiveKind::*, Waypoint, CLOSE, OPEN};
+use crate::sim::primitives::{
+    add, hand_pointing, hand_yaw, mat_vec, norm, sub, transpose, Motion, Observed, PathMotion, PrimitiveKind::*,
+    Waypoint, CLOSE, OPEN,
+};
 use crate::sim::scene::Model;
 
 /// Clearance kept over what lies between the object and the front of the opening while it is
@@ -102,17 +108,29 @@ fn microwave_before(site: &SiteState, place: Vec3) -> [f64; 2] {
 /// the way: the carry into the microwave goes only as high as that needs (its roof is not in
 /// the way), as every lift and lower risks tipping an object held off-centre (a mug by its
 /// handle).
-pub(super) fn microwave_path_top(parts: &[PartBox], thing: &BodyState, object: &str, grasp: &Grasp, site: &SiteState, place: Vec3, surface: f64) -> f64 {
+pub(super) fn microwave_path_top(
+    parts: &[PartBox],
+    thing: &BodyState,
+    object: &str,
+    grasp: &Grasp,
+    site: &SiteState,
+    place: Vec3,
+    surface: f64,
+) -> f64 {
     let before = microwave_before(site, place);
     // The column the object turns through about the hand, and its footprint along the way.
     let hand_xy = [grasp.point[0], grasp.point[1]];
-    let turn_reach = extent_radius(thing) + norm(sub([hand_xy[0], hand_xy[1], 0.0], [thing.pose.pos[0], thing.pose.pos[1], 0.0]));
+    let turn_reach =
+        extent_radius(thing) + norm(sub([hand_xy[0], hand_xy[1], 0.0], [thing.pose.pos[0], thing.pose.pos[1], 0.0]));
     let turning = highest_under(parts, hand_xy, [turn_reach, turn_reach], 0.0, &[object], false).unwrap_or(surface);
     let footprint = extent_radius(thing) + PATH_FOOTPRINT_GAP;
     (0..=PATH_SAMPLES)
         .map(|k| {
             let t = k as f64 / PATH_SAMPLES as f64;
-            let xy = [thing.pose.pos[0] + (before[0] - thing.pose.pos[0]) * t, thing.pose.pos[1] + (before[1] - thing.pose.pos[1]) * t];
+            let xy = [
+                thing.pose.pos[0] + (before[0] - thing.pose.pos[0]) * t,
+                thing.pose.pos[1] + (before[1] - thing.pose.pos[1]) * t,
+            ];
             highest_under(parts, xy, [footprint, footprint], 0.0, &[object], false).unwrap_or(surface)
         })
         .fold(turning, f64::max)
@@ -126,13 +144,27 @@ pub(super) fn hang_before_opening(pick: &PickPlan, site: &SiteState, lift: &[Way
     let (grasp, thing, yaw, speed) = (pick.grasp, pick.thing, pick.yaw, pick.speed);
     let front = microwave_front(site);
     let hand = [grasp.point[0] - thing.pose.pos[0], grasp.point[1] - thing.pose.pos[1]];
-    let turn = if hand[0].hypot(hand[1]) > OFF_CENTRE { wrap_angle(front[1].atan2(front[0]) - hand[1].atan2(hand[0])) } else { 0.0 };
+    let turn = if hand[0].hypot(hand[1]) > OFF_CENTRE {
+        wrap_angle(front[1].atan2(front[0]) - hand[1].atan2(hand[0]))
+    } else {
+        0.0
+    };
     let lifted = lift.last().map_or(grasp.point, |w| add(w.pos, sub(grasp.point, thing.pose.pos)));
     let n = ((turn.abs() / HELD_TURN_PER_STEP).ceil() as usize).max(1);
     let path = (1..=n).map(|k| wp(lifted, yaw + turn * k as f64 / n as f64)).collect();
     let before = microwave_before(site, pick.place);
     [
-        Motion::Path(PathMotion { kind: Turn, path, object: None, gripper: CLOSE, tolerance: TURN_TOLERANCE, speed, steps_per_waypoint: TURN_STEPS, settle: false, stop: None }),
+        Motion::Path(PathMotion {
+            kind: Turn,
+            path,
+            object: None,
+            gripper: CLOSE,
+            tolerance: TURN_TOLERANCE,
+            speed,
+            steps_per_waypoint: TURN_STEPS,
+            settle: false,
+            stop: None,
+        }),
         pick.carry(wp([before[0], before[1], pick.carry_z], yaw + turn), true),
     ]
 }
@@ -143,13 +175,16 @@ fn reach_toward(thing: &BodyState, model: &Model, dir: [f64; 2]) -> f64 {
     let Some(link) = model.links.first() else { return extent_radius(thing) };
     let local = mat_vec(&transpose(&thing.pose.rot), [dir[0], dir[1], 0.0]);
     let along = horizontal(local);
-    link.parts.iter().map(|p| {
-        let h = half_extents(&p.primitive);
-        let c = p.centre[0] * along[0] + p.centre[1] * along[1];
-        let (ca, sa) = (p.yaw.cos(), p.yaw.sin());
-        let u = [ca * along[0] + sa * along[1], -sa * along[0] + ca * along[1]];
-        c + h[0] * u[0].abs() + h[1] * u[1].abs()
-    }).fold(0.0, f64::max)
+    link.parts
+        .iter()
+        .map(|p| {
+            let h = half_extents(&p.primitive);
+            let c = p.centre[0] * along[0] + p.centre[1] * along[1];
+            let (ca, sa) = (p.yaw.cos(), p.yaw.sin());
+            let u = [ca * along[0] + sa * along[1], -sa * along[0] + ca * along[1]];
+            c + h[0] * u[0].abs() + h[1] * u[1].abs()
+        })
+        .fold(0.0, f64::max)
 }
 
 /// The held object into the microwave (after [`hang_before_opening`] brought it in front, the
@@ -160,7 +195,13 @@ fn reach_toward(thing: &BodyState, model: &Model, dir: [f64; 2]) -> f64 {
 /// allows for the tilt the object hangs at (the hollow mug within a degree; the solid one
 /// drooped 15 to 80, its far bottom edge then catching the floor's front edge, or its rim the
 /// roof).
-pub(super) fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, region: &str) -> Result<Vec<Motion>, ExpertError> {
+pub(super) fn insert(
+    ctx: &PlanContext,
+    obs: &Observed,
+    draw: &mut Draw,
+    object: &str,
+    region: &str,
+) -> Result<Vec<Motion>, ExpertError> {
     let world = obs.world;
     let thing = world.bodies.get(object).ok_or_else(|| ctx.missing(object))?;
     let model = ctx.model(object)?;
@@ -192,9 +233,14 @@ pub(super) fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object:
         depth -= ENTRY_DEPTH_STEP;
     }
     let drop = entry_line(depth);
-    let roof = lowest_over(&parts, drop, [ROOF_COLUMN_HALF, ROOF_COLUMN_HALF], &[object], floor + ROOF_ABOVE_FLOOR).unwrap_or(f64::INFINITY);
+    let roof = lowest_over(&parts, drop, [ROOF_COLUMN_HALF, ROOF_COLUMN_HALF], &[object], floor + ROOF_ABOVE_FLOOR)
+        .unwrap_or(f64::INFINITY);
     let (lowest_entry, highest_entry) = (floor + FLOOR_CLEARANCE - low, roof - ROOF_CLEARANCE - high);
-    let entry_z = if lowest_entry <= highest_entry { lowest_entry + ENTRY_ABOVE_LOWEST.min((highest_entry - lowest_entry) / 2.0) } else { (lowest_entry + highest_entry) / 2.0 };
+    let entry_z = if lowest_entry <= highest_entry {
+        lowest_entry + ENTRY_ABOVE_LOWEST.min((highest_entry - lowest_entry) / 2.0)
+    } else {
+        (lowest_entry + highest_entry) / 2.0
+    };
     let before = entry_line(depth - MICROWAVE_ENTRY_OUT);
     let speed = draw.speed;
     let released = hand_at(depth);
@@ -205,14 +251,21 @@ pub(super) fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object:
     let height = thing.local_max[2] - thing.local_min[2];
     let push_z = floor + height / 2.0;
     let reach = reach_toward(thing, model, [hand[0], hand[1]]);
-    let target_depth = draw.within(site.half_size[1] * TARGET_DEPTH_JITTER).max(reach - site.half_size[1] - OUTER_END_OUT);
+    let target_depth =
+        draw.within(site.half_size[1] * TARGET_DEPTH_JITTER).max(reach - site.half_size[1] - OUTER_END_OUT);
     let tip_depth = target_depth - reach - PADS_BELOW_TCP;
     let tip = |depth: f64, dz: f64| {
         let o = entry_line(depth);
-        Waypoint::oriented([o[0] + hand[0] - into[0] * dot2(hand, into), o[1] + hand[1] - into[1] * dot2(hand, into), push_z + dz], hand_pointing(into, false))
+        Waypoint::oriented(
+            [o[0] + hand[0] - into[0] * dot2(hand, into), o[1] + hand[1] - into[1] * dot2(hand, into), push_z + dz],
+            hand_pointing(into, false),
+        )
     };
     let hand_depth = depth + dot2(hand, into);
-    let retreat = vec![tip(tip_depth - PUSH_BACK_OUT, 0.0), wp(out_by(released, RETREAT_OUT, scene_top(&parts, object, surface) + CARRY_CLEARANCE), yaw)];
+    let retreat = vec![
+        tip(tip_depth - PUSH_BACK_OUT, 0.0),
+        wp(out_by(released, RETREAT_OUT, scene_top(&parts, object, surface) + CARRY_CLEARANCE), yaw),
+    ];
     Ok(vec![
         Motion::carry(Lower, object, wp([before[0], before[1], entry_z], yaw), speed * ENTRY_LOWER_SPEED),
         Motion::carry(Carry, object, wp([drop[0], drop[1], entry_z], yaw), speed * SLIDE_IN_SPEED),
@@ -222,7 +275,27 @@ pub(super) fn insert(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object:
         Motion::to(Retreat, wp(out_by(released, OFF_HANDLE, hand_z), yaw), OPEN, speed * OFF_HANDLE_SPEED),
         Motion::to(Reach, tip(hand_depth - PUSH_REACH_BACK, PUSH_REACH_UP + draw.up()), CLOSE, speed),
         Motion::to(Descend, tip(hand_depth - PUSH_DESCEND_BACK, 0.0), CLOSE, speed * PUSH_DESCEND_SPEED),
-        Motion::Path(PathMotion { kind: Push, path: vec![tip(tip_depth, 0.0)], object: None, gripper: CLOSE, tolerance: PUSH_TOLERANCE, speed: speed * PUSH_SPEED, steps_per_waypoint: PUSH_STEPS, settle: false, stop: None }),
-        Motion::Path(PathMotion { kind: Retreat, path: retreat, object: None, gripper: CLOSE, tolerance: RETREAT_TOLERANCE, speed, steps_per_waypoint: RETREAT_STEPS, settle: false, stop: None }),
+        Motion::Path(PathMotion {
+            kind: Push,
+            path: vec![tip(tip_depth, 0.0)],
+            object: None,
+            gripper: CLOSE,
+            tolerance: PUSH_TOLERANCE,
+            speed: speed * PUSH_SPEED,
+            steps_per_waypoint: PUSH_STEPS,
+            settle: false,
+            stop: None,
+        }),
+        Motion::Path(PathMotion {
+            kind: Retreat,
+            path: retreat,
+            object: None,
+            gripper: CLOSE,
+            tolerance: RETREAT_TOLERANCE,
+            speed,
+            steps_per_waypoint: RETREAT_STEPS,
+            settle: false,
+            stop: None,
+        }),
     ])
 }

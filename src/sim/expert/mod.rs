@@ -55,7 +55,6 @@ pub use skill::Skill;
 pub use survey::TaskSuccess;
 pub use trace::trace_line;
 
-
 /// Errors from planning.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ExpertError {

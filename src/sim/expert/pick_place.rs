@@ -5,14 +5,20 @@
 //! lower, release, retreat. Into the microwave the skill ends instead with the object hanging
 //! in front of the opening (`microwave.rs` takes it in).
 
-use super::geometry::{bottom_of, extent_radius, fingers_clear, highest_under, horizontal, lowest_release_under_palm, palm_clear, part_boxes, scene_top, top_of, yaw_of, PartBox};
+use super::context::{wp, Draw, PlanContext};
+use super::geometry::{
+    bottom_of, extent_radius, fingers_clear, highest_under, horizontal, lowest_release_under_palm, palm_clear,
+    part_boxes, scene_top, top_of, yaw_of, PartBox,
+};
 use super::grasp::{grasp_candidates, grasp_clear, preference, shifted_grasps, turned_grasps, Grasp, TOWARD_ROBOT};
 use super::microwave::{hang_before_opening, microwave_path_top, MICROWAVE_CARRY_CLEARANCE};
 use super::planner::drawer_holding;
-use super::context::{wp, Draw, PlanContext};
 use super::{ExpertError, PlaceTarget};
 use crate::sim::predicates::{BodyState, Pose, SiteState, Vec3, WorldState, ON_OBJECT_XY_TOLERANCE};
-use crate::sim::primitives::{hand_yaw, mat_mul, mat_vec, sub, transpose, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, Waypoint, CLOSE, OPEN};
+use crate::sim::primitives::{
+    hand_yaw, mat_mul, mat_vec, sub, transpose, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*,
+    Waypoint, CLOSE, OPEN,
+};
 use crate::sim::scene::{compose, Model};
 
 /// Clearance kept over everything while carrying (m).
@@ -73,7 +79,8 @@ const FRONT_WALL_MIN_OFFSET: f64 = 0.02;
 
 /// The ways pick and place tries to hold the object, in this order: the first grasp of the
 /// first way that passes that way's test is taken.
-const GRASP_ORDER: [GraspChoice; 5] = [GraspChoice::Clear, GraspChoice::Shifted, GraspChoice::Turned, GraspChoice::ClearAtPick, GraspChoice::Preferred];
+const GRASP_ORDER: [GraspChoice; 5] =
+    [GraspChoice::Clear, GraspChoice::Shifted, GraspChoice::Turned, GraspChoice::ClearAtPick, GraspChoice::Preferred];
 
 /// One way of holding the object ([`GRASP_ORDER`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -154,7 +161,13 @@ impl GraspSearch<'_> {
     fn lowers_fully(&self, g: &Grasp) -> bool {
         let (place, origin) = (self.place, self.thing.pose.pos);
         let hand_xy = [place[0] + g.point[0] - origin[0], place[1] + g.point[1] - origin[1]];
-        lowest_release_under_palm(self.parts, self.object, hand_xy, yaw_for_finger_axis(g.finger_axis, 0.0), g.point[2] - origin[2]) <= place[2] + RELEASE_DROP
+        lowest_release_under_palm(
+            self.parts,
+            self.object,
+            hand_xy,
+            yaw_for_finger_axis(g.finger_axis, 0.0),
+            g.point[2] - origin[2],
+        ) <= place[2] + RELEASE_DROP
     }
 }
 
@@ -175,16 +188,27 @@ pub(super) struct PickPlan<'a> {
 }
 
 /// The motions of a pick and place of `object` to `target`, planned from the world of `obs`.
-pub(super) fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, target: &PlaceTarget) -> Result<Vec<Motion>, ExpertError> {
+pub(super) fn pick_place(
+    ctx: &PlanContext,
+    obs: &Observed,
+    draw: &mut Draw,
+    object: &str,
+    target: &PlaceTarget,
+) -> Result<Vec<Motion>, ExpertError> {
     let world = obs.world;
     let thing = world.bodies.get(object).ok_or_else(|| ctx.missing(object))?;
     let model = ctx.model(object)?;
     let parts = part_boxes(ctx, world);
-    let source_drawer = drawer_holding(world, object).and_then(|(name, site)| Some((site, drawer_out(ctx, world, name)?)));
+    let source_drawer =
+        drawer_holding(world, object).and_then(|(name, site)| Some((site, drawer_out(ctx, world, name)?)));
     let candidates = ordered_candidates(ctx, world, model, thing, target, source_drawer);
     let (place, _) = place_point(ctx, world, &parts, draw, object, target)?;
     let search = GraspSearch { parts: &parts, model, thing, object, candidates, place };
-    let grasp = search.choose().ok_or_else(|| ExpertError::Plan { task: ctx.task.name.clone(), atom: object.to_owned(), message: "no grasp".into() })?;
+    let grasp = search.choose().ok_or_else(|| ExpertError::Plan {
+        task: ctx.task.name.clone(),
+        atom: object.to_owned(),
+        message: "no grasp".into(),
+    })?;
     let yaw = yaw_for_finger_axis(grasp.finger_axis, hand_yaw(&obs.ee.rot));
     let surface = ctx.scene.workspace.offset[2];
     let hover = grasp.point[2] + HOVER_ABOVE_GRASP + draw.up();
@@ -194,7 +218,11 @@ pub(super) fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, obj
         _ => None,
     };
     if let Some(site) = into_microwave {
-        carry_z = carry_z.min(microwave_path_top(&parts, thing, object, &grasp, site, place, surface) + MICROWAVE_CARRY_CLEARANCE + draw.up());
+        carry_z = carry_z.min(
+            microwave_path_top(&parts, thing, object, &grasp, site, place, surface)
+                + MICROWAVE_CARRY_CLEARANCE
+                + draw.up(),
+        );
     }
     let pick = PickPlan { object, thing, grasp, yaw, place, carry_z, speed: draw.speed };
     let lift = pick.lift_path(&parts, source_drawer);
@@ -214,7 +242,14 @@ pub(super) fn pick_place(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, obj
 /// The grasp candidates of `thing`, the preferred first: a bowl going into a drawer, or in one
 /// (`source_drawer`: its region and the direction out of it), is held by the stave facing out
 /// of the drawer; anything else by the grasp lying most toward the robot.
-fn ordered_candidates(ctx: &PlanContext, world: &WorldState, model: &Model, thing: &BodyState, target: &PlaceTarget, source_drawer: Option<(&SiteState, [f64; 2])>) -> Vec<Grasp> {
+fn ordered_candidates(
+    ctx: &PlanContext,
+    world: &WorldState,
+    model: &Model,
+    thing: &BodyState,
+    target: &PlaceTarget,
+    source_drawer: Option<(&SiteState, [f64; 2])>,
+) -> Vec<Grasp> {
     let into_drawer = match target {
         PlaceTarget::InRegion(r) => drawer_out(ctx, world, r),
         _ => None,
@@ -242,10 +277,14 @@ impl PickPlan<'_> {
         // Far enough out that it rises clear of what overhangs the drawer (the carcass top
         // over the top drawer caught a bowl's rim and tipped it out of the fingers).
         let shift = drawer_shift(parts, site, self.thing, self.object);
-        let ahead = (site.pose.pos[0] + out[0] * shift - pos[0]) * out[0] + (site.pose.pos[1] + out[1] * shift - pos[1]) * out[1];
+        let ahead = (site.pose.pos[0] + out[0] * shift - pos[0]) * out[0]
+            + (site.pose.pos[1] + out[1] * shift - pos[1]) * out[1];
         if ahead > MIN_DRAWER_SLIDE {
             let front = [pos[0] + out[0] * ahead, pos[1] + out[1] * ahead];
-            return vec![wp([front[0], front[1], pos[2] + DRAWER_SLIDE_LIFT], yaw), wp([front[0], front[1], carry_z], yaw)];
+            return vec![
+                wp([front[0], front[1], pos[2] + DRAWER_SLIDE_LIFT], yaw),
+                wp([front[0], front[1], carry_z], yaw),
+            ];
         }
         up
     }
@@ -274,14 +313,26 @@ impl PickPlan<'_> {
             self.carry(wp([place[0], place[1], carry_z], yaw), tall),
             Motion::carry(Lower, self.object, wp([place[0], place[1], release], yaw), self.speed * LOWER_SPEED),
             Motion::grip(Release, OPEN),
-            Motion::to(Retreat, wp([hand_xy[0], hand_xy[1], carry_z.max(release + grip_height + RETREAT_RISE)], yaw), OPEN, self.speed),
+            Motion::to(
+                Retreat,
+                wp([hand_xy[0], hand_xy[1], carry_z.max(release + grip_height + RETREAT_RISE)], yaw),
+                OPEN,
+                self.speed,
+            ),
         ]
     }
 }
 
 /// The place point for the object's origin (x, y) and the support height under it, and the
 /// workspace surface's height.
-pub(super) fn place_point(ctx: &PlanContext, world: &WorldState, parts: &[PartBox], draw: &mut Draw, object: &str, target: &PlaceTarget) -> Result<(Vec3, f64), ExpertError> {
+pub(super) fn place_point(
+    ctx: &PlanContext,
+    world: &WorldState,
+    parts: &[PartBox],
+    draw: &mut Draw,
+    object: &str,
+    target: &PlaceTarget,
+) -> Result<(Vec3, f64), ExpertError> {
     let thing = world.bodies.get(object).ok_or_else(|| ctx.missing(object))?;
     let half = thing.half_extents();
     let surface = ctx.scene.workspace.offset[2];
@@ -292,7 +343,9 @@ pub(super) fn place_point(ctx: &PlanContext, world: &WorldState, parts: &[PartBo
             let j = ON_OBJECT_XY_TOLERANCE * ON_BODY_JITTER;
             [b.pose.pos[0] + draw.within(j), b.pose.pos[1] + draw.within(j)]
         }
-        PlaceTarget::OnRegion(region) | PlaceTarget::InRegion(region) => region_place_xy(ctx, world, parts, draw, object, thing, region)?,
+        PlaceTarget::OnRegion(region) | PlaceTarget::InRegion(region) => {
+            region_place_xy(ctx, world, parts, draw, object, thing, region)?
+        }
     };
     // Into a region: only what lies below the region's top can carry the object (a microwave's
     // roof and a cabinet's carcass above a drawer are over it, not under it).
@@ -300,15 +353,32 @@ pub(super) fn place_point(ctx: &PlanContext, world: &WorldState, parts: &[PartBo
         PlaceTarget::InRegion(region) => world.sites.get(region).map(|s| s.pose.pos[2] + s.half_size[2]),
         _ => None,
     };
-    let below: Vec<PartBox> = parts.iter().filter(|p| ceiling.is_none_or(|c| top_of(&p.state) <= c + CEILING_SLACK)).cloned().collect();
-    let support = highest_under(&below, xy, [half[0] * SUPPORT_FOOTPRINT, half[1] * SUPPORT_FOOTPRINT], yaw_of(&thing.pose), &[object], false).unwrap_or(surface);
+    let below: Vec<PartBox> =
+        parts.iter().filter(|p| ceiling.is_none_or(|c| top_of(&p.state) <= c + CEILING_SLACK)).cloned().collect();
+    let support = highest_under(
+        &below,
+        xy,
+        [half[0] * SUPPORT_FOOTPRINT, half[1] * SUPPORT_FOOTPRINT],
+        yaw_of(&thing.pose),
+        &[object],
+        false,
+    )
+    .unwrap_or(surface);
     Ok(([xy[0], xy[1], support], surface))
 }
 
 /// The place point (x, y) in or on `region`: in a drawer, as far out as it fits, clear of the
 /// carcass; else a jittered point within the region's slack, or beside the goal's other object
 /// bound for the same region.
-fn region_place_xy(ctx: &PlanContext, world: &WorldState, parts: &[PartBox], draw: &mut Draw, object: &str, thing: &BodyState, region: &str) -> Result<[f64; 2], ExpertError> {
+fn region_place_xy(
+    ctx: &PlanContext,
+    world: &WorldState,
+    parts: &[PartBox],
+    draw: &mut Draw,
+    object: &str,
+    thing: &BodyState,
+    region: &str,
+) -> Result<[f64; 2], ExpertError> {
     let site = world.sites.get(region).ok_or_else(|| ctx.missing(region))?;
     let radius = extent_radius(thing);
     let mut local = [0.0, 0.0];
@@ -334,14 +404,29 @@ fn region_place_xy(ctx: &PlanContext, world: &WorldState, parts: &[PartBox], dra
 /// from the centre (two moka pots on a burner: along x, as their handles point along y), the
 /// goal's first object on the negative side. The axis and the signed offset along it, if the
 /// goal puts another object in `region` and both fit.
-fn side_by_side(ctx: &PlanContext, world: &WorldState, site: &SiteState, region: &str, object: &str, thing: &BodyState) -> Option<(usize, f64)> {
-    let other = ctx.task.goal.iter().find(|a| a.args.get(1).map(String::as_str) == Some(region) && a.args[0] != object).and_then(|a| world.bodies.get(&a.args[0]))?;
+fn side_by_side(
+    ctx: &PlanContext,
+    world: &WorldState,
+    site: &SiteState,
+    region: &str,
+    object: &str,
+    thing: &BodyState,
+) -> Option<(usize, f64)> {
+    let other = ctx
+        .task
+        .goal
+        .iter()
+        .find(|a| a.args.get(1).map(String::as_str) == Some(region) && a.args[0] != object)
+        .and_then(|a| world.bodies.get(&a.args[0]))?;
     let extent = |b: &BodyState, axis: usize| {
         let rel = mat_mul(&transpose(&site.pose.rot), &b.pose.rot);
         let h = b.half_extents();
         (0..3).map(|j| rel[axis][j].abs() * h[j]).sum::<f64>()
     };
-    let offset = |axis: usize| (SIDE_BY_SIDE_MIN * site.half_size[axis]).max((extent(thing, axis) + extent(other, axis) + SIDE_BY_SIDE_GAP) / 2.0);
+    let offset = |axis: usize| {
+        (SIDE_BY_SIDE_MIN * site.half_size[axis])
+            .max((extent(thing, axis) + extent(other, axis) + SIDE_BY_SIDE_GAP) / 2.0)
+    };
     let room = |axis: usize| site.half_size[axis] - offset(axis);
     let axis = if room(0) > room(1) { 0 } else { 1 };
     let first = ctx.task.goal.iter().position(|a| a.args.first().map(String::as_str) == Some(object)).unwrap_or(0) == 0;
@@ -352,7 +437,8 @@ fn side_by_side(ctx: &PlanContext, world: &WorldState, site: &SiteState, region:
 /// rises: as far as the region leaves room for it ([`DRAWER_FRONT_MARGIN`]), or further if
 /// that is what it takes to clear what hangs over the drawer ([`drawer_clearance_shift`]).
 fn drawer_shift(parts: &[PartBox], site: &SiteState, thing: &BodyState, object: &str) -> f64 {
-    (site.half_size[1] - extent_radius(thing) - DRAWER_FRONT_MARGIN).max(drawer_clearance_shift(parts, site, thing, object))
+    (site.half_size[1] - extent_radius(thing) - DRAWER_FRONT_MARGIN)
+        .max(drawer_clearance_shift(parts, site, thing, object))
 }
 
 /// How far out of an open drawer's region centre (m, along the pull) an object must go down so
@@ -390,5 +476,9 @@ fn drawer_clearance_shift(parts: &[PartBox], site: &SiteState, thing: &BodyState
             room = room.min(c - r - own - FRONT_WALL_CLEARANCE);
         }
     }
-    if needed == f64::NEG_INFINITY { 0.0 } else { needed.min(room) }
+    if needed == f64::NEG_INFINITY {
+        0.0
+    } else {
+        needed.min(room)
+    }
 }

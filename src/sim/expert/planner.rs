@@ -4,10 +4,12 @@
 //! movable neighbour under the palm of every grasp of an object is moved aside.
 
 use super::articulated::FULLY_OPEN;
-use super::geometry::{column_hits, highest_under, part_boxes, top_of, yaw_of, PartBox, PALM_ABOVE_TCP, PALM_COLUMN_HALF};
+use super::context::PlanContext;
+use super::geometry::{
+    column_hits, highest_under, part_boxes, top_of, yaw_of, PartBox, PALM_ABOVE_TCP, PALM_COLUMN_HALF,
+};
 use super::grasp::{all_grasps, grasp_candidates, grasp_clear, grasp_for, some_grasp_clear, Grasp};
 use super::push::push_detour;
-use super::context::{PlanContext};
 use super::{ExpertError, PlaceTarget, Skill};
 use crate::sim::bddl::{Atom, PredicateKind};
 use crate::sim::predicates::{ArticulationModel, BodyState, SiteState, WorldState};
@@ -40,7 +42,9 @@ pub fn plan_atoms(ctx: &PlanContext, world: &WorldState, goal: &[Atom]) -> Resul
     for atom in goal {
         match atom.kind {
             PredicateKind::On | PredicateKind::In => plan_move(ctx, world, atom, &mut stages)?,
-            PredicateKind::TurnOn | PredicateKind::TurnOff => stages.knobs.push(Skill::TurnKnob { body: arg(ctx, atom, 0)?, on: atom.kind == PredicateKind::TurnOn }),
+            PredicateKind::TurnOn | PredicateKind::TurnOff => {
+                stages.knobs.push(Skill::TurnKnob { body: arg(ctx, atom, 0)?, on: atom.kind == PredicateKind::TurnOn })
+            }
             PredicateKind::Open | PredicateKind::Close => stages.joints.push(joint_skill(ctx, world, atom)?),
         }
     }
@@ -102,7 +106,9 @@ fn plan_move(ctx: &PlanContext, world: &WorldState, atom: &Atom, stages: &mut St
     let body = world.bodies.get(&object).ok_or_else(|| ctx.missing(&object))?;
     if grasp_for(model, body, None).is_some() {
         let insert = match &target {
-            PlaceTarget::InRegion(r) if ctx.is_microwave_region(r) => Some(Skill::Insert { object: object.clone(), region: r.clone() }),
+            PlaceTarget::InRegion(r) if ctx.is_microwave_region(r) => {
+                Some(Skill::Insert { object: object.clone(), region: r.clone() })
+            }
             _ => None,
         };
         stages.moves.extend(clearing_move(ctx, world, &object));
@@ -120,7 +126,12 @@ fn plan_move(ctx: &PlanContext, world: &WorldState, atom: &Atom, stages: &mut St
 }
 
 /// Where an `On` or `In` atom puts its object: in a region, on a region, or on a body.
-fn place_target(ctx: &PlanContext, world: &WorldState, atom: &Atom, support: String) -> Result<PlaceTarget, ExpertError> {
+fn place_target(
+    ctx: &PlanContext,
+    world: &WorldState,
+    atom: &Atom,
+    support: String,
+) -> Result<PlaceTarget, ExpertError> {
     Ok(if atom.kind == PredicateKind::In {
         PlaceTarget::InRegion(support)
     } else if world.sites.contains_key(&support) {
@@ -149,10 +160,20 @@ fn joint_skill(ctx: &PlanContext, world: &WorldState, atom: &Atom) -> Result<Ski
     let name = arg(ctx, atom, 0)?;
     let open = atom.kind == PredicateKind::Open;
     Ok(if world.sites.contains_key(&name) {
-        if open { Skill::OpenDrawer { region: name } } else { Skill::CloseDrawer { region: name } }
+        if open {
+            Skill::OpenDrawer { region: name }
+        } else {
+            Skill::CloseDrawer { region: name }
+        }
     } else {
         match world.articulations.get(&name).map(|a| a.model) {
-            Some(ArticulationModel::MicrowaveDoor) => if open { Skill::OpenDoor { body: name } } else { Skill::CloseDoor { body: name } },
+            Some(ArticulationModel::MicrowaveDoor) => {
+                if open {
+                    Skill::OpenDoor { body: name }
+                } else {
+                    Skill::CloseDoor { body: name }
+                }
+            }
             _ => return Err(ctx.fail(atom, "expected a drawer region or the microwave")),
         }
     })
@@ -174,7 +195,16 @@ fn blocked_in_drawer(ctx: &PlanContext, world: &WorldState, object: &str) -> Opt
 
 /// The drawer region (a region moved by one joint) that `object` is In, if any.
 pub(super) fn drawer_holding<'w>(world: &'w WorldState, object: &str) -> Option<(&'w String, &'w SiteState)> {
-    world.sites.iter().find(|(name, s)| s.joints.len() == 1 && world.holds(&Atom { kind: PredicateKind::In, args: vec![object.to_owned(), (*name).clone()], pos: Default::default() }).unwrap_or(false))
+    world.sites.iter().find(|(name, s)| {
+        s.joints.len() == 1
+            && world
+                .holds(&Atom {
+                    kind: PredicateKind::In,
+                    args: vec![object.to_owned(), (*name).clone()],
+                    pos: Default::default(),
+                })
+                .unwrap_or(false)
+    })
 }
 
 /// Where to put `object` down before the drawer joint `key` is opened (to `open_q`, the
@@ -199,17 +229,34 @@ fn staging_spot(ctx: &PlanContext, world: &WorldState, key: &str, open_q: f64, o
 /// toward the robot (world -x) first, [`TABLE_EDGE_MARGIN`] inside the table's edges, nothing
 /// within [`FREE_SPOT_GAP`] of its footprint in `parts`, where `helps` accepts the object
 /// moved there.
-fn free_spot(ctx: &PlanContext, parts: &[PartBox], thing: &BodyState, object: &str, helps: impl Fn(&BodyState) -> bool) -> Option<[f64; 2]> {
+fn free_spot(
+    ctx: &PlanContext,
+    parts: &[PartBox],
+    thing: &BodyState,
+    object: &str,
+    helps: impl Fn(&BodyState) -> bool,
+) -> Option<[f64; 2]> {
     let ws = &ctx.scene.workspace;
     let half = thing.half_extents();
-    let mut directions: Vec<f64> = (0..FREE_SPOT_DIRECTIONS).map(|k| k as f64 * std::f64::consts::TAU / FREE_SPOT_DIRECTIONS as f64).collect();
+    let mut directions: Vec<f64> =
+        (0..FREE_SPOT_DIRECTIONS).map(|k| k as f64 * std::f64::consts::TAU / FREE_SPOT_DIRECTIONS as f64).collect();
     // Toward the robot (world -x) first.
     directions.sort_by(|a, b| a.cos().total_cmp(&b.cos()));
     for r in FREE_SPOT_RADII {
         for &a in &directions {
             let xy = [thing.pose.pos[0] + r * a.cos(), thing.pose.pos[1] + r * a.sin()];
             let inside = (0..2).all(|i| (xy[i] - ws.offset[i]).abs() < ws.size[i] / 2.0 - TABLE_EDGE_MARGIN);
-            if !inside || highest_under(parts, xy, [half[0] + FREE_SPOT_GAP, half[1] + FREE_SPOT_GAP], yaw_of(&thing.pose), &[object], false).is_some() {
+            if !inside
+                || highest_under(
+                    parts,
+                    xy,
+                    [half[0] + FREE_SPOT_GAP, half[1] + FREE_SPOT_GAP],
+                    yaw_of(&thing.pose),
+                    &[object],
+                    false,
+                )
+                .is_some()
+            {
                 continue;
             }
             let mut moved = thing.clone();
@@ -243,10 +290,18 @@ pub(super) fn clearing_move(ctx: &PlanContext, world: &WorldState, object: &str)
         return None;
     }
     // The other objects the goal moves, each with every grasp it may be taken by.
-    let movers: Vec<(&str, Vec<Grasp>)> = ctx.task.goal.iter().filter_map(|a| a.args.first()).filter(|n| n.as_str() != object && **n != blocker).filter_map(|n| Some((n.as_str(), all_grasps(ctx.model(n).ok()?, world.bodies.get(n)?)))).collect();
+    let movers: Vec<(&str, Vec<Grasp>)> = ctx
+        .task
+        .goal
+        .iter()
+        .filter_map(|a| a.args.first())
+        .filter(|n| n.as_str() != object && **n != blocker)
+        .filter_map(|n| Some((n.as_str(), all_grasps(ctx.model(n).ok()?, world.bodies.get(n)?))))
+        .collect();
     let only_blocker = |ps: &[PartBox]| ps.iter().filter(|p| p.body == blocker).cloned().collect::<Vec<_>>();
     let alone_before = only_blocker(&parts);
-    let goal_sites: Vec<&SiteState> = ctx.task.goal.iter().filter_map(|a| a.args.get(1).and_then(|r| world.sites.get(r))).collect();
+    let goal_sites: Vec<&SiteState> =
+        ctx.task.goal.iter().filter_map(|a| a.args.get(1).and_then(|r| world.sites.get(r))).collect();
     let helps = |moved: &BodyState| {
         // Where it ends up, within the slack of a let-go.
         let clears_from = |dx: f64, dy: f64| {
@@ -260,12 +315,16 @@ pub(super) fn clearing_move(ctx: &PlanContext, world: &WorldState, object: &str)
             // it is not now (that object may be blocked at its other grasps by something the
             // hand only grazes: a basket's wall beside the butter).
             let alone_after = only_blocker(&parts);
-            let others_stay_graspable = movers.iter().all(|(name, grasps)| grasps.iter().all(|g| !grasp_clear(&alone_before, name, g) || grasp_clear(&alone_after, name, g)));
+            let others_stay_graspable = movers.iter().all(|(name, grasps)| {
+                grasps.iter().all(|g| !grasp_clear(&alone_before, name, g) || grasp_clear(&alone_after, name, g))
+            });
             any_clear(&parts) && others_stay_graspable
         };
         let s = CLEARING_SLACK;
         let slack = [(0.0, 0.0), (s, 0.0), (-s, 0.0), (0.0, s), (0.0, -s)];
-        !near_goal_region(&goal_sites, moved) && some_grasp_clear(&parts, blocker_model, moved, &blocker) && slack.iter().all(|&(dx, dy)| clears_from(dx, dy))
+        !near_goal_region(&goal_sites, moved)
+            && some_grasp_clear(&parts, blocker_model, moved, &blocker)
+            && slack.iter().all(|&(dx, dy)| clears_from(dx, dy))
     };
     let spot = free_spot(ctx, &parts, blocker_state, &blocker, helps)?;
     Some(Skill::PickPlace { object: blocker, target: PlaceTarget::Point(spot) })
@@ -275,11 +334,19 @@ pub(super) fn clearing_move(ctx: &PlanContext, world: &WorldState, object: &str)
 /// reaching above the palm's bottom there.
 fn palm_blocker(ctx: &PlanContext, world: &WorldState, parts: &[PartBox], g: Grasp, object: &str) -> Option<String> {
     let yaw = yaw_for_finger_axis(g.finger_axis, 0.0);
-    let movable = |p: &&PartBox| p.body != object && p.dynamic && world.bodies.contains_key(&p.body) && ctx.scene.task.fixtures.iter().all(|f| f.name != p.body);
+    let movable = |p: &&PartBox| {
+        p.body != object
+            && p.dynamic
+            && world.bodies.contains_key(&p.body)
+            && ctx.scene.task.fixtures.iter().all(|f| f.name != p.body)
+    };
     let blocking = parts
         .iter()
         .filter(movable)
-        .filter(|p| column_hits(&p.state, [g.point[0], g.point[1]], PALM_COLUMN_HALF, yaw) && top_of(&p.state) >= g.point[2] + PALM_ABOVE_TCP)
+        .filter(|p| {
+            column_hits(&p.state, [g.point[0], g.point[1]], PALM_COLUMN_HALF, yaw)
+                && top_of(&p.state) >= g.point[2] + PALM_ABOVE_TCP
+        })
         .max_by(|a, b| top_of(&a.state).total_cmp(&top_of(&b.state)))?;
     Some(blocking.body.clone())
 }
@@ -309,7 +376,8 @@ mod tests {
           (:init (On cream_cheese_1 main_table_b) (On milk_1 main_table_a))
           (:goal (And (On cream_cheese_1 main_table_a))))";
         let problem = Problem::parse(text, "test.bddl").unwrap();
-        let task = Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, std::path::PathBuf::from("test.bddl")).unwrap();
+        let task =
+            Task::from_problem(SuiteId::LiberoGoal, 0, "test", problem, std::path::PathBuf::from("test.bddl")).unwrap();
         let scene = Scene::for_task(&task).unwrap();
         let world = scene.world_state(&scene.sample_layout(0).unwrap(), 0.001);
         (task, scene, world)
@@ -329,12 +397,20 @@ mod tests {
         milk.pose.pos[0] = cheese.pose.pos[0] + g.finger_axis[0] * gap;
         milk.pose.pos[1] = cheese.pose.pos[1] + g.finger_axis[1] * gap;
         assert!(!palm_clear(&part_boxes(&ctx, &world), "cream_cheese_1", &g));
-        let Some(Skill::PickPlace { object, target: PlaceTarget::Point(spot) }) = clearing_move(&ctx, &world, "cream_cheese_1") else { panic!("expected a pick and place of the carton") };
+        let Some(Skill::PickPlace { object, target: PlaceTarget::Point(spot) }) =
+            clearing_move(&ctx, &world, "cream_cheese_1")
+        else {
+            panic!("expected a pick and place of the carton")
+        };
         assert_eq!(object, "milk_1");
         let mut after = world.clone();
         after.bodies.get_mut("milk_1").unwrap().pose.pos[..2].copy_from_slice(&spot);
         let parts = part_boxes(&ctx, &after);
-        assert!(all_grasps(&scene.models["cream_cheese_1"], &cheese).iter().any(|g| grasp_clear(&parts, "cream_cheese_1", g)));
+        assert!(all_grasps(&scene.models["cream_cheese_1"], &cheese).iter().any(|g| grasp_clear(
+            &parts,
+            "cream_cheese_1",
+            g
+        )));
         assert!(some_grasp_clear(&parts, &scene.models["milk_1"], &after.bodies["milk_1"], "milk_1"));
         // And the plan puts that move before the cheese's own.
         let plan = plan(&ctx, &world).unwrap();

@@ -3,8 +3,8 @@
 //! its 18 cm palm off what stands behind the body, and the detour planned when no yaw clears
 //! the straight push.
 
-use super::geometry::{highest_under, horizontal, palm_hits, part_boxes, PartBox, PADS_BELOW_TCP};
 use super::context::{wp, Draw, PlanContext};
+use super::geometry::{highest_under, horizontal, palm_hits, part_boxes, PartBox, PADS_BELOW_TCP};
 use super::{ExpertError, PlaceTarget};
 use crate::sim::predicates::{BodyState, Pose, WorldState};
 use crate::sim::primitives::{hand_yaw, yaw_for_finger_axis, Motion, Observed, PathMotion, PrimitiveKind::*, CLOSE};
@@ -59,7 +59,11 @@ impl PushStroke {
     pub fn new(start: [f64; 2], target: [f64; 2], radius: f64) -> PushStroke {
         let d = horizontal([target[0] - start[0], target[1] - start[1], 0.0]);
         let (behind, short) = (radius + START_BEHIND, radius + STOP_SHORT);
-        PushStroke { from: [start[0] - d[0] * behind, start[1] - d[1] * behind], to: [target[0] - d[0] * short, target[1] - d[1] * short], direction: d }
+        PushStroke {
+            from: [start[0] - d[0] * behind, start[1] - d[1] * behind],
+            to: [target[0] - d[0] * short, target[1] - d[1] * short],
+            direction: d,
+        }
     }
 
     /// The hand's yaw for this stroke at TCP height `z`, nearest `current`: the 18 cm palm
@@ -70,7 +74,8 @@ impl PushStroke {
     pub fn clear_yaw(&self, parts: &[PartBox], object: &str, z: f64, current: f64) -> Option<f64> {
         let d = self.direction;
         let across = yaw_for_finger_axis([-d[1], d[0]], current);
-        let clear = |yaw: f64| [self.from, self.to].iter().all(|xy| !palm_hits(parts, [xy[0], xy[1], z], yaw, &[object]));
+        let clear =
+            |yaw: f64| [self.from, self.to].iter().all(|xy| !palm_hits(parts, [xy[0], xy[1], z], yaw, &[object]));
         PUSH_TURNS.iter().map(|k| across + k * std::f64::consts::PI / TURN_UNIT).find(|&y| clear(y))
     }
 }
@@ -92,11 +97,21 @@ pub(super) fn push_radius(thing: &BodyState) -> f64 {
 /// shortest two-leg path whose both strokes have a clear yaw (the second also with the body
 /// 1.5 cm off the point), whose footprint is free and inside the table; then the second leg's
 /// midpoint. Empty when the straight push is clear, or when no such point exists.
-pub(super) fn push_detour(ctx: &PlanContext, world: &WorldState, object: &str, region: &str) -> Result<Vec<[f64; 2]>, ExpertError> {
+pub(super) fn push_detour(
+    ctx: &PlanContext,
+    world: &WorldState,
+    object: &str,
+    region: &str,
+) -> Result<Vec<[f64; 2]>, ExpertError> {
     let thing = world.bodies.get(object).ok_or_else(|| ctx.missing(object))?;
     let site = world.sites.get(region).ok_or_else(|| ctx.missing(region))?;
     let parts = part_boxes(ctx, world);
-    let (start, target, radius, z) = ([thing.pose.pos[0], thing.pose.pos[1]], [site.pose.pos[0], site.pose.pos[1]], push_radius(thing), push_height(ctx));
+    let (start, target, radius, z) = (
+        [thing.pose.pos[0], thing.pose.pos[1]],
+        [site.pose.pos[0], site.pose.pos[1]],
+        push_radius(thing),
+        push_height(ctx),
+    );
     let clear = |a: [f64; 2], b: [f64; 2]| PushStroke::new(a, b, radius).clear_yaw(&parts, object, z, 0.0).is_some();
     if clear(start, target) {
         return Ok(Vec::new());
@@ -111,9 +126,15 @@ pub(super) fn push_detour(ctx: &PlanContext, world: &WorldState, object: &str, r
             let a = k as f64 * std::f64::consts::TAU / DETOUR_DIRECTIONS as f64;
             let via = [start[0] + r * a.cos(), start[1] + r * a.sin()];
             let inside = (0..2).all(|i| (via[i] - ws.offset[i]).abs() < ws.size[i] / 2.0 - radius - DETOUR_EDGE_MARGIN);
-            let free = highest_under(&parts, via, [radius + DETOUR_GAP, radius + DETOUR_GAP], 0.0, &[object], false).is_none();
+            let free =
+                highest_under(&parts, via, [radius + DETOUR_GAP, radius + DETOUR_GAP], 0.0, &[object], false).is_none();
             let total = r + length(via, target);
-            if inside && free && best.is_none_or(|(_, t)| total < t) && clear(start, via) && slack.iter().all(|o| clear([via[0] + o[0], via[1] + o[1]], target)) {
+            if inside
+                && free
+                && best.is_none_or(|(_, t)| total < t)
+                && clear(start, via)
+                && slack.iter().all(|o| clear([via[0] + o[0], via[1] + o[1]], target))
+            {
                 best = Some((via, total));
             }
         }
@@ -124,28 +145,60 @@ pub(super) fn push_detour(ctx: &PlanContext, world: &WorldState, object: &str, r
 }
 
 /// The motions of a push of `object` onto a region (to a jittered point of it) or to a point.
-pub(super) fn push_to(ctx: &PlanContext, obs: &Observed, draw: &mut Draw, object: &str, target: &PlaceTarget) -> Result<Vec<Motion>, ExpertError> {
+pub(super) fn push_to(
+    ctx: &PlanContext,
+    obs: &Observed,
+    draw: &mut Draw,
+    object: &str,
+    target: &PlaceTarget,
+) -> Result<Vec<Motion>, ExpertError> {
     let world = obs.world;
     let thing = world.bodies.get(object).ok_or_else(|| ctx.missing(object))?;
     let target = match target {
         PlaceTarget::OnRegion(region) => {
             let site = world.sites.get(region).ok_or_else(|| ctx.missing(region))?;
-            compose(&site.pose, &Pose::at([draw.within(site.half_size[0] * TARGET_JITTER), draw.within(site.half_size[1] * TARGET_JITTER), 0.0])).pos
+            compose(
+                &site.pose,
+                &Pose::at([
+                    draw.within(site.half_size[0] * TARGET_JITTER),
+                    draw.within(site.half_size[1] * TARGET_JITTER),
+                    0.0,
+                ]),
+            )
+            .pos
         }
         PlaceTarget::Point(xy) => [xy[0], xy[1], 0.0],
-        other => return Err(ExpertError::Plan { task: ctx.task.name.clone(), atom: format!("PushTo {object}"), message: format!("a push goes to a region or a point, not {other:?}") }),
+        other => {
+            return Err(ExpertError::Plan {
+                task: ctx.task.name.clone(),
+                atom: format!("PushTo {object}"),
+                message: format!("a push goes to a region or a point, not {other:?}"),
+            })
+        }
     };
     let stroke = PushStroke::new([thing.pose.pos[0], thing.pose.pos[1]], [target[0], target[1]], push_radius(thing));
     let z = push_height(ctx);
     let parts = part_boxes(ctx, world);
     let current = hand_yaw(&obs.ee.rot);
-    let yaw = stroke.clear_yaw(&parts, object, z, current).unwrap_or_else(|| yaw_for_finger_axis([-stroke.direction[1], stroke.direction[0]], current));
+    let yaw = stroke
+        .clear_yaw(&parts, object, z, current)
+        .unwrap_or_else(|| yaw_for_finger_axis([-stroke.direction[1], stroke.direction[0]], current));
     let (from, to, d) = (stroke.from, stroke.to, stroke.direction);
     let speed = draw.speed * STROKE_SPEED;
     Ok(vec![
         Motion::to(Reach, wp([from[0], from[1], z + HOVER + draw.up()], yaw), CLOSE, draw.speed),
         Motion::to(Descend, wp([from[0], from[1], z], yaw), CLOSE, draw.speed * DESCEND_SPEED),
-        Motion::Path(PathMotion { kind: Push, path: vec![wp([to[0], to[1], z], yaw)], object: None, gripper: CLOSE, tolerance: STROKE_TOLERANCE, speed, steps_per_waypoint: STROKE_STEPS, settle: false, stop: None }),
+        Motion::Path(PathMotion {
+            kind: Push,
+            path: vec![wp([to[0], to[1], z], yaw)],
+            object: None,
+            gripper: CLOSE,
+            tolerance: STROKE_TOLERANCE,
+            speed,
+            steps_per_waypoint: STROKE_STEPS,
+            settle: false,
+            stop: None,
+        }),
         Motion::to(Retreat, wp([to[0] - d[0] * BACK_OFF, to[1] - d[1] * BACK_OFF, z + HOVER], yaw), CLOSE, draw.speed),
     ])
 }
@@ -170,18 +223,28 @@ mod tests {
         let world_of = |seed: u64| scene.world_state(&scene.sample_layout(seed).unwrap(), 0.001);
         let region = "main_table_stove_front_region";
         let target = PlaceTarget::OnRegion(region.to_owned());
-        assert_eq!(plan(&ctx, &world_of(0)).unwrap(), [Skill::PushTo { object: "plate_1".into(), target: target.clone() }], "seed 0: the straight push is clear");
+        assert_eq!(
+            plan(&ctx, &world_of(0)).unwrap(),
+            [Skill::PushTo { object: "plate_1".into(), target: target.clone() }],
+            "seed 0: the straight push is clear"
+        );
         let world = world_of(14);
         let (plate, site) = (&world.bodies["plate_1"], &world.sites[region]);
         let parts = part_boxes(&ctx, &world);
         let (radius, z) = (push_radius(plate), push_height(&ctx));
         let xy = |p: Vec3| [p[0], p[1]];
-        assert_eq!(PushStroke::new(xy(plate.pose.pos), xy(site.pose.pos), radius).clear_yaw(&parts, "plate_1", z, 0.0), None);
+        assert_eq!(
+            PushStroke::new(xy(plate.pose.pos), xy(site.pose.pos), radius).clear_yaw(&parts, "plate_1", z, 0.0),
+            None
+        );
         let skills = plan(&ctx, &world).unwrap();
-        let points: Vec<[f64; 2]> = skills.iter().filter_map(|k| match k {
-            Skill::PushTo { target: PlaceTarget::Point(p), .. } => Some(*p),
-            _ => None,
-        }).collect();
+        let points: Vec<[f64; 2]> = skills
+            .iter()
+            .filter_map(|k| match k {
+                Skill::PushTo { target: PlaceTarget::Point(p), .. } => Some(*p),
+                _ => None,
+            })
+            .collect();
         assert_eq!(points.len(), 2, "{skills:?}");
         assert_eq!(skills.last(), Some(&Skill::PushTo { object: "plate_1".into(), target }));
         let legs = [xy(plate.pose.pos), points[0], points[1], xy(site.pose.pos)];

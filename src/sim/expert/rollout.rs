@@ -4,9 +4,9 @@
 //! [`trace_episode`] run it in an environment of either backend until success, the horizon,
 //! or the end of the plan.
 
+use super::context::{Draw, PlanContext};
 use super::planner::{plan, plan_atoms};
 use super::trace::{skill_label, trace_line};
-use super::context::{Draw, PlanContext};
 use super::{ExpertConfig, ExpertError, Skill};
 use crate::sim::bddl::Atom;
 use crate::sim::env::{Env, EnvError, StepResult};
@@ -46,12 +46,30 @@ pub struct Expert {
 
 impl Expert {
     /// Plans `task` from the initial `world` state; `seed` fixes every random draw.
-    pub fn new(task: &Task, scene: &Scene, world: &WorldState, seed: u64, config: ExpertConfig) -> Result<Self, ExpertError> {
+    pub fn new(
+        task: &Task,
+        scene: &Scene,
+        world: &WorldState,
+        seed: u64,
+        config: ExpertConfig,
+    ) -> Result<Self, ExpertError> {
         let mut rng = SplitMix64::new(seed.wrapping_mul(SEED_MULTIPLIER) ^ hash_name(&task.name) ^ EXPERT_STREAM);
         let speed = rng.uniform(config.noise.min_speed, 1.0);
         let ctx = PlanContext { task, scene };
         let skills = plan(&ctx, world)?.into();
-        Ok(Expert { task: task.clone(), scene: scene.clone(), config, rng, speed, skills, motions: VecDeque::new(), state: MotionState::default(), current: None, idle_steps: 0, replans: 0 })
+        Ok(Expert {
+            task: task.clone(),
+            scene: scene.clone(),
+            config,
+            rng,
+            speed,
+            skills,
+            motions: VecDeque::new(),
+            state: MotionState::default(),
+            current: None,
+            idle_steps: 0,
+            replans: 0,
+        })
     }
 
     /// The remaining skills (all of them before the first step).
@@ -135,7 +153,10 @@ fn gaussian(rng: &mut SplitMix64) -> f64 {
 
 /// The end-effector pose of LIBERO's `ee_states` (position, axis-angle).
 pub fn ee_pose_of(ee_states: &[f64; 6]) -> Pose {
-    Pose { pos: [ee_states[0], ee_states[1], ee_states[2]], rot: rotation_exp([ee_states[3], ee_states[4], ee_states[5]]) }
+    Pose {
+        pos: [ee_states[0], ee_states[1], ee_states[2]],
+        rot: rotation_exp([ee_states[3], ee_states[4], ee_states[5]]),
+    }
 }
 
 /// Errors from running an expert in an environment.
@@ -166,14 +187,26 @@ pub struct Demo {
 /// Runs the expert for `task` and `seed` in `env` (either backend) until success, the env's
 /// horizon, or the end of the plan; `on_step` sees each observation, the action taken and the
 /// step's result (the dataset writer records from it).
-pub fn run_episode<E: Env + ?Sized>(env: &mut E, task: &Task, seed: u64, config: ExpertConfig, on_step: impl FnMut(&Observation, &[f64; 7], &StepResult)) -> Result<Demo, RolloutError> {
+pub fn run_episode<E: Env + ?Sized>(
+    env: &mut E,
+    task: &Task,
+    seed: u64,
+    config: ExpertConfig,
+    on_step: impl FnMut(&Observation, &[f64; 7], &StepResult),
+) -> Result<Demo, RolloutError> {
     rollout(env, task, seed, config, on_step, None)
 }
 
 /// Runs one expert episode like [`run_episode`], printing a [`trace_line`] to `out` whenever
 /// the running primitive changes and at the end (`speci experts --trace`). Write errors on the
 /// trace are ignored: it is a view for people and never changes the episode.
-pub fn trace_episode<E: Env + ?Sized>(env: &mut E, task: &Task, seed: u64, config: ExpertConfig, out: &mut impl std::io::Write) -> Result<Demo, RolloutError> {
+pub fn trace_episode<E: Env + ?Sized>(
+    env: &mut E,
+    task: &Task,
+    seed: u64,
+    config: ExpertConfig,
+    out: &mut impl std::io::Write,
+) -> Result<Demo, RolloutError> {
     rollout(env, task, seed, config, |_, _, _| {}, Some(out))
 }
 
@@ -198,28 +231,48 @@ fn rollout<E: Env + ?Sized>(
         let fingers = [obs.gripper_states[0].abs(), obs.gripper_states[1].abs()];
         let action = expert.act(&Observed { ee, fingers, world: &world })?;
         if let Some(out) = trace.as_mut() {
-            let running = expert.current().map_or_else(|| "plan done".to_owned(), |(s, k)| format!("{} {k:?}", skill_label(s)));
+            let running =
+                expert.current().map_or_else(|| "plan done".to_owned(), |(s, k)| format!("{} {k:?}", skill_label(s)));
             if running != last_running || action.is_none() {
                 let _ = writeln!(out, "{}", trace_line(task, &world, actions.len(), &running, &ee));
                 last_running = running;
             }
         }
         let Some(action) = action else {
-            return Ok(Demo { steps: actions.len(), actions, success: false, failure: Some(format!("plan done, goal not reached: {}", unmet_atoms(task, &world))), replans: expert.replans() });
+            return Ok(Demo {
+                steps: actions.len(),
+                actions,
+                success: false,
+                failure: Some(format!("plan done, goal not reached: {}", unmet_atoms(task, &world))),
+                replans: expert.replans(),
+            });
         };
         let result = env.step(&action)?;
         on_step(&obs, &action, &result);
         actions.push(action);
         if result.done {
             if let Some(out) = trace.as_mut() {
-                let end = trace_line(task, &env.world_state()?, actions.len(), "episode ended", &ee_pose_of(&result.obs.ee_states));
+                let end = trace_line(
+                    task,
+                    &env.world_state()?,
+                    actions.len(),
+                    "episode ended",
+                    &ee_pose_of(&result.obs.ee_states),
+                );
                 let _ = writeln!(out, "{end}\n  -> {}", if result.success { "success" } else { "failure" });
             }
             let failure = (!result.success).then(|| {
-                let running = expert.current().map_or_else(|| "plan done".to_owned(), |(s, k)| format!("{s:?} at {k:?}"));
+                let running =
+                    expert.current().map_or_else(|| "plan done".to_owned(), |(s, k)| format!("{s:?} at {k:?}"));
                 format!("timed out: {running}")
             });
-            return Ok(Demo { steps: actions.len(), actions, success: result.success, failure, replans: expert.replans() });
+            return Ok(Demo {
+                steps: actions.len(),
+                actions,
+                success: result.success,
+                failure,
+                replans: expert.replans(),
+            });
         }
         obs = result.obs;
     }
@@ -233,5 +286,9 @@ fn unmet_goal<'t>(task: &'t Task, world: &'t WorldState) -> impl Iterator<Item =
 /// The goal atoms that do not hold in `world`, for failure reports (`(In bowl drawer_region)`).
 fn unmet_atoms(task: &Task, world: &WorldState) -> String {
     let unmet: Vec<String> = unmet_goal(task, world).map(Atom::to_string).collect();
-    if unmet.is_empty() { "every atom holds at the last step".to_owned() } else { unmet.join(" ") }
+    if unmet.is_empty() {
+        "every atom holds at the last step".to_owned()
+    } else {
+        unmet.join(" ")
+    }
 }

@@ -43,7 +43,11 @@ pub struct TaskSuccess {
 
 impl TaskSuccess {
     pub fn rate(&self) -> f64 {
-        if self.episodes == 0 { 0.0 } else { self.successes as f64 / self.episodes as f64 }
+        if self.episodes == 0 {
+            0.0
+        } else {
+            self.successes as f64 / self.episodes as f64
+        }
     }
 }
 
@@ -64,12 +68,20 @@ pub struct EpisodeError {
 pub fn run(tasks: &[Task], seeds: &[u64], config: &SurveyConfig) -> Result<Vec<TaskSuccess>, EpisodeError> {
     let jobs: Vec<(usize, u64)> = (0..tasks.len()).flat_map(|t| seeds.iter().map(move |&s| (t, s))).collect();
     let bar = ProgressBar::new(jobs.len() as u64);
-    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} episodes [{elapsed_precise} < {eta_precise}] {msg}").expect("static template"));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} episodes [{elapsed_precise} < {eta_precise}] {msg}")
+            .expect("static template"),
+    );
     let outcomes: Vec<Result<(usize, u64, Demo), EpisodeError>> = jobs
         .par_iter()
         .map(|&(t, seed)| {
             let task = &tasks[t];
-            let demo = episode(config, task, seed, None).map_err(|source| EpisodeError { suite: task.suite.to_string(), index: task.index, seed, source })?;
+            let demo = episode(config, task, seed, None).map_err(|source| EpisodeError {
+                suite: task.suite.to_string(),
+                index: task.index,
+                seed,
+                source,
+            })?;
             bar.inc(1);
             Ok((t, seed, demo))
         })
@@ -77,7 +89,16 @@ pub fn run(tasks: &[Task], seeds: &[u64], config: &SurveyConfig) -> Result<Vec<T
     bar.finish();
     let mut rows: Vec<TaskSuccess> = tasks
         .iter()
-        .map(|t| TaskSuccess { suite: t.suite.to_string(), index: t.index, task: t.instruction.clone(), episodes: 0, successes: 0, replanned: 0, mean_steps: 0.0, failures: vec![] })
+        .map(|t| TaskSuccess {
+            suite: t.suite.to_string(),
+            index: t.index,
+            task: t.instruction.clone(),
+            episodes: 0,
+            successes: 0,
+            replanned: 0,
+            mean_steps: 0.0,
+            failures: vec![],
+        })
         .collect();
     for outcome in outcomes {
         let (t, seed, demo) = outcome?;
@@ -99,7 +120,12 @@ pub fn run(tasks: &[Task], seeds: &[u64], config: &SurveyConfig) -> Result<Vec<T
 
 /// One expert episode of `task` at `seed` under `config`, without cameras; with `trace`, the
 /// episode's trace goes there ([`trace_episode`]).
-pub fn episode(config: &SurveyConfig, task: &Task, seed: u64, trace: Option<&mut dyn std::io::Write>) -> Result<Demo, RolloutError> {
+pub fn episode(
+    config: &SurveyConfig,
+    task: &Task,
+    seed: u64,
+    trace: Option<&mut dyn std::io::Write>,
+) -> Result<Demo, RolloutError> {
     let run = |env: &mut dyn Env| match trace {
         Some(mut out) => trace_episode(env, task, seed, config.expert, &mut out),
         None => run_episode(env, task, seed, config.expert, |_, _, _| {}),
@@ -107,7 +133,9 @@ pub fn episode(config: &SurveyConfig, task: &Task, seed: u64, trace: Option<&mut
     match config.backend {
         Backend::Rapier => run(&mut RapierEnv::new(config.env, None)),
         #[cfg(feature = "mujoco")]
-        Backend::Mujoco => run(&mut crate::sim::mujoco_backend::MujocoEnv::for_task(task, seed).map_err(crate::sim::env::EnvError::from)?.with_renderer(config.env, None)),
+        Backend::Mujoco => run(&mut crate::sim::mujoco_backend::MujocoEnv::for_task(task, seed)
+            .map_err(crate::sim::env::EnvError::from)?
+            .with_renderer(config.env, None)),
         #[cfg(not(feature = "mujoco"))]
         Backend::Mujoco => Err(RolloutError::NoMujoco),
     }

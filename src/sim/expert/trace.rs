@@ -9,7 +9,19 @@ use crate::sim::suites::Task;
 
 /// " touching a, b" for the bodies in contact with `body`, or nothing.
 fn touching(world: &WorldState, body: &str) -> String {
-    let others: Vec<&str> = world.contacts.iter().filter_map(|(a, b)| if a == body { Some(b.as_str()) } else if b == body { Some(a.as_str()) } else { None }).collect();
+    let others: Vec<&str> = world
+        .contacts
+        .iter()
+        .filter_map(|(a, b)| {
+            if a == body {
+                Some(b.as_str())
+            } else if b == body {
+                Some(a.as_str())
+            } else {
+                None
+            }
+        })
+        .collect();
     if others.is_empty() {
         String::new()
     } else {
@@ -38,7 +50,10 @@ pub fn trace_line(task: &Task, world: &WorldState, step: usize, running: &str, e
             if let Some(site) = atom.args.get(1).and_then(|r| world.sites.get(r)) {
                 let l = site.pose.to_local(p);
                 let h = site.half_size;
-                line += &format!(", in region frame [{:.3} {:.3} {:.3}] of half size [{:.3} {:.3} {:.3}]", l[0], l[1], l[2], h[0], h[1], h[2]);
+                line += &format!(
+                    ", in region frame [{:.3} {:.3} {:.3}] of half size [{:.3} {:.3} {:.3}]",
+                    l[0], l[1], l[2], h[0], h[1], h[2]
+                );
             }
         }
         for site in atom.args.iter().filter_map(|a| world.sites.get(a)) {

@@ -30,8 +30,21 @@ pub fn device() -> Device {
 }
 
 impl Case {
-    pub fn new(name: impl Into<String>, tensors: StateDict, config: Option<ResolvedConfig>, params: serde_json::Value) -> Case {
-        Case { name: name.into(), tensors, config, params, device: device(), inputs: BTreeMap::new(), records: Vec::new() }
+    pub fn new(
+        name: impl Into<String>,
+        tensors: StateDict,
+        config: Option<ResolvedConfig>,
+        params: serde_json::Value,
+    ) -> Case {
+        Case {
+            name: name.into(),
+            tensors,
+            config,
+            params,
+            device: device(),
+            inputs: BTreeMap::new(),
+            records: Vec::new(),
+        }
     }
 
     /// The same case on another device (its autodiff form): the CUDA check runs the golden
@@ -54,7 +67,10 @@ impl Case {
     }
 
     pub fn param_usize(&self, field: &str) -> Result<usize, ParityError> {
-        self.params[field].as_u64().map(|v| v as usize).ok_or_else(|| self.fail(format!("parameter `{field}`: expected an integer")))
+        self.params[field]
+            .as_u64()
+            .map(|v| v as usize)
+            .ok_or_else(|| self.fail(format!("parameter `{field}`: expected an integer")))
     }
 
     pub fn param_str(&self, field: &str) -> Result<&str, ParityError> {
@@ -100,7 +116,13 @@ impl Case {
     }
 
     /// [`Case::check`] against the reference tensor `key`, recorded as `record`.
-    fn check_as<const D: usize>(&mut self, record: &str, key: &str, actual: Tensor<D>, tol: f64) -> Result<(), ParityError> {
+    fn check_as<const D: usize>(
+        &mut self,
+        record: &str,
+        key: &str,
+        actual: Tensor<D>,
+        tol: f64,
+    ) -> Result<(), ParityError> {
         let got = HostTensor::f32(actual.dims().to_vec(), to_vec_f32(&actual));
         self.check_host_as(record, key, &got, tol)
     }
@@ -121,7 +143,16 @@ impl Case {
         let (err, scale) = max_abs_diff(&got.to_f32(), &want.to_f32());
         let bound = tol * scale.max(1.0);
         let max_rel = if scale > 0.0 { err / scale } else { err };
-        self.records.push(Record { case: self.name.clone(), name: record.to_owned(), max_abs: err, max_rel, tolerance: tol, bound, pass: err <= bound, exact: None });
+        self.records.push(Record {
+            case: self.name.clone(),
+            name: record.to_owned(),
+            max_abs: err,
+            max_rel,
+            tolerance: tol,
+            bound,
+            pass: err <= bound,
+            exact: None,
+        });
         Ok(())
     }
 
@@ -132,7 +163,16 @@ impl Case {
             return Err(self.fail(format!("`{key}`: Rust has {} steps, the reference {}", got.len(), want.len())));
         }
         let (abs, rel) = series_error(got, &want);
-        self.records.push(Record { case: self.name.clone(), name: key.to_owned(), max_abs: abs, max_rel: rel, tolerance: tol, bound: tol, pass: rel <= tol, exact: None });
+        self.records.push(Record {
+            case: self.name.clone(),
+            name: key.to_owned(),
+            max_abs: abs,
+            max_rel: rel,
+            tolerance: tol,
+            bound: tol,
+            pass: rel <= tol,
+            exact: None,
+        });
         Ok(())
     }
 
@@ -156,15 +196,28 @@ impl Case {
         if !self.tensors.tensors.contains_key(&exact_key) {
             return Ok(());
         }
-        let as_f64 = |k: &str| -> Result<Vec<f64>, ParityError> { Ok(self.host(k)?.to_f32().into_iter().map(f64::from).collect()) };
+        let as_f64 = |k: &str| -> Result<Vec<f64>, ParityError> {
+            Ok(self.host(k)?.to_f32().into_iter().map(f64::from).collect())
+        };
         let same_shape = |k: &str| -> Result<(), ParityError> {
             let (a, b) = (&self.host(k)?.shape, &self.host(&format!("output.{name}"))?.shape);
-            if a == b { Ok(()) } else { Err(self.fail(format!("`{k}` has shape {a:?}, `output.{name}` {b:?}"))) }
+            if a == b {
+                Ok(())
+            } else {
+                Err(self.fail(format!("`{k}` has shape {a:?}, `output.{name}` {b:?}")))
+            }
         };
         same_shape(&exact_key)?;
         let (exact, reference) = (as_f64(&exact_key)?, as_f64(&format!("output.{name}"))?);
         // The record's measure: max relative error per step (series) or max abs (tensors).
-        let measure = |a: &[f64], b: &[f64]| { let (abs, rel) = series_error(a, b); if relative { rel } else { abs } };
+        let measure = |a: &[f64], b: &[f64]| {
+            let (abs, rel) = series_error(a, b);
+            if relative {
+                rel
+            } else {
+                abs
+            }
+        };
         let distance = |a: &[f64]| measure(a, &exact);
         let scale = exact.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let bound = if relative { tol } else { tol * scale.max(1.0) };
@@ -199,7 +252,10 @@ impl Case {
                 AnyTensor::D3(t) => (t * self.constant::<3>(&key)?).sum(),
                 AnyTensor::D4(t) => (t * self.constant::<4>(&key)?).sum(),
             };
-            total = Some(match total { Some(acc) => acc + term, None => term });
+            total = Some(match total {
+                Some(acc) => acc + term,
+                None => term,
+            });
         }
         total.ok_or_else(|| self.fail("no output has a stored cotangent"))
     }
@@ -213,9 +269,15 @@ impl Case {
         }
         for key in keys {
             let leaf = if let Some(name) = key.strip_prefix("grad.param.") {
-                table.params.get(name).ok_or_else(|| self.fail(format!("`{key}`: the Rust module has no parameter `{name}`")))?.clone()
+                table
+                    .params
+                    .get(name)
+                    .ok_or_else(|| self.fail(format!("`{key}`: the Rust module has no parameter `{name}`")))?
+                    .clone()
             } else {
-                let name = key.strip_prefix("grad.input.").ok_or_else(|| self.fail(format!("`{key}`: not grad.param. or grad.input.")))?;
+                let name = key
+                    .strip_prefix("grad.input.")
+                    .ok_or_else(|| self.fail(format!("`{key}`: not grad.param. or grad.input.")))?;
                 self.inputs.get(name).ok_or_else(|| self.fail(format!("`{key}`: input `{name}` was not used")))?.clone()
             };
             let got = leaf.grad(grads).unwrap_or_else(|| {
@@ -249,7 +311,8 @@ impl Case {
 
     /// Control step `t` of the case's eval rollout (`input.act.*`), as (B, 1, ...) tensors.
     fn act_observation(&self, t: usize) -> Result<Observation, ParityError> {
-        let image = |key: &str| -> Result<Tensor<5>, ParityError> { Ok((self.constant::<5>(key)? / 255.0).narrow(1, t, 1)) };
+        let image =
+            |key: &str| -> Result<Tensor<5>, ParityError> { Ok((self.constant::<5>(key)? / 255.0).narrow(1, t, 1)) };
         let proprio = |key: &str| -> Result<Tensor<3>, ParityError> { Ok(self.constant::<3>(key)?.narrow(1, t, 1)) };
         Ok(Observation {
             agentview: image("input.act.agentview_rgb_u8")?,
@@ -260,12 +323,19 @@ impl Case {
     }
 
     /// The case's three eval-mode control steps, checked against `output.act.<t>.{means,stds,logits}`.
-    pub fn check_act_steps(&mut self, step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>) -> Result<(), ParityError> {
+    pub fn check_act_steps(
+        &mut self,
+        step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>,
+    ) -> Result<(), ParityError> {
         self.act_steps_as("", step)
     }
 
     /// [`Case::check_act_steps`], each record's name followed by `suffix`.
-    fn act_steps_as(&mut self, suffix: &str, mut step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>) -> Result<(), ParityError> {
+    fn act_steps_as(
+        &mut self,
+        suffix: &str,
+        mut step: impl FnMut(&Observation, Tensor<2>) -> GmmParams<2, 3>,
+    ) -> Result<(), ParityError> {
         let emb = self.constant::<2>("input.act.task_emb")?;
         for t in 0..3 {
             let p = step(&self.act_observation(t)?, emb.clone());
@@ -281,7 +351,11 @@ impl Case {
     /// kernels rollouts use, e.g. packed-weight linears, eval BatchNorm, Winograd convolutions),
     /// on a policy that `build` makes from `state` (the weights and BatchNorm statistics the
     /// training forward left), against the same reference steps; recorded as `<key> (plain)`.
-    pub fn check_act_steps_plain<P: Policy>(&mut self, state: StateDict, build: impl FnOnce(&VarBuilder) -> Result<P, ModelError>) -> Result<(), ParityError> {
+    pub fn check_act_steps_plain<P: Policy>(
+        &mut self,
+        state: StateDict,
+        build: impl FnOnce(&VarBuilder) -> Result<P, ModelError>,
+    ) -> Result<(), ParityError> {
         let cfg = self.config()?.clone();
         let plain = self.device.clone().inner();
         let vb = VarBuilder::load(state, &plain);
@@ -317,9 +391,15 @@ impl Case {
                 }
             }
         }
-        self.tensors.tensors.keys()
-            .filter(|k| if k.starts_with("exact.") || k.starts_with("control.") { !arbitrated.contains(k.as_str()) } else {
-                (k.starts_with("output.") || k.starts_with("grad.")) && !checked.contains(k.as_str())
+        self.tensors
+            .tensors
+            .keys()
+            .filter(|k| {
+                if k.starts_with("exact.") || k.starts_with("control.") {
+                    !arbitrated.contains(k.as_str())
+                } else {
+                    (k.starts_with("output.") || k.starts_with("grad.")) && !checked.contains(k.as_str())
+                }
             })
             .cloned()
             .collect()
@@ -422,7 +502,10 @@ mod tests {
         tensors.tensors.insert("output.final.w".into(), HostTensor::f32(vec![2, 3], vec![0.0; 6]));
         tensors.tensors.insert("exact.final.w".into(), HostTensor::f32(vec![3, 2], vec![0.0; 6]));
         let mut case = Case::new("train_test", tensors, None, serde_json::json!({}));
-        let e = case.check_training_tensor("final.w", &HostTensor::f32(vec![2, 3], vec![0.0; 6]), GRAD_TOL).unwrap_err().to_string();
+        let e = case
+            .check_training_tensor("final.w", &HostTensor::f32(vec![2, 3], vec![0.0; 6]), GRAD_TOL)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("`exact.final.w` has shape [3, 2], `output.final.w` [2, 3]"), "{e}");
     }
 }

@@ -12,8 +12,8 @@ use crate::config::{PromptMask, ResolvedConfig};
 use crate::model::codebook::{gram_schmidt, ortho_penalty, select_top_c, slot_window};
 use crate::model::layers::perception::Observation;
 use crate::model::layers::{
-    block_causal_mask, gmm_log_prob, gmm_nll, inv_freq, position_encoding, prompt_mask, AttentionDims, FeedForward, GmmHead,
-    ModeApproxFeedForward, PromptAttention, ResnetEncoder, SelfAttention, SpatialSoftmax,
+    block_causal_mask, gmm_log_prob, gmm_nll, inv_freq, position_encoding, prompt_mask, AttentionDims, FeedForward,
+    GmmHead, ModeApproxFeedForward, PromptAttention, ResnetEncoder, SelfAttention, SpatialSoftmax,
 };
 use crate::model::mode_approx::ModeApprox;
 use crate::model::resnet_rnn::ResnetRnnPolicy;
@@ -99,7 +99,10 @@ fn temporal(case: &mut Case) -> Result<(), ParityError> {
     let bad = |e: String| ParityError::Case { case: case.name.clone(), message: e };
     let masks = [
         ("output.block_causal_mask", block_causal_mask(t, m)),
-        ("output.prompt_mask_misaligned", prompt_mask(t, m, t * m, PromptMask::Misaligned).map_err(|e| bad(e.to_string()))?),
+        (
+            "output.prompt_mask_misaligned",
+            prompt_mask(t, m, t * m, PromptMask::Misaligned).map_err(|e| bad(e.to_string()))?,
+        ),
         ("output.prompt_mask_aligned", prompt_mask(t, m, t * m, PromptMask::Aligned).map_err(|e| bad(e.to_string()))?),
         ("output.prompt_mask_pooled", prompt_mask(t, m, 1, PromptMask::Aligned).map_err(|e| bad(e.to_string()))?),
     ];
@@ -131,7 +134,9 @@ fn prompt_attention(case: &mut Case) -> Result<(), ParityError> {
     let table = case.finish_builder(vb)?;
     let (x, pk, pv) = (case.input::<3>("x")?, case.input::<4>("pk")?, case.input::<4>("pv")?);
     let n = cfg.size.seq_len * TOKENS_PER_STEP;
-    let mask = prompt_mask(cfg.size.seq_len, TOKENS_PER_STEP, n, kind).map_err(|e| case.fail(e.to_string()))?.to_tensor(&case.device);
+    let mask = prompt_mask(cfg.size.seq_len, TOKENS_PER_STEP, n, kind)
+        .map_err(|e| case.fail(e.to_string()))?
+        .to_tensor(&case.device);
     let y = block.forward(x, Some(&mask), ma.as_ref(), Some((pk, pv)), true);
     check_y(case, &table, y)
 }
@@ -141,8 +146,9 @@ fn ff_mode_approx(case: &mut Case) -> Result<(), ParityError> {
     let vb = case.var_builder();
     let ma = ModeApprox::new(&vb.pp("ma"), &cfg);
     let e = cfg.size.embed_size;
-    let block = ModeApproxFeedForward::new(&vb.pp("block"), e, 4 * e, cfg.size.dropout, cfg.switches.cp_mlp_dropout, &ma)
-        .map_err(|e| case.fail(e.to_string()))?;
+    let block =
+        ModeApproxFeedForward::new(&vb.pp("block"), e, 4 * e, cfg.size.dropout, cfg.switches.cp_mlp_dropout, &ma)
+            .map_err(|e| case.fail(e.to_string()))?;
     let table = case.finish_builder(vb)?;
     let y = block.forward(case.input::<3>("x")?, &ma, true);
     check_y(case, &table, y)
@@ -163,7 +169,8 @@ fn delta_w(case: &mut Case) -> Result<(), ParityError> {
     let ma = ModeApprox::new(&vb.pp("ma"), &cfg);
     let block = SelfAttention::new(&vb.pp("block"), dims(&cfg), Some(&ma));
     case.finish_builder(vb)?;
-    let factor = block.cp_attention.as_ref().ok_or_else(|| case.fail("the attention block has no CP_attention factor"))?;
+    let factor =
+        block.cp_attention.as_ref().ok_or_else(|| case.fail("the attention block has no CP_attention factor"))?;
     let delta = ma.reconstruct_delta(factor);
     case.check("output.delta_w", delta, FORWARD_TOL)
 }
@@ -218,14 +225,24 @@ fn gmm_head(case: &mut Case) -> Result<(), ParityError> {
     case.check("output.logits", p.logits.clone(), FORWARD_TOL)?;
     case.check("output.log_prob", log_prob.clone(), FORWARD_TOL)?;
     case.check("output.nll", nll.clone(), FORWARD_TOL)?;
-    let outputs = vec![("means", p.means.into_any()), ("stds", p.stds.into_any()), ("logits", p.logits.into_any()),
-        ("log_prob", log_prob.into_any()), ("nll", nll.into_any())];
+    let outputs = vec![
+        ("means", p.means.into_any()),
+        ("stds", p.stds.into_any()),
+        ("logits", p.logits.into_any()),
+        ("log_prob", log_prob.into_any()),
+        ("nll", nll.into_any()),
+    ];
     let grads = case.cotangent_loss(outputs)?.backward();
     case.check_grads(&table, &grads, GRAD_TOL)
 }
 
 fn spatial_softmax(case: &mut Case) -> Result<(), ParityError> {
-    let (c, h, w, k) = (case.param_usize("channels")?, case.param_usize("height")?, case.param_usize("width")?, case.param_usize("num_kp")?);
+    let (c, h, w, k) = (
+        case.param_usize("channels")?,
+        case.param_usize("height")?,
+        case.param_usize("width")?,
+        case.param_usize("num_kp")?,
+    );
     let vb = case.var_builder();
     let ss = SpatialSoftmax::new(&vb, c, h, w, k);
     let table = case.finish_builder(vb)?;
@@ -269,7 +286,8 @@ fn speci_model(case: &mut Case) -> Result<(), ParityError> {
     case.check("output.hook.encoders.1", out.encoded.cameras[1].clone(), FORWARD_TOL)?;
     case.check("output.hook.language_encoder", out.encoded.language.clone(), FORWARD_TOL)?;
     case.check("output.hook.extra_encoder", out.encoded.extra.clone(), FORWARD_TOL)?;
-    let first_hook = if cfg.ablation.hier { "output.hook.temporal_transformer_skill" } else { "output.hook.temporal_transformer" };
+    let first_hook =
+        if cfg.ablation.hier { "output.hook.temporal_transformer_skill" } else { "output.hook.temporal_transformer" };
     case.check(first_hook, out.first.clone(), FORWARD_TOL)?;
     if let Some(action) = &out.action {
         case.check("output.hook.temporal_transformer_action", action.clone(), FORWARD_TOL)?;
@@ -362,7 +380,10 @@ fn vit_t(case: &mut Case) -> Result<(), ParityError> {
     no_aux_loss(case)?;
     case.check_grads(&table, &loss.backward(), GRAD_TOL)?;
     for (i, enc) in policy.encoders.iter().enumerate() {
-        case.check_batch_norms(&format!("encoders.{i}"), vec![("conv.1".to_owned(), &enc.conv_bn), ("bn".to_owned(), &enc.bn)])?;
+        case.check_batch_norms(
+            &format!("encoders.{i}"),
+            vec![("conv.1".to_owned(), &enc.conv_bn), ("bn".to_owned(), &enc.bn)],
+        )?;
     }
     let mut queue = VitTPolicy::queue(&cfg);
     case.check_act_steps(|obs, emb| policy.step(&mut queue, obs, emb))?;
@@ -420,7 +441,8 @@ fn train(case: &mut Case) -> Result<(), ParityError> {
     case.check_training_series("losses", &losses, TRAIN_REL_TOL)?;
     case.check_training_series("grad_norms", &norms, TRAIN_REL_TOL)?;
     let by_name = named_values(&policy, &table);
-    let finals: Vec<String> = case.tensors.tensors.keys().filter_map(|k| k.strip_prefix("output.final.").map(str::to_owned)).collect();
+    let finals: Vec<String> =
+        case.tensors.tensors.keys().filter_map(|k| k.strip_prefix("output.final.").map(str::to_owned)).collect();
     for key in finals {
         let got = by_name.get(&key).ok_or_else(|| case.fail(format!("no parameter `{key}`")))?.clone();
         case.check_training_tensor(&format!("final.{key}"), &got, GRAD_TOL)?;

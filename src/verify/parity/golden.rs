@@ -16,7 +16,8 @@ impl Case {
         let tensors = StateDict::load(&dir.join(format!("{name}.safetensors")))
             .map_err(|source| ParityError::Model { case: name.to_owned(), source })?;
         let manifest_path = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&manifest_path).map_err(|e| fail(format!("{}: {e}", manifest_path.display())))?;
+        let text =
+            std::fs::read_to_string(&manifest_path).map_err(|e| fail(format!("{}: {e}", manifest_path.display())))?;
         let manifest: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| fail(format!("{}: not JSON: {e}", manifest_path.display())))?;
         let entry = &manifest["cases"][name];
@@ -25,7 +26,10 @@ impl Case {
         }
         let config = match &entry["config"] {
             serde_json::Value::Null => None,
-            cfg => Some(serde_json::from_value(cfg.clone()).map_err(|e| fail(format!("{}: cases.{name}.config: {e}", manifest_path.display())))?),
+            cfg => Some(
+                serde_json::from_value(cfg.clone())
+                    .map_err(|e| fail(format!("{}: cases.{name}.config: {e}", manifest_path.display())))?,
+            ),
         };
         let mut params = golden_params(name);
         for field in ["tasks_expanded", "steps", "lr", "top_c", "start", "end", "init_case"] {
@@ -79,7 +83,10 @@ pub fn default_golden_dir() -> std::path::PathBuf {
 /// Names of the golden cases (`manifest.json`'s `cases`), sorted.
 pub fn golden_case_names(dir: &Path) -> Result<Vec<String>, ParityError> {
     let path = dir.join("manifest.json");
-    let fail = |message: String| ParityError::Case { case: "manifest".into(), message: format!("{}: {message}", path.display()) };
+    let fail = |message: String| ParityError::Case {
+        case: "manifest".into(),
+        message: format!("{}: {message}", path.display()),
+    };
     let text = std::fs::read_to_string(&path).map_err(|e| fail(e.to_string()))?;
     let manifest: serde_json::Value = serde_json::from_str(&text).map_err(|e| fail(format!("not JSON: {e}")))?;
     let cases = manifest["cases"].as_object().ok_or_else(|| fail("no `cases` object".into()))?;
@@ -106,7 +113,11 @@ mod tests {
         assert!(names.len() >= 30 && names.iter().any(|n| n == "gmm_head"), "{names:?}");
         let device = crate::model::device::parse("flex").unwrap();
         let records = run_golden(&default_golden_dir(), "gmm_head", &device).unwrap();
-        assert!(!records.is_empty() && records.iter().all(|r| r.pass), "{:?}", records.iter().filter(|r| !r.pass).map(|r| &r.name).collect::<Vec<_>>());
+        assert!(
+            !records.is_empty() && records.iter().all(|r| r.pass),
+            "{:?}",
+            records.iter().filter(|r| !r.pass).map(|r| &r.name).collect::<Vec<_>>()
+        );
         let report = golden_report("speci parity --golden", "flex", &records, 3);
         assert!(report.contains("device `flex`") && report.contains("0 out of tolerance"), "{report}");
         let missing = golden_case_names(Path::new("/nonexistent")).unwrap_err().to_string();

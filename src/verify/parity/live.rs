@@ -7,14 +7,14 @@
 use super::case::Case;
 #[cfg(feature = "python")]
 use super::{cases, ParityError, Record};
-#[cfg(feature = "python")]
-use crate::verify::python;
 use crate::config::ResolvedConfig;
 use crate::model::resnet_rnn::ResnetRnnPolicy;
 use crate::model::resnet_t::ResnetTPolicy;
 use crate::model::speci::SpeciPolicy;
 use crate::model::state::{ModelError, StateDict, VarBuilder};
 use crate::model::vit_t::VitTPolicy;
+#[cfg(feature = "python")]
+use crate::verify::python;
 
 #[cfg(feature = "python")]
 static LIVE: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -97,37 +97,77 @@ pub fn live_suite(seed: u64, control: bool) -> Vec<LiveSpec> {
     let mut add = |name: String, args: serde_json::Value, rust_init: bool| out.push(LiveSpec { name, args, rust_init });
     add("temporal".into(), json!({"kind": "temporal", "seed": seed}), false);
     add("resnet_encoder".into(), json!({"kind": "resnet_encoder", "seed": seed, "batch": 3}), false);
-    add("spatial_softmax".into(), json!({"kind": "spatial_softmax", "seed": seed, "batch": 2, "channels": 6, "height": 4, "width": 5, "num_kp": 3}), false);
+    add(
+        "spatial_softmax".into(),
+        json!({"kind": "spatial_softmax", "seed": seed, "batch": 2, "channels": 6, "height": 4, "width": 5, "num_kp": 3}),
+        false,
+    );
     for form in ["tucker", "cp", "none"] {
-        add(format!("self_attention_{form}"), json!({"kind": "self_attention", "seed": seed, "batch": 2, "form": form}), false);
+        add(
+            format!("self_attention_{form}"),
+            json!({"kind": "self_attention", "seed": seed, "batch": 2, "form": form}),
+            false,
+        );
         for mask in ["aligned", "misaligned"] {
-            add(format!("prompt_attention_{form}_{mask}"), json!({"kind": "prompt_attention", "seed": seed, "batch": 2, "form": form, "mask": mask}), false);
+            add(
+                format!("prompt_attention_{form}_{mask}"),
+                json!({"kind": "prompt_attention", "seed": seed, "batch": 2, "form": form, "mask": mask}),
+                false,
+            );
         }
         if form != "none" {
-            add(format!("ff_mode_approx_{form}"), json!({"kind": "ff_mode_approx", "seed": seed, "batch": 2, "form": form}), false);
+            add(
+                format!("ff_mode_approx_{form}"),
+                json!({"kind": "ff_mode_approx", "seed": seed, "batch": 2, "form": form}),
+                false,
+            );
             add(format!("delta_w_{form}"), json!({"kind": "delta_w", "seed": seed, "batch": 1, "form": form}), false);
         }
     }
     add("ff_plain".into(), json!({"kind": "ff_plain", "seed": seed, "batch": 2}), false);
-    add("gram_schmidt".into(), json!({"kind": "gram_schmidt", "seed": seed, "rows": 9, "cols": 6, "start": 3, "end": 6}), false);
+    add(
+        "gram_schmidt".into(),
+        json!({"kind": "gram_schmidt", "seed": seed, "rows": 9, "cols": 6, "start": 3, "end": 6}),
+        false,
+    );
     for (top_c, ties) in [(3, false), (3, true), (1, false), (9, false)] {
         let tag = if ties { "_ties" } else { "" };
-        add(format!("select_top_c_{top_c}{tag}"), json!({"kind": "select_top_c", "seed": seed, "batch": 2, "tokens": 5, "slots": 7, "dim": 8, "top_c": top_c, "ties": ties}), false);
+        add(
+            format!("select_top_c_{top_c}{tag}"),
+            json!({"kind": "select_top_c", "seed": seed, "batch": 2, "tokens": 5, "slots": 7, "dim": 8, "top_c": top_c, "ties": ties}),
+            false,
+        );
     }
     add("ortho_penalty".into(), json!({"kind": "ortho_penalty", "seed": seed, "rows": 5, "dim": 8}), false);
     add("gmm_head".into(), json!({"kind": "gmm_head", "seed": seed, "batch": 2}), false);
     for variant in ["paper", "official"] {
         for tasks in 0..3 {
-            add(format!("speci_{variant}_task{tasks}"), json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2}), false);
+            add(
+                format!("speci_{variant}_task{tasks}"),
+                json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2}),
+                false,
+            );
         }
-        add(format!("speci_{variant}_rust_init"), json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": 0, "seed": seed, "batch": 2}), true);
+        add(
+            format!("speci_{variant}_rust_init"),
+            json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": 0, "seed": seed, "batch": 2}),
+            true,
+        );
     }
     // Table III: every ablation (the name lists the modules taken out), after one expansion.
     for off in 1u8..8 {
         let (hier, codebook, mode_approx) = (off & 1 == 0, off & 2 == 0, off & 4 == 0);
-        let names: Vec<&str> = [(hier, "hier"), (codebook, "codebook"), (mode_approx, "mode_approx")].iter().filter(|(on, _)| !on).map(|(_, n)| *n).collect();
-        add(format!("speci_paper_without_{}", names.join("_")), json!({"kind": "model", "policy": "speci", "variant": "paper", "tasks": 1, "seed": seed, "batch": 2,
-            "ablation": {"hier": hier, "codebook": codebook, "mode_approx": mode_approx}}), false);
+        let names: Vec<&str> = [(hier, "hier"), (codebook, "codebook"), (mode_approx, "mode_approx")]
+            .iter()
+            .filter(|(on, _)| !on)
+            .map(|(_, n)| *n)
+            .collect();
+        add(
+            format!("speci_paper_without_{}", names.join("_")),
+            json!({"kind": "model", "policy": "speci", "variant": "paper", "tasks": 1, "seed": seed, "batch": 2,
+            "ablation": {"hier": hier, "codebook": codebook, "mode_approx": mode_approx}}),
+            false,
+        );
     }
     // The switch values no preset uses.
     for (name, variant, switches) in [
@@ -137,17 +177,37 @@ pub fn live_suite(seed: u64, control: bool) -> Vec<LiveSpec> {
         ("speci_official_aligned_mask", "official", json!({"prompt_mask": "aligned"})),
     ] {
         // Two layers per decoder: at the first, the state embedding is the residual stream.
-        add(name.into(), json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": 1, "seed": seed, "batch": 2,
-            "size": {"num_layers": 2}, "switches": switches}), false);
+        add(
+            name.into(),
+            json!({"kind": "model", "policy": "speci", "variant": variant, "tasks": 1, "seed": seed, "batch": 2,
+            "size": {"num_layers": 2}, "switches": switches}),
+            false,
+        );
     }
-    add("resnet_rnn_stateful".into(), json!({"kind": "model", "policy": "resnet_rnn", "variant": "paper", "seed": seed, "batch": 2,
-        "switches": {"rnn_stateful_eval": true}}), false);
+    add(
+        "resnet_rnn_stateful".into(),
+        json!({"kind": "model", "policy": "resnet_rnn", "variant": "paper", "seed": seed, "batch": 2,
+        "switches": {"rnn_stateful_eval": true}}),
+        false,
+    );
     for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
-        add(policy.into(), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), false);
-        add(format!("{policy}_rust_init"), json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}), true);
+        add(
+            policy.into(),
+            json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}),
+            false,
+        );
+        add(
+            format!("{policy}_rust_init"),
+            json!({"kind": "model", "policy": policy, "variant": "paper", "seed": seed, "batch": 2}),
+            true,
+        );
     }
     for (variant, tasks) in [("paper", 0), ("paper", 1), ("official", 0)] {
-        add(format!("train_{variant}_task{tasks}"), json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2, "control": control}), false);
+        add(
+            format!("train_{variant}_task{tasks}"),
+            json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2, "control": control}),
+            false,
+        );
     }
     out
 }
@@ -155,7 +215,11 @@ pub fn live_suite(seed: u64, control: bool) -> Vec<LiveSpec> {
 /// Build and compare one live case; the records on success.
 #[cfg(feature = "python")]
 pub fn run_live(spec: &LiveSpec) -> Result<Vec<Record>, ParityError> {
-    let mut case = if spec.rust_init { live_rust_init_case(&spec.name, &spec.args)? } else { live_case(&spec.name, &spec.args, &StateDict::default())? };
+    let mut case = if spec.rust_init {
+        live_rust_init_case(&spec.name, &spec.args)?
+    } else {
+        live_case(&spec.name, &spec.args, &StateDict::default())?
+    };
     cases::run(&mut case)?;
     Ok(case.records)
 }
@@ -183,7 +247,12 @@ pub fn rust_init_state(cfg: &ResolvedConfig, seed: u64) -> Result<StateDict, Mod
                 let p = VitTPolicy::new(&vb, cfg)?;
                 vb.finish()?.export(&p)
             }
-            other => return Err(ModelError::Invalid { what: "config.policy".into(), message: format!("unknown policy `{other}`") }),
+            other => {
+                return Err(ModelError::Invalid {
+                    what: "config.policy".into(),
+                    message: format!("unknown policy `{other}`"),
+                })
+            }
         })
     })
 }
@@ -220,7 +289,12 @@ mod tests {
     fn seed_lists_parse_and_name_what_is_wrong() {
         assert_eq!(parse_seeds("1-3,312315").unwrap(), vec![1, 2, 3, 312315]);
         assert_eq!(parse_seeds("7").unwrap(), vec![7]);
-        for (bad, says) in [("3-1", "low <= high"), ("a", "`a` is not a seed"), ("1,2-4,3", "seed 3 is listed twice"), ("0-20000", "at most")] {
+        for (bad, says) in [
+            ("3-1", "low <= high"),
+            ("a", "`a` is not a seed"),
+            ("1,2-4,3", "seed 3 is listed twice"),
+            ("0-20000", "at most"),
+        ] {
             let e = parse_seeds(bad).unwrap_err();
             assert!(e.contains(says), "{bad}: {e}");
         }

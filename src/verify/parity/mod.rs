@@ -104,7 +104,11 @@ impl Record {
 
     /// The direct comparison's error over its bound (<= 1: within tolerance of PyTorch).
     fn direct_ratio(&self) -> f64 {
-        if self.is_series() { ratio(self.max_rel, self.tolerance) } else { ratio(self.max_abs, self.bound) }
+        if self.is_series() {
+            ratio(self.max_rel, self.tolerance)
+        } else {
+            ratio(self.max_abs, self.bound)
+        }
     }
 
     /// Passed through the exact trajectory, not the direct comparison.
@@ -122,7 +126,13 @@ impl Record {
 }
 
 fn ratio(err: f64, bound: f64) -> f64 {
-    if bound > 0.0 { err / bound } else if err > 0.0 { f64::INFINITY } else { 0.0 }
+    if bound > 0.0 {
+        err / bound
+    } else if err > 0.0 {
+        f64::INFINITY
+    } else {
+        0.0
+    }
 }
 
 /// A case that cannot be compared at all (as opposed to one that compares and fails).
@@ -149,7 +159,11 @@ pub fn distance(x: f64, y: f64) -> f64 {
         return 0.0;
     }
     let d = (x - y).abs();
-    if d.is_nan() { f64::INFINITY } else { d }
+    if d.is_nan() {
+        f64::INFINITY
+    } else {
+        d
+    }
 }
 
 /// (max |a - b|, max |b|), [`distance`] per element.

@@ -5,7 +5,6 @@
 use super::{ControlCheck, ExactCheck, Record, FORWARD_TOL, GRAD_TOL, TRAIN_REL_TOL};
 use std::collections::{BTreeSet, HashMap};
 
-
 /// One row of the per-layer table: the records of one case whose keys share a layer.
 #[derive(Debug, Clone)]
 pub struct LayerRow {
@@ -55,7 +54,11 @@ pub fn layer_of(name: &str, depth: usize) -> String {
         ("other", name)
     };
     let parts: Vec<&str> = path.split('.').collect();
-    let keep = if ["grad", "bn stats", "trained param", "weights"].contains(&group) { parts.len().saturating_sub(1).clamp(1, depth) } else { parts.len().min(depth) };
+    let keep = if ["grad", "bn stats", "trained param", "weights"].contains(&group) {
+        parts.len().saturating_sub(1).clamp(1, depth)
+    } else {
+        parts.len().min(depth)
+    };
     format!("{group} {}", parts[..keep.max(1)].join("."))
 }
 
@@ -77,8 +80,16 @@ pub fn layer_rows(records: &[Record], depth: usize) -> Vec<LayerRow> {
             }
             None => {
                 index.insert(key, rows.len());
-                rows.push(LayerRow { case: r.case.clone(), layer, tensors: 1, max_abs: r.max_abs, max_rel: r.max_rel, tolerance: r.tolerance,
-                    pass: r.pass, by_exact: r.decided_by_exact() });
+                rows.push(LayerRow {
+                    case: r.case.clone(),
+                    layer,
+                    tensors: 1,
+                    max_abs: r.max_abs,
+                    max_rel: r.max_rel,
+                    tolerance: r.tolerance,
+                    pass: r.pass,
+                    by_exact: r.decided_by_exact(),
+                });
             }
         }
     }
@@ -87,10 +98,20 @@ pub fn layer_rows(records: &[Record], depth: usize) -> Vec<LayerRow> {
 
 /// A Markdown table of `rows`.
 pub fn markdown_table(rows: &[LayerRow]) -> String {
-    let mut out = String::from("| case | layer | tensors | max abs | max rel | tolerance | pass |\n|---|---|---:|---:|---:|---:|:---:|\n");
+    let mut out = String::from(
+        "| case | layer | tensors | max abs | max rel | tolerance | pass |\n|---|---|---:|---:|---:|---:|:---:|\n",
+    );
     for r in rows {
-        out.push_str(&format!("| {} | {} | {} | {:.2e} | {:.2e} | {:.0e} | {} |\n", r.case, r.layer, r.tensors, r.max_abs, r.max_rel,
-            r.tolerance, if r.pass { r.verdict() } else { "**NO**" }));
+        out.push_str(&format!(
+            "| {} | {} | {} | {:.2e} | {:.2e} | {:.0e} | {} |\n",
+            r.case,
+            r.layer,
+            r.tensors,
+            r.max_abs,
+            r.max_rel,
+            r.tolerance,
+            if r.pass { r.verdict() } else { "**NO**" }
+        ));
     }
     out
 }
@@ -99,18 +120,37 @@ pub fn markdown_table(rows: &[LayerRow]) -> String {
 /// (with the control's columns when the records have one).
 pub fn exact_table(records: &[Record]) -> String {
     let with_control = records.iter().any(|r| r.exact.is_some_and(|e| e.control.is_some()));
-    let mut out = String::from("| case | output | rust vs torch | rust vs f64 | torch vs f64 | bound | pass | decided by |");
+    let mut out =
+        String::from("| case | output | rust vs torch | rust vs f64 | torch vs f64 | bound | pass | decided by |");
     out.push_str(if with_control { " control vs torch | control vs f64 | control pass |\n" } else { "\n" });
     out.push_str("|---|---|---:|---:|---:|---:|:---:|---|");
     out.push_str(if with_control { "---:|---:|:---:|\n" } else { "\n" });
     for r in records {
         let Some(e) = r.exact else { continue };
         let direct = if r.is_series() { r.max_rel } else { r.max_abs };
-        let by = if r.decided_by_exact() { "f64" } else if r.pass { "torch" } else { "-" };
-        out.push_str(&format!("| {} | {} | {direct:.2e} | {:.2e} | {:.2e} | {:.0e} | {} | {by} |",
-            r.case, r.name.trim_start_matches("output."), e.rust, e.reference, e.bound, if r.pass { "yes" } else { "**NO**" }));
+        let by = if r.decided_by_exact() {
+            "f64"
+        } else if r.pass {
+            "torch"
+        } else {
+            "-"
+        };
+        out.push_str(&format!(
+            "| {} | {} | {direct:.2e} | {:.2e} | {:.2e} | {:.0e} | {} | {by} |",
+            r.case,
+            r.name.trim_start_matches("output."),
+            e.rust,
+            e.reference,
+            e.bound,
+            if r.pass { "yes" } else { "**NO**" }
+        ));
         match (with_control, e.control) {
-            (true, Some(c)) => out.push_str(&format!(" {:.2e} | {:.2e} | {} |\n", c.direct, c.exact, if c.pass { "yes" } else { "no" })),
+            (true, Some(c)) => out.push_str(&format!(
+                " {:.2e} | {:.2e} | {} |\n",
+                c.direct,
+                c.exact,
+                if c.pass { "yes" } else { "no" }
+            )),
             (true, None) => out.push_str(" - | - | - |\n"),
             (false, _) => out.push('\n'),
         }
@@ -150,11 +190,22 @@ fn case_summary(records: &[Record]) -> Vec<CaseSummary> {
     let mut out: Vec<CaseSummary> = Vec::new();
     for r in records {
         if out.last().map(|s| s.case != r.case).unwrap_or(true) {
-            out.push(CaseSummary { case: r.case.clone(), tensors: 0, forward: 0.0, grad: 0.0, margin: 0.0, pass: true });
+            out.push(CaseSummary {
+                case: r.case.clone(),
+                tensors: 0,
+                forward: 0.0,
+                grad: 0.0,
+                margin: 0.0,
+                pass: true,
+            });
         }
         let s = out.last_mut().expect("pushed above");
         s.tensors += 1;
-        if r.name.starts_with("grad.") { s.grad = s.grad.max(r.max_abs) } else { s.forward = s.forward.max(r.max_abs) }
+        if r.name.starts_with("grad.") {
+            s.grad = s.grad.max(r.max_abs)
+        } else {
+            s.forward = s.forward.max(r.max_abs)
+        }
         s.margin = s.margin.max(r.margin());
         s.pass &= r.pass;
     }
@@ -165,8 +216,15 @@ fn case_summary(records: &[Record]) -> Vec<CaseSummary> {
 fn case_table(records: &[Record]) -> String {
     let mut out = String::from("| case | tensors | worst forward max abs | worst gradient max abs | worst error / bound | pass |\n|---|---:|---:|---:|---:|:---:|\n");
     for s in case_summary(records) {
-        out.push_str(&format!("| {} | {} | {:.2e} | {:.2e} | {:.3} | {} |\n", s.case, s.tensors, s.forward, s.grad, s.margin,
-            if s.pass { "yes" } else { "**NO**" }));
+        out.push_str(&format!(
+            "| {} | {} | {:.2e} | {:.2e} | {:.3} | {} |\n",
+            s.case,
+            s.tensors,
+            s.forward,
+            s.grad,
+            s.margin,
+            if s.pass { "yes" } else { "**NO**" }
+        ));
     }
     out
 }
@@ -181,20 +239,23 @@ pub struct SeedRun {
 /// records how often PyTorch's and Rust's f32 runs each end beyond the bound of the float64 run.
 pub fn seeds_report(command: &str, torch_version: &str, runs: &[SeedRun]) -> String {
     let failing = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).count();
-    let training: Vec<(u64, &Record, ExactCheck)> = runs.iter()
-        .flat_map(|r| r.records.iter().filter_map(move |x| x.exact.map(|e| (r.seed, x, e)))).collect();
+    let training: Vec<(u64, &Record, ExactCheck)> =
+        runs.iter().flat_map(|r| r.records.iter().filter_map(move |x| x.exact.map(|e| (r.seed, x, e)))).collect();
     let beyond = |f: fn(&ExactCheck) -> f64| training.iter().filter(|(_, _, e)| f(e) > e.bound).count();
     let (torch_off, rust_off) = (beyond(|e| e.reference), beyond(|e| e.rust));
     let both_off = training.iter().filter(|(_, _, e)| e.reference > e.bound && e.rust > e.bound).count();
     let by_exact = training.iter().filter(|(_, r, _)| r.decided_by_exact()).count();
-    let controls: Vec<(u64, ControlCheck)> = training.iter().filter_map(|(seed, _, e)| e.control.map(|c| (*seed, c))).collect();
+    let controls: Vec<(u64, ControlCheck)> =
+        training.iter().filter_map(|(seed, _, e)| e.control.map(|c| (*seed, c))).collect();
     let control_failed: BTreeSet<u64> = controls.iter().filter(|(_, c)| !c.pass).map(|(s, _)| *s).collect();
     let control_off = controls.iter().filter(|(_, c)| !c.pass).count();
     let rust_failed: BTreeSet<u64> = training.iter().filter(|(_, r, _)| !r.pass).map(|(s, _, _)| *s).collect();
     let rust_failed_records = training.iter().filter(|(_, r, _)| !r.pass).count();
     let mut md = String::from("# Live parity across seeds\n\n");
-    md.push_str(&format!("Generated by `{command}` (torch {torch_version}, one torch thread; src/verify/parity/). Each seed runs \
-        the full live set of `speci parity --seed S` with the same tolerances.\n\n"));
+    md.push_str(&format!(
+        "Generated by `{command}` (torch {torch_version}, one torch thread; src/verify/parity/). Each seed runs \
+        the full live set of `speci parity --seed S` with the same tolerances.\n\n"
+    ));
     md.push_str(&format!("**{} seeds, {failing} with a record out of tolerance.** Training records (loss and grad-norm series, \
         tracked parameters; {} in all): PyTorch's f32 run ends beyond the bound of the float64 run in {torch_off}, Rust's in \
         {rust_off}, both in {both_off}; {by_exact} passed through the float64 run (`yes (f64)`).\n\n", runs.len(), training.len()));
@@ -204,11 +265,18 @@ pub fn seeds_report(command: &str, torch_version: &str, runs: &[SeedRun]) -> Str
             fails {rust_failed_records}, at {} seeds {:?}. That is the rate this comparison gives two correct f32 \
             implementations.\n\n", controls.len(), control_failed.len(), control_failed, rust_failed.len(), rust_failed));
     }
-    md.push_str("| seed | tensors | out of tolerance | decided by f64 | worst error / bound |\n|---:|---:|---:|---:|---:|\n");
+    md.push_str(
+        "| seed | tensors | out of tolerance | decided by f64 | worst error / bound |\n|---:|---:|---:|---:|---:|\n",
+    );
     for r in runs {
         let worst = r.records.iter().map(Record::margin).fold(0.0, f64::max);
-        md.push_str(&format!("| {} | {} | {} | {} | {worst:.3} |\n", r.seed, r.records.len(), r.records.iter().filter(|x| !x.pass).count(),
-            r.records.iter().filter(|x| x.decided_by_exact()).count()));
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {worst:.3} |\n",
+            r.seed,
+            r.records.len(),
+            r.records.iter().filter(|x| !x.pass).count(),
+            r.records.iter().filter(|x| x.decided_by_exact()).count()
+        ));
     }
     md.push_str("\n## Records out of tolerance\n\n");
     let failed: Vec<&SeedRun> = runs.iter().filter(|r| r.records.iter().any(|x| !x.pass)).collect();
@@ -217,7 +285,8 @@ pub fn seeds_report(command: &str, torch_version: &str, runs: &[SeedRun]) -> Str
     }
     for r in failed {
         md.push_str(&format!("Seed {}:\n\n", r.seed));
-        let (exact, plain): (Vec<Record>, Vec<Record>) = r.records.iter().filter(|x| !x.pass).cloned().partition(|x| x.exact.is_some());
+        let (exact, plain): (Vec<Record>, Vec<Record>) =
+            r.records.iter().filter(|x| !x.pass).cloned().partition(|x| x.exact.is_some());
         if !exact.is_empty() {
             md.push_str(&exact_table(&exact));
         }
@@ -235,8 +304,10 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
     let failed = records.iter().filter(|r| !r.pass).count();
     let mut md = String::new();
     md.push_str("# Live parity: Rust (burn, Flex CPU) vs the PyTorch reference\n\n");
-    md.push_str(&format!("Generated by `{command}` (torch {torch_version}, one torch thread; src/verify/parity/, \
-        reference_py/speci_ref/live.py). Same command, same numbers.\n\n"));
+    md.push_str(&format!(
+        "Generated by `{command}` (torch {torch_version}, one torch thread; src/verify/parity/, \
+        reference_py/speci_ref/live.py). Same command, same numbers.\n\n"
+    ));
     md.push_str(&format!("**{} tensors compared, {} out of tolerance.**\n\n", records.len(), failed));
     md.push_str(&format!("Tolerances, the same for every layer (architecture.md, \"Parity contract\"): forward outputs and BatchNorm \
         statistics max |rust - torch| <= {FORWARD_TOL:e} x max(1, max |torch|); gradients and trained parameters {GRAD_TOL:e} at \
@@ -251,11 +322,15 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
         rounding differences grow over the 20 steps (Adam divides by sqrt(v), and the official prompts' gradients \
         are never zeroed, as in the authors' code); the float64 run (below, `torch vs f64` and `rust vs f64`) shows which side \
         is off.\n\n");
-    md.push_str("## Per case\n\n`worst error / bound`: the closest call of the case (training series: relative error / \
-        tolerance); it passes at <= 1.\n\n");
+    md.push_str(
+        "## Per case\n\n`worst error / bound`: the closest call of the case (training series: relative error / \
+        tolerance); it passes at <= 1.\n\n",
+    );
     md.push_str(&case_table(records));
     md.push_str(&exact_section(records));
-    md.push_str(&format!("\n## Per layer\n\nRecords grouped by case and layer (module path up to {depth} components).\n\n"));
+    md.push_str(&format!(
+        "\n## Per layer\n\nRecords grouped by case and layer (module path up to {depth} components).\n\n"
+    ));
     md.push_str(&markdown_table(&layer_rows(records, depth)));
     md
 }
@@ -264,10 +339,13 @@ pub fn markdown_report(command: &str, torch_version: &str, records: &[Record], d
 pub fn golden_report(command: &str, device: &str, records: &[Record], depth: usize) -> String {
     let failed = records.iter().filter(|r| !r.pass).count();
     let mut md = format!("# Golden parity: Rust (burn, device `{device}`) vs the reference's stored tensors\n\n");
-    md.push_str(&format!("Generated by `{command}` (src/verify/parity/; the tensors in golden/ were written by \
+    md.push_str(&format!(
+        "Generated by `{command}` (src/verify/parity/; the tensors in golden/ were written by \
         reference_py/speci_ref/golden.py). Same tolerances as `cargo test` and the live report: forward max abs <= \
         {FORWARD_TOL:e} x max(1, max |torch|), gradients and trained parameters {GRAD_TOL:e}, training series \
-        {TRAIN_REL_TOL:e} relative per step.\n\n**{} tensors compared, {failed} out of tolerance.**\n\n", records.len()));
+        {TRAIN_REL_TOL:e} relative per step.\n\n**{} tensors compared, {failed} out of tolerance.**\n\n",
+        records.len()
+    ));
     md.push_str("## Per case\n\n");
     md.push_str(&case_table(records));
     md.push_str(&exact_section(records));
@@ -293,7 +371,10 @@ mod tests {
         let r = &case.records[0];
         let e = r.exact.unwrap();
         assert!((e.bound - 3.0 * GRAD_TOL).abs() < 1e-9, "{e:?}");
-        assert!(r.max_abs > r.bound && r.pass && r.decided_by_exact(), "7e-4 from PyTorch at bound 3e-4 fails directly, 2e-4 from f64 passes: {r:?}");
+        assert!(
+            r.max_abs > r.bound && r.pass && r.decided_by_exact(),
+            "7e-4 from PyTorch at bound 3e-4 fails directly, 2e-4 from f64 passes: {r:?}"
+        );
         let rows = layer_rows(&case.records, 3);
         assert_eq!(rows[0].verdict(), "yes (f64)");
         assert!(exact_table(&case.records).contains("| f64 |"));
