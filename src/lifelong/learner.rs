@@ -37,6 +37,13 @@ pub trait Trainable: Policy + Module + Sized + 'static {
     fn begin_task(&mut self, _task: usize, _draw: &mut dyn FnMut(usize) -> Vec<f32>) -> Result<(), ModelError> {
         Ok(())
     }
+    /// Multitask training (all tasks at once, §4.6): SPECI's codebook as the reference's
+    /// `start_multitask` leaves it.
+    fn begin_multitask(&mut self, _draw: &mut dyn FnMut(usize) -> Vec<f32>) -> Result<(), ModelError> {
+        Ok(())
+    }
+    /// Read the codebook as Multitask does, without new draws (a reloaded Multitask policy).
+    fn mark_multitask(&mut self) {}
 }
 
 fn build<P>(
@@ -81,6 +88,18 @@ impl Trainable for SpeciPolicy {
             }
         }
         self.set_task(task)
+    }
+    fn begin_multitask(&mut self, draw: &mut dyn FnMut(usize) -> Vec<f32>) -> Result<(), ModelError> {
+        if let Some(cb) = &mut self.prompt {
+            cb.start_multitask(draw)
+                .map_err(|e| ModelError::Invalid { what: "codebook (multitask)".into(), message: e.to_string() })?;
+        }
+        Ok(())
+    }
+    fn mark_multitask(&mut self) {
+        if let Some(cb) = &mut self.prompt {
+            cb.multitask = true;
+        }
     }
 }
 
@@ -184,7 +203,12 @@ pub trait Learner {
     fn task(&self) -> usize;
     /// Move to `task` (see [`Trainable::begin_task`]); draws are seeded by `seed`.
     fn begin_task(&mut self, task: usize, seed: u64) -> Result<(), LifelongError>;
-    /// The normal draws the last `begin_task` consumed, in order (differential checks).
+    /// Set up for Multitask (every task at once, model task 0); draws seeded by `seed`.
+    fn begin_multitask(&mut self, seed: u64) -> Result<(), LifelongError>;
+    /// Mark a reloaded policy as a Multitask one (no draws): checkpoints and evaluation.
+    fn set_multitask(&mut self);
+    /// The normal draws the last `begin_task` / `begin_multitask` consumed, in order
+    /// (differential checks).
     fn codebook_draws(&self) -> &[f32];
     /// Which parameters an optimiser for the current task owns, and which rows it must leave
     /// bit-identical (earlier codebook rows, other tasks' factors). `optimize_prompts` is the
@@ -220,6 +244,7 @@ struct PolicyLearner<P: Trainable> {
     policy: Option<P>,
     table: ParamTable,
     task: usize,
+    multitask: bool,
     codebook_draws: Vec<f32>,
 }
 
@@ -234,6 +259,7 @@ pub fn new_learner(cfg: &ResolvedConfig, seed: u64, device: &Device) -> Result<B
             policy: Some(policy),
             table,
             task: 0,
+            multitask: false,
             codebook_draws: Vec::new(),
         }))
     }
@@ -348,6 +374,29 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
         Ok(())
     }
 
+    fn begin_multitask(&mut self, seed: u64) -> Result<(), LifelongError> {
+        let device = self.device.clone();
+        let policy = self.policy.as_mut().expect("policy present");
+        let mut drawn = Vec::new();
+        let mut draw = |d: usize| {
+            let v = to_vec_f32(&Tensor::<1>::random([d], Distribution::Normal(0.0, 1.0), &device));
+            drawn.extend_from_slice(&v);
+            v
+        };
+        with_seed(&device, seed, || policy.begin_multitask(&mut draw)).map_err(LifelongError::Model)?;
+        self.codebook_draws = drawn;
+        self.task = 0;
+        self.multitask = true;
+        Ok(())
+    }
+
+    fn set_multitask(&mut self) {
+        self.multitask = true;
+        if let Some(p) = self.policy.as_mut() {
+            p.mark_multitask();
+        }
+    }
+
     fn codebook_draws(&self) -> &[f32] {
         &self.codebook_draws
     }
@@ -409,7 +458,10 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
     }
 
     fn set_state(&mut self, state: StateDict) -> Result<(), LifelongError> {
-        let (policy, table) = P::load(state, &self.cfg, self.task, &self.device).map_err(LifelongError::Model)?;
+        let (mut policy, table) = P::load(state, &self.cfg, self.task, &self.device).map_err(LifelongError::Model)?;
+        if self.multitask {
+            policy.mark_multitask();
+        }
         self.policy = Some(policy);
         self.table = table;
         Ok(())
@@ -420,7 +472,10 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
     }
 
     fn rollout(&self, state: StateDict, task: usize) -> Result<Box<dyn RolloutPolicy>, LifelongError> {
-        let (policy, _) = P::load(state, &self.cfg, task, &Device::flex()).map_err(LifelongError::Model)?;
+        let (mut policy, _) = P::load(state, &self.cfg, task, &Device::flex()).map_err(LifelongError::Model)?;
+        if self.multitask {
+            policy.mark_multitask();
+        }
         Ok(Box::new(Rollout { memory: P::memory(&self.cfg), policy }))
     }
 

@@ -316,6 +316,9 @@ fn restore(trainer: &mut Trainer, path: &Path) -> Result<(), LifelongError> {
     let algo_json: serde_json::Value = serde_json::from_str(&get("algo")?).map_err(|e| bad(format!("algo: {e}")))?;
     let dict = StateDict::from_safetensors_bytes(&bytes, path).map_err(|e| bad(e.to_string()))?;
     trainer.learner.set_task(task);
+    if trainer.algo == AlgoKind::Multitask && (progress.started || progress.finished) {
+        trainer.learner.set_multitask();
+    }
     trainer.learner.set_state(section(&dict, "model"))?;
     let best = section(&dict, "best");
     trainer.best_state = (!best.tensors.is_empty()).then_some(best);
@@ -510,6 +513,9 @@ pub fn evaluate_checkpoint(
         .ok_or_else(|| LifelongError::Checkpoint(format!("{}: no task in the metadata", path.display())))?;
     let mut learner = new_learner(&spec.config, spec.seed, &burn::tensor::Device::flex())?;
     learner.set_task(ckpt_task);
+    if spec.algo == AlgoKind::Multitask {
+        learner.set_multitask();
+    }
     learner.set_state(section(&dict, "model"))?;
     let mut algorithm = new_algorithm(spec.algo, learner.as_ref(), &spec.protocol);
     if matches!(spec.algo, AlgoKind::Packnet | AlgoKind::Tsp) {
@@ -563,6 +569,9 @@ pub fn open_loop_check(
         header.metadata().as_ref().and_then(|m| m.get("task")).and_then(|t| t.parse().ok()).unwrap_or(0);
     let mut learner = new_learner(&spec.config, spec.seed, &burn::tensor::Device::flex())?;
     learner.set_task(ckpt_task);
+    if spec.algo == AlgoKind::Multitask {
+        learner.set_multitask();
+    }
     learner.set_state(section(&dict, "model"))?;
     let model_task = if spec.algo == AlgoKind::Multitask { 0 } else { position };
     let mut policy = learner.rollout(learner.state(), model_task)?;

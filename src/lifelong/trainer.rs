@@ -267,7 +267,11 @@ impl<'a> Trainer<'a> {
     fn start_stage(&mut self) -> Result<(), LifelongError> {
         let stage = self.progress.stage;
         let seed = derive_seed(self.seed, "begin_task", stage, Phase::Main, 0);
-        self.learner.begin_task(stage, seed)?;
+        if self.algo == AlgoKind::Multitask {
+            self.learner.begin_multitask(seed)?;
+        } else {
+            self.learner.begin_task(stage, seed)?;
+        }
         let ctx = self.ctx("start_task");
         self.algorithm.start_task(self.learner.as_mut(), stage, &ctx)?;
         self.optimizer = Some(self.new_optimizer());

@@ -182,6 +182,8 @@ pub struct SkillCodebook {
     pub ortho_mu: f64,
     /// The task whose window the forward reads (set by [`SkillCodebook::expand`]).
     pub task_count: usize,
+    /// Multitask training (every task at once, §4.6): see [`SkillCodebook::start_multitask`].
+    pub multitask: bool,
     #[module(skip)]
     pub mode: PromptTaskCount,
 }
@@ -205,12 +207,60 @@ impl SkillCodebook {
             pooled: cfg.switches.prefix == Prefix::Pooled,
             ortho_mu: cfg.switches.ortho_mu,
             task_count: 0,
+            multitask: false,
             mode: cfg.switches.prompt_task_count,
         }
     }
 
     fn window(&self, train: bool) -> SlotWindow {
+        if self.multitask && self.mode == PromptTaskCount::Actual {
+            let pool = self.e_k.first().map_or(0, |k| k.val().dims()[0]);
+            return SlotWindow { end: pool, frozen: 0 };
+        }
         slot_window(self.mode, self.task_count, self.per_task, train)
+    }
+
+    /// Multitask training (§4.6), as the reference's `start_multitask`: with `actual` (paper)
+    /// the whole pool is orthonormalised (fresh draws) and every forward reads and trains it
+    /// all; with `hardcoded` (code, [verified] in reference_spec.md) `process_task_count(-1)`
+    /// fills rows [pool - M, pool) with normalised draws and zeroes the rest while forward still
+    /// reads slots [0, 2M): the code's prompts are all zero under Multitask.
+    pub fn start_multitask(&mut self, mut draw: impl FnMut(usize) -> Vec<f32>) -> Result<(), CodebookError> {
+        self.multitask = true;
+        for l in 0..self.e_k.len() {
+            // The reference's order per layer: e_k, e_a, e_p (each flattened to rows).
+            self.e_k[l] = self.multitask_rows(&self.e_k[l], &mut draw)?;
+            self.e_a[l] = self.multitask_rows(&self.e_a[l], &mut draw)?;
+            self.e_p[l] = self.multitask_rows(&self.e_p[l], &mut draw)?;
+        }
+        Ok(())
+    }
+
+    /// One codebook tensor as [`start_multitask`](Self::start_multitask) leaves it, same id.
+    fn multitask_rows<const D: usize>(
+        &self,
+        p: &Param<Tensor<D>>,
+        draw: &mut impl FnMut(usize) -> Vec<f32>,
+    ) -> Result<Param<Tensor<D>>, CodebookError> {
+        let t = p.val();
+        let dims = t.dims();
+        let (rows, cols) = (dims[0], dims[1..].iter().product::<usize>());
+        let out = match self.mode {
+            PromptTaskCount::Actual => gram_schmidt(&to_vec_f32(&t), cols, 0, rows, draw)?,
+            PromptTaskCount::Hardcoded => {
+                let mut out = vec![0f32; rows * cols];
+                for k in rows.saturating_sub(self.per_task)..rows {
+                    let v = draw(cols);
+                    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    out[k * cols..(k + 1) * cols].iter_mut().zip(&v).for_each(|(o, x)| *o = x / norm);
+                }
+                out
+            }
+        };
+        let device = t.device();
+        let fresh = Tensor::<D>::from_data(TensorData::new(out, dims), &device);
+        let fresh = if device.is_autodiff() { fresh.require_grad() } else { fresh };
+        Ok(Param::initialized(p.id, fresh))
     }
 
     /// Task boundary (Gram-Schmidt, §2.8): keep slots [0, kM), fresh orthonormal [kM, (k+1)M) from
@@ -225,6 +275,7 @@ impl SkillCodebook {
             self.e_p[l] = regram(&self.e_p[l], start, end, &mut draw)?;
         }
         self.task_count = task;
+        self.multitask = false;
         Ok(())
     }
 
