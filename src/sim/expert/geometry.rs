@@ -1,12 +1,11 @@
 //! The geometry the experts plan with: every part of the scene's bodies as a box at its current
 //! pose ([`PartBox`]), columns over the workspace (what stands under a footprint, how high),
-//! and what the hand's palm and open fingers at some pose would land on.
+//! and what the hand's palm and open fingers at some pose (a [`Grasp`]) would land on.
 //!
 //! The hand's sizes are those of `robot.rs` (palm box from 4.6 to 10.2 cm behind the TCP,
 //! 4 cm by 18 cm; finger pads 2 cm wide, 1.2 cm thick, reaching 6 mm past the TCP).
 
 use super::context::PlanContext;
-use super::grasp::Grasp;
 use crate::sim::predicates::{boxes_within, BodyState, Pose, Vec3, WorldState};
 use crate::sim::primitives::{mat_vec, rotation_exp, yaw_for_finger_axis};
 use crate::sim::scene::{compose, joint_key, JointKind, JointSpec, Model, Primitive};
@@ -41,6 +40,15 @@ const COLUMN_HALF_HEIGHT: f64 = 1e3;
 /// An object's horizontal radius is at most this many times its longer half side (its
 /// footprint's half diagonal overstates round things: a cylinder's is 1.41 times its radius).
 const RADIUS_PER_HALF_SIDE: f64 = 1.2;
+
+/// Where and how to pinch an object: the TCP position (world) and the horizontal direction the
+/// fingers close along. `grasp.rs` says which grasps an object has; this file, what the hand
+/// holding one would hit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grasp {
+    pub point: Vec3,
+    pub finger_axis: [f64; 2],
+}
 
 /// One part of a scene body at its current pose.
 #[derive(Debug, Clone)]

@@ -4,7 +4,7 @@
 //! those would land on a neighbour (shifted along a box's long side, turned about an upright
 //! cylinder's axis).
 
-use super::geometry::{fingers_clear, half_extents, horizontal, palm_clear, PartBox, PALM_ABOVE_TCP};
+use super::geometry::{fingers_clear, half_extents, horizontal, palm_clear, Grasp, PartBox, PALM_ABOVE_TCP};
 use crate::sim::predicates::{BodyState, Pose, Vec3};
 use crate::sim::primitives::mat_vec;
 use crate::sim::scene::{compose, parts_bounds, Model, Part, Primitive, MUG_WALLS};
@@ -40,14 +40,6 @@ const MIN_SHIFT: f64 = 0.01;
 /// The shifts tried along a box's long side, as fractions of the longest: half way first,
 /// each side, then all the way.
 const SHIFT_FRACTIONS: [f64; 4] = [-0.5, 0.5, -1.0, 1.0];
-
-/// Where and how to pinch an object: the TCP position (world) and the horizontal direction the
-/// fingers close along.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Grasp {
-    pub point: Vec3,
-    pub finger_axis: [f64; 2],
-}
 
 /// The grasp of `model` at `body`'s pose. `prefer` is a horizontal direction: of several
 /// candidate points (a bowl's staves), the one lying most that way from the centre is taken

@@ -11,10 +11,9 @@
 use super::context::{wp, Draw, PlanContext};
 use super::geometry::{
     bottom_of, dot2, extent_radius, half_extents, highest_under, horizontal, lowest_over, palm_hits, part_boxes,
-    scene_top, top_of, wrap_angle, PartBox, PADS_BELOW_TCP,
+    scene_top, top_of, wrap_angle, Grasp, PartBox, PADS_BELOW_TCP,
 };
-use super::grasp::Grasp;
-use super::pick_place::{place_point, PickPlan, CARRY_CLEARANCE, RELEASE_DROP};
+use super::place::{place_point, PickPlan, CARRY_CLEARANCE, RELEASE_DROP};
 use super::{ExpertError, PlaceTarget};
 use crate::sim::predicates::{BodyState, SiteState, Vec3};
 use crate::sim::primitives::{

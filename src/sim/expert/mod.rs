@@ -27,7 +27,8 @@
 //! - `geometry`: the scene's parts as boxes at their current poses, and what the palm and the
 //!   fingers of a hand at some pose would hit;
 //! - `grasp`: where and how an object can be pinched ([`Grasp`]);
-//! - the skills' motions: `pick_place` (with the place point), `microwave` ([`Skill::Insert`]),
+//! - `place`: where a picked object goes down (the place point and the support under it);
+//! - the skills' motions: `pick_place`, `microwave` ([`Skill::Insert`]),
 //!   `push` ([`Skill::PushTo`], with its detours), `articulated` (drawers, the door, the knob);
 //! - `rollout`: the [`Expert`] stepping through its plan, replanning for unmet goal atoms, and
 //!   episodes of it in an environment ([`run_episode`], [`trace_episode`]);
@@ -40,6 +41,7 @@ mod geometry;
 mod grasp;
 mod microwave;
 mod pick_place;
+mod place;
 mod planner;
 mod push;
 mod rollout;
@@ -48,7 +50,8 @@ pub mod survey;
 mod trace;
 
 pub use context::PlanContext;
-pub use grasp::{grasp_candidates, grasp_for, Grasp, MAX_PINCH_WIDTH};
+pub use geometry::Grasp;
+pub use grasp::{grasp_candidates, grasp_for, MAX_PINCH_WIDTH};
 pub use planner::{plan, plan_atoms};
 pub use rollout::{ee_pose_of, run_episode, trace_episode, Demo, Expert, RolloutError};
 pub use skill::Skill;

@@ -6,9 +6,10 @@
 use super::articulated::FULLY_OPEN;
 use super::context::PlanContext;
 use super::geometry::{
-    column_hits, highest_under, part_boxes, top_of, yaw_of, PartBox, PALM_ABOVE_TCP, PALM_COLUMN_HALF,
+    column_hits, highest_under, part_boxes, top_of, yaw_of, Grasp, PartBox, PALM_ABOVE_TCP, PALM_COLUMN_HALF,
 };
-use super::grasp::{all_grasps, grasp_candidates, grasp_clear, grasp_for, some_grasp_clear, Grasp};
+use super::grasp::{all_grasps, grasp_candidates, grasp_clear, grasp_for, some_grasp_clear};
+use super::place::drawer_holding;
 use super::push::push_detour;
 use super::{ExpertError, PlaceTarget, Skill};
 use crate::sim::bddl::{Atom, PredicateKind};
@@ -193,20 +194,6 @@ fn blocked_in_drawer(ctx: &PlanContext, world: &WorldState, object: &str) -> Opt
     (!some_grasp_clear(&part_boxes(ctx, world), model, thing, object)).then(|| region.clone())
 }
 
-/// The drawer region (a region moved by one joint) that `object` is In, if any.
-pub(super) fn drawer_holding<'w>(world: &'w WorldState, object: &str) -> Option<(&'w String, &'w SiteState)> {
-    world.sites.iter().find(|(name, s)| {
-        s.joints.len() == 1
-            && world
-                .holds(&Atom {
-                    kind: PredicateKind::In,
-                    args: vec![object.to_owned(), (*name).clone()],
-                    pos: Default::default(),
-                })
-                .unwrap_or(false)
-    })
-}
-
 /// Where to put `object` down before the drawer joint `key` is opened (to `open_q`, the
 /// joint's pulled-out limit), when the opened drawer would block every grasp of it (the hand
 /// descending to a bowl just in front of an open top drawer lands on the drawer and shoves it
@@ -363,10 +350,12 @@ fn near_goal_region(goal_sites: &[&SiteState], moved: &BodyState) -> bool {
 mod tests {
     use super::super::geometry::palm_clear;
     use super::super::grasp::single_grasp;
+    use super::super::push::{push_height, push_radius, PushStroke};
     use super::*;
     use crate::sim::bddl::Problem;
+    use crate::sim::predicates::Vec3;
     use crate::sim::scene::Scene;
-    use crate::sim::suites::{SuiteId, Task};
+    use crate::sim::suites::{LiberoFiles, SuiteId, Task};
 
     /// A cream cheese box and a milk carton on an empty table; the goal moves the cheese.
     fn cheese_and_carton() -> (Task, Scene, WorldState) {
@@ -416,5 +405,51 @@ mod tests {
         let plan = plan(&ctx, &world).unwrap();
         assert_eq!(plan.len(), 2);
         assert!(matches!(&plan[0], Skill::PickPlace { object, .. } if object == "milk_1"));
+    }
+
+    /// `push the plate to the front of the stove` with the plate 6 cm in front of the cabinet
+    /// (seed 14's layout): no hand yaw clears the straight push (its start puts the palm on a
+    /// drawer handle), so the plan pushes it away from the cabinet first, then on to the
+    /// region in two strokes, each with a clear yaw.
+    #[test]
+    fn a_plate_against_the_cabinet_is_pushed_away_from_it_first() {
+        let task = LiberoFiles::locate().unwrap().load_task(SuiteId::LiberoGoal, 5).unwrap();
+        let scene = Scene::for_task(&task).unwrap();
+        let ctx = PlanContext { task: &task, scene: &scene };
+        let world_of = |seed: u64| scene.world_state(&scene.sample_layout(seed).unwrap(), 0.001);
+        let region = "main_table_stove_front_region";
+        let target = PlaceTarget::OnRegion(region.to_owned());
+        assert_eq!(
+            plan(&ctx, &world_of(0)).unwrap(),
+            [Skill::PushTo { object: "plate_1".into(), target: target.clone() }],
+            "seed 0: the straight push is clear"
+        );
+        let world = world_of(14);
+        let (plate, site) = (&world.bodies["plate_1"], &world.sites[region]);
+        let parts = part_boxes(&ctx, &world);
+        let (radius, z) = (push_radius(plate), push_height(&ctx));
+        let xy = |p: Vec3| [p[0], p[1]];
+        assert_eq!(
+            PushStroke::new(xy(plate.pose.pos), xy(site.pose.pos), radius).clear_yaw(&parts, "plate_1", z, 0.0),
+            None
+        );
+        let skills = plan(&ctx, &world).unwrap();
+        let points: Vec<[f64; 2]> = skills
+            .iter()
+            .filter_map(|k| match k {
+                Skill::PushTo { target: PlaceTarget::Point(p), .. } => Some(*p),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(points.len(), 2, "{skills:?}");
+        assert_eq!(skills.last(), Some(&Skill::PushTo { object: "plate_1".into(), target }));
+        let legs = [xy(plate.pose.pos), points[0], points[1], xy(site.pose.pos)];
+        for leg in legs.windows(2) {
+            assert!(PushStroke::new(leg[0], leg[1], radius).clear_yaw(&parts, "plate_1", z, 0.0).is_some(), "{leg:?}");
+        }
+        // Away from the cabinet.
+        let cabinet = xy(world.bodies["wooden_cabinet_1"].pose.pos);
+        let distance = |p: [f64; 2]| (p[0] - cabinet[0]).hypot(p[1] - cabinet[1]);
+        assert!(distance(points[0]) > distance(legs[0]) + 0.03, "{legs:?}, cabinet at {cabinet:?}");
     }
 }
