@@ -5,8 +5,8 @@
 mod common;
 
 use speci::metrics::CKk;
+use speci::report::paper_report::{write_report, ReportOptions, BENCHMARK};
 use speci::report::plots::DEFAULT_FONT;
-use speci::report::render::{write_report, ReportOptions, BENCHMARK};
 use speci::report::skill_usage::{to_json_lines, SkillSelection};
 use speci::report::table::ResultsTable;
 use std::path::{Path, PathBuf};

@@ -599,10 +599,10 @@ fn main() -> Result<()> {
 }
 
 fn report(args: ReportArgs) -> Result<()> {
-    use speci::report::{render, table::ResultsTable};
+    use speci::report::{paper_report, table::ResultsTable};
     let table = ResultsTable::read(&args.results)
         .with_context(|| format!("reading the results table {}", args.results.display()))?;
-    let opts = render::ReportOptions {
+    let opts = paper_report::ReportOptions {
         results: args.results,
         out_dir: args.out,
         skill_log: args.skill_log,
@@ -615,7 +615,7 @@ fn report(args: ReportArgs) -> Result<()> {
         generated_at: args.generated_at,
         note: args.note,
     };
-    let files = render::write_report(&table, &opts)
+    let files = paper_report::write_report(&table, &opts)
         .with_context(|| format!("rendering the report into {}", opts.out_dir.display()))?;
     println!("{}", files.markdown.display());
     println!("{}", files.html.display());
@@ -792,7 +792,7 @@ fn bench_model_on_pool(args: BenchModelArgs) -> Result<()> {
         config.warmup = args.warmup;
         config.threads = args.threads;
         config.seed = args.seed;
-        config.cases = args.cases.iter().map(|c| bench::Case::parse(c)).collect::<Result<_, _>>()?;
+        config.cases = args.cases.iter().map(|c| bench::BenchCase::parse(c)).collect::<Result<_, _>>()?;
         config.device = args.device.clone();
         config.burn_ops_only = args.kernels.burn_ops_only();
         let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", size, &args.variant, Ablation::default())

@@ -77,8 +77,8 @@ pub enum QueuePadding {
     Grow,
 }
 
-/// §7.29: the text that is embedded for a task.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// §7.29: the text that is embedded for a task (also `speci demo --instruction-text`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum InstructionText {
     /// Derived from the BDDL file name (what the code embeds).

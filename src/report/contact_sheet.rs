@@ -3,8 +3,11 @@
 //! (rows) and task index (columns).
 
 use super::ReportError;
+use crate::sim::initial_view::render_initial;
 use crate::sim::interface::Image;
+use crate::sim::render::{write_png, RenderError, Renderer};
 use crate::sim::scene::SceneError;
+use crate::sim::suites::{LiberoFiles, SuiteId, TaskError};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -19,11 +22,53 @@ pub enum SheetError {
     #[error(transparent)]
     Scene(#[from] SceneError),
     #[error(transparent)]
+    Task(#[from] TaskError),
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    #[error("{suite} task {index}, seed {seed}: {source}")]
+    Frame { suite: SuiteId, index: usize, seed: u64, source: SceneError },
+    #[error(transparent)]
     Report(#[from] ReportError),
     #[error("contact sheet: {0}")]
     Draw(String),
     #[error("contact sheet: row {row} has a {got_h}x{got_w} frame, expected {want}x{want}")]
     FrameSize { row: String, got_h: usize, got_w: usize, want: usize },
+}
+
+/// Every task's first agentview frame at layout `seed`, `size` pixels square, one row per suite,
+/// labelled in the font at `font`, written to `out` as PNG; a progress bar counts the tasks.
+pub fn write_contact_sheet(
+    files: &LiberoFiles,
+    renderer: &mut Renderer,
+    seed: u64,
+    size: usize,
+    font: &Path,
+    out: &Path,
+) -> Result<(), SheetError> {
+    let bar = indicatif::ProgressBar::new(SuiteId::ALL.len() as u64 * 10).with_style(
+        indicatif::ProgressStyle::with_template("{msg:>18} [{bar:40}] {pos}/{len} tasks")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    let mut rows = Vec::new();
+    for suite in SuiteId::ALL {
+        let mut frames = Vec::new();
+        for task in files.load_suite(suite)? {
+            bar.set_message(format!("{suite} {}", task.index));
+            let f = render_initial(&task, seed, size, renderer).map_err(|source| SheetError::Frame {
+                suite,
+                index: task.index,
+                seed,
+                source,
+            })?;
+            frames.push(f.agentview);
+            bar.inc(1);
+        }
+        rows.push((suite.to_string(), frames));
+    }
+    bar.finish_and_clear();
+    let sheet = compose_sheet(&rows, size, font)?;
+    Ok(write_png(&sheet, out)?)
 }
 
 /// A grid of square frames: one row per `(label, frames)`, columns headed "task 0", "task 1",

@@ -2,7 +2,9 @@
 //! of a survey (`sim::expert::survey`), as CSV and as Markdown with a total line and the
 //! failed episodes.
 
+use super::ReportError;
 use crate::sim::expert::TaskSuccess;
+use std::path::{Path, PathBuf};
 
 /// The per-task success rate the experts are held to (the simulator's target: every task at
 /// 98% or more); the total line counts the tasks below it.
@@ -55,4 +57,23 @@ pub fn table_markdown(rows: &[TaskSuccess], command: &str) -> String {
         }
     }
     out
+}
+
+/// The table written into `dir` as `experts.csv` and `experts.md` (atomically): the Markdown
+/// text and both paths.
+pub fn write_tables(rows: &[TaskSuccess], command: &str, dir: &Path) -> Result<WrittenTables, ReportError> {
+    let markdown = table_markdown(rows, command);
+    let (csv_path, markdown_path) = (dir.join("experts.csv"), dir.join("experts.md"));
+    for (path, text) in [(&csv_path, &table_csv(rows)), (&markdown_path, &markdown)] {
+        crate::util::fs::write_atomic(path, text).map_err(|source| ReportError::Io { path: path.clone(), source })?;
+    }
+    Ok(WrittenTables { markdown, csv_path, markdown_path })
+}
+
+/// What [`write_tables`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrittenTables {
+    pub markdown: String,
+    pub csv_path: PathBuf,
+    pub markdown_path: PathBuf,
 }

@@ -7,18 +7,18 @@
 //! * [`experts`]: the scripted experts' success table (`speci experts`), CSV and Markdown.
 //! * [`plots`]: Fig. 3 (per-task success over the sequence), Fig. 4 (skill usage), Fig. 5 (FWT / AUC
 //!   against the upper bounds), as PNG and SVG.
-//! * [`render`]: the report's content, and its LaTeX tables;
+//! * [`paper_report`]: the report's content (tables, figures, references to the runs), and its LaTeX tables;
 //! * [`contact_sheet`]: every task's initial layout in one labelled grid (`speci render --contact-sheet`);
 //! * [`document`]: the Markdown and self-contained HTML it is written as.
 //!
-//! Entry point: [`render::write_report`], behind `speci report`.
+//! Entry point: [`paper_report::write_report`], behind `speci report`.
 
 pub mod contact_sheet;
 pub mod document;
 pub mod experts;
 pub mod paper;
+pub mod paper_report;
 pub mod plots;
-pub mod render;
 pub mod skill_usage;
 pub mod table;
 

@@ -112,7 +112,7 @@ impl Default for EnvConfig {
 }
 
 /// The state of one running episode.
-pub struct Episode {
+pub struct RunningEpisode {
     pub task: Task,
     pub scene: Scene,
     pub world: SimWorld,
@@ -125,7 +125,7 @@ pub struct Episode {
 pub struct RapierEnv {
     pub config: EnvConfig,
     renderer: Option<Box<dyn FrameRenderer>>,
-    episode: Option<Episode>,
+    episode: Option<RunningEpisode>,
 }
 
 /// Checks an action: 7 finite entries.
@@ -147,11 +147,11 @@ impl RapierEnv {
     }
 
     /// The running episode, if `reset` was called.
-    pub fn episode(&self) -> Option<&Episode> {
+    pub fn episode(&self) -> Option<&RunningEpisode> {
         self.episode.as_ref()
     }
 
-    pub fn episode_mut(&mut self) -> Option<&mut Episode> {
+    pub fn episode_mut(&mut self) -> Option<&mut RunningEpisode> {
         self.episode.as_mut()
     }
 
@@ -184,7 +184,7 @@ impl RapierEnv {
     }
 }
 
-impl Episode {
+impl RunningEpisode {
     fn success(&self) -> Result<bool, EnvError> {
         goal_holds(&self.task, &self.world.world_state(&self.scene))
     }
@@ -323,7 +323,7 @@ impl Env for RapierEnv {
         let home = home_ee_pose(&scene.workspace);
         let gripper = Gripper::new(&mut world, home, surface_height(&scene.workspace), self.config.gripper);
         let proprio = Proprioception::new(task.problem_class, &home);
-        self.episode = Some(Episode { task: task.clone(), scene, world, gripper, proprio, steps: 0 });
+        self.episode = Some(RunningEpisode { task: task.clone(), scene, world, gripper, proprio, steps: 0 });
         Ok(self.observe().0)
     }
 

@@ -69,8 +69,8 @@ const FINGER_HALF: Vec3 = [0.01, 0.006, 0.024];
 const FINGER_CENTRE_Z: f64 = -0.018;
 const GRIPPER_COLOUR: [u8; 3] = [230, 230, 235];
 
-/// How the palm follows the action's goal.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+/// How the palm follows the action's goal (`speci experts --palm`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
 pub enum PalmModel {
     /// A kinematic body on the exact straight-line path: it pushes with unbounded force, so
     /// whatever blocks it (a drawer at its stop) is penetrated.

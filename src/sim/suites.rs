@@ -74,6 +74,17 @@ impl fmt::Display for SuiteId {
     }
 }
 
+/// `--suite` on the command line: the values are the suites' [`SuiteId::name`]s.
+impl clap::ValueEnum for SuiteId {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::ALL
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()))
+    }
+}
+
 impl std::str::FromStr for SuiteId {
     type Err = TaskError;
     /// Accepts `libero_object` as well as LIBERO's class spelling `LIBERO_OBJECT`.
@@ -444,6 +455,18 @@ impl LiberoFiles {
     /// All ten tasks of a suite in training order 0.
     pub fn load_suite(&self, suite: SuiteId) -> Result<Vec<Task>, TaskError> {
         (0..suite.task_names().len()).map(|i| self.load_task(suite, i)).collect()
+    }
+
+    /// Task `index` of each of `suites`, or without an index every task of them, suite by suite.
+    pub fn load_tasks(&self, suites: &[SuiteId], index: Option<usize>) -> Result<Vec<Task>, TaskError> {
+        let mut tasks = Vec::new();
+        for &suite in suites {
+            match index {
+                Some(i) => tasks.push(self.load_task(suite, i)?),
+                None => tasks.extend(self.load_suite(suite)?),
+            }
+        }
+        Ok(tasks)
     }
 }
 

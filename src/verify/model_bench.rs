@@ -18,7 +18,7 @@
 //! burn's Flex backend, `torch.set_num_threads` for PyTorch). The load average before and after
 //! is recorded, because the numbers mean little on a busy machine.
 
-use crate::config::ResolvedConfig;
+use crate::config::{Ablation, ResolvedConfig};
 use crate::model::layers::perception::Observation;
 use crate::model::speci::{LatentQueue, SpeciPolicy};
 use crate::model::state::{HostTensor, StateDict};
@@ -49,8 +49,8 @@ pub struct BenchConfig {
     /// Threads of both sides.
     pub threads: usize,
     pub seed: u64,
-    /// The cases to measure, in [`Case::ALL`]'s order (all three by default).
-    pub cases: Vec<Case>,
+    /// The cases to measure, in [`BenchCase::ALL`]'s order (all three by default).
+    pub cases: Vec<BenchCase>,
     /// The Rust side's device ([`crate::model::device::parse`]: `flex`, or `cuda` with the
     /// `cuda` feature); PyTorch always runs on the CPU.
     pub device: String,
@@ -77,54 +77,106 @@ impl BenchConfig {
             infer_steps,
             threads: 2,
             seed: 0,
-            cases: Case::ALL.to_vec(),
+            cases: BenchCase::ALL.to_vec(),
             device: "flex".into(),
             burn_ops_only: false,
         }
     }
 }
 
+/// The choices of one `speci bench model` run, for every size it measures; a `None` keeps the
+/// size's default ([`BenchConfig::for_size`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchOptions {
+    /// `paper` or `official` (configs/variants/).
+    pub variant: String,
+    pub batch: Option<usize>,
+    pub reps: Option<usize>,
+    pub warmup: usize,
+    pub infer_steps: Option<usize>,
+    pub threads: usize,
+    pub seed: u64,
+    pub cases: Vec<BenchCase>,
+    /// The Rust side's device (see [`BenchConfig::device`]).
+    pub device: String,
+    pub burn_ops_only: bool,
+    /// Also measure PyTorch (the embedded reference, feature `python`); without it, or without
+    /// the feature, the report has no PyTorch column and says why.
+    pub torch: bool,
+}
+
+impl BenchConfig {
+    /// What `options` measure at `size`.
+    pub fn new(size: &str, options: &BenchOptions) -> Self {
+        let defaults = BenchConfig::for_size(size);
+        BenchConfig {
+            size: size.to_owned(),
+            variant: options.variant.clone(),
+            batch: options.batch.unwrap_or(defaults.batch),
+            reps: options.reps.unwrap_or(defaults.reps),
+            warmup: options.warmup,
+            infer_steps: options.infer_steps.unwrap_or(defaults.infer_steps),
+            threads: options.threads,
+            seed: options.seed,
+            cases: options.cases.clone(),
+            device: options.device.clone(),
+            burn_ops_only: options.burn_ops_only,
+        }
+    }
+}
+
 /// The three measured cases, in the order they run within a repetition.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Case {
+pub enum BenchCase {
     Forward,
     TrainStep,
     Inference,
 }
 
-impl Case {
-    pub const ALL: [Case; 3] = [Case::Forward, Case::TrainStep, Case::Inference];
+impl BenchCase {
+    pub const ALL: [BenchCase; 3] = [BenchCase::Forward, BenchCase::TrainStep, BenchCase::Inference];
 
     pub fn label(self) -> &'static str {
         match self {
-            Case::Forward => "forward (train mode, no grad)",
-            Case::TrainStep => "train step (fwd + bwd + AdamW)",
-            Case::Inference => "batch-1 inference (latent queue)",
+            BenchCase::Forward => "forward (train mode, no grad)",
+            BenchCase::TrainStep => "train step (fwd + bwd + AdamW)",
+            BenchCase::Inference => "batch-1 inference (latent queue)",
         }
     }
 
     /// The command-line name (`--cases forward,train,inference`).
     pub fn key(self) -> &'static str {
         match self {
-            Case::Forward => "forward",
-            Case::TrainStep => "train",
-            Case::Inference => "inference",
+            BenchCase::Forward => "forward",
+            BenchCase::TrainStep => "train",
+            BenchCase::Inference => "inference",
         }
     }
 
     /// Parse a command-line name, naming the accepted ones on error.
-    pub fn parse(key: &str) -> Result<Case, BenchError> {
-        Case::ALL.into_iter().find(|c| c.key() == key).ok_or_else(|| {
-            let known: Vec<_> = Case::ALL.iter().map(|c| c.key()).collect();
+    pub fn parse(key: &str) -> Result<BenchCase, BenchError> {
+        BenchCase::ALL.into_iter().find(|c| c.key() == key).ok_or_else(|| {
+            let known: Vec<_> = BenchCase::ALL.iter().map(|c| c.key()).collect();
             BenchError::Config(format!("unknown case `{key}`: expected one of {}", known.join(", ")))
         })
+    }
+}
+
+/// `--cases` on the command line: the values are the cases' [`BenchCase::key`]s.
+impl clap::ValueEnum for BenchCase {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::ALL
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.key()).help(self.label()))
     }
 }
 
 /// One implementation under test: each call runs the case once and returns its wall time (s).
 pub trait Contender {
     fn name(&self) -> &'static str;
-    fn run(&mut self, case: Case) -> Result<f64, BenchError>;
+    fn run(&mut self, case: BenchCase) -> Result<f64, BenchError>;
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -135,6 +187,10 @@ pub enum BenchError {
     Model(#[from] crate::model::ModelError),
     #[error("bench: PyTorch side: {0}")]
     Torch(String),
+    #[error("bench: {0}")]
+    Resolve(#[from] crate::config::ConfigError),
+    #[error("benchmarking size {size}: {source}")]
+    AtSize { size: String, source: Box<BenchError> },
 }
 
 /// Inputs shared by both sides, on the host: the training window and one control step.
@@ -279,12 +335,12 @@ impl Contender for RustContender {
         }
     }
 
-    fn run(&mut self, case: Case) -> Result<f64, BenchError> {
+    fn run(&mut self, case: BenchCase) -> Result<f64, BenchError> {
         let start = Instant::now();
         let value = match case {
-            Case::Forward => self.forward(),
-            Case::TrainStep => self.train_step(),
-            Case::Inference => self.infer(),
+            BenchCase::Forward => self.forward(),
+            BenchCase::TrainStep => self.train_step(),
+            BenchCase::Inference => self.infer(),
         };
         let elapsed = start.elapsed().as_secs_f64();
         if !value.is_finite() {
@@ -297,7 +353,7 @@ impl Contender for RustContender {
 /// Wall times of one case, per side (seconds).
 #[derive(Debug, Clone)]
 pub struct CaseTimes {
-    pub case: Case,
+    pub case: BenchCase,
     pub rust: Vec<f64>,
     pub torch: Vec<f64>,
 }
@@ -349,14 +405,14 @@ pub fn measure(
     mut torch: Option<&mut dyn Contender>,
     mut progress: impl FnMut(&str),
 ) -> Result<Vec<CaseTimes>, BenchError> {
-    let mut out: Vec<CaseTimes> = Case::ALL
+    let mut out: Vec<CaseTimes> = BenchCase::ALL
         .iter()
         .filter(|c| config.cases.contains(c))
         .map(|&case| CaseTimes { case, rust: vec![], torch: vec![] })
         .collect();
     for times in &mut out {
         let runs =
-            if times.case == Case::Inference { config.warmup.max(1) * config.infer_steps } else { config.warmup };
+            if times.case == BenchCase::Inference { config.warmup.max(1) * config.infer_steps } else { config.warmup };
         for _ in 0..runs {
             progress(&format!("warm-up {}", times.case.label()));
             rust.run(times.case)?;
@@ -367,7 +423,7 @@ pub fn measure(
     }
     for rep in 0..config.reps {
         for times in &mut out {
-            let samples = if times.case == Case::Inference { config.infer_steps } else { 1 };
+            let samples = if times.case == BenchCase::Inference { config.infer_steps } else { 1 };
             progress(&format!("rep {}/{} {}", rep + 1, config.reps, times.case.label()));
             for _ in 0..samples {
                 let torch_first = rep % 2 == 1;
@@ -423,9 +479,9 @@ pub fn render_report(results: &[BenchResult], command: &str, notes: &[String]) -
     s
 }
 
-/// Issue 5's target for the training step at the quick and paper sizes: at least PyTorch's speed.
+/// The target for the training step at the quick and paper sizes: at least PyTorch's speed.
 pub const TRAIN_TARGET: f64 = 1.0;
-/// Issue 5's target for batch-1 inference: at least 3x PyTorch's speed.
+/// The target for batch-1 inference: at least 3x PyTorch's speed.
 pub const INFERENCE_TARGET: f64 = 3.0;
 
 /// The summary table at the top of the report: one row per measured size and targeted case.
@@ -434,8 +490,8 @@ fn targets_table(results: &[BenchResult]) -> String {
     for r in results {
         for t in &r.cases {
             let target = match (t.case, r.config.size.as_str()) {
-                (Case::TrainStep, "quick" | "paper") => TRAIN_TARGET,
-                (Case::Inference, _) => INFERENCE_TARGET,
+                (BenchCase::TrainStep, "quick" | "paper") => TRAIN_TARGET,
+                (BenchCase::Inference, _) => INFERENCE_TARGET,
                 _ => continue,
             };
             let (ratio, verdict) = match t.ratio() {
@@ -448,9 +504,7 @@ fn targets_table(results: &[BenchResult]) -> String {
     if rows.is_empty() {
         return String::new();
     }
-    let mut s = String::from(
-        "## Targets (issue 5)\n\n| size | case | target | this run | verdict |\n|---|---|---:|---:|---|\n",
-    );
+    let mut s = String::from("## Targets\n\n| size | case | target | this run | verdict |\n|---|---|---:|---:|---|\n");
     for row in rows {
         s.push_str(&row);
         s.push('\n');
@@ -564,16 +618,78 @@ pub fn run(
     })
 }
 
+/// `speci bench model`: SPECI at each of `sizes` in turn (configs from `configs_dir`), with a
+/// spinner saying what runs; `on_result` gets each size's result as it finishes.
+pub fn run_sizes(
+    sizes: &[&str],
+    options: &BenchOptions,
+    configs_dir: &std::path::Path,
+    mut on_result: impl FnMut(&BenchResult),
+) -> Result<Vec<BenchResult>, BenchError> {
+    let mut results = Vec::new();
+    for &size in sizes {
+        let at_size = |source: BenchError| BenchError::AtSize { size: size.to_owned(), source: Box::new(source) };
+        let config = BenchConfig::new(size, options);
+        let cfg = ResolvedConfig::resolve(configs_dir, "speci", size, &options.variant, Ablation::default())
+            .map_err(|e| at_size(e.into()))?;
+        let bar = indicatif::ProgressBar::new_spinner().with_prefix(size.to_owned());
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} {prefix}: {msg} [{elapsed}]").expect("a valid template"),
+        );
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+        let torch = options.torch;
+        let result = run(
+            &config,
+            &cfg,
+            |b, cfg, state, inputs| torch_side(torch, b, cfg, state, inputs),
+            |m| bar.set_message(m.to_owned()),
+        )
+        .map_err(at_size)?;
+        bar.finish_and_clear();
+        on_result(&result);
+        results.push(result);
+    }
+    Ok(results)
+}
+
+/// The PyTorch side of [`run`], or why there is none.
+#[cfg(feature = "python")]
+fn torch_side(
+    torch: bool,
+    bench: &BenchConfig,
+    cfg: &ResolvedConfig,
+    state: &StateDict,
+    inputs: &BenchInputs,
+) -> Result<(Box<dyn Contender>, String), String> {
+    if !torch {
+        return Err("`--no-torch`".into());
+    }
+    let side = TorchContender::new(bench, cfg, state, inputs).map_err(|e| e.to_string())?;
+    let version = side.version.clone();
+    Ok((Box::new(side), version))
+}
+
+#[cfg(not(feature = "python"))]
+fn torch_side(
+    _: bool,
+    _: &BenchConfig,
+    _: &ResolvedConfig,
+    _: &StateDict,
+    _: &BenchInputs,
+) -> Result<(Box<dyn Contender>, String), String> {
+    Err("built without the `python` feature (build through scripts/cargo.sh)".into())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn case_names_round_trip_and_unknown_ones_are_named() {
-        for case in Case::ALL {
-            assert_eq!(Case::parse(case.key()).unwrap(), case);
+        for case in BenchCase::ALL {
+            assert_eq!(BenchCase::parse(case.key()).unwrap(), case);
         }
-        let message = Case::parse("backward").unwrap_err().to_string();
+        let message = BenchCase::parse("backward").unwrap_err().to_string();
         assert!(message.contains("`backward`") && message.contains("forward, train, inference"), "{message}");
     }
 
@@ -584,7 +700,7 @@ mod tests {
     fn the_targets_table_gives_a_verdict_per_targeted_case() {
         let result = |size: &str, train: f64, inference: f64, torch: bool| BenchResult {
             config: BenchConfig::for_size(size),
-            cases: [(Case::Forward, 1.0), (Case::TrainStep, train), (Case::Inference, inference)]
+            cases: [(BenchCase::Forward, 1.0), (BenchCase::TrainStep, train), (BenchCase::Inference, inference)]
                 .into_iter()
                 .map(|(case, ratio)| CaseTimes {
                     case,
@@ -711,11 +827,11 @@ impl Contender for TorchContender {
         "PyTorch"
     }
 
-    fn run(&mut self, case: Case) -> Result<f64, BenchError> {
+    fn run(&mut self, case: BenchCase) -> Result<f64, BenchError> {
         let method = match case {
-            Case::Forward => "forward",
-            Case::TrainStep => "train_step",
-            Case::Inference => "inference",
+            BenchCase::Forward => "forward",
+            BenchCase::TrainStep => "train_step",
+            BenchCase::Inference => "inference",
         };
         use pyo3::prelude::*;
         let (elapsed, value): (f64, f64) = python::with_python(|py| {

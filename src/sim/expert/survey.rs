@@ -5,12 +5,13 @@
 use super::rollout::{run_episode, trace_episode, Demo, RolloutError};
 use super::ExpertConfig;
 use crate::sim::env::{Env, EnvConfig, RapierEnv};
+use crate::sim::robot::PalmModel;
 use crate::sim::suites::Task;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
-/// Which simulator runs the episodes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+/// Which simulator runs the episodes (`speci experts --backend`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
 pub enum Backend {
     Rapier,
     /// Needs the `mujoco` feature (on in scripts/cargo.sh).
@@ -23,6 +24,43 @@ pub struct SurveyConfig {
     pub backend: Backend,
     pub env: EnvConfig,
     pub expert: ExpertConfig,
+}
+
+/// The settings `speci experts` can change: the environment's defaults otherwise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SurveySwitches {
+    pub backend: Backend,
+    /// Tie grasped objects to the palm ([`crate::sim::robot::GripperConfig::attach_on_grasp`];
+    /// Rapier only).
+    pub attach_on_grasp: bool,
+    pub palm: PalmModel,
+    /// [`crate::sim::physics::PhysicsConfig::articulation_extra_iterations`] (Rapier only).
+    pub articulation_extra_iterations: usize,
+    /// [`ExpertConfig::max_replans`].
+    pub max_replans: usize,
+}
+
+/// A switch that the chosen backend does not have.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the attach-on-grasp rule exists only in the Rapier backend")]
+pub struct AttachNeedsRapier;
+
+impl SurveyConfig {
+    /// The environment's and the experts' defaults with `switches` applied.
+    pub fn new(switches: SurveySwitches) -> Result<Self, AttachNeedsRapier> {
+        if switches.attach_on_grasp && switches.backend == Backend::Mujoco {
+            return Err(AttachNeedsRapier);
+        }
+        let mut env = EnvConfig::default();
+        env.gripper.attach_on_grasp = switches.attach_on_grasp;
+        env.gripper.palm = switches.palm;
+        env.physics.articulation_extra_iterations = switches.articulation_extra_iterations;
+        Ok(SurveyConfig {
+            backend: switches.backend,
+            env,
+            expert: ExpertConfig { max_replans: switches.max_replans, ..Default::default() },
+        })
+    }
 }
 
 /// One row of the expert table: a task's successes over its seeds.
@@ -116,6 +154,35 @@ pub fn run(tasks: &[Task], seeds: &[u64], config: &SurveyConfig) -> Result<Vec<T
         row.mean_steps /= row.episodes.max(1) as f64;
     }
     Ok(rows)
+}
+
+/// The episodes of `task` at `seeds`, one after another, each traced into `out`
+/// (`speci experts --trace`: [`trace_episode`]) between a header and how it ended; like the
+/// trace lines, these are best effort (a failed write is not an error of the episode).
+pub fn trace(
+    config: &SurveyConfig,
+    task: &Task,
+    seeds: &[u64],
+    out: &mut dyn std::io::Write,
+) -> Result<(), EpisodeError> {
+    for &seed in seeds {
+        let _ = writeln!(out, "== {} task {} seed {seed}: {}", task.suite, task.index, task.instruction);
+        let demo = episode(config, task, seed, Some(&mut *out)).map_err(|source| EpisodeError {
+            suite: task.suite.to_string(),
+            index: task.index,
+            seed,
+            source,
+        })?;
+        let _ = writeln!(
+            out,
+            "== {} after {} steps, {} replans{}",
+            if demo.success { "success" } else { "failure" },
+            demo.steps,
+            demo.replans,
+            demo.failure.map(|f| format!(": {f}")).unwrap_or_default()
+        );
+    }
+    Ok(())
 }
 
 /// One expert episode of `task` at `seed` under `config`, without cameras; with `trace`, the

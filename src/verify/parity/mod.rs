@@ -10,7 +10,9 @@
 //! * [`golden`]: the stored cases of `golden/` (written by `reference_py/speci_ref/golden.py`);
 //! * [`live`]: the cases the reference builds in the embedded interpreter (feature `python`) and
 //!   the full live set `speci parity` runs;
-//! * [`report`]: the per-case and per-layer tables and the Markdown reports.
+//! * [`report`]: the per-case and per-layer tables and the Markdown reports;
+//! * [`run`]: whole sets as `speci parity` runs them (every golden case, the live set at one seed
+//!   or many).
 //!
 //! A case's tensors are named as `reference_py/speci_ref/golden.py` writes them: `input.<name>`,
 //! `param.<state-dict key>`, `output.<name>`, `input.cotangent.<output>`, `grad.input.<name>`,
@@ -31,6 +33,7 @@ pub mod cases;
 pub mod golden;
 pub mod live;
 pub mod report;
+pub mod run;
 
 use crate::model::state::ModelError;
 
@@ -142,6 +145,8 @@ pub enum ParityError {
     Case { case: String, message: String },
     #[error("parity case `{case}`: {source}")]
     Model { case: String, source: ModelError },
+    #[error("at seed {seed}: {source}")]
+    AtSeed { seed: u64, source: Box<ParityError> },
 }
 
 /// (max |got - want|, max |got - want| / |want|) over the steps of a series.

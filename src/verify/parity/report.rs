@@ -30,6 +30,27 @@ impl LayerRow {
     }
 }
 
+/// The per-layer table as `speci parity` prints it: fixed-width columns, one row per layer.
+pub fn console_table(rows: &[LayerRow]) -> String {
+    let mut out = format!(
+        "{:<26} {:<52} {:>4} {:>10} {:>10} {:>9}  pass\n",
+        "case", "layer", "n", "max abs", "max rel", "tolerance"
+    );
+    for r in rows {
+        out += &format!(
+            "{:<26} {:<52} {:>4} {:>10.2e} {:>10.2e} {:>9.0e}  {}\n",
+            r.case,
+            r.layer,
+            r.tensors,
+            r.max_abs,
+            r.max_rel,
+            r.tolerance,
+            r.verdict()
+        );
+    }
+    out
+}
+
 /// The layer a record belongs to: its kind (forward, grad, grad input, bn stats, act step,
 /// trained param, weights) and module path up to `depth` components, a parameter's own name
 /// dropped (`grad temporal_transformer_skill.layers.0`).
