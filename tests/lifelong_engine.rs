@@ -10,6 +10,20 @@ use speci::lifelong::run::{train, RunSpec, TrainOptions};
 use speci::report::table::Measured;
 use std::path::Path;
 
+/// The binary's allocator: with the system one, the many short runs of these tests in parallel
+/// threads fragment the heap (10 GB resident and most time in page faults, against 5 s and
+/// ~0.5 GB for one run of the binary).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// One test at a time: in parallel test threads these runs slowed each other down ~10x (one core
+/// busy, 10 GB resident), while one after another the file takes a few minutes.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn spec(policy: &str, variant: &str, algo: AlgoKind, tasks: Vec<usize>) -> RunSpec {
     let dir = default_configs_dir();
     let protocol = Protocol::load(&dir, "smoke").unwrap();
@@ -32,6 +46,7 @@ fn results_of(dir: &Path) -> String {
 
 #[test]
 fn every_algorithm_runs_with_speci_in_both_variants() {
+    let _serial = serial();
     for variant in ["paper", "official"] {
         for algo in
             [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask]
@@ -57,6 +72,7 @@ fn every_algorithm_runs_with_speci_in_both_variants() {
 
 #[test]
 fn every_policy_runs_under_every_algorithm() {
+    let _serial = serial();
     for policy in ["resnet_t", "resnet_rnn", "vit_t"] {
         for algo in
             [AlgoKind::Sequential, AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Tsp, AlgoKind::Ewc, AlgoKind::Multitask]
@@ -74,6 +90,7 @@ fn every_policy_runs_under_every_algorithm() {
 /// through: same success rows, same episodes.
 #[test]
 fn interrupted_and_resumed_runs_are_bit_identical() {
+    let _serial = serial();
     for algo in [AlgoKind::Er, AlgoKind::Packnet, AlgoKind::Ewc] {
         let straight = tempfile::tempdir().unwrap();
         train(spec("speci", "paper", algo, vec![0, 1]), straight.path(), &quiet()).unwrap().unwrap();
@@ -92,6 +109,7 @@ fn interrupted_and_resumed_runs_are_bit_identical() {
 
 #[test]
 fn a_resume_with_another_configuration_is_refused_naming_the_fields() {
+    let _serial = serial();
     let out = tempfile::tempdir().unwrap();
     let opts = TrainOptions { max_boundaries: Some(1), ..quiet() };
     assert!(train(spec("speci", "paper", AlgoKind::Er, vec![0]), out.path(), &opts).unwrap().is_none());
@@ -106,16 +124,28 @@ fn a_resume_with_another_configuration_is_refused_naming_the_fields() {
 
 #[test]
 fn a_task_outside_the_suite_is_refused_before_any_work() {
+    let _serial = serial();
     let out = tempfile::tempdir().unwrap();
     let err = train(spec("speci", "paper", AlgoKind::Er, vec![0, 12]), out.path(), &quiet()).unwrap_err().to_string();
     assert!(err.contains("--tasks 12") && err.contains("0-9"), "{err}");
     assert!(!out.path().join("run.json").exists(), "nothing written");
 }
 
+#[test]
+fn a_size_without_the_text_encoders_width_is_refused_naming_the_field() {
+    let _serial = serial();
+    let out = tempfile::tempdir().unwrap();
+    let mut tiny = spec("speci", "paper", AlgoKind::Sequential, vec![0]);
+    tiny.config = ResolvedConfig::resolve(&default_configs_dir(), "speci", "tiny", "paper", Ablation::default()).unwrap();
+    let err = train(tiny, out.path(), &quiet()).unwrap_err().to_string();
+    assert!(err.contains("`tiny`") && err.contains("text_dim = 16") && err.contains("384"), "{err}");
+}
+
 /// `speci train` killed with SIGKILL at random moments, several times, then `--resume`d to the
 /// end: its results are those of a run that was never interrupted.
 #[test]
 fn kill_9_and_resume_gives_the_uninterrupted_results() {
+    let _serial = serial();
     let bin = env!("CARGO_BIN_EXE_speci");
     let args = |out: &Path| -> Vec<String> {
         [

@@ -43,6 +43,10 @@ def gram_schmidt(rows: torch.Tensor, start: int, end: int,
     out = torch.zeros_like(rows)
     out[:start] = rows[:start]
     for k in range(start, end):
+        earlier = int(((out[:k] * out[:k]).sum(dim=1) >= DEGENERATE).sum())
+        if earlier >= d:
+            # Past d independent rows every residual is degenerate: refuse instead of redrawing forever.
+            raise ValueError(f"gram_schmidt: row {k} cannot be orthogonal to {earlier} earlier rows in {d} dimensions")
         while True:
             v = draw(d).to(rows.dtype)
             u = v.clone()

@@ -80,6 +80,10 @@ class ModelSize:
             raise bad("prompt_length", f"must be 2 (one key and one value prefix), got {self.prompt_length}")
         if min(self.top_c, self.skills_per_task, self.n_tasks) <= 0:
             raise bad("top_c", "top_c, skills_per_task and n_tasks must be positive")
+        if self.n_tasks * self.skills_per_task > self.embed_size:
+            raise bad("embed_size",
+                      f"n_tasks ({self.n_tasks}) x skills_per_task ({self.skills_per_task}) orthonormal codebook "
+                      f"rows do not fit in embed_size ({self.embed_size}) dimensions")
         if not 0.0 <= self.dropout < 1.0:
             raise bad("dropout", f"must be in [0, 1), got {self.dropout}")
         if self.image_size < 16 or self.image_size % 16:

@@ -163,3 +163,9 @@ def test_official_task0_about_half_the_selections_hit_zero_slots():
     _, _, alpha = cb(torch.randn(4, 50, cfg.size.embed_size), 0, train=False)
     hits = (alpha[..., 10:20] > 0).sum().item() / (alpha > 0).sum().item()
     assert 0.3 < hits < 0.7
+
+
+def test_gram_schmidt_refuses_more_rows_than_dimensions():
+    rows = gram_schmidt(torch.zeros(6, 4), 0, 4, normal_draws(0))
+    with pytest.raises(ValueError, match="row 4 cannot be orthogonal to 4 earlier rows in 4 dimensions"):
+        gram_schmidt(rows, 4, 5, normal_draws(1))

@@ -162,6 +162,18 @@ impl ModelSize {
         if self.top_c == 0 || self.skills_per_task == 0 || self.n_tasks == 0 {
             return bad("top_c", "top_c, skills_per_task and n_tasks must be positive".into());
         }
+        // The codebook's Gram-Schmidt (§2.8) keeps every task's key and attention rows
+        // orthonormal in embed_size dimensions: the last task's rows exist only if all fit.
+        if self.n_tasks * self.skills_per_task > self.embed_size {
+            return bad(
+                "embed_size",
+                format!(
+                    "n_tasks ({}) x skills_per_task ({}) orthonormal codebook rows do not fit in embed_size ({}) \
+                     dimensions",
+                    self.n_tasks, self.skills_per_task, self.embed_size
+                ),
+            );
+        }
         if !(0.0..1.0).contains(&self.dropout) {
             return bad("dropout", format!("must be in [0, 1), got {}", self.dropout));
         }

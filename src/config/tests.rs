@@ -57,7 +57,7 @@ fn unknown_field_names_file_and_field() {
 #[test]
 fn unknown_names_are_listed() {
     let err = ResolvedConfig::resolve(&dir(), "speci", "huge", "paper", Ablation::default()).unwrap_err().to_string();
-    assert!(err.contains("huge") && err.contains("tiny, quick, paper"), "{err}");
+    assert!(err.contains("huge") && err.contains(&SIZES.join(", ")), "{err}");
 }
 
 /// The code's misaligned prompt mask only makes sense with one prefix per token: a pooled prefix
@@ -77,5 +77,21 @@ fn a_pooled_prefix_with_the_misaligned_mask_is_refused() {
     .unwrap();
     let err = ResolvedConfig::resolve(&tmp, "speci", "tiny", "official", Ablation::default()).unwrap_err().to_string();
     assert!(err.contains("official.toml") && err.contains("`prefix`") && err.contains("aligned"), "{err}");
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+/// The codebook keeps n_tasks x skills_per_task orthonormal rows in embed_size dimensions.
+#[test]
+fn a_codebook_larger_than_its_dimensions_is_refused() {
+    let tmp = std::env::temp_dir().join(format!("speci-config-codebook-{}", std::process::id()));
+    std::fs::create_dir_all(tmp.join("model")).unwrap();
+    std::fs::create_dir_all(tmp.join("variants")).unwrap();
+    let tiny = std::fs::read_to_string(dir().join("model/tiny.toml")).unwrap();
+    let wide = tiny.replace("n_tasks = 3 ", "n_tasks = 17 ");
+    assert_ne!(wide, tiny);
+    std::fs::write(tmp.join("model/tiny.toml"), wide).unwrap();
+    std::fs::copy(dir().join("variants/paper.toml"), tmp.join("variants/paper.toml")).unwrap();
+    let err = ResolvedConfig::resolve(&tmp, "speci", "tiny", "paper", Ablation::default()).unwrap_err().to_string();
+    assert!(err.contains("embed_size") && err.contains("n_tasks (17) x skills_per_task (2)"), "{err}");
     std::fs::remove_dir_all(&tmp).ok();
 }

@@ -458,6 +458,7 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
     }
 
     fn set_state(&mut self, state: StateDict) -> Result<(), LifelongError> {
+        let state = with_aliases_following(state, &self.table.aliases);
         let (mut policy, table) = P::load(state, &self.cfg, self.task, &self.device).map_err(LifelongError::Model)?;
         if self.multitask {
             policy.mark_multitask();
@@ -472,6 +473,7 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
     }
 
     fn rollout(&self, state: StateDict, task: usize) -> Result<Box<dyn RolloutPolicy>, LifelongError> {
+        let state = with_aliases_following(state, &self.table.aliases);
         let (mut policy, _) = P::load(state, &self.cfg, task, &Device::flex()).map_err(LifelongError::Model)?;
         if self.multitask {
             policy.mark_multitask();
@@ -502,4 +504,19 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
 pub fn host_tensor(values: Vec<f32>, device: &Device) -> Tensor<1> {
     let n = values.len();
     Tensor::from_data(TensorData::new(values, [n]), device)
+}
+
+/// `state` with each alias (a second name the checkpoint writes for a shared tensor, e.g. the
+/// code's stray `proprio_mlp`) set to its parameter's value: the algorithms edit parameters by
+/// name (PackNet's masks, EWC, a restored snapshot), and the edited parameter is the one the
+/// model computes with, so a stale alias must follow it rather than fail the load as conflicting.
+fn with_aliases_following(mut state: StateDict, aliases: &BTreeMap<String, String>) -> StateDict {
+    for (alias, target) in aliases {
+        if let Some(value) = state.tensors.get(target).cloned() {
+            if state.tensors.contains_key(alias) {
+                state.tensors.insert(alias.clone(), value);
+            }
+        }
+    }
+    state
 }

@@ -235,7 +235,16 @@ fn load_data(spec: &RunSpec, tasks: &[Task]) -> Result<SuiteData, LifelongError>
     let all = suite_tasks(&spec.suite, &(0..10).collect::<Vec<_>>())?;
     let dir = dataset_dir(&cache_dir(), &spec.suite, &spec.protocol, image, text);
     ensure_dataset(&dir, &all, &spec.protocol, image, text)?;
-    load_suite(&dir, tasks, text, image, &crate::model::text::default_cache_path())
+    let data = load_suite(&dir, tasks, text, image, &crate::model::text::default_cache_path())?;
+    let width = data.tasks.first().map_or(spec.config.size.text_dim, |t| t.embedding.len());
+    if width != spec.config.size.text_dim {
+        return Err(LifelongError::Config(format!(
+            "model size `{}`: text_dim = {} but the frozen text encoder's instruction embeddings have {width} \
+             dimensions (a size with random embeddings, such as `tiny`, cannot train on a suite)",
+            spec.config.size.size, spec.config.size.text_dim
+        )));
+    }
+    Ok(data)
 }
 
 fn build_trainer<'a>(

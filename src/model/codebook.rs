@@ -31,6 +31,8 @@ pub enum CodebookError {
     Draw { got: usize, expected: usize },
     #[error("gram_schmidt: rows hold {len} values, not a multiple of {cols} columns")]
     Shape { len: usize, cols: usize },
+    #[error("gram_schmidt: row {row} cannot be orthogonal to {earlier} earlier rows in {cols} dimensions")]
+    Full { row: usize, earlier: usize, cols: usize },
 }
 
 /// Re-initialise rows [start, end) of an (n, d) row-major matrix; keep [0, start); zero [end, n).
@@ -57,6 +59,11 @@ pub fn gram_schmidt(
     let mut out = vec![0.0f32; n * cols];
     out[..start * cols].copy_from_slice(&rows[..start * cols]);
     for k in start..end {
+        // Past `cols` independent rows every residual is degenerate: refuse instead of redrawing forever.
+        let earlier = out[..k * cols].chunks_exact(cols).filter(|row| dot64(row, row) >= DEGENERATE).count();
+        if earlier >= cols {
+            return Err(CodebookError::Full { row: k, earlier, cols });
+        }
         let u = loop {
             let v = draw(cols);
             if v.len() != cols {
@@ -330,4 +337,19 @@ fn regram<const D: usize>(
     // Gradients can only be tracked on an autodiff device.
     let fresh = if device.is_autodiff() { fresh.require_grad() } else { fresh };
     Ok(Param::initialized(p.id, fresh))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Past `cols` rows no draw has a non-degenerate residual: an error, not an endless redraw.
+    #[test]
+    fn gram_schmidt_refuses_more_rows_than_dimensions() {
+        let mut rng = crate::util::rng::SplitMix64::new(0);
+        let mut draw = |n: usize| (0..n).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
+        let rows = gram_schmidt(&[0.0; 24], 4, 0, 4, &mut draw).unwrap();
+        let err = gram_schmidt(&rows, 4, 4, 5, &mut draw).unwrap_err();
+        assert_eq!(err.to_string(), "gram_schmidt: row 4 cannot be orthogonal to 4 earlier rows in 4 dimensions");
+    }
 }

@@ -6,7 +6,7 @@
 //! length-T windows of each earlier task in file order; `trajectories` (the paper's "1000
 //! trajectories") keeps every window of the first `er_memories` demonstrations of each.
 
-use super::{AlgoKind, AlgoState, Algorithm, Context};
+use super::hooks::{AlgoKind, AlgoState, Algorithm, Context};
 use crate::config::{ErBuffer, ResolvedConfig};
 use crate::lifelong::learner::Learner;
 use crate::lifelong::windows::{first_windows, trajectory_windows, WindowRef};

@@ -8,7 +8,7 @@
 //! numbers have no counterpart in the authors' code. The Fisher pass keeps BatchNorm's running
 //! statistics untouched (a measurement should not move the model).
 
-use super::{AlgoKind, AlgoState, Algorithm, Context, Phase};
+use super::hooks::{AlgoKind, AlgoState, Algorithm, Context, Phase};
 use crate::lifelong::learner::{host_tensor, Learner, Penalty, StepRule};
 use crate::lifelong::protocol::Protocol;
 use crate::lifelong::windows::{assemble, epoch_order, task_windows};

@@ -16,7 +16,7 @@
 //! already hold one slice per task: TSP then re-initialises nothing and the snapshots are the
 //! slices themselves, so the view changes nothing.)
 
-use super::{AlgoKind, AlgoState, Algorithm, Context, Phase};
+use super::hooks::{AlgoKind, AlgoState, Algorithm, Context, Phase};
 use crate::lifelong::learner::{host_tensor, Learner, StepRule};
 use crate::lifelong::protocol::Protocol;
 use crate::lifelong::LifelongError;

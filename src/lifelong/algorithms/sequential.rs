@@ -2,7 +2,7 @@
 //! nothing frozen, nothing replayed. Also the hook set of Multitask (§4.6), whose difference is
 //! the trainer's single stage over every task's data.
 
-use super::{AlgoKind, Algorithm};
+use super::hooks::{AlgoKind, Algorithm};
 
 pub struct Sequential {
     pub kind: AlgoKind,

@@ -1,0 +1,180 @@
+//! The learnability probes of reports/learnability.md, run by hand (each is `#[ignore]`: they
+//! train for minutes and print measurements rather than assert them):
+//!
+//! * `expert_actions_replay_open_loop`: the experts' actions, rounded to the dataset's f32 and
+//!   replayed from the same layout seed (with and without the evaluator's settle steps), still
+//!   succeed: the action semantics and the evaluator's start are those of the recording;
+//! * `demonstration_statistics`: how much each camera changes over a demonstration and how the
+//!   action dimensions are distributed (the scripted experts' actions are piecewise constant);
+//! * `fit_demonstrations`: a policy trained on the first `DEMOS` demonstrations of libero_object
+//!   task 0 for `STEPS` steps (`LR`, `MINSTD` overrides the GMM's min_std), then the error of
+//!   its most likely mode's mean against the demonstrated actions, per dimension: in the
+//!   training forward (train and eval mode), in control steps, and of sampled actions.
+//!
+//! `SPECI_CACHE=... bash scripts/cargo.sh test --test learnability_probes -- --ignored --nocapture`
+
+use burn::tensor::{Device, Tensor, TensorData};
+use speci::config::{default_configs_dir, Ablation, ResolvedConfig};
+use speci::lifelong::demos::{cache_dir, dataset_dir, load_suite, SuiteData};
+use speci::lifelong::protocol::Protocol;
+use speci::lifelong::windows::{assemble, epoch_order, task_windows, WindowRef};
+use speci::model::layers::GmmParams;
+use speci::model::state::to_vec_f32;
+use std::path::PathBuf;
+
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+}
+
+/// libero_object task 0's 20 demonstrations at 32 px (recorded by probe 1's protocol, whose
+/// dataset this reads; `speci train --protocol reports/learnability/probe1.toml` records it).
+fn probe_data(cfg: &ResolvedConfig) -> SuiteData {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/learnability/probe1.toml");
+    let protocol = Protocol::from_file(&path).unwrap();
+    let tasks = speci::lifelong::run::suite_tasks("libero_object", &[0]).unwrap();
+    let text = cfg.switches.instruction_text;
+    let dir = dataset_dir(&cache_dir(), "libero_object", &protocol, 32, text);
+    load_suite(&dir, &tasks, text, 32, &speci::model::text::default_cache_path()).unwrap()
+}
+
+/// The mean of each (batch, step)'s most likely mode.
+fn best_mode_means(p: &GmmParams<3, 4>) -> Vec<[f32; 7]> {
+    let [b, t, k, a] = p.means.dims();
+    let (means, logits) = (to_vec_f32(&p.means), to_vec_f32(&p.logits));
+    (0..b * t)
+        .map(|i| {
+            let l = &logits[i * k..(i + 1) * k];
+            let m = (0..k).max_by(|&x, &y| l[x].total_cmp(&l[y])).unwrap();
+            means[(i * k + m) * a..(i * k + m + 1) * a].try_into().unwrap()
+        })
+        .collect()
+}
+
+fn rounded(err: [f64; 7], n: usize) -> [f64; 7] {
+    err.map(|e| (e / n as f64 * 1000.0).round() / 1000.0)
+}
+
+#[test]
+#[ignore]
+fn expert_actions_replay_open_loop() {
+    use speci::sim::env::{Env, EnvConfig, RapierEnv};
+    use speci::sim::expert::run_episode;
+    use speci::sim::suites::{LiberoFiles, SuiteId};
+    let files = LiberoFiles::locate().unwrap();
+    for suite in [SuiteId::LiberoObject, SuiteId::LiberoGoal, SuiteId::LiberoSpatial] {
+        let task = files.load_task(suite, 0).unwrap();
+        let mut env = RapierEnv::new(EnvConfig { image_size: 32, max_steps: 700, ..EnvConfig::default() }, None);
+        for seed in 0..4u64 {
+            let demo = run_episode(&mut env, &task, seed, Default::default(), |_, _, _| {}).unwrap();
+            let mut replayed = Vec::new();
+            for settle in [0usize, 5] {
+                env.reset(&task, seed).unwrap();
+                for _ in 0..settle {
+                    env.step(&[0.0; 7]).unwrap();
+                }
+                for a in &demo.actions {
+                    let a32: Vec<f64> = a.iter().map(|&x| x as f32 as f64).collect();
+                    if env.step(&a32).unwrap().done {
+                        break;
+                    }
+                }
+                replayed.push(env.success().unwrap());
+            }
+            println!(
+                "{suite:?} 0 seed {seed}: expert {} in {} steps | f32 replay: no settle {}, 5 settle steps {}",
+                demo.success, demo.steps, replayed[0], replayed[1]
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn demonstration_statistics() {
+    let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", "cpu", "paper", Ablation::default()).unwrap();
+    let data = probe_data(&cfg);
+    let frame = 3 * 32 * 32;
+    let mut all: Vec<[f32; 7]> = Vec::new();
+    for (i, d) in data.tasks[0].demos.iter().enumerate() {
+        let step_change = |img: &[u8]| {
+            let s: f64 = (frame..d.len * frame).map(|p| (img[p] as f64 - img[p - frame] as f64).abs()).sum();
+            s / ((d.len - 1) * frame) as f64
+        };
+        let first_to_last = |img: &[u8]| {
+            let last = (d.len - 1) * frame;
+            (0..frame).map(|p| (img[p] as f64 - img[last + p] as f64).abs()).sum::<f64>() / frame as f64
+        };
+        if i < 4 {
+            println!(
+                "demo {i}: {} steps; mean |pixel change| per step (0-255): agentview {:.2}, eye_in_hand {:.2}; \
+                 first to last frame: agentview {:.2}, eye_in_hand {:.2}",
+                d.len,
+                step_change(&d.agentview),
+                step_change(&d.eye_in_hand),
+                first_to_last(&d.agentview),
+                first_to_last(&d.eye_in_hand)
+            );
+        }
+        all.extend_from_slice(&d.actions);
+    }
+    let n = all.len() as f64;
+    for k in 0..7 {
+        let mean = all.iter().map(|a| a[k] as f64).sum::<f64>() / n;
+        let std = (all.iter().map(|a| (a[k] as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let small = all.iter().filter(|a| a[k].abs() < 0.01).count() as f64 / n;
+        println!("action dim {k}: mean {mean:.3} std {std:.3}, |a| < 0.01 in {:.0}% of steps", small * 100.0);
+    }
+}
+
+#[test]
+#[ignore]
+fn fit_demonstrations() {
+    let policy = std::env::var("POLICY").unwrap_or_else(|_| "speci".into());
+    let (steps, lr, demos) = (env_or("STEPS", 300usize), env_or("LR", 1e-3f64), env_or("DEMOS", 1usize));
+    let mut cfg = ResolvedConfig::resolve(&default_configs_dir(), &policy, "cpu", "paper", Ablation::default()).unwrap();
+    cfg.size.gmm_min_std = env_or("MINSTD", cfg.size.gmm_min_std);
+    let data = probe_data(&cfg);
+    let device = Device::flex();
+    let mut learner = speci::lifelong::learner::new_learner(&cfg, 1, &device).unwrap();
+    let windows: Vec<WindowRef> = task_windows(&data, 0).into_iter().filter(|w| (w.demo as usize) < demos).collect();
+    let config = speci::model::train::AdamWConfig { lr, ..Default::default() };
+    let mut opt = speci::model::train::AdamW::new(config, learner.membership(true));
+    let t = cfg.size.seq_len;
+    for step in 0..steps {
+        let order = epoch_order(&windows, step as u64, 32);
+        let batch = assemble(&data, &order, t, None, learner.device());
+        let s = learner.train_step(&batch, &mut opt, &Default::default());
+        if step % 50 == 0 || step + 1 == steps {
+            println!("step {step}: loss {:.3} grad norm {:.1}", s.loss, s.grad_norm);
+        }
+    }
+    let demo = &data.tasks[0].demos[0];
+    if policy == "speci" {
+        use speci::model::speci::SpeciPolicy;
+        let (model, _) = SpeciPolicy::load(learner.state(), &cfg, 0, &device).unwrap();
+        let starts: Vec<usize> = (0..demo.len).step_by(t).collect();
+        let refs: Vec<WindowRef> = starts.iter().map(|&s| WindowRef { task: 0, demo: 0, start: s as u32 }).collect();
+        let batch = assemble(&data, &refs, t, None, &device);
+        for train in [true, false] {
+            let means = best_mode_means(&model.forward(&batch.obs, batch.task_emb.clone(), train).head);
+            let (mut err, mut n) = ([0f64; 7], 0);
+            for (w, &s) in starts.iter().enumerate() {
+                for k in (0..t).filter(|k| s + k < demo.len) {
+                    (0..7).for_each(|d| err[d] += (means[w * t + k][d] - demo.actions[s + k][d]).abs() as f64);
+                    n += 1;
+                }
+            }
+            println!("training forward (train mode {train}): |best-mode mean - action| {:?}", rounded(err, n));
+        }
+    }
+    let mut rollout = learner.rollout(learner.state(), 0).unwrap();
+    let emb = Tensor::<2>::from_data(TensorData::new(data.tasks[0].embedding.clone(), [1, 384]), &device);
+    let mut sampler = speci::model::layers::ActionSampler::new(0);
+    let mut err = [0f64; 7];
+    for s in 0..demo.len {
+        let one = assemble(&data, &[WindowRef { task: 0, demo: 0, start: s as u32 }], 1, None, &device);
+        let a = rollout.act(&one.obs, emb.clone(), &mut sampler)[0];
+        (0..7).for_each(|d| err[d] += (a[d] - demo.actions[s][d]).abs() as f64);
+    }
+    println!("{policy}: control steps, sampled actions: |action - demonstrated| {:?}", rounded(err, demo.len));
+}
