@@ -17,8 +17,10 @@ test-python:
 	cd reference_py && $(PY) -m pytest -q
 
 # scripts/cargo.sh adds the one feature set (python,mujoco) and the library paths;
-# speci-kernels (kernels/, a path dependency built at opt-level 3) has its own unit tests.
+# speci-kernels (kernels/, a path dependency built at opt-level 3) has its own unit tests;
+# the formatting check (rustfmt.toml) runs first, in a second.
 test-rust:
+	cargo fmt --all --check
 	bash scripts/cargo.sh test --all-targets
 	SPECI_CARGO_FEATURES= bash scripts/cargo.sh test -p speci-kernels
 

@@ -13,7 +13,12 @@ fn python_and_rust_resolve_identical_configs() {
     let path = golden_dir().join("configs.json");
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e} (run `make golden`)", path.display()));
     let python: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
-    assert_eq!(python.len(), POLICIES.len() * SIZES.len() * VARIANTS.len(), "{}: expected every policy x size x variant", path.display());
+    assert_eq!(
+        python.len(),
+        POLICIES.len() * SIZES.len() * VARIANTS.len(),
+        "{}: expected every policy x size x variant",
+        path.display()
+    );
     for (key, want) in &python {
         let parts: Vec<&str> = key.split('/').collect();
         let cfg = ResolvedConfig::resolve(&default_configs_dir(), parts[0], parts[1], parts[2], Ablation::default())

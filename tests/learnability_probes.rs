@@ -131,7 +131,8 @@ fn demonstration_statistics() {
 fn fit_demonstrations() {
     let policy = std::env::var("POLICY").unwrap_or_else(|_| "speci".into());
     let (steps, lr, demos) = (env_or("STEPS", 300usize), env_or("LR", 1e-3f64), env_or("DEMOS", 1usize));
-    let mut cfg = ResolvedConfig::resolve(&default_configs_dir(), &policy, "cpu", "paper", Ablation::default()).unwrap();
+    let mut cfg =
+        ResolvedConfig::resolve(&default_configs_dir(), &policy, "cpu", "paper", Ablation::default()).unwrap();
     cfg.size.gmm_min_std = env_or("MINSTD", cfg.size.gmm_min_std);
     let data = probe_data(&cfg);
     let device = Device::flex();

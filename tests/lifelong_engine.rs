@@ -136,7 +136,8 @@ fn a_size_without_the_text_encoders_width_is_refused_naming_the_field() {
     let _serial = serial();
     let out = tempfile::tempdir().unwrap();
     let mut tiny = spec("speci", "paper", AlgoKind::Sequential, vec![0]);
-    tiny.config = ResolvedConfig::resolve(&default_configs_dir(), "speci", "tiny", "paper", Ablation::default()).unwrap();
+    tiny.config =
+        ResolvedConfig::resolve(&default_configs_dir(), "speci", "tiny", "paper", Ablation::default()).unwrap();
     let err = train(tiny, out.path(), &quiet()).unwrap_err().to_string();
     assert!(err.contains("`tiny`") && err.contains("text_dim = 16") && err.contains("384"), "{err}");
 }

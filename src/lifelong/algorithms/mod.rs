@@ -12,9 +12,9 @@
 
 pub mod er;
 pub mod ewc;
+mod hooks;
 pub mod packnet;
 pub mod sequential;
-mod hooks;
 
 pub use hooks::{AlgoKind, AlgoState, Algorithm, Context, Phase};
 
