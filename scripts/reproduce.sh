@@ -30,9 +30,11 @@ echo "reproduce: simulator speed (speci bench sim)"
 speci bench sim --out "$res/bench_sim.md" | tail -n 1
 echo "reproduce: the lifelong engine at the smoke protocol (speci train; machinery, not learning)"
 rm -rf "$res/runs" "$res/results.parquet"
+mkdir -p "$res/runs"
 for algo in er tsp; do
   speci train --suite libero_object --algo "$algo" --protocol smoke --tasks 0,1 --quiet \
-    --out "$res/runs/smoke-$algo" --results "$res/results.parquet" | grep -E "^  (after|NBT|time)"
+    --out "$res/runs/smoke-$algo" --results "$res/results.parquet" 2> "$res/runs/smoke-$algo.log" \
+    | grep -E "^  (after|NBT|time)"
 done
 echo "reproduce: the report from those rows (speci report)"
 speci report --results "$res/results.parquet" --out "$res/report" | tail -n 2
