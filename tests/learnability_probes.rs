@@ -178,4 +178,25 @@ fn fit_demonstrations() {
         (0..7).for_each(|d| err[d] += (a[d] - demo.actions[s][d]).abs() as f64);
     }
     println!("{policy}: control steps, sampled actions: |action - demonstrated| {:?}", rounded(err, demo.len));
+    let episodes = env_or("EVAL", 0usize);
+    if episodes > 0 {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/learnability/probe3.toml");
+        let mut protocol = Protocol::from_file(&path).unwrap().eval;
+        protocol.episodes = episodes;
+        protocol.envs = episodes;
+        let task = speci::lifelong::run::suite_tasks("libero_object", &[0]).unwrap().remove(0);
+        let mut evaluator = speci::lifelong::eval::Evaluator::new(&protocol, 32).unwrap();
+        let embedding = &data.tasks[0].embedding;
+        let mut rollout = learner.rollout(learner.state(), 0).unwrap();
+        let sampled = evaluator.evaluate(rollout.as_mut(), &task, embedding, 0).unwrap();
+        let mut mean = speci::lifelong::learner::ModeMean(rollout.as_mut());
+        let greedy = evaluator.evaluate(&mut mean, &task, embedding, 0).unwrap();
+        let wins = |r: &[speci::lifelong::eval::EpisodeRecord]| r.iter().filter(|e| e.success).count();
+        println!(
+            "{policy}: closed loop, {episodes} episodes of at most {} steps: sampled {}/{episodes}, most likely mode's mean {}/{episodes}",
+            protocol.max_steps,
+            wins(&sampled),
+            wins(&greedy)
+        );
+    }
 }

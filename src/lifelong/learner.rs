@@ -176,6 +176,26 @@ pub trait RolloutPolicy {
     fn reset(&mut self);
     /// One control step for a batch (B, 1, ...): actions (B, 7) sampled from the GMM head.
     fn act(&mut self, obs: &Observation, task_emb: Tensor<2>, sampler: &mut ActionSampler) -> Vec<[f32; 7]>;
+    /// One control step like [`act`](Self::act), but each action is the mean of the GMM's most
+    /// likely mode instead of a sample (a diagnostic: `speci eval --mode-mean`).
+    fn act_mode_mean(&mut self, obs: &Observation, task_emb: Tensor<2>) -> Vec<[f32; 7]>;
+}
+
+/// A rollout policy whose every action is its most likely mode's mean.
+pub struct ModeMean<'a>(pub &'a mut dyn RolloutPolicy);
+
+impl RolloutPolicy for ModeMean<'_> {
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+
+    fn act(&mut self, obs: &Observation, task_emb: Tensor<2>, _sampler: &mut ActionSampler) -> Vec<[f32; 7]> {
+        self.0.act_mode_mean(obs, task_emb)
+    }
+
+    fn act_mode_mean(&mut self, obs: &Observation, task_emb: Tensor<2>) -> Vec<[f32; 7]> {
+        self.0.act_mode_mean(obs, task_emb)
+    }
 }
 
 struct Rollout<P: Policy> {
@@ -192,6 +212,20 @@ impl<P: Policy> RolloutPolicy for Rollout<P> {
         let a = self.policy.act(&mut self.memory, obs, task_emb, sampler);
         let v = to_vec_f32(&a);
         v.chunks_exact(7).map(|c| c.try_into().expect("7-D actions")).collect()
+    }
+
+    fn act_mode_mean(&mut self, obs: &Observation, task_emb: Tensor<2>) -> Vec<[f32; 7]> {
+        let params = self.policy.step_params(&mut self.memory, obs, task_emb);
+        let [b, k, a] = params.means.dims();
+        let (means, logits) = (to_vec_f32(&params.means), to_vec_f32(&params.logits));
+        (0..b)
+            .map(|i| {
+                let row = &logits[i * k..(i + 1) * k];
+                let best = (0..k).max_by(|&x, &y| row[x].total_cmp(&row[y])).expect("at least one mode");
+                let at = (i * k + best) * a;
+                means[at..at + a].iter().map(|&x| x.clamp(-1.0, 1.0)).collect::<Vec<f32>>().try_into().expect("7-D")
+            })
+            .collect()
     }
 }
 

@@ -495,6 +495,7 @@ pub fn evaluate_checkpoint(
     position: usize,
     episodes: usize,
     seed: u64,
+    mode_mean: bool,
 ) -> Result<EvalSummary, LifelongError> {
     let manifest_path = dir.join("run.json");
     let text = std::fs::read_to_string(&manifest_path).map_err(|e| LifelongError::io(&manifest_path, e))?;
@@ -543,7 +544,11 @@ pub fn evaluate_checkpoint(
     let mut protocol = spec.protocol.eval.clone();
     protocol.episodes = episodes;
     let mut evaluator = Evaluator::new(&protocol, spec.config.size.image_size)?;
-    let records = evaluator.evaluate(policy.as_mut(), &task, emb, seed)?;
+    let records = if mode_mean {
+        evaluator.evaluate(&mut crate::lifelong::learner::ModeMean(policy.as_mut()), &task, emb, seed)?
+    } else {
+        evaluator.evaluate(policy.as_mut(), &task, emb, seed)?
+    };
     Ok(EvalSummary { run_id: manifest.run_id, task, episodes: records })
 }
 

@@ -73,6 +73,10 @@ pub struct EvalArgs {
     /// control steps and print the error of the actions against the recorded ones.
     #[arg(long)]
     open_loop: Option<usize>,
+    /// Act with the mean of the GMM's most likely mode instead of a sample (a diagnostic: the
+    /// reference samples).
+    #[arg(long)]
+    mode_mean: bool,
 }
 
 /// `speci train`: resolve the run, then hand it to the lifelong engine.
@@ -151,7 +155,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let s = run::evaluate_checkpoint(&args.run, args.task, args.episodes, args.seed)?;
+    let s = run::evaluate_checkpoint(&args.run, args.task, args.episodes, args.seed, args.mode_mean)?;
     let k = s.episodes.iter().filter(|e| e.success).count();
     let (p, lo, hi) = wilson_interval(k, s.episodes.len());
     println!(
