@@ -1,4 +1,4 @@
-//! `speci demo` (issue 3 item 7): scripted-expert demonstrations of a suite, recorded as one
+//! `speci demo`: scripted-expert demonstrations of a suite, recorded as one
 //! LeRobot v3.0 dataset. Each task gets `episodes` successful demonstrations from consecutive
 //! seeds. Failed expert episodes are not recorded (LIBERO's datasets keep only successful
 //! demonstrations); the seeds used and the seeds that failed are returned, so a run can be

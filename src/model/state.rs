@@ -5,7 +5,7 @@
 //! A builder either *loads* (tensors come from a [`StateDict`], shapes are checked) or *inits*
 //! (tensors are drawn from the seeded device RNG with the reference's initialiser). Loading
 //! never stops at the first problem: [`VarBuilder::finish`] reports every missing, extra,
-//! mis-shaped and conflicting (aliased) tensor at once (architecture.md, "Parity contract"; issue 5 item 1).
+//! mis-shaped and conflicting (aliased) tensor at once (architecture.md, "Parity contract").
 
 use crate::util::fs::write_atomic;
 use burn::module::Param;

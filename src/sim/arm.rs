@@ -1,4 +1,4 @@
-//! `joint_states` for the floating gripper (issue 3 item 3): inverse kinematics of a 7-DoF
+//! `joint_states` for the floating gripper: inverse kinematics of a 7-DoF
 //! Franka Panda for the current end-effector pose, so the observation carries a meaningful
 //! 7-D arm signal as LIBERO's `robot0_joint_pos` does.
 //!

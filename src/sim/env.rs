@@ -1,4 +1,4 @@
-//! The environment API (issue 3 item 4): LIBERO's `OffScreenRenderEnv` contract
+//! The environment API: LIBERO's `OffScreenRenderEnv` contract
 //! (`libero/libero/envs/env_wrapper.py`) over the Rapier world, plus lockstep batches.
 //!
 //! - [`Env::reset`] builds the task's scene, samples the seed's layout (`Scene::sample_layout`),

@@ -1,4 +1,4 @@
-//! MJCF export of a task scene (issue 3 item 9): the same scene description the Rapier world is
+//! MJCF export of a task scene: the same scene description the Rapier world is
 //! built from ([`super::scene`]), written as a MuJoCo model so the MuJoCo backend
 //! (`mujoco_backend.rs`, cargo feature `mujoco`) can cross-check the default physics. Pure
 //! string generation: no MuJoCo needed to build or test the text itself.

@@ -1,4 +1,4 @@
-//! MuJoCo backend (issue 3 item 9, cargo feature `mujoco`): the scene exported by [`mjcf`]
+//! MuJoCo backend (cargo feature `mujoco`): the scene exported by [`mjcf`]
 //! compiled by MuJoCo 3.17.0 (mujoco-rs 7.0.0, research/sim_scope.md §5), driven by the same
 //! 7-D action as the default Rapier backend and read back as a [`WorldState`], so the same
 //! predicates decide success on either physics.

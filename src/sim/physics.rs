@@ -1,4 +1,4 @@
-//! The physics stage of the simulator (issue 3 item 2): a Rapier 0.36 world built from a
+//! The physics stage of the simulator: a Rapier 0.36 world built from a
 //! [`Scene`] and a sampled [`Layout`], and the read-back of its state for the success
 //! predicates and the renderer.
 //!

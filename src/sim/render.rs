@@ -1,4 +1,4 @@
-//! The CPU renderer behind both cameras (issue 3 item 4): a z-buffer scanline rasterizer over
+//! The CPU renderer behind both cameras: a z-buffer scanline rasterizer over
 //! the scene's primitives (`scene::VisualPrim`: boxes and z-axis capped cylinders), with
 //! Lambert + ambient shading from one fixed directional light and optional hard shadows.
 //!

@@ -1,4 +1,4 @@
-//! The robot (issue 3 item 2): a floating Panda-sized parallel gripper driven like LIBERO's
+//! The robot: a floating Panda-sized parallel gripper driven like LIBERO's
 //! robosuite `OSC_POSE` controller at 20 Hz (`robosuite/controllers/osc.py`,
 //! `robosuite/models/grippers/panda_gripper.py`).
 //!

@@ -1,4 +1,4 @@
-//! Scene description (issue 3 item 2, data only): primitive stand-ins for every object and
+//! Scene description (data only): primitive stand-ins for every object and
 //! fixture category of the 40 tasks, the workspace of each problem class, and seeded sampling
 //! of initial layouts inside the BDDL init regions. The physics world is built from this later.
 //!

@@ -1,4 +1,4 @@
-//! BatchNorm2d as one backend operation on the Flex CPU backend (issue 5, item 5).
+//! BatchNorm2d as one backend operation on the Flex CPU backend.
 //!
 //! burn 0.22 already differentiates `batch_norm_train` as one autodiff node, but Flex has no
 //! kernel of its own for it: the default `ModuleOps` bodies build it from about a dozen tensor

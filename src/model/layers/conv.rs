@@ -1,4 +1,4 @@
-//! A 2-D convolution with a faster forward and backward pass on the Flex CPU backend (issue 5, item 5).
+//! A 2-D convolution with a faster forward and backward pass on the Flex CPU backend.
 //!
 //! burn 0.22's Flex backend loses to PyTorch on our ResNet trunk in three places: its default
 //! weight gradient is a *convolution* of the input with the output gradient as kernel (channels
