@@ -10,7 +10,7 @@
 //! * [`policy`]: the interface they share (training loss, control steps with a rollout memory,
 //!   actions sampled from the GMM head);
 //! * [`layers`]: what they share (perception, decoders, attention, GMM head, ResNet trunk);
-//! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-12), [`topk`] (torch's tie-breaking);
+//! * [`codebook`] (Eq. 4-6), [`mode_approx`] (Eq. 10-11), [`topk`] (torch's tie-breaking);
 //! * [`device`]: the backend by name (`flex`, `cuda` with the `cuda` feature);
 //! * [`train`]: AdamW as torch computes it, global-norm clipping, exact freezing;
 //! * [`state`]: state dicts, the builder, seeded sections;

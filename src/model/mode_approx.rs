@@ -197,7 +197,7 @@ impl ModeApprox {
         crate::model::layers::linear::linear_out_in(z, self.v.val(), None)
     }
 
-    /// dW_w^T = U^T S_w V^T for every w: (n_w, E, E) (Eq. 12; the parity check of the factorisation).
+    /// dW_w^T = U^T S_w V^T for every w: (n_w, E, E) (Eq. 10 slice by slice; the parity check of the factorisation).
     pub fn reconstruct_delta(&self, factor: &TaskTensor<2, 3>) -> Tensor<3> {
         let s = self.slices(factor);
         let n_w = s.dims()[2];
