@@ -9,7 +9,9 @@
 //! * `fit_demonstrations`: a policy trained on the first `DEMOS` demonstrations of libero_object
 //!   task 0 for `STEPS` steps (`LR`, `MINSTD` overrides the GMM's min_std), then the error of
 //!   its most likely mode's mean against the demonstrated actions, per dimension: in the
-//!   training forward (train and eval mode), in control steps, and of sampled actions.
+//!   training forward (train and eval mode), in control steps, and of sampled actions; with
+//!   `EVAL=N`, N closed-loop episodes both with sampled actions and with the most likely mode's
+//!   mean; `DART=s` trains on DART recovery data (`data.dart_std = s`).
 //!
 //! `SPECI_CACHE=... bash scripts/cargo.sh test --test learnability_probes -- --ignored --nocapture`
 
@@ -26,14 +28,18 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
 }
 
-/// libero_object task 0's 20 demonstrations at 32 px (recorded by probe 1's protocol, whose
-/// dataset this reads; `speci train --protocol reports/learnability/probe1.toml` records it).
+/// libero_object task 0's 20 demonstrations at 32 px (probe 1's protocol; `DART` sets its
+/// `data.dart_std`), recorded into the cache first when missing.
 fn probe_data(cfg: &ResolvedConfig) -> SuiteData {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/learnability/probe1.toml");
-    let protocol = Protocol::from_file(&path).unwrap();
+    let mut protocol = Protocol::from_file(&path).unwrap();
+    protocol.data.dart_std = env_or("DART", 0.0);
     let tasks = speci::lifelong::run::suite_tasks("libero_object", &[0]).unwrap();
     let text = cfg.switches.instruction_text;
     let dir = dataset_dir(&cache_dir(), "libero_object", &protocol, 32, text);
+    // The whole suite, as `speci train` records it: the cache's folder names do not say which tasks.
+    let all = speci::lifelong::run::suite_tasks("libero_object", &(0..10).collect::<Vec<_>>()).unwrap();
+    speci::lifelong::demos::ensure_dataset(&dir, &all, &protocol, 32, text).unwrap();
     load_suite(&dir, &tasks, text, 32, &speci::model::text::default_cache_path()).unwrap()
 }
 
@@ -198,5 +204,26 @@ fn fit_demonstrations() {
             wins(&sampled),
             wins(&greedy)
         );
+        // The same from the layouts the demonstrations were recorded in (the recorder takes
+        // seeds from 0 and skips those the expert failed; the expert is rerun to say which).
+        let train_seeds: Vec<u64> = (0..episodes as u64).collect();
+        let mut env = speci::sim::env::RapierEnv::new(speci::sim::env::EnvConfig::default(), None);
+        let expert = speci::sim::expert::ExpertConfig::default();
+        let solved: Vec<bool> = train_seeds
+            .iter()
+            .map(|&s| speci::sim::expert::run_episode(&mut env, &task, s, expert, |_, _, _| {}).unwrap().success)
+            .collect();
+        let sampled = evaluator.evaluate_at(rollout.as_mut(), &task, embedding, 0, &train_seeds).unwrap();
+        let mut mean = speci::lifelong::learner::ModeMean(rollout.as_mut());
+        let greedy = evaluator.evaluate_at(&mut mean, &task, embedding, 0, &train_seeds).unwrap();
+        println!(
+            "{policy}: closed loop from demonstration layouts (seeds 0-{}, expert solved {:?}): sampled {}/{episodes}, most likely mode's mean {}/{episodes}",
+            episodes - 1,
+            solved,
+            wins(&sampled),
+            wins(&greedy)
+        );
+        let steps = |r: &[speci::lifelong::eval::EpisodeRecord]| r.iter().map(|e| e.steps).collect::<Vec<_>>();
+        println!("steps per episode (sampled, demonstration layouts): {:?}", steps(&sampled));
     }
 }

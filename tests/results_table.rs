@@ -133,6 +133,16 @@ fn bad_runs_and_files_get_clear_errors() {
         }
         other => panic!("expected a schema error, got {other:?}"),
     }
+    // A parquet file of another schema (a dataset's episodes, say): the missing columns are
+    // named from the footer, before any data is read.
+    let mut other = df!("frame_index" => [0i64, 1, 2], "timestamp" => [0.0f32, 0.05, 0.1]).unwrap();
+    ParquetWriter::new(std::fs::File::create(&path).unwrap()).finish(&mut other).unwrap();
+    match ResultsTable::read(&path) {
+        Err(ReportError::NotResults { missing, .. }) => {
+            assert!(missing.iter().any(|c| c == "seed") && missing.iter().any(|c| c == "successes"), "{missing:?}")
+        }
+        other => panic!("expected a not-a-results-table error, got {other:?}"),
+    }
     // A file that is not parquet at all.
     std::fs::write(&path, b"not parquet").unwrap();
     assert!(ResultsTable::read(&path).unwrap_err().to_string().contains("wrong.parquet"));

@@ -28,19 +28,49 @@ pub struct DemoSummary {
     pub failed: Vec<(String, u64)>,
 }
 
+/// How [`record_demos`] records: how many demonstrations, from which seeds, at what size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DemoRecording {
+    /// Successful demonstrations per task.
+    pub episodes: usize,
+    /// The first layout seed tried.
+    pub first_seed: u64,
+    /// Camera height and width (pixels).
+    pub image_size: usize,
+    /// Seeds tried per requested demonstration before a task is given up.
+    pub max_seeds_per_demo: usize,
+    /// The task text stored with each episode (the one the model embeds).
+    pub instruction_text: InstructionText,
+    /// The experts' settings (their noise, DART perturbations included).
+    pub expert: ExpertConfig,
+}
+
+impl DemoRecording {
+    /// `episodes` demonstrations per task from seed 0 at `image_size`, the experts' defaults.
+    pub fn new(episodes: usize, image_size: usize) -> Self {
+        DemoRecording {
+            episodes,
+            first_seed: 0,
+            image_size,
+            max_seeds_per_demo: MAX_SEEDS_PER_DEMO,
+            instruction_text: InstructionText::Filename,
+            expert: ExpertConfig::default(),
+        }
+    }
+}
+
 /// Records `episodes` successful expert demonstrations of every task into a new dataset at
 /// `root` (both cameras at `image_size`), trying at most `max_seeds_per_demo * episodes` seeds
 /// per task; each episode's task text is the one switch `instruction_text` says the model embeds.
 /// The dataset appears only when every task is done.
-pub fn record_demos(
-    root: &Path,
-    tasks: &[Task],
-    episodes: usize,
-    first_seed: u64,
-    image_size: usize,
-    max_seeds_per_demo: usize,
-    instruction_text: InstructionText,
-) -> anyhow::Result<DemoSummary> {
+pub fn record_demos(root: &Path, tasks: &[Task], recording: DemoRecording) -> anyhow::Result<DemoSummary> {
+    let DemoRecording { episodes, first_seed, image_size, max_seeds_per_demo, instruction_text, expert } = recording;
+    if episodes == 0 || max_seeds_per_demo == 0 {
+        bail!("episodes ({episodes}) and max_seeds_per_demo ({max_seeds_per_demo}) must be at least 1");
+    }
+    if !(expert.noise.dart_std.is_finite() && expert.noise.dart_std >= 0.0) {
+        bail!("dart_std {}: expected a finite value >= 0", expert.noise.dart_std);
+    }
     let mut writer = DatasetWriter::create(root, DatasetSpec::libero(image_size))?;
     let bar = episode_progress((tasks.len() * episodes) as u64);
     let renderer = Renderer::new(RenderOptions::default())?;
@@ -59,10 +89,8 @@ pub fn record_demos(
                 );
             }
             let mut frames = Vec::new();
-            let demo = run_episode(&mut env, task, seed, ExpertConfig::default(), |obs, action, _| {
-                frames.push((obs.clone(), *action))
-            })
-            .with_context(|| format!("{}, seed {seed}", task.name))?;
+            let demo = run_episode(&mut env, task, seed, expert, |obs, action, _| frames.push((obs.clone(), *action)))
+                .with_context(|| format!("{}, seed {seed}", task.name))?;
             if demo.success {
                 let mut frames = frames.into_iter();
                 record_episode(&mut writer, task.model_text(instruction_text), || frames.next(), &bar)?;

@@ -79,8 +79,10 @@ pub fn dataset_dir(
         InstructionText::Filename => "filename",
         InstructionText::Bddl => "bddl",
     };
+    // DART data get their own folder; the default's name is the one it always had.
+    let dart = if d.dart_std > 0.0 { format!("-dart{}", d.dart_std) } else { String::new() };
     cache.join("datasets").join(format!(
-        "{suite}-{image_size}px-{}demos-seed{}-{text}-v{DEMO_VERSION}",
+        "{suite}-{image_size}px-{}demos-seed{}{dart}-{text}-v{DEMO_VERSION}",
         d.demos_per_task, d.first_demo_seed
     ))
 }
@@ -113,16 +115,18 @@ pub fn ensure_dataset(
         return Err(LifelongError::Config(format!("data.first_demo_seed {}: demonstration seeds must stay below {DEMO_SEED_LIMIT} (evaluation seeds start there)", d.first_demo_seed)));
     }
     tracing::info!(dataset = %dir.display(), demos = d.demos_per_task, "recording expert demonstrations");
-    crate::data::demo::record_demos(
-        dir,
-        tasks,
-        d.demos_per_task,
-        d.first_demo_seed,
+    let mut expert = crate::sim::expert::ExpertConfig::default();
+    expert.noise.dart_std = d.dart_std;
+    let recording = crate::data::demo::DemoRecording {
+        episodes: d.demos_per_task,
+        first_seed: d.first_demo_seed,
         image_size,
-        crate::data::demo::MAX_SEEDS_PER_DEMO,
-        text,
-    )
-    .map_err(|e| LifelongError::Data(format!("recording {}: {e:#}", dir.display())))?;
+        max_seeds_per_demo: crate::data::demo::MAX_SEEDS_PER_DEMO,
+        instruction_text: text,
+        expert,
+    };
+    crate::data::demo::record_demos(dir, tasks, recording)
+        .map_err(|e| LifelongError::Data(format!("recording {}: {e:#}", dir.display())))?;
     Ok(())
 }
 

@@ -78,7 +78,19 @@ impl Evaluator {
         task_emb: &[f32],
         sampler_seed: u64,
     ) -> Result<Vec<EpisodeRecord>, LifelongError> {
-        let seeds = eval_seeds(self.protocol.episodes);
+        self.evaluate_at(policy, task, task_emb, sampler_seed, &eval_seeds(self.protocol.episodes))
+    }
+
+    /// Like [`Evaluator::evaluate`], from the layouts of `seeds` (a diagnostic: the
+    /// demonstrations' own seeds tell fitting from generalising).
+    pub fn evaluate_at(
+        &mut self,
+        policy: &mut dyn RolloutPolicy,
+        task: &Task,
+        task_emb: &[f32],
+        sampler_seed: u64,
+        seeds: &[u64],
+    ) -> Result<Vec<EpisodeRecord>, LifelongError> {
         let mut sampler = ActionSampler::new(sampler_seed);
         let mut out = Vec::with_capacity(seeds.len());
         for chunk in seeds.chunks(self.envs.len()) {

@@ -38,8 +38,14 @@ pub struct DataProtocol {
     /// Successful scripted-expert demonstrations per task.
     pub demos_per_task: usize,
     /// The first layout seed of the demonstrations; failed expert episodes move on to the next
-    /// seed. Evaluation states are drawn from a disjoint range (`eval::EVAL_SEED_BASE`).
+    /// seed. Evaluation states come from a disjoint range (`eval::eval_seeds`, from
+    /// `demos::DEMO_SEED_LIMIT` on).
     pub first_demo_seed: u64,
+    /// DART-style recovery data (`speci demo --dart-std`): the perturbation added to the
+    /// executed actions while the experts' own actions are recorded; 0 (the default, when the
+    /// field is absent) records the executed actions, as LIBERO's demonstrations are.
+    #[serde(default)]
+    pub dart_std: f64,
 }
 
 /// Optimisation (§5.1) and the within-task evaluation grid (§5.2).
@@ -156,6 +162,9 @@ impl Protocol {
         let t = &self.train;
         if self.data.demos_per_task == 0 {
             return bad("data.demos_per_task", "must be at least 1".into());
+        }
+        if !(self.data.dart_std.is_finite() && (0.0..=1.0).contains(&self.data.dart_std)) {
+            return bad("data.dart_std", format!("must be in [0, 1] (action units), got {}", self.data.dart_std));
         }
         if t.epochs == 0 || t.eval_every == 0 || !t.epochs.is_multiple_of(t.eval_every) {
             return bad(

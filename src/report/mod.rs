@@ -33,6 +33,13 @@ pub enum ReportError {
     Polars { context: String, source: polars::error::PolarsError },
     #[error("{path}: column `{column}`: expected type {expected}, found {found}")]
     Schema { path: PathBuf, column: String, expected: String, found: String },
+    #[error(
+        "{path}: not a results table (written by `speci train` or `speci sweep`): missing columns {}",
+        missing.join(", ")
+    )]
+    NotResults { path: PathBuf, missing: Vec<String> },
+    #[error("{0}: is a directory; expected the results table's parquet file (e.g. results/results.parquet)")]
+    IsDirectory(PathBuf),
     #[error("run {run_id}: {message}")]
     InvalidRun { run_id: String, message: String },
     #[error("run {run_id}: {source}")]

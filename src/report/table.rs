@@ -329,11 +329,26 @@ impl ResultsTable {
 
     /// Reads a table written by [`ResultsTable::append`], checking every column and its type.
     pub fn read(path: &Path) -> Result<Self, ReportError> {
+        if path.is_dir() {
+            return Err(ReportError::IsDirectory(path.to_owned()));
+        }
         let file = File::open(path).map_err(|source| ReportError::Io { path: path.to_owned(), source })?;
-        let df = ParquetReader::new(file)
+        let expected = rows_to_frame(&[]).expect("fixed columns");
+        let names: Vec<String> = expected.get_column_names().iter().map(|n| n.to_string()).collect();
+        let mut reader = ParquetReader::new(file);
+        // Names first, from the footer alone: a parquet file of another schema (a dataset's
+        // episodes, say) may hold column types the full read cannot even decode.
+        let schema = reader
+            .schema()
+            .map_err(|source| ReportError::Polars { context: format!("reading {}", path.display()), source })?;
+        let missing: Vec<String> = names.iter().filter(|n| schema.get(n.as_str()).is_none()).cloned().collect();
+        if !missing.is_empty() {
+            return Err(ReportError::NotResults { path: path.to_owned(), missing });
+        }
+        let df = reader
+            .with_columns(Some(names))
             .finish()
             .map_err(|source| ReportError::Polars { context: format!("reading {}", path.display()), source })?;
-        let expected = rows_to_frame(&[]).expect("fixed columns");
         for field in expected.schema().iter_fields() {
             let found = df.schema().get(field.name()).cloned();
             if found.as_ref() != Some(field.dtype()) {

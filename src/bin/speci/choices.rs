@@ -188,3 +188,12 @@ impl clap::ValueEnum for Suites {
         }))
     }
 }
+
+/// A count that must be at least 1 (`--episodes 0` would run the experts before failing).
+pub fn at_least_one(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("expected a whole number >= 1, got {text:?}")),
+    }
+}

@@ -48,8 +48,8 @@ pub struct DemoArgs {
     /// The suite.
     #[arg(long, value_enum, ignore_case = true)]
     suite: SuiteId,
-    /// Successful demonstrations per task.
-    #[arg(long, default_value_t = 50)]
+    /// Successful demonstrations per task (at least 1).
+    #[arg(long, default_value_t = 50, value_parser = crate::choices::at_least_one)]
     episodes: usize,
     /// Only this task of the suite.
     #[arg(long)]
@@ -61,13 +61,19 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 128)]
     size: usize,
     /// Seeds tried per requested demonstration before a task is given up (with an error).
-    #[arg(long, default_value_t = speci::data::demo::MAX_SEEDS_PER_DEMO)]
+    #[arg(long, default_value_t = speci::data::demo::MAX_SEEDS_PER_DEMO,
+          value_parser = crate::choices::at_least_one)]
     max_seeds_per_demo: usize,
     /// The task text stored with each episode, the one the model embeds (switch
     /// `instruction_text`, §7.29): `filename` (the code's, derived from the BDDL file name) or
     /// `bddl` (the file's `(:language ...)` string).
     #[arg(long, value_enum, default_value_t = InstructionText::Filename)]
     instruction_text: InstructionText,
+    /// DART-style recovery data: the standard deviation of the perturbation added to the
+    /// executed translation and rotation (action units) while the expert's own action is
+    /// recorded; 0 (the default) records the executed actions.
+    #[arg(long, default_value_t = 0.0)]
+    dart_std: f64,
     /// The new dataset's folder (must not exist).
     #[arg(long)]
     out: PathBuf,
@@ -147,15 +153,17 @@ pub fn embed(args: EmbedArgs) -> Result<()> {
 pub fn demo(args: DemoArgs) -> Result<()> {
     let files = LiberoFiles::locate()?;
     let tasks = files.load_tasks(&[args.suite], args.task)?;
-    let summary = speci::data::demo::record_demos(
-        &args.out,
-        &tasks,
-        args.episodes,
-        args.first_seed,
-        args.size,
-        args.max_seeds_per_demo,
-        args.instruction_text,
-    )?;
+    let mut expert = speci::sim::expert::ExpertConfig::default();
+    expert.noise.dart_std = args.dart_std;
+    let recording = speci::data::demo::DemoRecording {
+        episodes: args.episodes,
+        first_seed: args.first_seed,
+        image_size: args.size,
+        max_seeds_per_demo: args.max_seeds_per_demo,
+        instruction_text: args.instruction_text,
+        expert,
+    };
+    let summary = speci::data::demo::record_demos(&args.out, &tasks, recording)?;
     for (task, seeds) in &summary.recorded {
         println!("{task}: {} demonstrations, seeds {seeds:?}", seeds.len());
     }

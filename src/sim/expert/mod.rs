@@ -78,18 +78,23 @@ pub struct NoiseConfig {
     pub approach_jitter: f64,
     /// Place points vary by this fraction of the target's slack.
     pub place_jitter: f64,
+    /// DART-style recovery data (Laskey et al. 2017): the standard deviation of the Gaussian
+    /// perturbation added to the *executed* translation and rotation (action units) while the
+    /// recorded action stays the expert's own, so a demonstration shows how the expert corrects
+    /// a drift. 0 turns it off: then the recorded action is the executed one.
+    pub dart_std: f64,
 }
 
 impl Default for NoiseConfig {
     fn default() -> Self {
-        NoiseConfig { min_speed: 0.6, action_std: 0.03, approach_jitter: 0.02, place_jitter: 0.3 }
+        NoiseConfig { min_speed: 0.6, action_std: 0.03, approach_jitter: 0.02, place_jitter: 0.3, dart_std: 0.0 }
     }
 }
 
 impl NoiseConfig {
     /// No variation at all (for tests of the geometry).
     pub fn none() -> Self {
-        NoiseConfig { min_speed: 1.0, action_std: 0.0, approach_jitter: 0.0, place_jitter: 0.0 }
+        NoiseConfig { min_speed: 1.0, action_std: 0.0, approach_jitter: 0.0, place_jitter: 0.0, dart_std: 0.0 }
     }
 }
 

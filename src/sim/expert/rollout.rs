@@ -24,6 +24,9 @@ use std::collections::VecDeque;
 /// `seed ^ hash(task name)` (`scene.rs`), so the expert's draws are not the layout's.
 const SEED_MULTIPLIER: u64 = 0x9E37_79B9_7F4A_7C15;
 const EXPERT_STREAM: u64 = 0xE4E7;
+/// The stream of the DART perturbations ([`super::NoiseConfig::dart_std`]): apart from the
+/// expert's, so turning them on leaves the expert's own draws as they were.
+const DART_STREAM: u64 = 0xDA27;
 /// The action of an idle step (plan done, waiting for success): no motion, gripper open.
 const IDLE_ACTION: [f64; 7] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, OPEN];
 
@@ -144,7 +147,19 @@ impl Expert {
     }
 }
 
-/// A standard normal draw (Box-Muller).
+/// `action` with N(0, `std`) added to its translation and rotation, clamped to the action
+/// range (the gripper is left alone); `action` itself when `std` is 0.
+fn perturbed(mut action: [f64; 7], std: f64, rng: &mut SplitMix64) -> [f64; 7] {
+    if std > 0.0 {
+        for a in action.iter_mut().take(6) {
+            *a = (*a + std * rng.normal()).clamp(-1.0, 1.0);
+        }
+    }
+    action
+}
+
+/// A standard normal draw (Box-Muller). Not `SplitMix64::normal`: that one maps the uniforms
+/// differently, and the experts' noise must stay the draws their success tables were measured with.
 fn gaussian(rng: &mut SplitMix64) -> f64 {
     let u = rng.next_f64().max(1e-300);
     let v = rng.next_f64();
@@ -185,8 +200,9 @@ pub struct Demo {
 }
 
 /// Runs the expert for `task` and `seed` in `env` (either backend) until success, the env's
-/// horizon, or the end of the plan; `on_step` sees each observation, the action taken and the
-/// step's result (the dataset writer records from it).
+/// horizon, or the end of the plan; `on_step` sees each observation, the expert's action and the
+/// step's result (the dataset writer records from it). The action executed is the expert's,
+/// perturbed when `config.noise.dart_std` > 0; [`Demo::actions`] holds the expert's.
 pub fn run_episode<E: Env + ?Sized>(
     env: &mut E,
     task: &Task,
@@ -223,6 +239,7 @@ fn rollout<E: Env + ?Sized>(
     let mut obs = env.reset(task, seed)?;
     let scene = env.scene()?.clone();
     let mut expert = Expert::new(task, &scene, &env.world_state()?, seed, config)?;
+    let mut dart = SplitMix64::new(seed.wrapping_mul(SEED_MULTIPLIER) ^ hash_name(&task.name) ^ DART_STREAM);
     let mut actions = Vec::new();
     let mut last_running = String::new();
     loop {
@@ -247,7 +264,7 @@ fn rollout<E: Env + ?Sized>(
                 replans: expert.replans(),
             });
         };
-        let result = env.step(&action)?;
+        let result = env.step(&perturbed(action, config.noise.dart_std, &mut dart))?;
         on_step(&obs, &action, &result);
         actions.push(action);
         if result.done {

@@ -1,0 +1,72 @@
+//! The CLI on a user's mistakes: each gets a non-zero exit, one message that names the cause,
+//! no panic, and nothing written where the output would have gone.
+
+use polars::prelude::*;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn speci(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_speci")).args(args).output().expect("the speci binary runs")
+}
+
+/// Asserts a clean failure whose stderr contains every one of `needles`.
+fn fails_with(out: &Output, needles: &[&str]) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "expected a failure, stdout: {}", String::from_utf8_lossy(&out.stdout));
+    assert!(!stderr.contains("panicked"), "a panic instead of an error: {stderr}");
+    for needle in needles {
+        assert!(stderr.contains(needle), "stderr lacks {needle:?}: {stderr}");
+    }
+}
+
+#[test]
+fn demo_refuses_zero_episodes_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("ds");
+    let out = out_dir.to_str().unwrap();
+    fails_with(
+        &speci(&["demo", "--suite", "libero_object", "--episodes", "0", "--out", out]),
+        &["--episodes", "must be at least 1"],
+    );
+    fails_with(
+        &speci(&["demo", "--suite", "libero_object", "--max-seeds-per-demo", "0", "--out", out]),
+        &["--max-seeds-per-demo"],
+    );
+    assert!(!out_dir.exists(), "no dataset folder is left behind");
+}
+
+#[test]
+fn report_names_the_missing_columns_of_another_parquet_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("episode_000000.parquet");
+    let mut frame = df!("frame_index" => [0i64, 1], "timestamp" => [0.0f32, 0.05]).unwrap();
+    ParquetWriter::new(std::fs::File::create(&path).unwrap()).finish(&mut frame).unwrap();
+    let report = dir.path().join("report");
+    let out = speci(&["report", "--results", path.to_str().unwrap(), "--out", report.to_str().unwrap()]);
+    fails_with(&out, &["episode_000000.parquet", "not a results table", "successes"]);
+    assert!(!report.exists(), "no report folder is left behind");
+}
+
+#[test]
+fn report_on_a_directory_names_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("report");
+    let out = speci(&["report", "--results", dir.path().to_str().unwrap(), "--out", report.to_str().unwrap()]);
+    fails_with(&out, &[dir.path().to_str().unwrap(), "is a directory", "results.parquet"]);
+    assert!(!report.exists());
+}
+
+#[test]
+fn unknown_names_list_the_choices() {
+    let out = speci(&["train", "--suite", "libero_objects", "--out", "/tmp/never-written-by-speci"]);
+    fails_with(&out, &["libero_objects", "libero_object"]);
+    let out = speci(&["train", "--suite", "libero_object", "--policy", "speci_t", "--out", "/tmp/never-written"]);
+    fails_with(&out, &["speci_t", "resnet_t"]);
+    assert!(!Path::new("/tmp/never-written-by-speci").exists() && !Path::new("/tmp/never-written").exists());
+}
+
+#[test]
+fn eval_of_a_missing_run_names_it() {
+    let out = speci(&["eval", "/nonexistent/run", "--task", "0"]);
+    fails_with(&out, &["/nonexistent/run"]);
+}
