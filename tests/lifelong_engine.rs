@@ -169,13 +169,25 @@ fn kill_9_and_resume_gives_the_uninterrupted_results() {
         .chain([out.display().to_string()])
         .collect()
     };
-    let straight = tempfile::tempdir().unwrap();
-    let status = std::process::Command::new(bin)
-        .args(args(straight.path()))
-        .stderr(std::process::Stdio::null())
-        .status()
-        .unwrap();
-    assert!(status.success());
+    // Two uninterrupted runs: the same results (determinism across processes); the second
+    // (its dataset already cached) gives the wall time of a whole run.
+    let run_whole = || {
+        let dir = tempfile::tempdir().unwrap();
+        let started = std::time::Instant::now();
+        let status = std::process::Command::new(bin)
+            .args(args(dir.path()))
+            .stderr(std::process::Stdio::null())
+            .status()
+            .unwrap();
+        assert!(status.success());
+        (dir, started.elapsed().as_millis() as f64)
+    };
+    let (straight, _) = run_whole();
+    let (again, whole_ms) = run_whole();
+    assert_eq!(results_of(straight.path()), results_of(again.path()), "two uninterrupted runs agree");
+    // Kill times are fractions of a whole run's wall time, so the test kills at the same points
+    // of the run on a fast machine as on a slow one: each kill comes within the first 40 % of a
+    // whole run, so a resumed run cannot finish before the next kill.
     let killed = tempfile::tempdir().unwrap();
     let mut rng = speci::util::rng::SplitMix64::new(3);
     let mut kills = 0;
@@ -186,7 +198,7 @@ fn kill_9_and_resume_gives_the_uninterrupted_results() {
             cmd.arg("--resume");
         }
         let mut child = cmd.spawn().unwrap();
-        let wait_ms = 1500 + (rng.next_f64() * 4000.0) as u64;
+        let wait_ms = (whole_ms * (0.1 + 0.3 * rng.next_f64())) as u64;
         std::thread::sleep(std::time::Duration::from_millis(wait_ms));
         if child.try_wait().unwrap().is_some_and(|s| s.success()) {
             break;
