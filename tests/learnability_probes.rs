@@ -56,6 +56,42 @@ fn best_mode_means(p: &GmmParams<3, 4>) -> Vec<[f32; 7]> {
         .collect()
 }
 
+/// One closed-loop episode's path: the end effector, the object of interest's height, and
+/// how many steps the policy asked to close the gripper.
+#[derive(Clone, Default)]
+struct Trace {
+    ee: Vec<[f64; 3]>,
+    object_z: Vec<f64>,
+    closing: usize,
+}
+
+impl Trace {
+    /// How far the episode got: the object's highest lift, the end effector's distance from
+    /// the expert's path from the same layout (largest, and the first step past 3 cm).
+    fn summary(&self, r: &speci::lifelong::eval::EpisodeRecord, expert: &[[f64; 3]]) -> String {
+        let dist = |p: &[f64; 3]| {
+            expert
+                .iter()
+                .map(|q| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>().sqrt())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let off: Vec<f64> = self.ee.iter().map(dist).collect();
+        let first_off = off.iter().position(|&d| d > 0.03);
+        let z0 = self.object_z.first().copied().unwrap_or(f64::NAN);
+        let lift = self.object_z.iter().fold(f64::NEG_INFINITY, |m, &z| m.max(z - z0));
+        format!(
+            "success {} in {} steps; object lifted {:.1} cm at most; gripper closing asked in {} steps; \
+             off the expert's path by {:.1} cm at most, first past 3 cm at step {:?}",
+            r.success,
+            r.steps,
+            lift * 100.0,
+            self.closing,
+            off.iter().fold(0f64, |m, &d| m.max(d)) * 100.0,
+            first_off
+        )
+    }
+}
+
 fn rounded(err: [f64; 7], n: usize) -> [f64; 7] {
     err.map(|e| (e / n as f64 * 1000.0).round() / 1000.0)
 }
@@ -205,25 +241,49 @@ fn fit_demonstrations() {
             wins(&greedy)
         );
         // The same from the layouts the demonstrations were recorded in (the recorder takes
-        // seeds from 0 and skips those the expert failed; the expert is rerun to say which).
+        // seeds from 0 and skips those the expert failed; the expert is rerun to say which),
+        // traced: how far each episode got, against the expert's path from the same layout.
         let train_seeds: Vec<u64> = (0..episodes as u64).collect();
         let mut env = speci::sim::env::RapierEnv::new(speci::sim::env::EnvConfig::default(), None);
         let expert = speci::sim::expert::ExpertConfig::default();
-        let solved: Vec<bool> = train_seeds
+        let expert_paths: Vec<(bool, Vec<[f64; 3]>)> = train_seeds
             .iter()
-            .map(|&s| speci::sim::expert::run_episode(&mut env, &task, s, expert, |_, _, _| {}).unwrap().success)
+            .map(|&s| {
+                let mut path = Vec::new();
+                let d = speci::sim::expert::run_episode(&mut env, &task, s, expert, |o, _, _| {
+                    path.push([o.ee_states[0], o.ee_states[1], o.ee_states[2]])
+                })
+                .unwrap();
+                (d.success, path)
+            })
             .collect();
-        let sampled = evaluator.evaluate_at(rollout.as_mut(), &task, embedding, 0, &train_seeds).unwrap();
-        let mut mean = speci::lifelong::learner::ModeMean(rollout.as_mut());
-        let greedy = evaluator.evaluate_at(&mut mean, &task, embedding, 0, &train_seeds).unwrap();
-        println!(
-            "{policy}: closed loop from demonstration layouts (seeds 0-{}, expert solved {:?}): sampled {}/{episodes}, most likely mode's mean {}/{episodes}",
-            episodes - 1,
-            solved,
-            wins(&sampled),
-            wins(&greedy)
-        );
-        let steps = |r: &[speci::lifelong::eval::EpisodeRecord]| r.iter().map(|e| e.steps).collect::<Vec<_>>();
-        println!("steps per episode (sampled, demonstration layouts): {:?}", steps(&sampled));
+        let solved: Vec<bool> = expert_paths.iter().map(|p| p.0).collect();
+        for greedy in [false, true] {
+            let mut traces: Vec<Trace> = vec![Trace::default(); episodes];
+            let target = task.obj_of_interest[0].clone();
+            let mut observe = |v: speci::lifelong::eval::StepView| {
+                let z =
+                    speci::sim::env::Env::world_state(v.env).map(|w| w.bodies[&target].pose.pos[2]).unwrap_or(f64::NAN);
+                let t = &mut traces[v.episode];
+                t.object_z.push(z);
+                t.ee.push([v.obs.ee_states[0], v.obs.ee_states[1], v.obs.ee_states[2]]);
+                t.closing += (v.action[6] > 0.0) as usize;
+            };
+            let records = if greedy {
+                let mut mean = speci::lifelong::learner::ModeMean(rollout.as_mut());
+                evaluator.evaluate_observed(&mut mean, &task, embedding, 0, &train_seeds, &mut observe).unwrap()
+            } else {
+                evaluator.evaluate_observed(rollout.as_mut(), &task, embedding, 0, &train_seeds, &mut observe).unwrap()
+            };
+            let how = if greedy { "most likely mode's mean" } else { "sampled" };
+            println!(
+                "{policy}: closed loop from demonstration layouts (seeds 0-{}, expert solved {solved:?}), {how}: {}/{episodes}",
+                episodes - 1,
+                wins(&records)
+            );
+            for ((r, t), (_, path)) in records.iter().zip(&traces).zip(&expert_paths) {
+                println!("  seed {}: {}", r.seed, t.summary(r, path));
+            }
+        }
     }
 }

@@ -44,6 +44,20 @@ pub struct EvalTiming {
     pub env_steps: u64,
 }
 
+/// One policy step of an episode, as [`Evaluator::evaluate_observed`] shows it.
+pub struct StepView<'a> {
+    /// The episode's position in the seeds evaluated.
+    pub episode: usize,
+    /// Policy steps taken, this one included.
+    pub step: usize,
+    /// The simulator after the step (its world state, scene).
+    pub env: &'a RapierEnv,
+    /// The observation after the step.
+    pub obs: &'a SimObservation,
+    /// The action the policy chose (before clamping to [-1, 1]).
+    pub action: &'a [f32; 7],
+}
+
 /// A pool of simulators with cameras at one image size, reused across evaluations.
 pub struct Evaluator {
     envs: Vec<RapierEnv>,
@@ -91,10 +105,25 @@ impl Evaluator {
         sampler_seed: u64,
         seeds: &[u64],
     ) -> Result<Vec<EpisodeRecord>, LifelongError> {
+        self.evaluate_observed(policy, task, task_emb, sampler_seed, seeds, &mut |_| {})
+    }
+
+    /// Like [`Evaluator::evaluate_at`], showing `observe` every policy step of every episode
+    /// after the simulator took it (diagnostics: trajectories, object heights, frame strips).
+    pub fn evaluate_observed(
+        &mut self,
+        policy: &mut dyn RolloutPolicy,
+        task: &Task,
+        task_emb: &[f32],
+        sampler_seed: u64,
+        seeds: &[u64],
+        observe: &mut dyn FnMut(StepView),
+    ) -> Result<Vec<EpisodeRecord>, LifelongError> {
         let mut sampler = ActionSampler::new(sampler_seed);
         let mut out = Vec::with_capacity(seeds.len());
         for chunk in seeds.chunks(self.envs.len()) {
-            out.extend(self.run_chunk(policy, task, task_emb, chunk, &mut sampler)?);
+            let first = out.len();
+            out.extend(self.run_chunk(policy, task, task_emb, chunk, &mut sampler, first, observe)?);
         }
         Ok(out)
     }
@@ -106,6 +135,8 @@ impl Evaluator {
         task_emb: &[f32],
         seeds: &[u64],
         sampler: &mut ActionSampler,
+        first_episode: usize,
+        observe: &mut dyn FnMut(StepView),
     ) -> Result<Vec<EpisodeRecord>, LifelongError> {
         let n = seeds.len();
         let envs = &mut self.envs[..n];
@@ -154,6 +185,14 @@ impl Evaluator {
                     done[i] = r.success || records[i].steps >= self.protocol.max_steps;
                     obs[i] = r.obs;
                     self.timing.env_steps += 1;
+                    let step = records[i].steps;
+                    observe(StepView {
+                        episode: first_episode + i,
+                        step,
+                        env: &envs[i],
+                        obs: &obs[i],
+                        action: &actions[i],
+                    });
                 }
             }
             self.timing.policy_s += (t1 - t0).as_secs_f64();
