@@ -20,6 +20,7 @@ use speci::config::{default_configs_dir, Ablation, ResolvedConfig};
 use speci::lifelong::demos::{cache_dir, dataset_dir, load_suite, SuiteData};
 use speci::lifelong::protocol::Protocol;
 use speci::lifelong::windows::{assemble, epoch_order, task_windows, WindowRef};
+use speci::model::layers::perception::Observation;
 use speci::model::layers::GmmParams;
 use speci::model::state::to_vec_f32;
 use std::path::PathBuf;
@@ -63,6 +64,8 @@ struct Trace {
     ee: Vec<[f64; 3]>,
     object_z: Vec<f64>,
     closing: usize,
+    /// Episode 0's first actions.
+    first_actions: Vec<[f32; 7]>,
 }
 
 impl Trace {
@@ -90,6 +93,14 @@ impl Trace {
             first_off
         )
     }
+}
+
+fn mean(x: &[f64]) -> f64 {
+    x.iter().sum::<f64>() / x.len() as f64
+}
+
+fn std_dev(x: &[f64], m: f64) -> f64 {
+    (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len() as f64).sqrt()
 }
 
 fn rounded(err: [f64; 7], n: usize) -> [f64; 7] {
@@ -176,6 +187,9 @@ fn fit_demonstrations() {
     let mut cfg =
         ResolvedConfig::resolve(&default_configs_dir(), &policy, "cpu", "paper", Ablation::default()).unwrap();
     cfg.size.gmm_min_std = env_or("MINSTD", cfg.size.gmm_min_std);
+    if std::env::var("QUEUE").as_deref() == Ok("grow") {
+        cfg.switches.queue_padding = speci::config::QueuePadding::Grow;
+    }
     let data = probe_data(&cfg);
     let device = Device::flex();
     let mut learner = speci::lifelong::learner::new_learner(&cfg, 1, &device).unwrap();
@@ -183,13 +197,27 @@ fn fit_demonstrations() {
     let config = speci::model::train::AdamWConfig { lr, ..Default::default() };
     let mut opt = speci::model::train::AdamW::new(config, learner.membership(true));
     let t = cfg.size.seq_len;
-    for step in 0..steps {
-        let order = epoch_order(&windows, step as u64, 32);
-        let batch = assemble(&data, &order, t, None, learner.device());
-        let s = learner.train_step(&batch, &mut opt, &Default::default());
-        if step % 50 == 0 || step + 1 == steps {
-            println!("step {step}: loss {:.3} grad norm {:.1}", s.loss, s.grad_norm);
+    // The trained weights are cached by what trains them, so the evaluation knobs (SETTLE,
+    // QUEUE) can be varied on one model.
+    let dart: f64 = env_or("DART", 0.0);
+    let saved = cache_dir().join("probes").join(format!(
+        "fit-{policy}-{steps}steps-{demos}demos-lr{lr}-minstd{}-dart{dart}.safetensors",
+        cfg.size.gmm_min_std
+    ));
+    if saved.exists() {
+        learner.set_state(speci::model::state::StateDict::load(&saved).unwrap()).unwrap();
+        println!("trained weights from {}", saved.display());
+    } else {
+        for step in 0..steps {
+            let order = epoch_order(&windows, step as u64, 32);
+            let batch = assemble(&data, &order, t, None, learner.device());
+            let s = learner.train_step(&batch, &mut opt, &Default::default());
+            if step % 50 == 0 || step + 1 == steps {
+                println!("step {step}: loss {:.3} grad norm {:.1}", s.loss, s.grad_norm);
+            }
         }
+        std::fs::create_dir_all(saved.parent().unwrap()).unwrap();
+        learner.state().save(&saved).unwrap();
     }
     let demo = &data.tasks[0].demos[0];
     if policy == "speci" {
@@ -209,6 +237,78 @@ fn fit_demonstrations() {
             }
             println!("training forward (train mode {train}): |best-mode mean - action| {:?}", rounded(err, n));
         }
+        // What does the policy use? The training forward's error on windows of every
+        // demonstration when the cameras (or the proprioception) come from the next
+        // demonstration's window at the same step: an input the policy ignores changes nothing.
+        let n_demos = data.tasks[0].demos.len().min(demos);
+        let mut own = Vec::new();
+        let mut other = Vec::new();
+        for d in 0..n_demos {
+            let next = (d + 1) % n_demos;
+            let len = data.tasks[0].demos[d].len.min(data.tasks[0].demos[next].len);
+            for start in (0..len.saturating_sub(t)).step_by(10) {
+                own.push(WindowRef { task: 0, demo: d as u32, start: start as u32 });
+                other.push(WindowRef { task: 0, demo: next as u32, start: start as u32 });
+            }
+        }
+        let (a, b) = (assemble(&data, &own, t, None, &device), assemble(&data, &other, t, None, &device));
+        let actions = to_vec_f32(&a.actions);
+        let swapped = [
+            ("as recorded", a.obs.clone()),
+            (
+                "cameras of another demonstration",
+                Observation {
+                    agentview: b.obs.agentview.clone(),
+                    eye_in_hand: b.obs.eye_in_hand.clone(),
+                    ..a.obs.clone()
+                },
+            ),
+            (
+                "proprioception of another demonstration",
+                Observation {
+                    joint_states: b.obs.joint_states.clone(),
+                    gripper_states: b.obs.gripper_states.clone(),
+                    ..a.obs.clone()
+                },
+            ),
+        ];
+        let mut recorded: Option<Vec<f32>> = None;
+        for (what, obs) in swapped {
+            let head = model.forward(&obs, a.task_emb.clone(), false).head;
+            let means = best_mode_means(&head);
+            let mut err = [0f64; 7];
+            for (i, m) in means.iter().enumerate() {
+                (0..7).for_each(|k| err[k] += (m[k] - actions[i * 7 + k]).abs() as f64);
+            }
+            let all = to_vec_f32(&head.means);
+            let moved =
+                recorded.as_ref().map_or(0.0, |r| r.iter().zip(&all).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max));
+            recorded.get_or_insert(all);
+            println!(
+                "training windows ({} of them), {what}: |best-mode mean - action| {:?}; every mode's mean moved by {moved:.2e} at most",
+                own.len(),
+                rounded(err, means.len())
+            );
+        }
+        // Does the policy read the layout? Every demonstration starts from the same arm pose,
+        // so only the cameras say where the object is: the first action of each
+        // demonstration (window 0, position 0, eval mode) against the policy's.
+        let firsts: Vec<WindowRef> = (0..n_demos).map(|d| WindowRef { task: 0, demo: d as u32, start: 0 }).collect();
+        let batch = assemble(&data, &firsts, t, None, &device);
+        let means = best_mode_means(&model.forward(&batch.obs, batch.task_emb.clone(), false).head);
+        for dim in [0usize, 1, 2, 5] {
+            let shown: Vec<f64> = (0..n_demos).map(|d| data.tasks[0].demos[d].actions[0][dim] as f64).collect();
+            let predicted: Vec<f64> = (0..n_demos).map(|d| means[d * t][dim] as f64).collect();
+            let (ms, mp) = (mean(&shown), mean(&predicted));
+            let (ss, sp) = (std_dev(&shown, ms), std_dev(&predicted, mp));
+            let cov = shown.iter().zip(&predicted).map(|(a, b)| (a - ms) * (b - mp)).sum::<f64>() / n_demos as f64;
+            let err = shown.iter().zip(&predicted).map(|(a, b)| (a - b).abs()).sum::<f64>() / n_demos as f64;
+            println!(
+                "first action, dim {dim}, over {n_demos} demonstrations: demonstrated std {ss:.3}, predicted std {sp:.3}, \
+                 correlation {:.2}, mean |error| {err:.3}",
+                cov / (ss * sp)
+            );
+        }
     }
     let mut rollout = learner.rollout(learner.state(), 0).unwrap();
     let emb = Tensor::<2>::from_data(TensorData::new(data.tasks[0].embedding.clone(), [1, 384]), &device);
@@ -225,6 +325,8 @@ fn fit_demonstrations() {
         let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/learnability/probe3.toml");
         let mut protocol = Protocol::from_file(&path).unwrap().eval;
         protocol.episodes = episodes;
+        protocol.settle_steps = env_or("SETTLE", protocol.settle_steps);
+        println!("evaluation: {} settle steps, queue padding {:?}", protocol.settle_steps, cfg.switches.queue_padding);
         protocol.envs = episodes;
         let task = speci::lifelong::run::suite_tasks("libero_object", &[0]).unwrap().remove(0);
         let mut evaluator = speci::lifelong::eval::Evaluator::new(&protocol, 32).unwrap();
@@ -268,6 +370,9 @@ fn fit_demonstrations() {
                 t.object_z.push(z);
                 t.ee.push([v.obs.ee_states[0], v.obs.ee_states[1], v.obs.ee_states[2]]);
                 t.closing += (v.action[6] > 0.0) as usize;
+                if v.episode == 0 && v.step <= 8 {
+                    t.first_actions.push(*v.action);
+                }
             };
             let records = if greedy {
                 let mut mean = speci::lifelong::learner::ModeMean(rollout.as_mut());
@@ -283,6 +388,10 @@ fn fit_demonstrations() {
             );
             for ((r, t), (_, path)) in records.iter().zip(&traces).zip(&expert_paths) {
                 println!("  seed {}: {}", r.seed, t.summary(r, path));
+            }
+            let fmt = |a: &[f32; 7]| a.iter().map(|x| format!("{x:+.2}")).collect::<Vec<_>>().join(" ");
+            for (k, a) in traces[0].first_actions.iter().enumerate() {
+                println!("  seed 0 step {k}: policy {}   demonstration {}", fmt(a), fmt(&demo.actions[k]));
             }
         }
     }
