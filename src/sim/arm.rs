@@ -17,7 +17,8 @@
 //!   limits allow in one control step. Unreachable (or too fast) poses give the closest damped
 //!   solution rather than an error; `StepInfo::ik_error` reports the gap.
 
-use super::physics::{inverse, transpose};
+use super::math::transpose;
+use super::physics::inverse;
 use super::predicates::{Mat3, Pose, Vec3};
 use super::scene::compose;
 use super::suites::ProblemClass;

@@ -20,6 +20,34 @@ pub fn norm(a: Vec3) -> f64 {
     (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
 }
 
+pub fn scale(a: Vec3, s: f64) -> Vec3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+
+pub fn dot(a: Vec3, b: Vec3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+/// `a` scaled to unit length; `None` for a zero or non-finite vector.
+pub fn normalise(a: Vec3) -> Option<Vec3> {
+    let n = norm(a);
+    (n.is_finite() && n > 0.0).then(|| scale(a, 1.0 / n))
+}
+
+/// Column `k` of `m` (the local axis `k` in world coordinates).
+pub fn column(m: &Mat3, k: usize) -> Vec3 {
+    [m[0][k], m[1][k], m[2][k]]
+}
+
+/// R^T v.
+pub fn mat_t_vec(m: &Mat3, v: Vec3) -> Vec3 {
+    [0, 1, 2].map(|k| m[0][k] * v[0] + m[1][k] * v[1] + m[2][k] * v[2])
+}
+
 pub fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
     [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
 }

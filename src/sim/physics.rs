@@ -22,6 +22,7 @@
 //! one thread without its `parallel` feature, so the same scene, layout and inputs give
 //! bit-identical states.
 
+use super::math::{dot, mat_vec, transpose};
 use super::predicates::{Mat3, Pose, Vec3, WorldState};
 use super::scene::{joint_key, JointKind, JointSpec, Layout, PlacedBody, Primitive, Rgb, Scene, VisualPrim};
 use rapier3d::math::{Pose as RPose, Rotation, Vector};
@@ -186,18 +187,6 @@ pub fn inverse(p: &Pose) -> Pose {
     let r = transpose(&p.rot);
     let t = mat_vec(&r, p.pos);
     Pose { pos: t.map(|x| -x), rot: r }
-}
-
-pub fn transpose(m: &Mat3) -> Mat3 {
-    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
-}
-
-pub fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
-}
-
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// Rodrigues' rotation by `angle` about the unit `axis`.

@@ -31,6 +31,7 @@
 //! vacuous false/true, so a scene that forgot a joint cannot pass a goal by accident.
 
 use super::bddl::{Atom, PredicateKind};
+use super::math::{cross, dot, sub};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// The vector and rotation types, also under this module's name, which most stages import them by.
@@ -358,18 +359,6 @@ impl WorldState {
 
 fn missing(atom: &Atom, name: &str, expected: &'static str) -> PredicateError {
     PredicateError::Missing { atom: atom.to_string(), name: name.to_owned(), expected }
-}
-
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 /// Separating-axis test for two oriented boxes grown by `tolerance`: true when no axis among

@@ -29,6 +29,7 @@
 //! the calling thread in a fixed order, so the same input gives bit-identical images.
 
 use super::interface::{CameraSpec, FrameRenderer, Image};
+use super::math::{add, column, cross, dot, mat_t_vec, mat_vec, norm, normalise, scale, sub};
 use super::predicates::{Mat3, Pose, Vec3};
 use super::scene::{Primitive, Rgb, VisualPrim};
 use std::path::{Path, PathBuf};
@@ -864,51 +865,6 @@ pub fn write_png(image: &Image, path: &Path) -> Result<(), RenderError> {
     };
     encode().map_err(|e| io(format!("encoding: {e}")))?;
     crate::util::fs::write_atomic(path, bytes).map_err(|e| io(format!("writing: {e}")))
-}
-
-// ---------------------------------------------------------------------------------------------
-// Small vector helpers (row-major Mat3, world-from-local).
-
-fn add(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(a: Vec3, s: f64) -> Vec3 {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-fn norm(a: Vec3) -> f64 {
-    dot(a, a).sqrt()
-}
-
-fn normalise(a: Vec3) -> Option<Vec3> {
-    let n = norm(a);
-    (n.is_finite() && n > 0.0).then(|| scale(a, 1.0 / n))
-}
-
-fn column(m: &Mat3, k: usize) -> Vec3 {
-    [m[0][k], m[1][k], m[2][k]]
-}
-
-fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
-}
-
-/// R^T v.
-fn mat_t_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    [0, 1, 2].map(|k| m[0][k] * v[0] + m[1][k] * v[1] + m[2][k] * v[2])
 }
 
 /// The pose of a camera at `eye` looking at `target` with world `up` roughly up in the image

@@ -44,10 +44,9 @@
 //! the fingers slide along y (Franka's `panda_hand_tcp`, 0.1034 m past the flange).
 
 use super::interface::{MAX_DELTA_POS, MAX_DELTA_ROT};
+use super::math::mat_vec;
 use super::math::{mat_mul, rotation_log};
-use super::physics::{
-    axis_angle_mat, from_rapier, inverse, mat_vec, to_rapier, SimWorld, GRIPPER_GROUP, SUBSTEPS_PER_CONTROL,
-};
+use super::physics::{axis_angle_mat, from_rapier, inverse, to_rapier, SimWorld, GRIPPER_GROUP, SUBSTEPS_PER_CONTROL};
 use super::predicates::{Pose, Vec3};
 use super::scene::{compose, Primitive};
 use rapier3d::math::Vector;
