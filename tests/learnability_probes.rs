@@ -11,7 +11,9 @@
 //!   its most likely mode's mean against the demonstrated actions, per dimension: in the
 //!   training forward (train and eval mode), in control steps, and of sampled actions; with
 //!   `EVAL=N`, N closed-loop episodes both with sampled actions and with the most likely mode's
-//!   mean; `DART=s` trains on DART recovery data (`data.dart_std = s`).
+//!   mean; `DART=s` trains on DART recovery data (`data.dart_std = s`); `IMAGE=px` records and
+//!   trains at another camera size. The trained weights are cached; `SETTLE=n` and
+//!   `QUEUE=grow` change the evaluation's settle steps and SPECI's queue padding.
 //!
 //! `SPECI_CACHE=... bash scripts/cargo.sh test --test learnability_probes -- --ignored --nocapture`
 
@@ -29,7 +31,7 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
 }
 
-/// libero_object task 0's 20 demonstrations at 32 px (probe 1's protocol; `DART` sets its
+/// libero_object task 0's 20 demonstrations at `cfg`'s image size (probe 1's protocol; `DART` sets its
 /// `data.dart_std`), recorded into the cache first when missing.
 fn probe_data(cfg: &ResolvedConfig) -> SuiteData {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/learnability/probe1.toml");
@@ -37,11 +39,12 @@ fn probe_data(cfg: &ResolvedConfig) -> SuiteData {
     protocol.data.dart_std = env_or("DART", 0.0);
     let tasks = speci::lifelong::run::suite_tasks("libero_object", &[0]).unwrap();
     let text = cfg.switches.instruction_text;
-    let dir = dataset_dir(&cache_dir(), "libero_object", &protocol, 32, text);
+    let px = cfg.size.image_size;
+    let dir = dataset_dir(&cache_dir(), "libero_object", &protocol, px, text);
     // The whole suite, as `speci train` records it: the cache's folder names do not say which tasks.
     let all = speci::lifelong::run::suite_tasks("libero_object", &(0..10).collect::<Vec<_>>()).unwrap();
-    speci::lifelong::demos::ensure_dataset(&dir, &all, &protocol, 32, text).unwrap();
-    load_suite(&dir, &tasks, text, 32, &speci::model::text::default_cache_path()).unwrap()
+    speci::lifelong::demos::ensure_dataset(&dir, &all, &protocol, px, text).unwrap();
+    load_suite(&dir, &tasks, text, px, &speci::model::text::default_cache_path()).unwrap()
 }
 
 /// The mean of each (batch, step)'s most likely mode.
@@ -187,6 +190,7 @@ fn fit_demonstrations() {
     let mut cfg =
         ResolvedConfig::resolve(&default_configs_dir(), &policy, "cpu", "paper", Ablation::default()).unwrap();
     cfg.size.gmm_min_std = env_or("MINSTD", cfg.size.gmm_min_std);
+    cfg.size.image_size = env_or("IMAGE", cfg.size.image_size);
     if std::env::var("QUEUE").as_deref() == Ok("grow") {
         cfg.switches.queue_padding = speci::config::QueuePadding::Grow;
     }
@@ -201,8 +205,9 @@ fn fit_demonstrations() {
     // QUEUE) can be varied on one model.
     let dart: f64 = env_or("DART", 0.0);
     let saved = cache_dir().join("probes").join(format!(
-        "fit-{policy}-{steps}steps-{demos}demos-lr{lr}-minstd{}-dart{dart}.safetensors",
-        cfg.size.gmm_min_std
+        "fit-{policy}-{steps}steps-{demos}demos-lr{lr}-minstd{}-dart{dart}{}.safetensors",
+        cfg.size.gmm_min_std,
+        if cfg.size.image_size == 32 { String::new() } else { format!("-{}px", cfg.size.image_size) }
     ));
     if saved.exists() {
         learner.set_state(speci::model::state::StateDict::load(&saved).unwrap()).unwrap();
@@ -329,7 +334,7 @@ fn fit_demonstrations() {
         println!("evaluation: {} settle steps, queue padding {:?}", protocol.settle_steps, cfg.switches.queue_padding);
         protocol.envs = episodes;
         let task = speci::lifelong::run::suite_tasks("libero_object", &[0]).unwrap().remove(0);
-        let mut evaluator = speci::lifelong::eval::Evaluator::new(&protocol, 32).unwrap();
+        let mut evaluator = speci::lifelong::eval::Evaluator::new(&protocol, cfg.size.image_size).unwrap();
         let embedding = &data.tasks[0].embedding;
         let mut rollout = learner.rollout(learner.state(), 0).unwrap();
         let sampled = evaluator.evaluate(rollout.as_mut(), &task, embedding, 0).unwrap();
@@ -342,10 +347,20 @@ fn fit_demonstrations() {
             wins(&sampled),
             wins(&greedy)
         );
+        let bits = |r: &[speci::lifelong::eval::EpisodeRecord]| {
+            r.iter().map(|e| if e.success { '1' } else { '0' }).collect::<String>()
+        };
+        println!(
+            "held-out successes by seed (from {}): sampled {}, mode mean {}",
+            sampled[0].seed,
+            bits(&sampled),
+            bits(&greedy)
+        );
         // The same from the layouts the demonstrations were recorded in (the recorder takes
         // seeds from 0 and skips those the expert failed; the expert is rerun to say which),
         // traced: how far each episode got, against the expert's path from the same layout.
-        let train_seeds: Vec<u64> = (0..episodes as u64).collect();
+        let trained_on = episodes.min(demos);
+        let train_seeds: Vec<u64> = (0..trained_on as u64).collect();
         let mut env = speci::sim::env::RapierEnv::new(speci::sim::env::EnvConfig::default(), None);
         let expert = speci::sim::expert::ExpertConfig::default();
         let expert_paths: Vec<(bool, Vec<[f64; 3]>)> = train_seeds
@@ -361,7 +376,7 @@ fn fit_demonstrations() {
             .collect();
         let solved: Vec<bool> = expert_paths.iter().map(|p| p.0).collect();
         for greedy in [false, true] {
-            let mut traces: Vec<Trace> = vec![Trace::default(); episodes];
+            let mut traces: Vec<Trace> = vec![Trace::default(); trained_on];
             let target = task.obj_of_interest[0].clone();
             let mut observe = |v: speci::lifelong::eval::StepView| {
                 let z =
@@ -382,8 +397,8 @@ fn fit_demonstrations() {
             };
             let how = if greedy { "most likely mode's mean" } else { "sampled" };
             println!(
-                "{policy}: closed loop from demonstration layouts (seeds 0-{}, expert solved {solved:?}), {how}: {}/{episodes}",
-                episodes - 1,
+                "{policy}: closed loop from demonstration layouts (seeds 0-{}, expert solved {solved:?}), {how}: {}/{trained_on}",
+                trained_on - 1,
                 wins(&records)
             );
             for ((r, t), (_, path)) in records.iter().zip(&traces).zip(&expert_paths) {
