@@ -124,3 +124,98 @@ fn the_training_loss_is_the_policys_own() {
         grads.keys().take(5).collect::<Vec<_>>()
     );
 }
+
+/// Steps `from..=to` of `episode` as one window (B, t, ...), oldest first.
+fn window(episode: &[Observation], steps: &[usize]) -> Observation {
+    let pick = |f: &dyn Fn(&Observation) -> Tensor<5>| Tensor::cat(steps.iter().map(|&k| f(&episode[k])).collect(), 1);
+    let pick3 = |f: &dyn Fn(&Observation) -> Tensor<3>| Tensor::cat(steps.iter().map(|&k| f(&episode[k])).collect(), 1);
+    Observation {
+        agentview: pick(&|o| o.agentview.clone()),
+        eye_in_hand: pick(&|o| o.eye_in_hand.clone()),
+        joint_states: pick3(&|o| o.joint_states.clone()),
+        gripper_states: pick3(&|o| o.gripper_states.clone()),
+    }
+}
+
+/// The newest position of a window forward's GMM parameters, as (means, stds, logits).
+fn newest(head: &speci::model::layers::GmmParams<3, 4>) -> [Vec<f32>; 3] {
+    let [b, t, k, a] = head.means.dims();
+    let at = |v: Vec<f32>, width: usize| -> Vec<f32> {
+        (0..b).flat_map(|i| v[(i * t + t - 1) * width..(i * t + t) * width].to_vec()).collect()
+    };
+    [at(to_vec_f32(&head.means), k * a), at(to_vec_f32(&head.stds), k * a), at(to_vec_f32(&head.logits), k)]
+}
+
+/// Every control step of a policy (eval mode, through its rollout memory) gives the GMM
+/// parameters that the training-shaped forward gives at the newest position of the window the
+/// memory holds: `window_of(k)` lists the episode steps of that window. The two paths run the
+/// same arithmetic in other batch shapes, so they agree to f32 rounding: 1e-5 at unit scale
+/// (the forward parity contract of docs/architecture.md).
+fn check_control_steps<P: Policy>(
+    name: &str,
+    policy: &P,
+    cfg: &ResolvedConfig,
+    device: &Device,
+    forward: impl Fn(&Observation, Tensor<2>) -> speci::model::layers::GmmParams<3, 4>,
+    window_of: impl Fn(usize) -> Vec<usize>,
+) {
+    let (steps, emb) = episode(cfg, cfg.size.seq_len + 3, device);
+    let mut memory = P::memory(cfg);
+    for (k, obs) in steps.iter().enumerate() {
+        let step = policy.step_params(&mut memory, obs, emb.clone());
+        let live = [to_vec_f32(&step.means), to_vec_f32(&step.stds), to_vec_f32(&step.logits)];
+        let want = newest(&forward(&window(&steps, &window_of(k)), emb.clone()));
+        for ((what, a), b) in ["means", "stds", "logits"].iter().zip(&live).zip(&want) {
+            assert_eq!(a.len(), b.len(), "{name} step {k}: {what} sizes");
+            let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs() / y.abs().max(1.0)).fold(0f32, f32::max);
+            assert!(worst <= 1e-5, "{name} step {k}: {what} differ by {worst:e} (scaled)");
+        }
+    }
+}
+
+#[test]
+fn every_control_step_is_the_window_forwards_newest_step() {
+    let device = Device::flex();
+    let t = |cfg: &ResolvedConfig| cfg.size.seq_len;
+    // A growing queue holds the last T steps; SPECI's padded one starts with T copies of step 0.
+    let growing = |t: usize| move |k: usize| (k.saturating_sub(t - 1)..=k).collect::<Vec<_>>();
+    let padded = |t: usize| {
+        move |k: usize| {
+            if k + 1 >= t {
+                (k + 1 - t..=k).collect()
+            } else {
+                [vec![0; t - k], (1..=k).collect()].concat()
+            }
+        }
+    };
+    for (variant, padding) in
+        [("paper", speci::config::QueuePadding::RepeatFirst), ("paper", speci::config::QueuePadding::Grow)]
+    {
+        let mut cfg = tiny("speci", variant);
+        cfg.switches.queue_padding = padding;
+        let (policy, _) = SpeciPolicy::init(&cfg, 3, &device).unwrap();
+        let fwd = |o: &Observation, e: Tensor<2>| policy.forward(o, e, false).head;
+        let name = format!("speci ({padding:?} queue)");
+        match padding {
+            speci::config::QueuePadding::RepeatFirst => {
+                check_control_steps(&name, &policy, &cfg, &device, fwd, padded(t(&cfg)))
+            }
+            speci::config::QueuePadding::Grow => {
+                check_control_steps(&name, &policy, &cfg, &device, fwd, growing(t(&cfg)))
+            }
+        }
+    }
+    let cfg = tiny("resnet_t", "paper");
+    let policy = with_seed(&device, 3, || ResnetTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap();
+    let fwd = |o: &Observation, e: Tensor<2>| policy.forward(o, e, false).head;
+    check_control_steps("resnet_t", &policy, &cfg, &device, fwd, growing(t(&cfg)));
+    let cfg = tiny("vit_t", "paper");
+    let policy = with_seed(&device, 3, || VitTPolicy::new(&VarBuilder::init(3, &device), &cfg)).unwrap();
+    let fwd = |o: &Observation, e: Tensor<2>| policy.forward(o, e, false).head;
+    check_control_steps("vit_t", &policy, &cfg, &device, fwd, growing(t(&cfg)));
+    // The code's ResNet-RNN restarts its LSTM at every step: each step is a window of itself.
+    let cfg = tiny("resnet_rnn", "paper");
+    let policy = with_seed(&device, 3, || ResnetRnnPolicy::new(&VarBuilder::init(3, &device), &cfg));
+    let fwd = |o: &Observation, e: Tensor<2>| policy.forward(o, e, false).head;
+    check_control_steps("resnet_rnn", &policy, &cfg, &device, fwd, |k| vec![k]);
+}
