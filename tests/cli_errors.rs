@@ -70,3 +70,36 @@ fn eval_of_a_missing_run_names_it() {
     let out = speci(&["eval", "/nonexistent/run", "--task", "0"]);
     fails_with(&out, &["/nonexistent/run"]);
 }
+
+#[test]
+fn train_reads_a_path_as_a_protocol_file_and_names_it_when_it_is_not_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
+    let args = |protocol: &str| {
+        speci(&[
+            "train",
+            "--suite",
+            "libero_object",
+            "--algo",
+            "er",
+            "--protocol",
+            protocol,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    fails_with(&args(readme.to_str().unwrap()), &["README.md", "TOML parse error"]);
+    fails_with(&args("nosuch"), &["unknown protocol `nosuch`", "paper, cpu, smoke"]);
+    assert!(!out.exists(), "no run directory is left behind");
+}
+
+#[test]
+fn eval_says_when_its_argument_is_not_a_run_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no_run_here");
+    fails_with(
+        &speci(&["eval", "--task", "0", missing.to_str().unwrap()]),
+        &["no_run_here", "not a run directory", "speci train --out"],
+    );
+}

@@ -497,10 +497,7 @@ pub fn evaluate_checkpoint(
     seed: u64,
     mode_mean: bool,
 ) -> Result<EvalSummary, LifelongError> {
-    let manifest_path = dir.join("run.json");
-    let text = std::fs::read_to_string(&manifest_path).map_err(|e| LifelongError::io(&manifest_path, e))?;
-    let manifest: Manifest = serde_json::from_str(&text)
-        .map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", manifest_path.display())))?;
+    let manifest = read_manifest(dir)?;
     let spec = &manifest.spec;
     let &suite_task = spec.tasks.get(position).ok_or_else(|| {
         LifelongError::Config(format!(
@@ -562,10 +559,7 @@ pub fn open_loop_check(
     demos: usize,
     seed: u64,
 ) -> Result<Vec<([f64; 7], f64)>, LifelongError> {
-    let manifest_path = dir.join("run.json");
-    let text = std::fs::read_to_string(&manifest_path).map_err(|e| LifelongError::io(&manifest_path, e))?;
-    let manifest: Manifest = serde_json::from_str(&text)
-        .map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", manifest_path.display())))?;
+    let manifest = read_manifest(dir)?;
     let spec = &manifest.spec;
     let &suite_task = spec
         .tasks
@@ -624,4 +618,17 @@ pub fn open_loop_check(
         out.push((err.map(|e| e / demo.len as f64), agree as f64 / demo.len as f64));
     }
     Ok(out)
+}
+
+/// The manifest of the run in `dir`, or an error that says `dir` is not a run directory.
+fn read_manifest(dir: &Path) -> Result<Manifest, LifelongError> {
+    let path = dir.join("run.json");
+    if !path.is_file() {
+        return Err(LifelongError::Config(format!(
+            "{}: not a run directory (no run.json; `speci train --out DIR` makes one)",
+            dir.display()
+        )));
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| LifelongError::io(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| LifelongError::Checkpoint(format!("{}: {e}", path.display())))
 }

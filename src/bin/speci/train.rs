@@ -86,7 +86,9 @@ pub fn train(args: TrainArgs) -> Result<()> {
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
     }
     let dir = args.configs.unwrap_or_else(default_configs_dir);
-    let protocol = if args.protocol.ends_with(".toml") {
+    // Anything path-like (a .toml name or a folder in it) is read as a protocol file, so a wrong
+    // file gets the parser's message naming it rather than "unknown protocol".
+    let protocol = if args.protocol.ends_with(".toml") || args.protocol.contains('/') {
         Protocol::from_file(std::path::Path::new(&args.protocol))?
     } else {
         Protocol::load(&dir, &args.protocol)?
