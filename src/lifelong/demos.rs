@@ -115,16 +115,12 @@ pub fn ensure_dataset(
         return Err(LifelongError::Config(format!("data.first_demo_seed {}: demonstration seeds must stay below {DEMO_SEED_LIMIT} (evaluation seeds start there)", d.first_demo_seed)));
     }
     tracing::info!(dataset = %dir.display(), demos = d.demos_per_task, "recording expert demonstrations");
-    let mut expert = crate::sim::expert::ExpertConfig::default();
-    expert.noise.dart_std = d.dart_std;
-    let recording = crate::data::demo::DemoRecording {
-        episodes: d.demos_per_task,
+    let mut recording = crate::data::demo::DemoRecording {
         first_seed: d.first_demo_seed,
-        image_size,
-        max_seeds_per_demo: crate::data::demo::MAX_SEEDS_PER_DEMO,
         instruction_text: text,
-        expert,
+        ..crate::data::demo::DemoRecording::new(d.demos_per_task, image_size)
     };
+    recording.expert.noise.dart_std = d.dart_std;
     crate::data::demo::record_demos(dir, tasks, recording)
         .map_err(|e| LifelongError::Data(format!("recording {}: {e:#}", dir.display())))?;
     Ok(())

@@ -92,23 +92,11 @@ impl Evaluator {
         task_emb: &[f32],
         sampler_seed: u64,
     ) -> Result<Vec<EpisodeRecord>, LifelongError> {
-        self.evaluate_at(policy, task, task_emb, sampler_seed, &eval_seeds(self.protocol.episodes))
+        self.evaluate_observed(policy, task, task_emb, sampler_seed, &eval_seeds(self.protocol.episodes), &mut |_| {})
     }
 
-    /// Like [`Evaluator::evaluate`], from the layouts of `seeds` (a diagnostic: the
-    /// demonstrations' own seeds tell fitting from generalising).
-    pub fn evaluate_at(
-        &mut self,
-        policy: &mut dyn RolloutPolicy,
-        task: &Task,
-        task_emb: &[f32],
-        sampler_seed: u64,
-        seeds: &[u64],
-    ) -> Result<Vec<EpisodeRecord>, LifelongError> {
-        self.evaluate_observed(policy, task, task_emb, sampler_seed, seeds, &mut |_| {})
-    }
-
-    /// Like [`Evaluator::evaluate_at`], showing `observe` every policy step of every episode
+    /// Like [`Evaluator::evaluate`], from the layouts of `seeds` (the demonstrations' own seeds
+    /// tell fitting from generalising), showing `observe` every policy step of every episode
     /// after the simulator took it (diagnostics: trajectories, object heights, frame strips).
     pub fn evaluate_observed(
         &mut self,
@@ -185,10 +173,9 @@ impl Evaluator {
                     done[i] = r.success || records[i].steps >= self.protocol.max_steps;
                     obs[i] = r.obs;
                     self.timing.env_steps += 1;
-                    let step = records[i].steps;
                     observe(StepView {
                         episode: first_episode + i,
-                        step,
+                        step: records[i].steps,
                         env: &envs[i],
                         obs: &obs[i],
                         action: &actions[i],

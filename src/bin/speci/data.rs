@@ -153,16 +153,13 @@ pub fn embed(args: EmbedArgs) -> Result<()> {
 pub fn demo(args: DemoArgs) -> Result<()> {
     let files = LiberoFiles::locate()?;
     let tasks = files.load_tasks(&[args.suite], args.task)?;
-    let mut expert = speci::sim::expert::ExpertConfig::default();
-    expert.noise.dart_std = args.dart_std;
-    let recording = speci::data::demo::DemoRecording {
-        episodes: args.episodes,
+    let mut recording = speci::data::demo::DemoRecording {
         first_seed: args.first_seed,
-        image_size: args.size,
         max_seeds_per_demo: args.max_seeds_per_demo,
         instruction_text: args.instruction_text,
-        expert,
+        ..speci::data::demo::DemoRecording::new(args.episodes, args.size)
     };
+    recording.expert.noise.dart_std = args.dart_std;
     let summary = speci::data::demo::record_demos(&args.out, &tasks, recording)?;
     for (task, seeds) in &summary.recorded {
         println!("{task}: {} demonstrations, seeds {seeds:?}", seeds.len());
