@@ -111,7 +111,7 @@ fn rounded(err: [f64; 7], n: usize) -> [f64; 7] {
 }
 
 #[test]
-#[ignore]
+#[ignore = "hand-run learnability probe (minutes of training or simulation): reports/learnability.md"]
 fn expert_actions_replay_open_loop() {
     use speci::sim::env::{Env, EnvConfig, RapierEnv};
     use speci::sim::expert::run_episode;
@@ -145,7 +145,7 @@ fn expert_actions_replay_open_loop() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "hand-run learnability probe (minutes of training or simulation): reports/learnability.md"]
 fn demonstration_statistics() {
     let cfg = ResolvedConfig::resolve(&default_configs_dir(), "speci", "cpu", "paper", Ablation::default()).unwrap();
     let data = probe_data(&cfg);
@@ -183,7 +183,7 @@ fn demonstration_statistics() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "hand-run learnability probe (minutes of training or simulation): reports/learnability.md"]
 fn fit_demonstrations() {
     let policy = std::env::var("POLICY").unwrap_or_else(|_| "speci".into());
     let (steps, lr, demos) = (env_or("STEPS", 300usize), env_or("LR", 1e-3f64), env_or("DEMOS", 1usize));
