@@ -216,3 +216,42 @@ fn resnet_inputs_near_a_max_pool_tie_are_redrawn() {
     live("resnet_encoder", json!({"kind": "resnet_encoder", "seed": 255723, "batch": 3, "size": size(32, 4, 3)}))
         .unwrap();
 }
+
+/// The lifelong engine's hooks (src/lifelong/algorithms/) against the reference's compact loop
+/// (speci_ref/lifelong.py) across a task boundary, at a seed the golden cases do not use, both
+/// variants: losses, gradient norms and states per task, PackNet / TSP masks, pruning and views,
+/// EWC's Fisher, the codebook expansion and the rows task 1 may not move
+/// (src/verify/parity/lifelong.rs). Official TSP re-initialises its CP tensors from Rust's own
+/// draws, so it is compared in the paper variant only.
+#[test]
+fn lifelong_hooks_match_reference() {
+    for variant in ["paper", "official"] {
+        for algo in ["sequential", "er", "packnet", "tsp", "ewc"] {
+            if variant == "official" && algo == "tsp" {
+                continue;
+            }
+            let args = json!({"kind": "lifelong", "algo": algo, "variant": variant, "seed": 5, "batch": 2});
+            check(live_case(&format!("lifelong_{algo}_{variant}"), &args, &StateDict::default()))
+                .unwrap_or_else(|e| panic!("{algo} ({variant}): {e:?}"));
+        }
+    }
+}
+
+/// The lifelong comparison can fail: one owner-mask entry of the reference changed is reported
+/// against exactly that mask.
+#[test]
+fn a_changed_reference_mask_is_caught() {
+    use speci::model::state::HostData;
+    let args = json!({"kind": "lifelong", "algo": "packnet", "variant": "paper", "seed": 5, "batch": 2});
+    let mut case = live_case("lifelong_packnet_paper", &args, &StateDict::default()).unwrap();
+    let key = "output.prune.mask.policy_head.mean_layer.weight";
+    let t = case.tensors.tensors.get_mut(key).unwrap_or_else(|| panic!("no `{key}`"));
+    match &mut t.data {
+        HostData::U8(m) => m[0] = if m[0] == 0 { 1 } else { 0 },
+        HostData::F32(m) => m[0] = if m[0] == 0.0 { 1.0 } else { 0.0 },
+        HostData::I64(m) => m[0] = if m[0] == 0 { 1 } else { 0 },
+    }
+    run(&mut case).unwrap();
+    let failed: Vec<&str> = case.failures().iter().map(|r| r.name.as_str()).collect();
+    assert!(failed.contains(&key), "changing `{key}`: failures {failed:?}");
+}

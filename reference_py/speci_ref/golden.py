@@ -444,6 +444,8 @@ def all_cases() -> list[Case]:
         cases.append(training_case(f"train_{variant}_task{tasks}", cfg, tasks, f"speci_{variant}_task{tasks}"))
     for policy in ("resnet_t", "resnet_rnn", "vit_t"):
         cases.append(model_case(f"{policy}", deterministic(resolve(policy, "tiny", "paper")), 0, SEED))
+    from .lifelong import lifelong_cases
+    cases += lifelong_cases(deterministic(resolve("speci", "tiny", "paper")), SEED)
     return cases
 
 

@@ -10,6 +10,8 @@ files (``input.*``, ``param.*``, ``output.*``, ``input.cotangent.*``, ``grad.*``
   ``ortho_penalty``, ``gmm_head``;
 * whole policies: ``model`` (SPECI after ``tasks`` expansions, or a baseline), optionally from a
   state dict Rust initialised (``param.*`` in the tensors, loaded strictly);
+* ``lifelong``: two tasks of one lifelong algorithm through the reference's hooks
+  (:mod:`speci_ref.lifelong`);
 * ``train``: 20 AdamW steps of the whole SPECI, with the initial state dict (``param.*``) added;
   the same steps in float64 (``exact.*``) and, with ``args["control"]``, in f32 without oneDNN
   (``control.*``).
@@ -244,11 +246,19 @@ def train(args: dict, tensors: dict) -> Case:
     return case
 
 
+def lifelong(args: dict, tensors: dict) -> Case:
+    """Two tasks of `args["algo"]` through the reference's hooks (speci_ref/lifelong.py), from
+    the seeded start (stored as ``param.*``)."""
+    from .lifelong import lifelong_case
+    return lifelong_case("lifelong", config(args), args["algo"], args["seed"], batch_size=args["batch"])
+
+
 KINDS: dict[str, Callable[[dict, dict], Case]] = {
     "resnet_encoder": resnet_encoder, "spatial_softmax": spatial_softmax, "self_attention": self_attention,
     "prompt_attention": prompt_attention, "ff_mode_approx": ff_mode_approx, "ff_plain": ff_plain,
     "delta_w": delta_w, "temporal": temporal_masks, "gram_schmidt": gram_schmidt, "select_top_c": select_top_c,
     "ortho_penalty": ortho_penalty, "gmm_head": gmm_head, "model": model, "train": train,
+    "lifelong": lifelong,
 }
 
 

@@ -63,12 +63,19 @@ def trainable_row_ranges(policy) -> list[tuple[torch.nn.Parameter, int, int]]:
     return ranges
 
 
-def train_step(policy, optimizer: torch.optim.Optimizer, batch: dict) -> tuple[float, float]:
-    """One step; returns (total loss, grad norm before clipping)."""
+def train_step(policy, optimizer: torch.optim.Optimizer, batch: dict, penalty=None, edit=None) -> tuple[float, float]:
+    """One step; returns (total loss, grad norm before clipping).
+
+    The lifelong algorithms' hooks (speci_ref/lifelong.py): `penalty(policy)` is added to the loss
+    before backward (EWC; the loss returned stays the policy's), `edit(policy)` changes the
+    gradients after clipping (PackNet's masks).
+    """
     optimizer.zero_grad(set_to_none=False)
     total, _, _ = policy.loss(batch, train=True)
-    total.backward()
+    (total + penalty(policy) if penalty else total).backward()
     norm = torch.nn.utils.clip_grad_norm_([p for p in policy.parameters() if p.grad is not None], CLIP_NORM)
+    if edit:
+        edit(policy)
     keep = [(p, a, b, p.data.clone()) for p, a, b in trainable_row_ranges(policy)]
     optimizer.step()
     with torch.no_grad():

@@ -237,6 +237,9 @@ pub trait Learner {
     fn task(&self) -> usize;
     /// Move to `task` (see [`Trainable::begin_task`]); draws are seeded by `seed`.
     fn begin_task(&mut self, task: usize, seed: u64) -> Result<(), LifelongError>;
+    /// [`begin_task`](Self::begin_task) with the normal draws taken from `draws` in order instead
+    /// (the differential check replays the reference's draws); an error if they run out.
+    fn begin_task_with_draws(&mut self, task: usize, draws: &[f32]) -> Result<(), LifelongError>;
     /// Set up for Multitask (every task at once, model task 0); draws seeded by `seed`.
     fn begin_multitask(&mut self, seed: u64) -> Result<(), LifelongError>;
     /// Mark a reloaded policy as a Multitask one (no draws): checkpoints and evaluation.
@@ -366,6 +369,31 @@ fn named_params<M: Module>(module: &M, table: &ParamTable) -> BTreeMap<String, T
     v.out
 }
 
+/// The squared gradient of every float parameter of `module` that has one, flattened, by
+/// state-dict name. The gradient is read from the parameter itself: a reshaped copy (as in
+/// [`named_params`]) is a new graph node whose gradient `backward` does not keep.
+fn squared_grads_by_name<M: Module>(
+    module: &M,
+    table: &ParamTable,
+    grads: &burn::tensor::Gradients,
+) -> BTreeMap<String, Vec<f32>> {
+    struct Squares<'a> {
+        table: &'a ParamTable,
+        grads: &'a burn::tensor::Gradients,
+        out: BTreeMap<String, Vec<f32>>,
+    }
+    impl ModuleVisitor for Squares<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let (Some(name), Some(g)) = (self.table.names.get(&param.id), param.val().grad(self.grads)) {
+                self.out.insert(name.clone(), to_vec_f32(&(g.clone() * g)));
+            }
+        }
+    }
+    let mut v = Squares { table, grads, out: BTreeMap::new() };
+    module.visit(&mut v);
+    v.out
+}
+
 impl Penalty {
     /// The penalty on `params` (the current, graph-tracked parameters).
     fn term(&self, params: &BTreeMap<String, Tensor<1>>, device: &Device) -> Tensor<1> {
@@ -404,6 +432,27 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
         };
         with_seed(&device, seed, || policy.begin_task(task, &mut draw)).map_err(LifelongError::Model)?;
         self.codebook_draws = drawn;
+        self.task = task;
+        Ok(())
+    }
+
+    fn begin_task_with_draws(&mut self, task: usize, draws: &[f32]) -> Result<(), LifelongError> {
+        let policy = self.policy.as_mut().expect("policy present");
+        let mut at = 0;
+        let mut short = false;
+        let mut draw = |d: usize| {
+            let end = (at + d).min(draws.len());
+            short |= end - at < d;
+            let mut v = draws[at..end].to_vec();
+            v.resize(d, 0.0);
+            at = end;
+            v
+        };
+        policy.begin_task(task, &mut draw).map_err(LifelongError::Model)?;
+        if short {
+            return Err(LifelongError::Config(format!("begin_task({task}): the {} draws given ran out", draws.len())));
+        }
+        self.codebook_draws = draws[..at].to_vec();
         self.task = task;
         Ok(())
     }
@@ -477,14 +526,7 @@ impl<P: Trainable> Learner for PolicyLearner<P> {
         let loss = self.loss(policy, batch, true);
         let value = loss.clone().into_scalar::<f32>() as f64;
         let grads = loss.backward();
-        let params = named_params(policy, &self.table);
-        let mut out = BTreeMap::new();
-        for (name, p) in params {
-            if let Some(g) = p.grad(&grads) {
-                out.insert(name, to_vec_f32(&(g.clone() * g)));
-            }
-        }
-        (value, out)
+        (value, squared_grads_by_name(policy, &self.table, &grads))
     }
 
     fn state(&self) -> StateDict {

@@ -108,6 +108,21 @@ pub struct EvalProtocol {
     pub settle_steps: usize,
     /// Environments stepped in lockstep, one batched policy call per control step.
     pub envs: usize,
+    /// How an action is drawn from the GMM head (absent = `sampled`).
+    #[serde(default)]
+    pub actions: EvalActions,
+}
+
+/// How closed-loop evaluation turns the GMM head's output into an action.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalActions {
+    /// A sample from the mixture, as the reference evaluates (`low_eval_noise` false, §5.4).
+    #[default]
+    Sampled,
+    /// The mean of the most likely mode: a diagnostic (reports/learnability.md §8), not the
+    /// paper's protocol.
+    ModeMean,
 }
 
 /// PackNet and TaskSpecificParameter (§4.3, §4.4).

@@ -16,8 +16,8 @@
 use super::algorithms::{AlgoKind, Algorithm, Context, Phase};
 use super::demos::SuiteData;
 use super::eval::{EpisodeRecord, Evaluator};
-use super::learner::Learner;
-use super::protocol::Protocol;
+use super::learner::{Learner, ModeMean};
+use super::protocol::{EvalActions, Protocol};
 use super::windows::{assemble, epoch_order, task_windows, WindowRef};
 use super::LifelongError;
 use crate::config::EarlyStop;
@@ -426,7 +426,12 @@ impl<'a> Trainer<'a> {
         let mut policy = self.learner.rollout(state, model_task)?;
         let td = &self.data.tasks[task];
         let before = evaluator.timing;
-        let records = evaluator.evaluate(policy.as_mut(), &td.task, &td.embedding, seed)?;
+        let records = match self.protocol.eval.actions {
+            EvalActions::Sampled => evaluator.evaluate(policy.as_mut(), &td.task, &td.embedding, seed)?,
+            EvalActions::ModeMean => {
+                evaluator.evaluate(&mut ModeMean(policy.as_mut()), &td.task, &td.embedding, seed)?
+            }
+        };
         let after = evaluator.timing;
         let t = &mut self.progress.log.timing;
         t.eval_policy_s += after.policy_s - before.policy_s;

@@ -11,7 +11,7 @@
 use super::hooks::{AlgoKind, AlgoState, Algorithm, Context, Phase};
 use crate::lifelong::learner::{host_tensor, Learner, Penalty, StepRule};
 use crate::lifelong::protocol::Protocol;
-use crate::lifelong::windows::{assemble, epoch_order, task_windows};
+use crate::lifelong::windows::{assemble, epoch_order, task_windows, Batch};
 use crate::lifelong::LifelongError;
 use crate::model::state::{HostData, HostTensor, StateDict};
 use std::collections::BTreeMap;
@@ -55,24 +55,31 @@ impl Ewc {
         self.penalty = Some(Penalty { lambda: self.lambda, terms });
     }
 
-    /// F_new of `task`: the mean of squared gradients over its batches (one pass over the
-    /// task's windows in a seeded order, at most `max_windows_per_epoch`).
+    /// F_new of `task`: [`fisher_of`](Self::fisher_of) its batches (one pass over the task's
+    /// windows in a seeded order, at most `max_windows_per_epoch`).
     pub fn task_fisher(learner: &mut dyn Learner, task: usize, ctx: &Context) -> BTreeMap<String, Vec<f32>> {
         let t = &ctx.protocol.train;
         let order = epoch_order(&task_windows(ctx.data, task), ctx.seed, t.max_windows_per_epoch);
-        let mut sum: BTreeMap<String, Vec<f32>> = BTreeMap::new();
-        let batches = order.chunks(t.batch_size).count().max(1);
         let device = learner.device().clone();
-        for chunk in order.chunks(t.batch_size) {
-            let batch = assemble(ctx.data, chunk, learner.cfg().size.seq_len, None, &device);
+        let seq_len = learner.cfg().size.seq_len;
+        let batches = order.chunks(t.batch_size).map(|chunk| assemble(ctx.data, chunk, seq_len, None, &device));
+        Self::fisher_of(learner, batches)
+    }
+
+    /// The mean over `batches` of the squared gradients of the training loss, by parameter.
+    pub fn fisher_of(learner: &mut dyn Learner, batches: impl Iterator<Item = Batch>) -> BTreeMap<String, Vec<f32>> {
+        let mut sum: BTreeMap<String, Vec<f32>> = BTreeMap::new();
+        let mut count = 0usize;
+        for batch in batches {
             let (_, sq) = learner.squared_grads(&batch);
             for (name, g) in sq {
                 let acc = sum.entry(name).or_insert_with(|| vec![0.0; g.len()]);
                 acc.iter_mut().zip(&g).for_each(|(a, x)| *a += x);
             }
+            count += 1;
         }
         for v in sum.values_mut() {
-            v.iter_mut().for_each(|x| *x /= batches as f32);
+            v.iter_mut().for_each(|x| *x /= count.max(1) as f32);
         }
         sum
     }

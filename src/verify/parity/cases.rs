@@ -50,6 +50,7 @@ pub fn run(case: &mut Case) -> Result<(), ParityError> {
             other => Err(case.fail(format!("config.policy: unknown policy `{other}`"))),
         },
         "train" => train(case),
+        "lifelong" => super::lifelong::lifelong(case),
         other => Err(case.fail(format!("parameter `kind`: unknown case kind `{other}`"))),
     }?;
     let unchecked = case.unchecked();

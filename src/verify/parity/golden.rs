@@ -32,7 +32,19 @@ impl Case {
             ),
         };
         let mut params = golden_params(name);
-        for field in ["tasks_expanded", "steps", "lr", "top_c", "start", "end", "init_case"] {
+        for field in [
+            "tasks_expanded",
+            "steps",
+            "lr",
+            "top_c",
+            "start",
+            "end",
+            "init_case",
+            "algo",
+            "prune_fraction",
+            "ewc_lambda",
+            "ewc_gamma",
+        ] {
             if !entry[field].is_null() {
                 params[field] = entry[field].clone();
             }
@@ -66,6 +78,8 @@ pub fn golden_params(name: &str) -> serde_json::Value {
         json!({"kind": "spatial_softmax", "channels": 6, "height": 4, "width": 5, "num_kp": 3})
     } else if name.starts_with("train_") {
         json!({"kind": "train"})
+    } else if name.starts_with("lifelong_") {
+        json!({"kind": "lifelong"})
     } else if name.starts_with("speci_") || ["resnet_t", "resnet_rnn", "vit_t"].contains(&name) {
         json!({"kind": "model", "tasks_expanded": 0})
     } else {

@@ -34,7 +34,7 @@ pub fn live_case(name: &str, args: &serde_json::Value, tensors: &StateDict) -> R
         cfg => Some(serde_json::from_value(cfg.clone()).map_err(|e| fail(format!("reference config: {e}")))?),
     };
     let mut params = meta["args"].clone();
-    for field in ["tasks_expanded", "steps", "lr"] {
+    for field in ["tasks_expanded", "steps", "lr", "prune_fraction", "ewc_lambda", "ewc_gamma"] {
         if !meta[field].is_null() {
             params[field] = meta[field].clone();
         }
@@ -208,6 +208,20 @@ pub fn live_suite(seed: u64, control: bool) -> Vec<LiveSpec> {
             json!({"kind": "train", "variant": variant, "tasks": tasks, "seed": seed, "batch": 2, "control": control}),
             false,
         );
+    }
+    // The official variant's TSP re-initialises the CP tensors from Rust's own draws at each task:
+    // its hooks are compared in the paper variant (no re-initialisation there) and by the engine's tests.
+    for variant in ["paper", "official"] {
+        for algo in ["sequential", "er", "packnet", "tsp", "ewc"] {
+            if variant == "official" && algo == "tsp" {
+                continue;
+            }
+            add(
+                format!("lifelong_{algo}_{variant}"),
+                json!({"kind": "lifelong", "algo": algo, "variant": variant, "seed": seed, "batch": 2}),
+                false,
+            );
+        }
     }
     out
 }

@@ -7,6 +7,7 @@
 //! * [`case`]: a reference case's tensors and the comparisons made so far ([`case::Case`]);
 //! * [`cases`]: the Rust side of every case kind, module by module and policy by policy
 //!   ([`cases::run`]);
+//! * [`lifelong`]: the lifelong engine's algorithm hooks across a task boundary ([`lifelong::lifelong`]);
 //! * [`golden`]: the stored cases of `golden/` (written by `reference_py/speci_ref/golden.py`);
 //! * [`live`]: the cases the reference builds in the embedded interpreter (feature `python`) and
 //!   the full live set `speci parity` runs;
@@ -31,6 +32,7 @@
 pub mod case;
 pub mod cases;
 pub mod golden;
+pub mod lifelong;
 pub mod live;
 pub mod report;
 pub mod run;
