@@ -197,6 +197,25 @@ fn mean(values: &[f64]) -> f64 {
     values.iter().sum::<f64>() / values.len() as f64
 }
 
+/// The exact two-sided McNemar test of a paired comparison: `a_only` and `b_only` are the pairs
+/// (episodes on the same initial state) that only A, resp. only B, succeeded in. Under "A and B
+/// succeed equally often" each discordant pair is A's with probability 1/2, so the p-value is
+/// min(1, 2 P(X <= min(a_only, b_only))), X ~ Binomial(a_only + b_only, 1/2). No discordant pair: 1.
+pub fn mcnemar_exact(a_only: usize, b_only: usize) -> f64 {
+    let n = a_only + b_only;
+    let k = a_only.min(b_only);
+    let ln2 = std::f64::consts::LN_2;
+    let mut log_choose = 0.0f64; // ln C(n, 0)
+    let mut tail = 0.0f64;
+    for i in 0..=k {
+        if i > 0 {
+            log_choose += ((n - i + 1) as f64).ln() - (i as f64).ln();
+        }
+        tail += (log_choose - n as f64 * ln2).exp();
+    }
+    (2.0 * tail).min(1.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,6 +250,21 @@ mod tests {
         // Exact forms of the spec's sums.
         assert_abs_diff_eq!(paper.nbt, 0.45 / 6.0 + 0.1 / 3.0, epsilon = 1e-12);
         assert_abs_diff_eq!(code.nbt, (0.175 + 0.05) / 3.0, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn mcnemar_matches_the_binomial_tail() {
+        // 15 episodes won only by A, none by B: 2 * 0.5^15.
+        assert_abs_diff_eq!(mcnemar_exact(15, 0), 2.0 * 0.5f64.powi(15), epsilon = 1e-15);
+        // 12 against 1: 2 * (1 + 13) / 2^13.
+        assert_abs_diff_eq!(mcnemar_exact(12, 1), 2.0 * 14.0 / 8192.0, epsilon = 1e-15);
+        // 4 against 1: 2 * (1 + 5) / 32 = 0.375; symmetric in its arguments.
+        assert_abs_diff_eq!(mcnemar_exact(4, 1), 0.375, epsilon = 1e-15);
+        assert_eq!(mcnemar_exact(1, 4), mcnemar_exact(4, 1));
+        assert_eq!(mcnemar_exact(0, 0), 1.0);
+        assert_eq!(mcnemar_exact(3, 3), 1.0);
+        // Large counts stay finite and small.
+        assert!(mcnemar_exact(900, 700) < 1e-5);
     }
 
     #[test]

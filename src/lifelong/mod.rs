@@ -8,10 +8,12 @@
 //! * [`algorithms`]: Sequential, ER, PackNet, TSP, EWC (Multitask is a stage plan) as hooks;
 //! * [`trainer`]: the one training loop, early stopping, the success matrix;
 //! * [`eval`]: closed-loop evaluation, batched over lockstep environments;
+//! * [`compare`]: paired comparison of two sets of episodes (Wilson intervals, exact McNemar);
 //! * [`run`]: run directories, checkpoints, resume, results rows, learning curves.
 
 pub mod algorithms;
 pub mod augment;
+pub mod compare;
 pub mod demos;
 pub mod eval;
 pub mod learner;

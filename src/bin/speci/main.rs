@@ -88,6 +88,9 @@ enum Command {
     /// Roll out a run's latest checkpoint on one of its tasks; prints the success rate with its
     /// 95% Wilson interval.
     Eval(train::EvalArgs),
+    /// Compare two sets of evaluation episodes on their common seeds: each success rate with its
+    /// 95% Wilson interval and the exact McNemar test (a run's episodes.jsonl, `eval --episodes-out`).
+    Compare(train::CompareArgs),
 }
 
 fn main() -> Result<()> {
@@ -106,5 +109,6 @@ fn main() -> Result<()> {
         Command::Experts(args) => sim::experts(args),
         Command::Train(args) => train::train(args),
         Command::Eval(args) => train::eval(args),
+        Command::Compare(args) => train::compare(args),
     }
 }

@@ -7,6 +7,7 @@ use crate::invocation::command_line;
 use anyhow::{Context, Result};
 use speci::config::{default_configs_dir, ResolvedConfig};
 use speci::lifelong::algorithms::AlgoKind;
+use speci::lifelong::compare::{self, Selection};
 use speci::lifelong::eval::wilson_interval;
 use speci::lifelong::protocol::Protocol;
 use speci::lifelong::run::{self, RunSummary};
@@ -77,6 +78,25 @@ pub struct EvalArgs {
     /// reference samples).
     #[arg(long)]
     mode_mean: bool,
+    /// Also write every episode (seed, success, steps) to this JSON-lines file, for
+    /// `speci compare`.
+    #[arg(long)]
+    episodes_out: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    /// Episode records of side A (JSON lines with `seed` and `success`): a run's episodes.jsonl or
+    /// `speci eval --episodes-out`.
+    a: PathBuf,
+    /// Episode records of side B.
+    b: PathBuf,
+    /// Keep A's records whose fields have these values, e.g. `kind=curve,epoch=100`.
+    #[arg(long, default_value = "")]
+    a_where: Selection,
+    /// Keep B's records whose fields have these values.
+    #[arg(long, default_value = "")]
+    b_where: Selection,
 }
 
 /// `speci train`: resolve the run, then hand it to the lifelong engine.
@@ -158,6 +178,14 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         return Ok(());
     }
     let s = run::evaluate_checkpoint(&args.run, args.task, args.episodes, args.seed, args.mode_mean)?;
+    if let Some(path) = &args.episodes_out {
+        let mut lines = String::new();
+        for e in &s.episodes {
+            lines += &serde_json::to_string(e)?;
+            lines.push('\n');
+        }
+        speci::util::fs::write_atomic(path, lines).with_context(|| format!("--episodes-out {}", path.display()))?;
+    }
     let k = s.episodes.iter().filter(|e| e.success).count();
     let (p, lo, hi) = wilson_interval(k, s.episodes.len());
     println!(
@@ -175,4 +203,23 @@ fn init_logging() {
     let level =
         std::env::var("SPECI_LOG").ok().and_then(|l| l.parse::<tracing::Level>().ok()).unwrap_or(tracing::Level::INFO);
     let _ = tracing_subscriber::fmt().with_max_level(level).with_writer(std::io::stderr).try_init();
+}
+
+/// `speci compare`: the paired test of two sets of episodes on their common seeds.
+pub fn compare(args: CompareArgs) -> Result<()> {
+    let a = compare::read_side(&args.a, &args.a_where)?;
+    let b = compare::read_side(&args.b, &args.b_where)?;
+    let c = compare::compare(&a, &b)?;
+    let [(pa, la, ha), (pb, lb, hb)] = c.intervals();
+    println!("paired episodes (seeds in both): {}", c.paired);
+    println!("A {}: {}/{} = {pa:.3}, 95% Wilson [{la:.3}, {ha:.3}]", args.a.display(), c.a_successes, c.paired);
+    println!("B {}: {}/{} = {pb:.3}, 95% Wilson [{lb:.3}, {hb:.3}]", args.b.display(), c.b_successes, c.paired);
+    println!(
+        "won only by A: {}, only by B: {}; exact McNemar p = {:.3e}{}",
+        c.a_only,
+        c.b_only,
+        c.p_value,
+        if c.p_value < 0.05 { " (the difference is significant at 5 %)" } else { " (inconclusive at 5 %)" }
+    );
+    Ok(())
 }
