@@ -18,9 +18,12 @@ test-python:
 
 # scripts/cargo.sh adds the one feature set (python,mujoco) and the library paths;
 # speci-kernels (kernels/, a path dependency built at opt-level 3) has its own unit tests;
-# the formatting check (rustfmt.toml) runs first, in a second.
+# the formatting check (rustfmt.toml) runs first, in a second, then clippy with warnings
+# denied (the allowed lints and why: Cargo.toml [lints.clippy]).
 test-rust:
 	cargo fmt --all --check
+	bash scripts/cargo.sh clippy --all-targets -- -D warnings
+	SPECI_CARGO_FEATURES= bash scripts/cargo.sh clippy -p speci-kernels --all-targets -- -D warnings
 	bash scripts/cargo.sh test --all-targets
 	SPECI_CARGO_FEATURES= bash scripts/cargo.sh test -p speci-kernels
 

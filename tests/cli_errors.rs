@@ -109,15 +109,22 @@ fn compare_names_the_file_and_line_it_cannot_read_and_pairs_what_it_can() {
     let dir = tempfile::tempdir().unwrap();
     let a = dir.path().join("a.jsonl");
     let b = dir.path().join("b.jsonl");
-    std::fs::write(&a, "{\"seed\":1,\"success\":true}\n{\"seed\":2,\"success\":true}\n{\"seed\":3,\"success\":false}\n").unwrap();
+    std::fs::write(
+        &a,
+        "{\"seed\":1,\"success\":true}\n{\"seed\":2,\"success\":true}\n{\"seed\":3,\"success\":false}\n",
+    )
+    .unwrap();
     std::fs::write(&b, "{\"seed\":1,\"success\":false}\nnot json\n").unwrap();
     let (pa, pb) = (a.to_str().unwrap(), b.to_str().unwrap());
     fails_with(&speci(&["compare", pa, pb]), &["b.jsonl", "line 2", "not a JSON object"]);
     std::fs::write(&b, "{\"seed\":1,\"success\":false}\n{\"seed\":2,\"success\":\"yes\"}\n").unwrap();
     fails_with(&speci(&["compare", pa, pb]), &["b.jsonl", "line 2", "`success`"]);
     fails_with(&speci(&["compare", pa, pb, "--b-where", "epoch"]), &["--b-where", "field=value"]);
-    std::fs::write(&b, "{\"seed\":1,\"success\":false}\n{\"seed\":2,\"success\":true}\n{\"seed\":9,\"success\":true}\n")
-        .unwrap();
+    std::fs::write(
+        &b,
+        "{\"seed\":1,\"success\":false}\n{\"seed\":2,\"success\":true}\n{\"seed\":9,\"success\":true}\n",
+    )
+    .unwrap();
     let out = speci(&["compare", pa, pb]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

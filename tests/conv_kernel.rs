@@ -17,7 +17,8 @@ fn max_abs_diff(a: &Tensor<4>, b: &Tensor<4>) -> (f32, f32) {
 /// gradient's position steps and image groups (`speci_kernels::conv`: 9216 positions per
 /// image, shifted copies of 0.9 M floats each, over the 256-position step and the 2^18-float
 /// group), so every step and group after the first is checked too.
-const SHAPES: [(usize, usize, usize, usize, usize, usize, usize, usize); 8] = [
+type ConvShape = (usize, usize, usize, usize, usize, usize, usize, usize);
+const SHAPES: [ConvShape; 8] = [
     (2, 3, 9, 11, 4, 3, 1, 1),
     (3, 3, 16, 16, 5, 7, 2, 3),
     (2, 4, 8, 8, 6, 3, 2, 1),

@@ -17,7 +17,7 @@ fn expert_demonstrations_read_back_as_a_dataset() {
     );
     let reader = DatasetReader::open(&root, FeatureNames::preset("speci").unwrap()).unwrap();
     assert_eq!(reader.num_episodes(), 2);
-    assert_eq!(reader.tasks(), [task.instruction.clone()]);
+    assert_eq!(reader.tasks(), std::slice::from_ref(&task.instruction));
     let episodes = reader.read_all().unwrap();
     for e in &episodes {
         assert!(e.len() > 10, "an expert episode takes more than 10 steps");

@@ -43,13 +43,11 @@ fn stored(obs: &Observation, action: &[f64; 7]) -> (Vec<f32>, Vec<f32>, Vec<f32>
     (f32s(&state), f32s(&obs.joint_states), f32s(action))
 }
 
+/// One written episode: its task and every frame (observation, action).
+type WrittenEpisode = (String, Vec<(Observation, [f64; 7])>);
+
 /// Writes `lengths.len()` episodes cycling through `tasks`; returns every frame written.
-fn write_dataset(
-    root: &Path,
-    spec: DatasetSpec,
-    tasks: &[&str],
-    lengths: &[usize],
-) -> Vec<(String, Vec<(Observation, [f64; 7])>)> {
+fn write_dataset(root: &Path, spec: DatasetSpec, tasks: &[&str], lengths: &[usize]) -> Vec<WrittenEpisode> {
     let size = (spec.image_height, spec.image_width);
     let mut writer = DatasetWriter::create(root, spec).unwrap();
     let mut episodes = Vec::new();
@@ -68,7 +66,7 @@ fn write_dataset(
     episodes
 }
 
-fn assert_reads_back(root: &Path, written: &[(String, Vec<(Observation, [f64; 7])>)]) {
+fn assert_reads_back(root: &Path, written: &[WrittenEpisode]) {
     let reader = DatasetReader::open(root, FeatureNames::speci()).unwrap();
     assert_eq!(reader.num_episodes(), written.len());
     assert_eq!(reader.total_frames(), written.iter().map(|(_, f)| f.len()).sum::<usize>());
@@ -349,7 +347,7 @@ fn unhex(s: &str) -> Vec<u8> {
 }
 
 /// expected.json for scripts/lerobot_check.py: every frame as Rust wrote it.
-fn expectation(spec: &DatasetSpec, written: &[(String, Vec<(Observation, [f64; 7])>)]) -> Value {
+fn expectation(spec: &DatasetSpec, written: &[WrittenEpisode]) -> Value {
     let n = &spec.names;
     let episodes: Vec<Value> = written
         .iter()

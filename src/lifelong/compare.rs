@@ -71,7 +71,7 @@ pub fn read_side(path: &Path, select: &Selection) -> Result<Side, LifelongError>
         let matches = select.0.iter().all(|(k, v)| match &record[k.as_str()] {
             serde_json::Value::String(s) => s == v,
             serde_json::Value::Null => false,
-            other => other.to_string() == *v,
+            other => v.as_str() == other.to_string().as_str(),
         });
         if !matches {
             continue;

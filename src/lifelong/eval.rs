@@ -116,6 +116,9 @@ impl Evaluator {
         Ok(out)
     }
 
+    // One chunk of lockstep episodes: the evaluation's inputs, its sampler and the observer are
+    // all the caller's; a struct for them would only be unpacked again here.
+    #[allow(clippy::too_many_arguments)]
     fn run_chunk(
         &mut self,
         policy: &mut dyn RolloutPolicy,

@@ -160,8 +160,11 @@ pub struct StepRule<'a> {
     /// Added to the loss (EWC).
     pub penalty: Option<&'a Penalty>,
     /// Applied to each clipped gradient by parameter name before the update (PackNet's masks).
-    pub grad_edit: Option<&'a dyn Fn(&str, Tensor<1>) -> Tensor<1>>,
+    pub grad_edit: Option<&'a GradEdit>,
 }
+
+/// A change to one parameter's flattened gradient, by its state-dict name.
+pub type GradEdit = dyn Fn(&str, Tensor<1>) -> Tensor<1>;
 
 /// Loss and pre-clipping gradient norm of one step.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -190,7 +190,7 @@ impl Protocol {
         if t.batch_size == 0 {
             return bad("train.batch_size", "must be at least 1".into());
         }
-        if !(t.lr > 0.0 && t.lr.is_finite()) || !(0.0..=t.lr).contains(&t.eta_min) {
+        if t.lr <= 0.0 || !t.lr.is_finite() || !(0.0..=t.lr).contains(&t.eta_min) {
             return bad(
                 "train.lr",
                 format!("lr must be positive and eta_min in [0, lr]; got lr {}, eta_min {}", t.lr, t.eta_min),

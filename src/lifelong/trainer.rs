@@ -289,7 +289,7 @@ impl<'a> Trainer<'a> {
         let (loss, lr, windows) = if trains { self.train_epoch(e, epochs)? } else { (None, None, 0) };
         let train_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
-        let success = if e % every == 0 { Some(self.evaluate_stage(e)?) } else { None };
+        let success = if e.is_multiple_of(every) { Some(self.evaluate_stage(e)?) } else { None };
         let eval_s = t1.elapsed().as_secs_f64();
         let stage = self.progress.stage as u32;
         self.progress.log.epochs.push(EpochRow {
@@ -355,7 +355,6 @@ impl<'a> Trainer<'a> {
                 bar.inc(1);
             }
         });
-        drop(rule);
         self.optimizer = Some(opt);
         self.progress.log.timing.train_windows += seen;
         let loss = (steps > 0).then(|| sum / steps as f64);

@@ -49,7 +49,7 @@ pub fn gram_schmidt(
     end: usize,
     mut draw: impl FnMut(usize) -> Vec<f32>,
 ) -> Result<Vec<f32>, CodebookError> {
-    if cols == 0 || rows.len() % cols != 0 {
+    if cols == 0 || !rows.len().is_multiple_of(cols) {
         return Err(CodebookError::Shape { len: rows.len(), cols });
     }
     let n = rows.len() / cols;

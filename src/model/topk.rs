@@ -152,7 +152,7 @@ fn adjust_heap(q: &mut [Elem], first: usize, mut hole: usize, len: usize, val: E
         q[first + hole] = q[first + child];
         hole = child;
     }
-    if len % 2 == 0 && child == (len - 2) / 2 {
+    if len.is_multiple_of(2) && child == (len - 2) / 2 {
         child = 2 * (child + 1);
         q[first + hole] = q[first + child - 1];
         hole = child - 1;

@@ -307,10 +307,13 @@ mod tests {
     use crate::model::state::{to_vec_f32, VarBuilder};
     use burn::tensor::{Device, TensorData};
 
+    /// Per parameter: (first moment after the step, raw gradient), flattened.
+    type MomentAndGradient = (Vec<f32>, Vec<f32>);
+
     /// One AdamW step on a bias-carrying linear layer whose loss is `scale` * sum(W x + b): the
     /// returned norm, and each parameter's first moment m = (1 - beta1) * clipped gradient, next
     /// to the raw gradients.
-    fn one_step(scale: f32) -> (f64, Vec<(Vec<f32>, Vec<f32>)>) {
+    fn one_step(scale: f32) -> (f64, Vec<MomentAndGradient>) {
         let device = Device::flex().autodiff();
         let layer = crate::model::state::with_seed(&device, 3, || {
             Linear::new(&VarBuilder::init(3, &device).pp("lin"), 4, 3, true)

@@ -485,9 +485,12 @@ mod tests {
 
     #[test]
     fn quaternions_round_trip() {
-        for (axis, angle) in
-            [([1.0, 0.0, 0.0], 3.14159), ([0.0, 0.0, 1.0], -2.0), ([0.0, 0.6, 0.8], 1.0), ([0.6, 0.0, 0.8], 3.1)]
-        {
+        for (axis, angle) in [
+            ([1.0, 0.0, 0.0], std::f64::consts::PI - 1e-3),
+            ([0.0, 0.0, 1.0], -2.0),
+            ([0.0, 0.6, 0.8], 1.0),
+            ([0.6, 0.0, 0.8], 3.1),
+        ] {
             let half: f64 = angle / 2.0;
             let q = [half.cos(), axis[0] * half.sin(), axis[1] * half.sin(), axis[2] * half.sin()];
             let q = if q[0] < 0.0 { q.map(|v| -v) } else { q };

@@ -783,7 +783,7 @@ fn polygon_edges(screen: &[[f64; 2]], edges: &mut Vec<Edge>) -> Option<Bounds> {
 fn pixel_range(lo: f64, hi: f64, n: usize) -> Option<(usize, usize)> {
     let first = (lo - 0.5).ceil().max(0.0);
     let last = (hi - 0.5).floor().min(n as f64 - 1.0);
-    (first <= last).then(|| (first as usize, last as usize))
+    (first <= last).then_some((first as usize, last as usize))
 }
 
 fn cylinder_normal(p: Vec3, point: Vec3, axis: Vec3) -> Vec3 {

@@ -75,7 +75,7 @@ mod tests {
         let dir = scratch("replace");
         let path = dir.join("report.md");
         write_atomic(&path, "first").unwrap();
-        write_atomic(&path, b"second, longer".to_vec()).unwrap();
+        write_atomic(&path, b"second, longer").unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "second, longer");
         assert_eq!(entries(&dir), vec!["report.md".to_string()]);
         write_atomic(&dir.join("new/sub/file.bin"), [1u8, 2, 3]).unwrap();

@@ -669,101 +669,6 @@ fn torch_side(
     Ok((Box::new(side), version))
 }
 
-#[cfg(not(feature = "python"))]
-fn torch_side(
-    _: bool,
-    _: &BenchConfig,
-    _: &ResolvedConfig,
-    _: &StateDict,
-    _: &BenchInputs,
-) -> Result<(Box<dyn Contender>, String), String> {
-    Err("built without the `python` feature (build through scripts/cargo.sh)".into())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn case_names_round_trip_and_unknown_ones_are_named() {
-        for case in BenchCase::ALL {
-            assert_eq!(BenchCase::parse(case.key()).unwrap(), case);
-        }
-        let message = BenchCase::parse("backward").unwrap_err().to_string();
-        assert!(message.contains("`backward`") && message.contains("forward, train, inference"), "{message}");
-    }
-
-    /// The targets table judges each targeted ratio (train step at quick / paper >= 1x, batch-1
-    /// >= 3x everywhere), leaves tiny's train step and every forward out, and says when PyTorch
-    /// did not run.
-    #[test]
-    fn the_targets_table_gives_a_verdict_per_targeted_case() {
-        let result = |size: &str, train: f64, inference: f64, torch: bool| BenchResult {
-            config: BenchConfig::for_size(size),
-            cases: [(BenchCase::Forward, 1.0), (BenchCase::TrainStep, train), (BenchCase::Inference, inference)]
-                .into_iter()
-                .map(|(case, ratio)| CaseTimes {
-                    case,
-                    rust: vec![1.0],
-                    torch: if torch { vec![ratio] } else { vec![] },
-                })
-                .collect(),
-            parameters: 1,
-            steps: 1,
-            cores: 2,
-            load_before: None,
-            load_after: None,
-            torch_version: None,
-            torch_missing: None,
-            wall_s: 0.0,
-        };
-        let table = targets_table(&[
-            result("tiny", 1.2, 7.0, true),
-            result("quick", 1.05, 2.3, true),
-            result("paper", 0.9, 1.5, false),
-        ]);
-        let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| `")).collect();
-        assert_eq!(
-            rows,
-            vec![
-                "| `tiny` | batch-1 inference (latent queue) | >= 3.0x | 7.00x | met |",
-                "| `quick` | train step (fwd + bwd + AdamW) | >= 1.0x | 1.05x | met |",
-                "| `quick` | batch-1 inference (latent queue) | >= 3.0x | 2.30x | not met |",
-                "| `paper` | train step (fwd + bwd + AdamW) | >= 1.0x | - | not measured (no PyTorch column) |",
-                "| `paper` | batch-1 inference (latent queue) | >= 3.0x | - | not measured (no PyTorch column) |",
-            ]
-        );
-        assert!(render_report(&[], "speci bench model", &[]).find("## Targets").is_none());
-    }
-
-    #[test]
-    fn median_of_odd_and_even_counts() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
-        assert_eq!(median(&[]), None);
-    }
-
-    #[test]
-    fn inputs_are_reproducible_and_in_range() {
-        let cfg = ResolvedConfig::resolve(
-            &crate::config::default_configs_dir(),
-            "speci",
-            "tiny",
-            "paper",
-            Default::default(),
-        )
-        .unwrap();
-        let (a, b) = (BenchInputs::draw(&cfg, 2, 7), BenchInputs::draw(&cfg, 2, 7));
-        assert_eq!(a.tensors, b.tensors);
-        assert_ne!(a.tensors, BenchInputs::draw(&cfg, 2, 8).tensors);
-        let img = a.tensors.get("agentview_rgb").unwrap();
-        assert_eq!(img.shape, vec![2, cfg.size.seq_len, 3, cfg.size.image_size, cfg.size.image_size]);
-        assert!(img.to_f32().iter().all(|&x| (0.0..=1.0).contains(&x)));
-        assert!(a.tensors.get("actions").unwrap().to_f32().iter().all(|&x| x.abs() < 1.0));
-        assert_eq!(a.tensors.get("step.joint_states").unwrap().shape, vec![1, 7]);
-    }
-}
-
 /// The PyTorch side (feature `python`): `model_bench_reference.py`'s `ModelBench` in the embedded
 /// interpreter ([`crate::verify::python`]), built from the same state dict and inputs.
 #[cfg(feature = "python")]
@@ -846,5 +751,100 @@ impl Contender for TorchContender {
             return Err(BenchError::Torch(format!("{}: non-finite result {value}", case.label())));
         }
         Ok(elapsed)
+    }
+}
+
+#[cfg(not(feature = "python"))]
+fn torch_side(
+    _: bool,
+    _: &BenchConfig,
+    _: &ResolvedConfig,
+    _: &StateDict,
+    _: &BenchInputs,
+) -> Result<(Box<dyn Contender>, String), String> {
+    Err("built without the `python` feature (build through scripts/cargo.sh)".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn case_names_round_trip_and_unknown_ones_are_named() {
+        for case in BenchCase::ALL {
+            assert_eq!(BenchCase::parse(case.key()).unwrap(), case);
+        }
+        let message = BenchCase::parse("backward").unwrap_err().to_string();
+        assert!(message.contains("`backward`") && message.contains("forward, train, inference"), "{message}");
+    }
+
+    /// The targets table judges each targeted ratio (train step at quick / paper >= 1x, batch-1
+    /// >= 3x everywhere), leaves tiny's train step and every forward out, and says when PyTorch
+    /// > did not run.
+    #[test]
+    fn the_targets_table_gives_a_verdict_per_targeted_case() {
+        let result = |size: &str, train: f64, inference: f64, torch: bool| BenchResult {
+            config: BenchConfig::for_size(size),
+            cases: [(BenchCase::Forward, 1.0), (BenchCase::TrainStep, train), (BenchCase::Inference, inference)]
+                .into_iter()
+                .map(|(case, ratio)| CaseTimes {
+                    case,
+                    rust: vec![1.0],
+                    torch: if torch { vec![ratio] } else { vec![] },
+                })
+                .collect(),
+            parameters: 1,
+            steps: 1,
+            cores: 2,
+            load_before: None,
+            load_after: None,
+            torch_version: None,
+            torch_missing: None,
+            wall_s: 0.0,
+        };
+        let table = targets_table(&[
+            result("tiny", 1.2, 7.0, true),
+            result("quick", 1.05, 2.3, true),
+            result("paper", 0.9, 1.5, false),
+        ]);
+        let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| `")).collect();
+        assert_eq!(
+            rows,
+            vec![
+                "| `tiny` | batch-1 inference (latent queue) | >= 3.0x | 7.00x | met |",
+                "| `quick` | train step (fwd + bwd + AdamW) | >= 1.0x | 1.05x | met |",
+                "| `quick` | batch-1 inference (latent queue) | >= 3.0x | 2.30x | not met |",
+                "| `paper` | train step (fwd + bwd + AdamW) | >= 1.0x | - | not measured (no PyTorch column) |",
+                "| `paper` | batch-1 inference (latent queue) | >= 3.0x | - | not measured (no PyTorch column) |",
+            ]
+        );
+        assert!(render_report(&[], "speci bench model", &[]).find("## Targets").is_none());
+    }
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median(&[]), None);
+    }
+
+    #[test]
+    fn inputs_are_reproducible_and_in_range() {
+        let cfg = ResolvedConfig::resolve(
+            &crate::config::default_configs_dir(),
+            "speci",
+            "tiny",
+            "paper",
+            Default::default(),
+        )
+        .unwrap();
+        let (a, b) = (BenchInputs::draw(&cfg, 2, 7), BenchInputs::draw(&cfg, 2, 7));
+        assert_eq!(a.tensors, b.tensors);
+        assert_ne!(a.tensors, BenchInputs::draw(&cfg, 2, 8).tensors);
+        let img = a.tensors.get("agentview_rgb").unwrap();
+        assert_eq!(img.shape, vec![2, cfg.size.seq_len, 3, cfg.size.image_size, cfg.size.image_size]);
+        assert!(img.to_f32().iter().all(|&x| (0.0..=1.0).contains(&x)));
+        assert!(a.tensors.get("actions").unwrap().to_f32().iter().all(|&x| x.abs() < 1.0));
+        assert_eq!(a.tensors.get("step.joint_states").unwrap().shape, vec![1, 7]);
     }
 }

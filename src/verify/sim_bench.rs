@@ -40,7 +40,7 @@ fn thread_cpu_seconds() -> Option<f64> {
     // SAFETY: glibc's clock_gettime writes one timespec (64-bit fields on 64-bit Linux) to a
     // valid pointer and touches nothing else.
     let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut t) };
-    (rc == 0 && cfg!(target_pointer_width = "64")).then(|| t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
+    (rc == 0 && cfg!(target_pointer_width = "64")).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
 }
 
 #[cfg(not(target_os = "linux"))]

@@ -17,7 +17,7 @@
 //! slices themselves, so the view changes nothing.)
 
 use super::hooks::{AlgoKind, AlgoState, Algorithm, Context, Phase};
-use crate::lifelong::learner::{host_tensor, Learner, StepRule};
+use crate::lifelong::learner::{host_tensor, GradEdit, Learner, StepRule};
 use crate::lifelong::protocol::Protocol;
 use crate::lifelong::LifelongError;
 use crate::model::state::{HostData, HostTensor, StateDict};
@@ -43,7 +43,7 @@ pub struct PackNet {
     task: usize,
     /// The gradient rule of the current task: the owned-weight masks on the training device.
     keep: BTreeMap<String, Tensor<1>>,
-    edit: Option<Box<dyn Fn(&str, Tensor<1>) -> Tensor<1>>>,
+    edit: Option<Box<GradEdit>>,
 }
 
 /// Whether a parameter is a Linear / Conv2d weight (masked by PackNet).
