@@ -303,8 +303,9 @@ def lifelong_case(name: str, cfg: ResolvedConfig, algo: str, seed: int, steps: i
 
 
 def lifelong_cases(cfg: ResolvedConfig, seed: int) -> list[Case]:
-    """The golden set, from the start of the model case `speci_<variant>_task0`: every algorithm
-    but Sequential, whose steps are ER's at task 0 and ER's without the replay at task 1 (the
-    live cases run it too)."""
-    return [lifelong_case(f"lifelong_{algo}_{cfg.variant}", copy.deepcopy(cfg), algo, seed,
-                          init_case=f"speci_{cfg.variant}_task0") for algo in ALGOS if algo != "sequential"]
+    """The golden set, from the start of the model case `speci_<variant>_task0`: PackNet, whose
+    masks, pruning and views are exact rules worth a check without torch. The other algorithms
+    (and the official variant) are live cases (tests/parity_live.rs): each adds 1.4-2 MB, and
+    golden/ stays under its 10 MB budget (tests/test_text_golden.py)."""
+    return [lifelong_case(f"lifelong_packnet_{cfg.variant}", copy.deepcopy(cfg), "packnet", seed,
+                          init_case=f"speci_{cfg.variant}_task0")]

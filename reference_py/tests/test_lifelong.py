@@ -83,7 +83,7 @@ def test_ewc_fisher_is_the_mean_squared_gradient_and_the_penalty_is_zero_at_the_
     assert torch.allclose(fisher["policy_head.mean_layer.weight"], g ** 2)
     ewc = EWC()
     ewc.end_task(policy.train(), 0, batches)
-    assert float(ewc.penalty(policy)) == 0.0
+    assert float(ewc.penalty(policy).detach()) == 0.0
     with torch.no_grad():
         policy.policy_head.mean_layer.weight.add_(0.1)
-    assert float(ewc.penalty(policy)) > 0.0
+    assert float(ewc.penalty(policy).detach()) > 0.0
