@@ -177,8 +177,9 @@ def task_fisher(policy, batches: list[dict]) -> dict[str, torch.Tensor]:
 
 
 def new_algo(algo: str, policy):
-    return {"sequential": Sequential, "er": ER, "ewc": EWC}[algo]() if algo not in ("packnet", "tsp") \
-        else PackNet(policy, tsp=algo == "tsp")
+    if algo in ("packnet", "tsp"):
+        return PackNet(policy, tsp=algo == "tsp")
+    return {"sequential": Sequential, "er": ER, "ewc": EWC}[algo]()
 
 
 def run_steps(policy, algo, batches: list[dict], steps: int, lr: float) -> tuple[list[float], list[float]]:

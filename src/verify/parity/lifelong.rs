@@ -19,6 +19,7 @@
 //! 5. PackNet / TSP: task 0's evaluation view of the reference's final state, exactly.
 
 use super::case::Case;
+use super::cases::stored_batch;
 use super::{ParityError, Record, FORWARD_TOL, GRAD_TOL, TRAIN_REL_TOL};
 use crate::config::ResolvedConfig;
 use crate::lifelong::algorithms::ewc::Ewc;
@@ -113,19 +114,8 @@ pub fn lifelong(case: &mut Case) -> Result<(), ParityError> {
 
 /// Batch `i` of task `k` (`input.task<k>.batch<i>.*`).
 fn batch(case: &Case, k: usize, i: usize) -> Result<Batch, ParityError> {
-    let key = |f: &str| format!("input.task{k}.batch{i}.{f}");
-    let obs = Observation {
-        agentview: case.constant::<5>(&key("agentview_rgb_u8"))? / 255.0,
-        eye_in_hand: case.constant::<5>(&key("eye_in_hand_rgb_u8"))? / 255.0,
-        joint_states: case.constant::<3>(&key("joint_states"))?,
-        gripper_states: case.constant::<3>(&key("gripper_states"))?,
-    };
-    Ok(Batch {
-        obs,
-        task_emb: case.constant::<2>(&key("task_emb"))?,
-        actions: case.constant::<3>(&key("actions"))?,
-        windows: Vec::new(),
-    })
+    let (obs, task_emb, actions) = stored_batch(case, &format!("input.task{k}.batch{i}."))?;
+    Ok(Batch { obs, task_emb, actions, windows: Vec::new() })
 }
 
 /// `a` followed by `b` along the batch axis.
