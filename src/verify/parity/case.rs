@@ -110,6 +110,19 @@ impl Case {
         Ok(Tensor::from_data(TensorData::new(host.to_f32(), shape), &self.device))
     }
 
+    /// A batch stored under `prefix` (`<prefix>agentview_rgb_u8`, ..., `<prefix>actions`):
+    /// observation (images scaled from u8), task embedding, actions.
+    pub fn stored_batch(&self, prefix: &str) -> Result<(Observation, Tensor<2>, Tensor<3>), ParityError> {
+        let key = |k: &str| format!("{prefix}{k}");
+        let obs = Observation {
+            agentview: self.constant::<5>(&key("agentview_rgb_u8"))? / 255.0,
+            eye_in_hand: self.constant::<5>(&key("eye_in_hand_rgb_u8"))? / 255.0,
+            joint_states: self.constant::<3>(&key("joint_states"))?,
+            gripper_states: self.constant::<3>(&key("gripper_states"))?,
+        };
+        Ok((obs, self.constant::<2>(&key("task_emb"))?, self.constant::<3>(&key("actions"))?))
+    }
+
     /// Compare `actual` with the stored tensor `key`: max |a - e| <= tol * max(1, max |e|).
     pub fn check<const D: usize>(&mut self, key: &str, actual: Tensor<D>, tol: f64) -> Result<(), ParityError> {
         self.check_as(key, key, actual, tol)

@@ -397,20 +397,7 @@ fn vit_t(case: &mut Case) -> Result<(), ParityError> {
 
 /// Training batch `i` of a training case (`input.batch<i>.*`): observation, task embedding, actions.
 pub fn training_batch(case: &Case, i: usize) -> Result<(Observation, Tensor<2>, Tensor<3>), ParityError> {
-    stored_batch(case, &format!("input.batch{i}."))
-}
-
-/// A batch stored under `prefix` (`<prefix>agentview_rgb_u8`, ..., `<prefix>actions`):
-/// observation (images scaled from u8), task embedding, actions.
-pub fn stored_batch(case: &Case, prefix: &str) -> Result<(Observation, Tensor<2>, Tensor<3>), ParityError> {
-    let key = |k: &str| format!("{prefix}{k}");
-    let obs = Observation {
-        agentview: case.constant::<5>(&key("agentview_rgb_u8"))? / 255.0,
-        eye_in_hand: case.constant::<5>(&key("eye_in_hand_rgb_u8"))? / 255.0,
-        joint_states: case.constant::<3>(&key("joint_states"))?,
-        gripper_states: case.constant::<3>(&key("gripper_states"))?,
-    };
-    Ok((obs, case.constant::<2>(&key("task_emb"))?, case.constant::<3>(&key("actions"))?))
+    case.stored_batch(&format!("input.batch{i}."))
 }
 
 /// `steps` AdamW steps (the reference's settings at `lr`) of the whole SPECI from the case's

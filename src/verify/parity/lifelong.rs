@@ -19,7 +19,6 @@
 //! 5. PackNet / TSP: task 0's evaluation view of the reference's final state, exactly.
 
 use super::case::Case;
-use super::cases::stored_batch;
 use super::{ParityError, Record, FORWARD_TOL, GRAD_TOL, TRAIN_REL_TOL};
 use crate::config::ResolvedConfig;
 use crate::lifelong::algorithms::ewc::Ewc;
@@ -114,7 +113,7 @@ pub fn lifelong(case: &mut Case) -> Result<(), ParityError> {
 
 /// Batch `i` of task `k` (`input.task<k>.batch<i>.*`).
 fn batch(case: &Case, k: usize, i: usize) -> Result<Batch, ParityError> {
-    let (obs, task_emb, actions) = stored_batch(case, &format!("input.task{k}.batch{i}."))?;
+    let (obs, task_emb, actions) = case.stored_batch(&format!("input.task{k}.batch{i}."))?;
     Ok(Batch { obs, task_emb, actions, windows: Vec::new() })
 }
 
